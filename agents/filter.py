@@ -1,0 +1,288 @@
+"""Recursive Bayes filter on a grid (Eq. 27-29), as pure functions and a thin stateful class.
+
+A belief is an array of cell probabilities of shape ``(ny, nx)``, or ``(batch, ny, nx)`` for a
+batch of beliefs (the planner filters many sampled futures at once); it sums to one over the
+last two axes. Cell ``[iy, ix]`` holds the probability that the target is in that cell; the
+density is taken as uniform inside a cell, so the differential entropy is
+``H = -sum_c p_c log(p_c / A)`` with A the cell area (Eq. 1 on the grid).
+
+Every function here broadcasts over the leading batch axes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.ndimage import convolve1d
+
+from agents.grid import Grid
+from world.target import MotionModel, RandomWalk
+
+__all__ = [
+    "BeliefCollapseError",
+    "GridFilter",
+    "covariance",
+    "entropy",
+    "map_cell",
+    "mass_in",
+    "mean",
+    "normalize",
+    "predict",
+    "random_walk_kernel",
+    "uniform_belief",
+    "update",
+]
+
+_TINY = 1e-280  # below this total mass the linear-space product is redone in log space
+
+
+class BeliefCollapseError(RuntimeError):
+    """The likelihoods left no probability anywhere on the grid (``on_collapse='raise'``)."""
+
+
+def uniform_belief(grid: Grid, batch: tuple[int, ...] = ()) -> NDArray[np.float64]:
+    """The uniform prior over the area, shape ``batch + (ny, nx)``."""
+    return np.full(batch + grid.shape, 1.0 / (grid.nx * grid.ny))
+
+
+def normalize(p: ArrayLike) -> NDArray[np.float64]:
+    """``p / sum(p)`` over the last two axes (filterpy's discrete Bayes ``normalize``)."""
+    p = np.asarray(p, dtype=float)
+    return p / p.sum(axis=(-2, -1), keepdims=True)
+
+
+def random_walk_kernel(q: float, cell: float, radius_sigmas: float = 3.0) -> NDArray:
+    """1-D transition kernel of a Gaussian random walk on cells of side ``cell``.
+
+    A Gaussian shape sampled at whole-cell offsets ``-r .. r`` (``r = ceil(3 std / cell)``),
+    normalised, with its width tuned so that the kernel's variance is exactly ``q / cell^2``
+    cells^2 (a plainly sampled Gaussian of std 0.63 cells, the paper's q = 10 m^2 on 5 m
+    cells, is 1.2 % narrow). The walk is separable, so this kernel applied along x and then y
+    is the 2-D transition ``P(x_k | x_{k-1})`` of Eq. 28, with exactly the variance q per axis.
+
+    Returns ``(2r + 1,)`` weights summing to one.
+    """
+    if q < 0:
+        raise ValueError(f"random-walk variance q must be >= 0 m^2, got {q!r}")
+    if q == 0:
+        return np.ones(1)
+    target = q / cell**2  # [cells^2]
+    r = max(1, math.ceil(radius_sigmas * math.sqrt(target)))
+    offsets = np.arange(-r, r + 1, dtype=float)
+    width = math.sqrt(target)
+    for _ in range(50):  # fixed point on the sampled width: var(kernel(width)) = target
+        k = np.exp(-0.5 * (offsets / width) ** 2)
+        k /= k.sum()
+        var = float(k @ offsets**2)
+        if abs(var - target) <= 1e-13 * target:
+            break
+        width *= math.sqrt(target / var)
+    return k
+
+
+def predict(p: ArrayLike, kernel: ArrayLike) -> NDArray[np.float64]:
+    """Chapman-Kolmogorov prediction (Eq. 28) for a separable, symmetric transition kernel.
+
+    ``P(x_k | z_{1:k-1}) = sum_{x_{k-1}} P(x_{k-1} | z_{1:k-1}) P(x_k | x_{k-1})``, computed as
+    two 1-D convolutions (along x, then y).
+
+    The border reflects: the target is known to stay inside the area, so probability that the
+    walk would carry across an edge is mirrored back into the cells it crossed from (the
+    world's truth reflects the same way, :func:`world.target.reflect_into`). Mass is therefore
+    conserved exactly, as long as the kernel is no wider than the grid.
+
+    Parameters
+    ----------
+    p : (..., ny, nx) belief. kernel : (2r + 1,) symmetric weights summing to 1.
+
+    Returns
+    -------
+    (..., ny, nx) predicted belief.
+    """
+    p = np.asarray(p, dtype=float)
+    kernel = np.asarray(kernel, dtype=float)
+    if kernel.size == 1:
+        return p * kernel[0]
+    out = convolve1d(p, kernel, axis=-1, mode="reflect")
+    return convolve1d(out, kernel, axis=-2, mode="reflect", output=out)
+
+
+def update(p: ArrayLike, likelihoods: Iterable[ArrayLike] | NDArray, *,
+           on_collapse: str = "reset") -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Bayes update with the product of independent likelihoods (Eq. 27 with Eq. 29).
+
+    ``P(x | z^1 .. z^M) ∝ P(x) prod_j P(z^j | x)``: observations of different sensors are
+    independent given the target position, so the team's likelihood is the product.
+
+    The product is taken in linear space (fast); if its total falls below 1e-280 it is
+    recomputed in log space (no underflow). If no cell keeps any probability — an observation
+    that the belief holds impossible, e.g. repeated ∅ with P_miss = 0 over all the mass, or a
+    detection where the belief has none after the target left its support — the belief has
+    *collapsed*, and ``on_collapse`` says what happens:
+
+    - ``"reset"`` (default): restart from the uniform prior updated with the same
+      likelihoods (re-acquisition); if even that has no mass, the uniform prior. The returned
+      flag marks these beliefs, so the caller can log the event. Never NaN.
+    - ``"raise"``: raise :class:`BeliefCollapseError`.
+
+    Parameters
+    ----------
+    p : (..., ny, nx) prior belief.
+    likelihoods : iterable of arrays broadcastable to ``p`` (probabilities for ∅, densities
+        otherwise; any positive scale), or one stacked array ``(M, ..., ny, nx)``.
+
+    Returns
+    -------
+    posterior : (..., ny, nx), sums to 1. collapsed : (...) bool.
+    """
+    if on_collapse not in ("reset", "raise"):
+        raise ValueError(f"on_collapse must be 'reset' or 'raise', got {on_collapse!r}")
+    prior = np.asarray(p, dtype=float)
+    liks = [np.asarray(lik, dtype=float) for lik in likelihoods]
+    post = prior
+    for lik in liks:
+        post = post * lik
+    if not liks:
+        post = prior.copy()
+    z = post.sum(axis=(-2, -1), keepdims=True)
+    bad = ~(z > _TINY)
+    if np.any(bad):
+        post, z = _log_space_product(prior, liks, post, z, bad)
+        bad = ~(z > 0)
+    collapsed = bad[..., 0, 0]
+    if np.any(collapsed):
+        if on_collapse == "raise":
+            raise BeliefCollapseError(
+                f"no probability left in {int(collapsed.sum())} belief(s) after the update")
+        flat = np.ones_like(prior)
+        fresh, fz = _log_space_product(flat, liks, flat.copy(), np.zeros_like(z), bad)
+        fresh = np.where(fz > 0, fresh, 1.0)
+        fz = np.where(fz > 0, fz, fresh.sum(axis=(-2, -1), keepdims=True))
+        post = np.where(bad, fresh, post)
+        z = np.where(bad, fz, z)
+    return post / z, collapsed
+
+
+def _log_space_product(prior: NDArray, liks: list[NDArray], post: NDArray, z: NDArray,
+                       redo: NDArray) -> tuple[NDArray, NDArray]:
+    """Recompute ``prior * prod(liks)`` in log space where ``redo`` (..., 1, 1) is set,
+    rescaled so that its largest cell is 1; returns the product and its total."""
+    with np.errstate(divide="ignore"):
+        logp = np.log(prior)
+        for lik in liks:
+            logp = logp + np.log(lik)
+    top = logp.max(axis=(-2, -1), keepdims=True)
+    finite = np.isfinite(top)
+    scaled = np.where(finite, np.exp(logp - np.where(finite, top, 0.0)), 0.0)
+    post = np.where(redo, scaled, post)
+    z = np.where(redo, post.sum(axis=(-2, -1), keepdims=True), z)
+    return post, z
+
+
+def entropy(p: ArrayLike, cell_area: float) -> NDArray[np.float64]:
+    """Differential entropy of a gridded belief [nats] (Eq. 1).
+
+    ``H = -sum_c p_c log(p_c / A) = sum_c entr(p_c) + log A`` for a belief that sums to one,
+    with the density uniform inside each cell of area A [m^2] (0 log 0 = 0). Can be negative.
+    (..., ny, nx) -> (...).
+    """
+    p = np.asarray(p, dtype=float)
+    flat = p.reshape((*p.shape[:-2], -1))
+    # -sum p log p, with log(p + 1e-300) so that 0 log 0 = 0 without the slow entr ufunc:
+    # the shift changes no term by more than 1e-297.
+    logp = np.log(flat + 1e-300)
+    return -np.einsum("...i,...i->...", flat, logp) + math.log(cell_area)
+
+
+def mean(p: ArrayLike, grid: Grid) -> NDArray[np.float64]:
+    """Mean target position ``E[x]`` [m]: (..., ny, nx) -> (..., 2)."""
+    p = np.asarray(p, dtype=float)
+    mx = p.sum(axis=-2) @ grid.xs
+    my = p.sum(axis=-1) @ grid.ys
+    return np.stack([mx, my], axis=-1)
+
+
+def covariance(p: ArrayLike, grid: Grid) -> NDArray[np.float64]:
+    """Covariance of the target position [m^2]: (..., ny, nx) -> (..., 2, 2).
+
+    Cell-centre moments; add ``cell^2 / 12`` to the diagonal for the uniform-in-cell density.
+    """
+    p = np.asarray(p, dtype=float)
+    px = p.sum(axis=-2)
+    py = p.sum(axis=-1)
+    mx, my = px @ grid.xs, py @ grid.ys
+    vxx = px @ grid.xs**2 - mx**2
+    vyy = py @ grid.ys**2 - my**2
+    vxy = np.einsum("...ij,i,j->...", p, grid.ys, grid.xs) - mx * my
+    return np.stack([np.stack([vxx, vxy], -1), np.stack([vxy, vyy], -1)], -2)
+
+
+def map_cell(p: ArrayLike, grid: Grid) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """Most likely cell: its indices (..., 2) ``[iy, ix]`` and centre (..., 2) [m]."""
+    p = np.asarray(p, dtype=float)
+    flat = p.reshape((*p.shape[:-2], -1)).argmax(axis=-1)
+    iy, ix = np.divmod(flat, grid.nx)
+    return np.stack([iy, ix], -1), np.stack([grid.xs[ix], grid.ys[iy]], -1)
+
+
+def mass_in(p: ArrayLike, mask: ArrayLike) -> NDArray[np.float64]:
+    """Probability that the target is in the masked cells (e.g. a footprint): (..., ny, nx)
+    with a broadcastable bool mask -> (...)."""
+    p = np.asarray(p, dtype=float)
+    return np.where(mask, p, 0.0).sum(axis=(-2, -1))
+
+
+class GridFilter:
+    """Stateful recursive Bayes filter holding one belief (or a batch) on a grid.
+
+    A thin shell around :func:`predict`, :func:`update` and the summaries: composition, not
+    flags — the motion model is a component (``motion=``).
+    """
+
+    def __init__(self, grid: Grid, motion: MotionModel, belief: ArrayLike | None = None,
+                 on_collapse: str = "reset") -> None:
+        if not isinstance(motion, RandomWalk):
+            raise TypeError(f"the grid filter has no predictor for {type(motion).__name__}")
+        self.grid = grid
+        self.motion = motion
+        self.kernel = random_walk_kernel(motion.q, grid.cell)
+        self.on_collapse = on_collapse
+        self.belief = uniform_belief(grid) if belief is None else normalize(belief)
+        if self.belief.shape[-2:] != grid.shape:
+            raise ValueError(f"belief shape {self.belief.shape} does not end in the grid's "
+                             f"{grid.shape}")
+        self.collapses = 0
+
+    def predict(self) -> NDArray[np.float64]:
+        """Advance the belief one step (Eq. 28)."""
+        self.belief = predict(self.belief, self.kernel)
+        return self.belief
+
+    def update(self, *likelihoods: ArrayLike) -> NDArray[np.bool_]:
+        """Fuse any number of likelihoods (Eq. 27, 29); returns the collapse flags."""
+        self.belief, collapsed = update(self.belief, likelihoods, on_collapse=self.on_collapse)
+        self.collapses += int(np.sum(collapsed))
+        return collapsed
+
+    def entropy(self) -> NDArray[np.float64]:
+        """Differential entropy [nats] (Eq. 1)."""
+        return entropy(self.belief, self.grid.cell_area)
+
+    def mean(self) -> NDArray[np.float64]:
+        """Mean position [m]."""
+        return mean(self.belief, self.grid)
+
+    def covariance(self) -> NDArray[np.float64]:
+        """Position covariance [m^2]."""
+        return covariance(self.belief, self.grid)
+
+    def map_cell(self) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+        """Most likely cell (indices, centre)."""
+        return map_cell(self.belief, self.grid)
+
+    def mass_in(self, mask: ArrayLike) -> NDArray[np.float64]:
+        """Probability inside the masked cells."""
+        return mass_in(self.belief, mask)

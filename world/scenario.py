@@ -1,0 +1,335 @@
+"""The scenario: every parameter of a run, in one place, typed, documented and validated.
+
+A scenario is a tree of frozen dataclasses. Each field carries its unit, its meaning and its
+allowed range in ``dataclasses.field(metadata=...)``; :func:`load_scenario` reads TOML
+(``scenarios/default.toml``), :func:`dump_scenario` writes it back, and any bad value raises
+:class:`ConfigError` naming the field (dotted path), the value and what is allowed.
+
+The defaults are the paper's Table 1 (SPEC.md): dt = 1 s, V = 20 m/s, h = 100 m,
+|u| <= 0.2 rad/s, camera field of view pi/4 rad, P_miss = 0.1, bearing noise 0.05 rad, target
+random walk with q = 10 m^2 per step per axis.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "ConfigError",
+    "GridParams",
+    "Scenario",
+    "SensorParams",
+    "TargetParams",
+    "UAVParams",
+    "WorldParams",
+    "dump_scenario",
+    "load_scenario",
+    "scenario_from_dict",
+    "scenario_to_dict",
+    "with_overrides",
+]
+
+
+class ConfigError(ValueError):
+    """A scenario value is missing, of the wrong type or out of its allowed range."""
+
+
+def _f(default: Any, unit: str, doc: str, *, lo: float | None = None, hi: float | None = None,
+       lo_open: bool = False, hi_open: bool = False, choices: tuple[str, ...] | None = None):
+    """A documented, range-checked dataclass field."""
+    return field(default=default, metadata={"unit": unit, "doc": doc, "lo": lo, "hi": hi,
+                                            "lo_open": lo_open, "hi_open": hi_open,
+                                            "choices": choices})
+
+
+def _allowed(meta: Mapping[str, Any]) -> str:
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    lo, hi = meta.get("lo"), meta.get("hi")
+    left = "(" if meta.get("lo_open") else "["
+    right = ")" if meta.get("hi_open") else "]"
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    if lo is None:
+        left = "("
+    if hi is None:
+        right = ")"
+    return f"in {left}{lo_s}, {hi_s}{right}"
+
+
+def _check_value(path: str, value: Any, typ: Any, meta: Mapping[str, Any]) -> Any:
+    """Coerce ``value`` to ``typ`` and check its range; raise ConfigError naming ``path``."""
+    unit = f" {meta['unit']}" if meta.get("unit") else ""
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path} = {value!r}: must be true or false")
+        return value
+    if typ is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path} = {value!r}: must be an integer {_allowed(meta)}")
+        out: Any = value
+    elif typ is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{path} = {value!r}: must be a number{unit} {_allowed(meta)}")
+        out = float(value)
+        if not math.isfinite(out):
+            raise ConfigError(f"{path} = {value!r}: must be finite, {_allowed(meta)}")
+    elif typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path} = {value!r}: must be a string, {_allowed(meta)}")
+        out = value
+    else:  # pragma: no cover - a programming error in this module
+        raise TypeError(f"unsupported field type {typ!r} for {path}")
+    choices = meta.get("choices")
+    if choices is not None and out not in choices:
+        raise ConfigError(f"{path} = {value!r}: must be {_allowed(meta)}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (out < lo or (meta.get("lo_open") and out == lo)):
+        raise ConfigError(f"{path} = {value!r}{unit}: must be {_allowed(meta)}")
+    if hi is not None and (out > hi or (meta.get("hi_open") and out == hi)):
+        raise ConfigError(f"{path} = {value!r}{unit}: must be {_allowed(meta)}")
+    return out
+
+
+class _Section:
+    """Mixin: validate every field of a frozen dataclass section after construction."""
+
+    _path: typing.ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            typ = hints[f.name]
+            if dataclasses.is_dataclass(typ):
+                continue
+            value = _check_value(f"{self._path}.{f.name}".lstrip("."), getattr(self, f.name),
+                                 typ, f.metadata)
+            object.__setattr__(self, f.name, value)
+        self._check()
+
+    def _check(self) -> None:
+        """Cross-field checks of a section (override)."""
+
+
+@dataclass(frozen=True)
+class WorldParams(_Section):
+    """Simulation clock and physical constants."""
+
+    _path: typing.ClassVar[str] = "world"
+    dt: float = _f(1.0, "s", "time step", lo=0.0, lo_open=True, hi=60.0)
+    gravity: float = _f(9.81, "m/s^2", "gravitational acceleration g (Eq. 25)",
+                        lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class GridParams(_Section):
+    """The rectangular search area and its grid of cells (the agents' belief)."""
+
+    _path: typing.ClassVar[str] = "grid"
+    x0: float = _f(0.0, "m", "west edge of the area")
+    y0: float = _f(0.0, "m", "south edge of the area")
+    width: float = _f(1000.0, "m", "east-west extent", lo=0.0, lo_open=True)
+    height: float = _f(1000.0, "m", "north-south extent", lo=0.0, lo_open=True)
+    cell: float = _f(5.0, "m", "side of a square cell", lo=0.0, lo_open=True)
+
+    def _check(self) -> None:
+        for name, extent in (("width", self.width), ("height", self.height)):
+            n = extent / self.cell
+            if abs(n - round(n)) > 1e-9 * max(1.0, n):
+                raise ConfigError(f"grid.{name} = {extent!r} m: must be a whole multiple of "
+                                  f"grid.cell = {self.cell!r} m")
+            if round(n) > 4096:
+                raise ConfigError(f"grid.{name} = {extent!r} m: at most 4096 cells per axis "
+                                  f"(grid.cell = {self.cell!r} m gives {round(n)})")
+
+    @property
+    def nx(self) -> int:
+        """Number of cells along x (east)."""
+        return round(self.width / self.cell)
+
+    @property
+    def ny(self) -> int:
+        """Number of cells along y (north)."""
+        return round(self.height / self.cell)
+
+
+@dataclass(frozen=True)
+class UAVParams(_Section):
+    """Fixed-wing UAV at constant altitude and airspeed with a bounded turn rate (Eq. 24)."""
+
+    _path: typing.ClassVar[str] = "uav"
+    speed: float = _f(20.0, "m/s", "constant airspeed V", lo=0.0, lo_open=True, hi=200.0)
+    altitude: float = _f(100.0, "m", "constant altitude h above the ground plane",
+                         lo=0.0, lo_open=True, hi=10000.0)
+    max_turn_rate: float = _f(0.2, "rad/s", "turn-rate bound psi_dot_max",
+                              lo=0.0, lo_open=True, hi=2.0)
+    fov: float = _f(math.pi / 4, "rad", "full angle of the square camera field of view",
+                    lo=0.0, lo_open=True, hi=math.pi, hi_open=True)
+
+
+@dataclass(frozen=True)
+class SensorParams(_Section):
+    """The downward camera used as a bearing-only sensor (Eq. 26) or a range sensor (Eq. 19)."""
+
+    _path: typing.ClassVar[str] = "sensor"
+    kind: str = _f("bearing", "", "measurement model", choices=("bearing", "range"))
+    p_miss: float = _f(0.1, "", "P(no detection | target in footprint)",
+                       lo=0.0, hi=1.0, hi_open=True)
+    sigma_bearing: float = _f(0.05, "rad", "bearing noise std (kind = bearing)",
+                              lo=0.0, lo_open=True, hi=1.0)
+    sigma_range: float = _f(5.0, "m", "range noise std (kind = range)",
+                            lo=0.0, lo_open=True)
+
+    @property
+    def sigma(self) -> float:
+        """Noise std of the selected measurement (rad for bearing, m for range)."""
+        return self.sigma_bearing if self.kind == "bearing" else self.sigma_range
+
+
+@dataclass(frozen=True)
+class TargetParams(_Section):
+    """Target motion model."""
+
+    _path: typing.ClassVar[str] = "target"
+    model: str = _f("random_walk", "", "motion model", choices=("random_walk",))
+    q: float = _f(10.0, "m^2", "random-walk variance per step per axis", lo=0.0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything a run depends on besides code: a run is a function of its scenario."""
+
+    seed: int = 0
+    world: WorldParams = field(default_factory=WorldParams)
+    grid: GridParams = field(default_factory=GridParams)
+    uav: UAVParams = field(default_factory=UAVParams)
+    sensor: SensorParams = field(default_factory=SensorParams)
+    target: TargetParams = field(default_factory=TargetParams)
+
+    def __post_init__(self) -> None:
+        _check_value("seed", self.seed, int, {"lo": 0, "hi": 2**63 - 1})
+        # The footprint is bounded only if the tilted pyramid stays below the horizon:
+        # max roll + fov/2 < pi/2 (Eq. 25 gives the roll at the maximum turn rate).
+        max_roll = math.atan(self.uav.speed * self.uav.max_turn_rate / self.world.gravity)
+        if max_roll + self.uav.fov / 2 >= math.pi / 2 - 1e-6:
+            raise ConfigError(
+                f"uav.max_turn_rate = {self.uav.max_turn_rate!r} rad/s with uav.speed = "
+                f"{self.uav.speed!r} m/s gives a roll of {max_roll:.3f} rad, which with "
+                f"uav.fov = {self.uav.fov!r} rad tilts the camera above the horizon: "
+                f"need atan(V*u_max/g) + fov/2 < pi/2")
+
+
+# --- TOML load / dump -------------------------------------------------------------------------
+
+def _field_type(cls: type, name: str) -> Any:
+    return typing.get_type_hints(cls)[name]
+
+
+def _build(cls: type, data: Mapping[str, Any], path: str) -> Any:
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path or 'scenario'} = {data!r}: must be a table")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        where = path or "the scenario"
+        raise ConfigError(f"unknown field {(path + '.' if path else '') + unknown[0]!s} in "
+                          f"{where}; allowed: {', '.join(sorted(names))}")
+    kwargs = {}
+    for name, value in data.items():
+        typ = _field_type(cls, name)
+        sub = f"{path}.{name}" if path else name
+        if isinstance(typ, type) and dataclasses.is_dataclass(typ):
+            kwargs[name] = _build(typ, value, sub)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
+    """Build and validate a :class:`Scenario` from nested mappings (missing keys = defaults)."""
+    return _build(Scenario, data, "")
+
+
+def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
+    """Nested plain dict of every field (the fully resolved scenario)."""
+    return dataclasses.asdict(scenario)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read a scenario TOML file; raise :class:`ConfigError` on any bad value."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"scenario file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"scenario file {str(path)!r} is not valid TOML: {exc}") from None
+    return scenario_from_dict(data)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")
+
+
+def dump_scenario(scenario: Scenario) -> str:
+    """The scenario as TOML, every field written with its unit and meaning as a comment.
+
+    ``load_scenario`` of the output gives back an equal scenario (round trip).
+    """
+    lines: list[str] = []
+
+    def emit(obj: Any, prefix: str) -> None:
+        subs = []
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                subs.append((f.name, value))
+                continue
+            meta = f.metadata
+            note = ""
+            if meta.get("doc"):
+                unit = f" [{meta['unit']}]" if meta.get("unit") else ""
+                note = f"  # {meta['doc']}{unit}"
+            lines.append(f"{f.name} = {_toml_value(value)}{note}")
+        for name, value in subs:
+            table = f"{prefix}.{name}" if prefix else name
+            lines.append("")
+            lines.append(f"[{table}]")
+            emit(value, table)
+
+    emit(scenario, "")
+    return "\n".join(lines) + "\n"
+
+
+def with_overrides(scenario: Scenario, overrides: Mapping[str, Any]) -> Scenario:
+    """A copy of ``scenario`` with dotted-path overrides, e.g. ``{"sensor.p_miss": 0.2}``."""
+    data = scenario_to_dict(scenario)
+    for dotted, value in overrides.items():
+        node = data
+        parts = dotted.split(".")
+        for part in parts[:-1]:
+            if part not in node or not isinstance(node[part], dict):
+                raise ConfigError(f"unknown field {dotted!r}")
+            node = node[part]
+        if parts[-1] not in node:
+            raise ConfigError(f"unknown field {dotted!r}")
+        node[parts[-1]] = value
+    return scenario_from_dict(data)
+
