@@ -1,0 +1,89 @@
+"""The command line: the coupling figures it writes, and its handling of bad input."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analysis.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+@pytest.fixture(scope="module")
+def coupling_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("coupling")
+    assert main(["figures", "coupling", "--out", str(out), "--cells", "200"]) == 0
+    return out
+
+
+@pytest.mark.parametrize("stem", ["fig4_uniform", "fig5_gaussian"])
+def test_coupling_figures_written(coupling_dir: Path, stem: str) -> None:
+    """`figures coupling` writes a non-empty PNG and a CSV for each figure."""
+    png = coupling_dir / f"{stem}.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert png.stat().st_size > 10_000
+    assert (coupling_dir / f"{stem}.csv").exists()
+
+
+@pytest.mark.parametrize("stem", ["fig4_uniform", "fig5_gaussian"])
+def test_coupling_curves_are_the_papers(coupling_dir: Path, stem: str) -> None:
+    """The bound lies above I everywhere, strictly where the ranges overlap, and the two meet
+    at the Eq. 20 value once the ranges are disjoint (P_miss = 0)."""
+    c = _read_csv(coupling_dir / f"{stem}.csv")
+    assert np.all(c["I"] >= -1e-12)
+    for bound in ("I_bound_1", "I_bound_2"):
+        assert np.all(c[bound] >= c["I"] - 1e-8)
+    overlap = c["overlap"] > 0.5
+    assert np.all(c["I_bound_1"][overlap] > c["I"][overlap] + 1e-3)
+    disjoint = np.isfinite(c["I_eq20"])
+    assert disjoint.sum() >= 10
+    np.testing.assert_allclose(c["I"][disjoint], c["I_eq20"][disjoint], atol=1e-8)
+    np.testing.assert_allclose(c["I_bound_1"][disjoint], c["I_eq20"][disjoint], atol=1e-8)
+    # information falls as the ranges slide apart
+    assert c["I"][0] > c["I"][-1] > 0
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["figures", "coupling", "--p-miss", "1.5"], "--p-miss = 1.5"),
+    (["figures", "coupling", "--sigma", "-1"], "--sigma = -1.0"),
+    (["config", "--scenario", "does-not-exist.toml"], "does-not-exist.toml"),
+], ids=["p-miss", "sigma", "missing-scenario"])
+def test_bad_values_are_named(argv: list[str], needle: str, capsys) -> None:
+    """A bad CLI value exits 2 with a message naming the option and the value."""
+    assert main(argv) == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_bad_scenario_value(tmp_path: Path, capsys) -> None:
+    """A bad scenario value is reported with its dotted field, value and allowed range."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[sensor]\np_miss = 1.5\n")
+    assert main(["config", "--scenario", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "sensor.p_miss = 1.5" in err and "[0, 1)" in err
+
+
+def test_console_script_runs() -> None:
+    """The installed entry point answers --help (the package is importable as installed)."""
+    out = subprocess.run([sys.executable, "-m", "analysis.cli", "--help"], cwd=ROOT,
+                         capture_output=True, text=True, check=True)
+    assert "figures" in out.stdout and "bench" in out.stdout
+
+
+def test_default_scenario_round_trips() -> None:
+    """scenarios/default.toml holds the built-in defaults."""
+    from world.scenario import Scenario, load_scenario
+
+    assert load_scenario(ROOT / "scenarios" / "default.toml") == Scenario()
