@@ -18,7 +18,9 @@ GRAVITY = 9.81  # [m/s^2]
 def wrap_angle(a: ArrayLike) -> NDArray[np.float64]:
     """Angles wrapped to ``[-pi, pi)`` [rad], any shape."""
     a = np.asarray(a, dtype=float)
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+    w = (a + np.pi) % (2.0 * np.pi) - np.pi
+    # a hair below -pi rounds to +pi after the modulo: fold it back into the half-open range
+    return np.where(w >= np.pi, -np.pi, w)
 
 
 def _chord(psi: NDArray, dpsi: NDArray, step: NDArray | float) -> tuple[NDArray, NDArray]:
