@@ -72,15 +72,22 @@ def random_walk_kernel(q: float, cell: float, radius_sigmas: float = 3.0) -> NDA
     target = q / cell**2  # [cells^2]
     r = max(1, math.ceil(radius_sigmas * math.sqrt(target)))
     offsets = np.arange(-r, r + 1, dtype=float)
-    width = math.sqrt(target)
-    for _ in range(50):  # fixed point on the sampled width: var(kernel(width)) = target
+
+    def kernel(width: float) -> NDArray:
         k = np.exp(-0.5 * (offsets / width) ** 2)
-        k /= k.sum()
-        var = float(k @ offsets**2)
-        if abs(var - target) <= 1e-13 * target:
+        return k / k.sum()
+
+    # the kernel's variance grows monotonically with the sampled width: bisect for it
+    lo, hi = 1e-3, 2.0 * math.sqrt(target) + 1.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if float(kernel(mid) @ offsets**2) < target:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-15 * hi:
             break
-        width *= math.sqrt(target / var)
-    return k
+    return kernel(0.5 * (lo + hi))
 
 
 def predict(p: ArrayLike, kernel: ArrayLike) -> NDArray[np.float64]:

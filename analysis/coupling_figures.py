@@ -18,8 +18,8 @@ import numpy as np
 from agents.coupling import (
     DiscretizedSensor,
     disjoint_mutual_information,
-    mutual_information,
     most_informative_bound,
+    mutual_information,
 )
 
 __all__ = ["CouplingSetup", "coupling_curves", "write_coupling_figures"]

@@ -47,9 +47,9 @@ def gaussian_density(residual: ArrayLike, sigma: float, circular: bool = False) 
     """Density of the measurement noise at ``residual`` = z - h(x), any shape.
 
     Non-circular: ``N(r; 0, sigma^2)`` [1/unit]. Circular: the wrapped normal on [-pi, pi)
-    [1/rad], ``sum_k N(r + 2 pi k; 0, sigma^2)``; after wrapping r to [-pi, pi), the terms
-    |k| >= 2 are below exp(-9 pi^2 / (2 sigma^2)) relative and are dropped, and for
-    sigma < 0.5 rad the k = +-1 terms too (below exp(-pi^2 / (2 sigma^2)) < 3e-9).
+    [1/rad], ``sum_k N(r + 2 pi k; 0, sigma^2)``. After wrapping r to [-pi, pi), the terms
+    with ``(2 |k| - 1) pi > 8.6 sigma`` are below 1e-16 relative and dropped: for sigma < 0.5
+    rad only k = 0 remains (the next term is below exp(-pi^2 / (2 sigma^2)) < 3e-9).
     """
     r = np.asarray(residual, dtype=float)
     inv = 1.0 / sigma
@@ -60,8 +60,9 @@ def gaussian_density(residual: ArrayLike, sigma: float, circular: bool = False) 
     out = norm * np.exp(-0.5 * (r * inv) ** 2)
     if sigma >= 0.5:
         two_pi = 2.0 * math.pi
-        out = out + norm * (np.exp(-0.5 * ((r + two_pi) * inv) ** 2)
-                            + np.exp(-0.5 * ((r - two_pi) * inv) ** 2))
+        for k in range(1, math.ceil((8.6 * sigma / math.pi + 1.0) / 2.0) + 1):
+            out = out + norm * (np.exp(-0.5 * ((r + k * two_pi) * inv) ** 2)
+                                + np.exp(-0.5 * ((r - k * two_pi) * inv) ** 2))
     return out
 
 
