@@ -24,9 +24,12 @@ from typing import Any
 __all__ = [
     "ConfigError",
     "GridParams",
+    "PlannerParams",
+    "RunParams",
     "Scenario",
     "SensorParams",
     "TargetParams",
+    "TeamParams",
     "UAVParams",
     "WorldParams",
     "dump_scenario",
@@ -200,6 +203,54 @@ class TargetParams(_Section):
     _path: typing.ClassVar[str] = "target"
     model: str = _f("random_walk", "", "motion model", choices=("random_walk",))
     q: float = _f(10.0, "m^2", "random-walk variance per step per axis", lo=0.0)
+    start: str = _f("random", "", "initial position: drawn uniformly in the area, or fixed",
+                    choices=("random", "fixed"))
+    start_x: float = _f(500.0, "m", "initial x when start = fixed")
+    start_y: float = _f(500.0, "m", "initial y when start = fixed")
+
+
+@dataclass(frozen=True)
+class TeamParams(_Section):
+    """The team: its size, formation at the start, and how its agents cooperate."""
+
+    _path: typing.ClassVar[str] = "team"
+    agents: int = _f(2, "", "number of UAVs M", lo=1, hi=16)
+    strategy: str = _f("greedy", "", "cooperation strategy",
+                       choices=("independent", "greedy", "full"))
+    coupling: str = _f("bound", "", "how an agent accounts for the others in its cost",
+                       choices=("individual", "bound", "joint"))
+    start_y: float = _f(100.0, "m", "UAVs start this far north of the south edge, spread "
+                        "evenly east-west", lo=0.0)
+    start_heading: float = _f(math.pi / 2, "rad", "initial heading (pi/2 = north)",
+                              lo=-math.pi, hi=math.pi)
+
+
+@dataclass(frozen=True)
+class PlannerParams(_Section):
+    """The receding-horizon expected-entropy planner (Eq. 3) and its computation budget."""
+
+    _path: typing.ClassVar[str] = "planner"
+    horizon: int = _f(3, "steps", "N: the plan holds N + 1 turn rates and its cost N + 1 "
+                      "expected entropies", lo=0, hi=12)
+    samples: int = _f(4, "", "sampled histories per first-detection step and sensor",
+                      lo=1, hi=256)
+    budget: int = _f(32, "", "cost evaluations per plan decision (candidates + refinement)",
+                     lo=1, hi=4096)
+    coupling_extension: str = _f("cumulative", "", "how per-step coupling bounds add up over "
+                                 "the horizon", choices=("cumulative", "per_step"))
+    seed_gain: float = _f(0.5, "1/s", "gain of the proportional heading seed toward the most "
+                          "likely cell", lo=0.0)
+    max_rounds: int = _f(4, "", "plan rounds per step in full cooperation", lo=1, hi=64)
+    change_tol: float = _f(1e-3, "rad/s", "full cooperation stops when no planned turn rate "
+                           "moves more than this", lo=0.0)
+
+
+@dataclass(frozen=True)
+class RunParams(_Section):
+    """Length of a run."""
+
+    _path: typing.ClassVar[str] = "run"
+    steps: int = _f(200, "", "simulated steps K", lo=1, hi=1_000_000)
 
 
 @dataclass(frozen=True)
@@ -212,6 +263,9 @@ class Scenario:
     uav: UAVParams = field(default_factory=UAVParams)
     sensor: SensorParams = field(default_factory=SensorParams)
     target: TargetParams = field(default_factory=TargetParams)
+    team: TeamParams = field(default_factory=TeamParams)
+    planner: PlannerParams = field(default_factory=PlannerParams)
+    run: RunParams = field(default_factory=RunParams)
 
     def __post_init__(self) -> None:
         _check_value("seed", self.seed, int, {"lo": 0, "hi": 2**63 - 1})

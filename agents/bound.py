@@ -1,0 +1,179 @@
+"""The most informative upper bound over a planning horizon, fast, on the belief grid.
+
+For agent q planning its footprints ``R^q_t`` and another agent m that announced only its
+footprints ``R^m_t``, the coupling of step t is bounded by Eq. 21-23,
+``Î_t = Î(z^m_t; z^q_t)`` with m taken as the perfect, limited-range sensor, evaluated on the
+belief predicted to step t with no new observation (the ``P(x_i)`` of the decomposition's
+term C). :func:`horizon_bound` returns ``Î_t`` for every candidate and step.
+
+Only the cells of q's own footprint are treated one by one; the rest enter through three
+totals (mass in R^m outside R^q, mass outside both, mass of R^q outside R^m), which is exact:
+cells where sensor q never detects contribute identically. The continuous parts use the
+Eq. 23 KL form of :func:`agents.coupling.most_informative_bound`, with the density of z^q
+built on a uniform node set over the circle by depositing each cell's mass at its bearing
+(linear interpolation) and convolving with the noise density (FFT); the deposit widens each
+component's variance by ``h^2 / 6`` (h = sigma / 4: 1 %), the only approximation.
+``tests/agents/test_bound.py`` checks it against the exact function.
+
+Extension over the horizon (documented choice, tested against the ``joint`` estimate): the
+coupling term of Eq. 5 sums, over the horizon's steps i, the redundancy of the observation
+*sequences* up to i. With per-step redundancies ``Î_t``, a redundancy at step t stays in every
+later step's belief, so ``J_c ≈ sum_t (T - t) Î_t`` (``"cumulative"``, default); ``"per_step"``
+counts each ``Î_t`` once. Cross-time terms (q at t, m at s != t) are ignored.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import rel_entr
+
+from agents.coupling import DiscretizedSensor, most_informative_bound, noise_entropy
+from agents.estimator import PredictedPrior, SensorTrack
+from world.footprint import inside_footprint
+from world.sensors import gaussian_density
+
+__all__ = ["coupling_weights", "horizon_bound"]
+
+
+def coupling_weights(steps: int, extension: str = "cumulative") -> NDArray[np.float64]:
+    """Weights (T,) of the per-step bounds in the horizon's coupling term (module docstring)."""
+    if extension == "cumulative":
+        return np.arange(steps, 0, -1, dtype=float)
+    if extension == "per_step":
+        return np.ones(steps)
+    raise ValueError(f"coupling extension must be 'cumulative' or 'per_step', got {extension!r}")
+
+
+def _window(prior: PredictedPrior, corners: NDArray) -> tuple[NDArray, NDArray, int]:
+    """Per-footprint windows on the crop: row and column index arrays (B, f) and f."""
+    cell = prior.grid.cell
+    sy, sx = prior.commons[0].shape
+    x0, y0 = prior.origin
+    span = max(float(np.ptp(corners[..., 0], axis=-1).max()),
+               float(np.ptp(corners[..., 1], axis=-1).max()))
+    f = min(math.ceil(span / cell) + 2, max(sy, sx))
+    fy, fx = min(f, sy), min(f, sx)
+    oy = np.clip(np.floor((corners[..., 1].min(-1) - y0) / cell).astype(np.intp), 0, sy - fy)
+    ox = np.clip(np.floor((corners[..., 0].min(-1) - x0) / cell).astype(np.intp), 0, sx - fx)
+    return oy[:, None] + np.arange(fy), ox[:, None] + np.arange(fx), f
+
+
+def horizon_bound(prior: PredictedPrior, track: SensorTrack, regions: NDArray,
+                  points_per_sigma: float = 4.0) -> NDArray[np.float64]:
+    """Per-step most informative bounds ``Î(z^perfect_t; z^track_t)`` (Eq. 23) [nats].
+
+    Parameters
+    ----------
+    prior : the decision's predicted prior (``commons[t]`` is the belief at step t).
+    track : the real sensor's views, poses (C | 1, T, 3), corners (C | 1, T, 4, 2).
+    regions : (C | 1, T, 4, 2) footprints of the perfect sensor (only its region is used).
+
+    Returns
+    -------
+    (C, T) bounds.
+    """
+    s = track.sensor
+    t_steps = track.steps
+    regions = np.asarray(regions, dtype=float)
+    n_cand = max(track.poses.shape[0], regions.shape[0])
+    poses = np.broadcast_to(track.poses, (n_cand, t_steps, 3))
+    corners = np.broadcast_to(track.corners, (n_cand, t_steps, 4, 2))
+    regions = np.broadcast_to(regions, (n_cand, t_steps, 4, 2))
+    xs, ys = prior.xs, prior.ys
+    out = np.zeros((n_cand, t_steps))
+    for t in range(t_steps):
+        common = prior.commons[t]
+        # mass of the perfect sensor's region over the whole crop (its own windows)
+        ry, rx, _ = _window(prior, regions[:, t])
+        in_r = inside_footprint(regions[:, t, None, None], xs[rx][:, None, :],
+                                ys[ry][:, :, None])
+        w1 = np.where(in_r, common[ry[:, :, None], rx[:, None, :]], 0.0).sum(axis=(-2, -1))
+        # the real sensor's footprint cells
+        iy, ix, _ = _window(prior, corners[:, t])
+        cx, cy = xs[ix][:, None, :], ys[iy][:, :, None]
+        w = common[iy[:, :, None], ix[:, None, :]]                       # (C, fy, fx)
+        inside = inside_footprint(corners[:, t, None, None], cx, cy)
+        p_d = (1.0 - s.p_miss) * inside
+        mu = s._h(poses[:, t, 0, None, None], poses[:, t, 1, None, None], cx, cy)
+        in1 = inside_footprint(regions[:, t, None, None], cx, cy)
+        if s.circular:
+            out[:, t] = _bound_circular(w, p_d, mu, in1, w1, s.sigma, s.p_miss,
+                                        points_per_sigma)
+        else:
+            out[:, t] = _bound_exact(w, p_d, mu, in1, w1, s.sigma, points_per_sigma)
+    return out
+
+
+def _bound_exact(w, p_d, mu, in1, w1, sigma, pps) -> NDArray:
+    """Fallback for non-circular sensors: the exact bound on the footprint cells plus three
+    aggregate cells (R1 outside the footprint, neither, and nothing else)."""
+    n_cand = w.shape[0]
+    res = np.zeros(n_cand)
+    for c in range(n_cand):
+        wc, pc, mc, rc = (a[c].ravel() for a in (w, p_d, mu, in1))
+        in_fp = pc > 0
+        rest_r = max(float(w1[c]) - float(wc[rc & in_fp].sum()), 0.0)
+        rest_out = max(1.0 - float(wc[in_fp].sum()) - rest_r, 0.0)
+        weights = np.concatenate([wc[in_fp], [rest_r, rest_out]])
+        weights = weights / weights.sum()
+        sensor = DiscretizedSensor(np.concatenate([pc[in_fp], [0.0, 0.0]]),
+                                   np.concatenate([mc[in_fp], [0.0, 0.0]]), sigma)
+        region = np.concatenate([rc[in_fp], [True, False]])
+        res[c] = most_informative_bound(weights, region, sensor, pps)
+    return res
+
+
+def _bound_circular(w, p_d, mu, in1, w1, sigma, p_miss, pps) -> NDArray:
+    """Eq. 23 in KL form for bearings, on a node set over the circle (module docstring)."""
+    n_cand = w.shape[0]
+    k_nodes = math.ceil(2.0 * math.pi * pps / sigma)
+    h = 2.0 * math.pi / k_nodes
+    dist = np.minimum(np.arange(k_nodes), k_nodes - np.arange(k_nodes)) * h
+    kern_f = np.fft.rfft(gaussian_density(dist, sigma, True))          # noise on the nodes
+
+    def conv(a: NDArray) -> NDArray:
+        return np.fft.irfft(np.fft.rfft(a, axis=-1) * kern_f, n=k_nodes, axis=-1)
+
+    a = (w * p_d).reshape(n_cand, -1)                                   # P(x_c) p_d(c)
+    u = (mu.reshape(n_cand, -1) + math.pi) / h
+    i0 = np.floor(u).astype(np.intp)
+    frac = u - i0
+    i0 %= k_nodes
+    i1 = (i0 + 1) % k_nodes
+    base = (np.arange(n_cand) * k_nodes)[:, None]
+
+    def deposit(mass: NDArray) -> NDArray:
+        hist = np.bincount((base + i0).ravel(), (mass * (1.0 - frac)).ravel(),
+                           minlength=n_cand * k_nodes)
+        hist += np.bincount((base + i1).ravel(), (mass * frac).ravel(),
+                            minlength=n_cand * k_nodes)
+        return hist.reshape(n_cand, k_nodes)
+
+    g2 = np.maximum(conv(deposit(a)), 0.0)                              # density of z (C, K)
+    p_null = np.maximum(1.0 - a.sum(axis=1), 0.0)                       # P(∅)
+    smooth = h * conv(np.log(np.maximum(g2, 1e-300)))                   # ∫ N(z; node) log g
+    e_log = np.take_along_axis(smooth, i0, 1) * (1.0 - frac) \
+        + np.take_along_axis(smooth, i1, 1) * frac                      # at each cell's mean
+    h_noise = noise_entropy(sigma, True)
+
+    cells_a = (in1 & (p_d > 0)).reshape(n_cand, -1)
+    wf = w.reshape(n_cand, -1)
+    pd_ = 1.0 - p_miss
+    kl_a = rel_entr(p_miss, p_null)[:, None] + pd_ * (math.log(pd_) - h_noise - e_log)
+    term_a = np.where(cells_a, wf * kl_a, 0.0).sum(axis=1)
+    w_a = np.where(cells_a, wf, 0.0).sum(axis=1)
+    w_b = np.maximum(w1 - w_a, 0.0)
+    with np.errstate(divide="ignore"):
+        term_b = np.where(w_b > 0, -w_b * np.log(np.where(p_null > 0, p_null, 1.0)), 0.0)
+    p_out = np.maximum(1.0 - w1, 0.0)
+    out_cells = (~in1 & (p_d > 0)).reshape(n_cand, -1)
+    fo = np.maximum(conv(deposit(np.where(out_cells, a, 0.0))), 0.0)
+    null_out = np.maximum(p_out - np.where(out_cells, a, 0.0).sum(axis=1), 0.0)
+    # FFT round-off leaves ~1e-17 of the peak where a density is really zero: ignore it
+    keep = (fo > 1e-12 * fo.max(axis=1, keepdims=True)) & (g2 > 0)
+    term_out = rel_entr(null_out, p_out * p_null) + h * np.where(
+        keep, rel_entr(fo, p_out[:, None] * np.where(keep, g2, 1.0)), 0.0).sum(axis=1)
+    return term_a + term_b + term_out

@@ -1,0 +1,163 @@
+"""The agent core: one agent's filter, planner and cooperation strategy, driven by messages.
+
+The core never reaches into another agent: everything it knows of the team arrives as
+messages (:mod:`comms.messages`) through :meth:`AgentCore.receive`, and everything it tells
+the team leaves as the messages its methods return. A runner (in-process or a process shell
+around a transport) calls, for each step k:
+
+1. ``begin_step(k, pose)``;
+2. for each plan round r while the strategy goes on: ``plan_round(k, r)`` -> a Plan to send
+   (or None), then ``receive`` of the teammates' plans of that round;
+3. ``control(k)`` -> the Control for the world, and ``account(k)`` -> the predicted costs;
+4. ``observe(obs)`` -> the Likelihood to send to the team; ``receive`` of the teammates';
+5. ``finish_step(k)`` -> this step's log record; the belief is then predicted to k + 1.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.filter import GridFilter, random_walk_kernel
+from agents.grid import Grid
+from agents.planner import RecedingHorizonPlanner, sensor_from_spec
+from agents.strategies.base import CooperationStrategy
+from comms.messages import Control, Likelihood, Observation, Plan, SensorSpec
+from world.footprint import footprint_corners
+from world.scenario import Scenario
+from world.target import RandomWalk
+
+__all__ = ["AgentCore"]
+
+
+class AgentCore:
+    """Agent j of a team of M."""
+
+    def __init__(self, agent: int, scenario: Scenario, strategy: CooperationStrategy,
+                 spec: SensorSpec, sensor, rng: np.random.Generator,
+                 predictions: bool = True) -> None:
+        self.id = agent
+        self.scenario = scenario
+        self.strategy = strategy
+        self.spec = spec
+        self.rng = rng
+        self.grid = Grid.from_params(scenario.grid)
+        motion = RandomWalk(scenario.target.q)
+        self.filter = GridFilter(self.grid, motion)
+        kernel = random_walk_kernel(motion.q, self.grid.cell)
+        self.planner = RecedingHorizonPlanner(self.grid, kernel, sensor, spec, scenario.uav,
+                                              scenario.world, scenario.planner)
+        self.predictions_enabled = predictions
+        self.pose: NDArray | None = None
+        self.plans: dict[int, Plan] = {}           # latest plan held from each agent
+        self.own_plan: Plan | None = None
+        self.likelihoods: dict[int, dict[int, Likelihood]] = {}   # step -> agent -> msg
+        self.rejected = 0
+        self._log: dict = {}
+        self._sensors: dict[SensorSpec, object] = {spec: sensor}
+
+    # --- the step ------------------------------------------------------------------------------
+    def begin_step(self, step: int, pose: NDArray) -> None:
+        """Start step k at pose s_k with the belief predicted to k."""
+        self.step = step
+        self.pose = np.asarray(pose, dtype=float)
+        self._log = {"agent": self.id, "rounds": 0, "plan_s": 0.0, "evaluations": 0}
+
+    def plan_round(self, step: int, rnd: int) -> Plan | None:
+        """Plan in round ``rnd`` if the strategy says so; returns the Plan to broadcast."""
+        if not self.strategy.plans_in_round(self.id, self.scenario.team.agents, rnd):
+            return None
+        visible = self.strategy.visible(self.id, step, rnd, self.plans)
+        previous = self.own_plan.controls if self.own_plan is not None else None
+        decision = self.planner.plan(self.filter.belief, self.pose, step,
+                                     self.strategy.coupling, visible, self.rng, previous)
+        plan = Plan(step=step, agent=self.id, round=rnd, controls=decision.controls,
+                    poses=decision.poses, corners=decision.corners,
+                    individual_cost=decision.individual_cost, sensor=self.spec)
+        self._log["rounds"] += 1
+        self._log["plan_s"] += decision.seconds
+        self._log["evaluations"] += decision.evaluations
+        self._log["objective"] = decision.objective
+        self._moved = self.strategy.moved(
+            self.own_plan.controls if self.own_plan is not None and self.own_plan.step == step
+            else None, decision.controls)
+        self.own_plan = plan
+        return plan if self.strategy.shares_plans else None
+
+    def moved_last_round(self) -> bool:
+        """Did this agent's plan move in the round it last planned?"""
+        return getattr(self, "_moved", True)
+
+    def receive(self, msg) -> None:
+        """Take a teammate's message. Unknown or malformed ones are counted and dropped."""
+        if isinstance(msg, Plan):
+            if msg.agent == self.id:
+                return
+            held = self.plans.get(msg.agent)
+            if held is None or (msg.step, msg.round) >= (held.step, held.round):
+                self.plans[msg.agent] = msg
+        elif isinstance(msg, Likelihood):
+            self.likelihoods.setdefault(msg.step, {})[msg.agent] = msg
+        else:
+            self.rejected += 1
+
+    def control(self, step: int) -> Control:
+        """The turn rate to apply now: the first of the current plan."""
+        if self.own_plan is None:
+            raise RuntimeError(f"agent {self.id} has no plan at step {step}")
+        return Control(step=step, agent=self.id, u=float(self.own_plan.controls[0]))
+
+    def account(self, step: int) -> dict | None:
+        """The team cost this agent predicts for the final plans of this step (Fig. 6-8)."""
+        if not self.predictions_enabled or self.own_plan is None:
+            return None
+        t0 = time.perf_counter()
+        others = [p for a, p in sorted(self.plans.items()) if a != self.id]
+        pred = self.planner.predictions(self.filter.belief, self.pose, step,
+                                        self.own_plan.controls, others, self.rng)
+        self._log["predicted"] = pred
+        self._log["predict_s"] = time.perf_counter() - t0
+        return pred
+
+    def observe(self, obs: Observation) -> Likelihood:
+        """Own observation of step k -> the Likelihood message for the team (kept too)."""
+        lik = Likelihood(step=obs.step, agent=self.id, pose=obs.pose, roll=obs.roll, z=obs.z,
+                         sensor=self.spec)
+        self.likelihoods.setdefault(obs.step, {})[self.id] = lik
+        self.next_pose = obs.next_pose
+        return lik
+
+    def likelihood_on_grid(self, msg: Likelihood) -> NDArray:
+        """Rebuild ``P(z | x)`` on this agent's grid from a likelihood message (Eq. 29)."""
+        sensor = self._sensors.get(msg.sensor)
+        if sensor is None:
+            sensor = self._sensors[msg.sensor] = sensor_from_spec(msg.sensor)
+        corners = footprint_corners(msg.pose, msg.roll, msg.sensor.altitude, msg.sensor.fov)
+        return sensor.likelihood(msg.z, msg.pose, corners, self.grid.points).reshape(
+            self.grid.shape)
+
+    def finish_step(self, step: int) -> dict:
+        """Fuse every likelihood held for step k (Eq. 27, 29), log, predict to k + 1 (Eq. 28)."""
+        held = self.likelihoods.pop(step, {})
+        liks = [self.likelihood_on_grid(held[a]) for a in sorted(held)]
+        collapsed = bool(np.any(self.filter.update(*liks)))
+        mean = self.filter.mean()
+        cov = self.filter.covariance()
+        _, map_xy = self.filter.map_cell()
+        rec = dict(self._log)
+        rec.update({
+            "step": step,
+            "entropy": float(self.filter.entropy()),
+            "mean": mean.tolist(),
+            "cov": cov.tolist(),
+            "map": map_xy.tolist(),
+            "control": float(self.own_plan.controls[0]) if self.own_plan else None,
+            "plan": self.own_plan.controls.tolist() if self.own_plan else None,
+            "fused": sorted(held),
+            "collapsed": collapsed,
+            "detected": [a for a in sorted(held) if not np.isnan(held[a].z)],
+        })
+        self.filter.predict()
+        return rec

@@ -1,0 +1,253 @@
+"""The receding-horizon planner: choose N + 1 turn rates minimising the expected entropy.
+
+At step k an agent chooses ``u_k .. u_{k+N}`` within ``±psi_dot_max`` and applies ``u_k``
+only (Eq. 3). Its objective depends on the coupling mode:
+
+- ``individual``: ``J_q`` (Eq. 11), its own sensor alone, the others ignored;
+- ``bound``: ``J_q + sum_{m != q} sum_t w_t Î_t(z^m; z^q)`` (Eq. 10 with the pairwise
+  approximation Eq. 9 and the most informative bound Eq. 23 from the others' announced
+  footprints; ``w_t`` from :func:`agents.bound.coupling_weights`). ``C`` and the others' ``J_m``
+  do not depend on q's controls and are left out of the minimisation;
+- ``joint``: the team's expected entropy with the others' planned observations simulated
+  with their full sensor models in the same samples.
+
+The cost is not convex (Fig. 3), so the optimiser evaluates a global candidate set in one
+batch — constant turn rates, turn-then-straight and straight-then-turn primitives, the
+previous plan shifted by a step, and the paper's seed (proportional heading-rate control
+toward the most likely cell) — then refines the best by coordinate search (each turn rate
+±delta, delta halving when no move helps) until the evaluation budget is spent. All
+evaluations of one decision share common random numbers.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.bound import coupling_weights, horizon_bound
+from agents.estimator import Draws, PredictedPrior, SensorTrack, expected_entropy
+from agents.filter import map_cell
+from agents.grid import Grid
+from comms.messages import Plan, SensorSpec
+from world.footprint import footprint_corners
+from world.kinematics import roll_angle, rollout, wrap_angle
+from world.scenario import PlannerParams, UAVParams, WorldParams
+from world.sensors import BearingSensor, RangeSensor, Sensor
+
+__all__ = ["COUPLINGS", "Decision", "RecedingHorizonPlanner", "sensor_from_spec"]
+
+COUPLINGS = ("individual", "bound", "joint")
+
+
+def sensor_from_spec(spec: SensorSpec) -> Sensor:
+    """The measurement model described by a :class:`SensorSpec`."""
+    if spec.kind == "bearing":
+        return BearingSensor(p_miss=spec.p_miss, sigma=spec.sigma)
+    if spec.kind == "range":
+        return RangeSensor(p_miss=spec.p_miss, sigma=spec.sigma, altitude=spec.altitude)
+    raise ValueError(f"unknown sensor kind {spec.kind!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class Decision:
+    """The outcome of one plan decision."""
+
+    controls: NDArray            # (T,) chosen turn rates [rad/s]
+    poses: NDArray               # (T, 3) poses of the T observations
+    corners: NDArray             # (T, 4, 2) footprints
+    objective: float             # value of the minimised objective [nats]
+    individual_cost: float       # J_q of the chosen plan [nats]
+    evaluations: int             # cost evaluations spent
+    seconds: float               # wall time of the decision
+    costs: dict = field(default_factory=dict)  # per-candidate diagnostics (optional)
+
+
+class RecedingHorizonPlanner:
+    """Plans one agent's turn rates; pure computation (no messaging, no state but params)."""
+
+    def __init__(self, grid: Grid, kernel: NDArray, sensor: Sensor, spec: SensorSpec,
+                 uav: UAVParams, world: WorldParams, params: PlannerParams) -> None:
+        self.grid = grid
+        self.kernel = kernel
+        self.sensor = sensor
+        self.spec = spec
+        self.uav = uav
+        self.world = world
+        self.params = params
+        self.steps = params.horizon + 1
+
+    # --- models of the own UAV over the horizon -------------------------------------------------
+    def track(self, pose: NDArray, controls: NDArray) -> SensorTrack:
+        """Views of C candidate plans: controls (C, T) from ``pose`` (3,) -> SensorTrack.
+
+        Observation t is taken at the pose after ``u_0 .. u_{t-1}`` with roll from ``u_t``.
+        """
+        controls = np.clip(np.atleast_2d(controls), -self.uav.max_turn_rate,
+                           self.uav.max_turn_rate)
+        n = controls.shape[0]
+        start = np.broadcast_to(np.asarray(pose, float), (n, 1, 3))
+        later = rollout(pose, controls[:, :-1], self.uav.speed, self.world.dt,
+                        self.uav.max_turn_rate)
+        poses = np.concatenate([start, later], axis=1)
+        roll = roll_angle(controls, self.uav.speed, self.world.gravity)
+        corners = footprint_corners(poses, roll, self.uav.altitude, self.uav.fov)
+        return SensorTrack(self.sensor, poses, corners)
+
+    def candidates(self, pose: NDArray, belief: NDArray,
+                   previous: NDArray | None) -> NDArray:
+        """The global candidate set (C, T): primitives, the shifted previous plan, the seed."""
+        t_steps, umax = self.steps, self.uav.max_turn_rate
+        cands = [np.full(t_steps, a * umax) for a in (-1.0, -0.5, 0.0, 0.5, 1.0)]
+        for a in (-umax, umax):
+            for s in sorted({max(1, t_steps // 3), max(1, (2 * t_steps) // 3)}):
+                if s < t_steps:
+                    cands.append(np.r_[np.full(s, a), np.zeros(t_steps - s)])
+                    cands.append(np.r_[np.zeros(s), np.full(t_steps - s, a)])
+        if previous is not None and len(previous) >= 1:
+            prev = np.asarray(previous, float)
+            shifted = np.r_[prev[1:], prev[-1:]]
+            cands.append(np.resize(shifted, t_steps))
+        cands.append(self.proportional_seed(pose, belief))
+        out = np.unique(np.round(np.array(cands), 12), axis=0)
+        return np.clip(out, -umax, umax)
+
+    def proportional_seed(self, pose: NDArray, belief: NDArray) -> NDArray:
+        """The paper's seed: ``u = gain * (bearing to the most likely cell - heading)``."""
+        _, target = map_cell(belief, self.grid)
+        x = np.asarray(pose, float).copy()
+        out = np.zeros(self.steps)
+        for t in range(self.steps):
+            err = wrap_angle(np.arctan2(target[1] - x[1], target[0] - x[0]) - x[2])
+            out[t] = np.clip(self.params.seed_gain * err, -self.uav.max_turn_rate,
+                             self.uav.max_turn_rate)
+            x = rollout(x, out[t:t + 1], self.uav.speed, self.world.dt,
+                        self.uav.max_turn_rate)[0]
+        return out
+
+    # --- the objective ----------------------------------------------------------------------------
+    def objective(self, prior: PredictedPrior, own: SensorTrack, coupling: str,
+                  others: list[tuple[SensorTrack, NDArray]], draws: dict) -> dict:
+        """Objective values (C,) and their parts for candidate tracks ``own``.
+
+        others : (track (1, T) of a teammate's planned views, its corners (1, T, 4, 2)).
+        draws : {"own": Draws for 1 sensor, "team": Draws for 1 + len(others)}.
+        """
+        if coupling not in COUPLINGS:
+            raise ValueError(f"coupling must be one of {COUPLINGS}, got {coupling!r}")
+        parts: dict = {}
+        if coupling == "joint" and others:
+            team = expected_entropy(prior, [own] + [o[0] for o in others], draws["team"])
+            parts["joint"] = team.sum(axis=1)
+            parts["value"] = parts["joint"]
+            return parts
+        ind = expected_entropy(prior, [own], draws["own"])
+        parts["individual"] = ind.sum(axis=1)
+        value = parts["individual"]
+        if coupling == "bound" and others:
+            w = coupling_weights(self.steps, self.params.coupling_extension)
+            coup = sum(horizon_bound(prior, own, corners) @ w for _, corners in others)
+            parts["coupling"] = coup
+            value = value + coup
+        parts["value"] = value
+        return parts
+
+    def draws(self, rng: np.random.Generator, n_others: int) -> dict:
+        """Common random numbers of one decision, for the own sensor and for the team."""
+        t, k = self.steps, self.params.samples
+        return {"own": Draws.draw(rng, t, k, 1), "team": Draws.draw(rng, t, k, 1 + n_others)}
+
+    def teammate_views(self, plans: list[Plan], step: int) -> list[tuple[SensorTrack, NDArray]]:
+        """Tracks of the teammates' announced plans aligned to ``step`` (stale ones shifted)."""
+        views = []
+        for plan in plans:
+            aligned = plan.aligned(step, self.steps)
+            if aligned is None:
+                continue
+            poses, corners = aligned
+            views.append((SensorTrack(sensor_from_spec(plan.sensor), poses[None],
+                                      corners[None]), corners[None]))
+        return views
+
+    # --- the optimiser ----------------------------------------------------------------------------
+    def plan(self, belief: NDArray, pose: NDArray, step: int, coupling: str,
+             plans: list[Plan], rng: np.random.Generator,
+             previous: NDArray | None = None, start: NDArray | None = None) -> Decision:
+        """Choose the plan of one agent at ``step``.
+
+        belief : (ny, nx) predicted belief ``P(x_k | z_{1:k-1})``. pose : (3,) pose s_k.
+        plans : the teammates' latest plans. rng : the agent's generator (common random
+        numbers are drawn from it once). previous : the agent's last plan (T,) or None.
+        start : optional candidate set (C, T) replacing the global one (for Fig. 3).
+        """
+        t0 = time.perf_counter()
+        others = self.teammate_views(plans, step) if coupling != "individual" else []
+        prior = PredictedPrior.build(self.grid, belief, self.kernel, self.steps)
+        draws = self.draws(rng, len(others))
+        budget = self.params.budget
+        cands = self.candidates(pose, belief, previous) if start is None else np.atleast_2d(start)
+        cands = cands[:budget]
+        values = self.objective(prior, self.track(pose, cands), coupling, others,
+                                draws)["value"]
+        used = len(cands)
+        i = int(np.argmin(values))
+        best, best_v = cands[i].copy(), float(values[i])
+        delta = 0.5 * self.uav.max_turn_rate
+        umax = self.uav.max_turn_rate
+        while used + 2 <= budget and delta > 1e-3 * umax:
+            moves = []
+            for t in range(self.steps):
+                for sgn in (-1.0, 1.0):
+                    c = best.copy()
+                    c[t] = np.clip(c[t] + sgn * delta, -umax, umax)
+                    if c[t] != best[t]:
+                        moves.append(c)
+            moves = moves[:budget - used]
+            if not moves:
+                break
+            moves = np.array(moves)
+            vals = self.objective(prior, self.track(pose, moves), coupling, others,
+                                  draws)["value"]
+            used += len(moves)
+            j = int(np.argmin(vals))
+            if vals[j] < best_v - 1e-12:
+                best, best_v = moves[j].copy(), float(vals[j])
+            else:
+                delta *= 0.5
+        track = self.track(pose, best[None])
+        own_only = self.objective(prior, track, "individual", [], draws)["individual"]
+        return Decision(controls=best, poses=track.poses[0], corners=track.corners[0],
+                        objective=best_v, individual_cost=float(own_only[0]),
+                        evaluations=used, seconds=time.perf_counter() - t0)
+
+    def predictions(self, belief: NDArray, pose: NDArray, step: int, controls: NDArray,
+                    plans: list[Plan], rng: np.random.Generator) -> dict:
+        """The team cost this agent predicts for its plan and the teammates' (Fig. 6-8).
+
+        ``individual``: C + J_q + sum_m J_m (the coupling ignored, Eq. 5 without J_c);
+        ``bound``: plus the coupling bounded pairwise from footprints (Eq. 9, 23), for every
+        pair (the pair's lower-index agent's sensor model, the other's region);
+        ``joint``: the team's expected entropy, all sensors simulated. All in nats, summed
+        over the T steps of the horizon; C = (1 - M) sum_t H(P(x_t)).
+        """
+        views = self.teammate_views(plans, step)
+        fresh = [p for p in plans if p.aligned(step, self.steps) is not None]
+        prior = PredictedPrior.build(self.grid, belief, self.kernel, self.steps)
+        draws = self.draws(rng, len(views))
+        own = self.track(pose, np.asarray(controls)[None])
+        m_agents = 1 + len(views)
+        c_term = (1 - m_agents) * float(prior.entropies().sum())
+        j_own = float(expected_entropy(prior, [own], draws["own"]).sum())
+        j_others = sum(p.individual_cost for p in fresh)
+        individual = c_term + j_own + j_others
+        w = coupling_weights(self.steps, self.params.coupling_extension)
+        tracks = [own] + [v[0] for v in views]
+        coupling = 0.0
+        for a in range(len(tracks)):
+            for b in range(a + 1, len(tracks)):
+                coupling += float(horizon_bound(prior, tracks[a], tracks[b].corners)[0] @ w)
+        joint = float(expected_entropy(prior, tracks, draws["team"]).sum())
+        return {"individual": individual, "bound": individual + coupling, "joint": joint,
+                "C": c_term, "J_own": j_own, "coupling": coupling}

@@ -1,0 +1,9 @@
+"""Cooperation strategies: who plans when, and which teammates' plans each one may use."""
+
+from agents.strategies.base import CooperationStrategy, make_strategy
+from agents.strategies.full import FullCooperation
+from agents.strategies.greedy import GreedySequential
+from agents.strategies.independent import Independent
+
+__all__ = ["CooperationStrategy", "FullCooperation", "GreedySequential", "Independent",
+           "make_strategy"]

@@ -1,0 +1,58 @@
+"""The contract of a cooperation strategy.
+
+A step's planning happens in rounds 0, 1, ... Each round, the strategy says which agents
+plan, and which of the plans an agent holds it may plan against; after each round it says
+whether planning is over. An agent sees only the messages it was sent, so the same strategy
+runs unchanged whether agents share a process or talk over a network.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from comms.messages import Plan
+
+__all__ = ["CooperationStrategy", "make_strategy"]
+
+
+class CooperationStrategy(ABC):
+    """Who plans in which round, against which plans, and when a step's planning ends."""
+
+    name: str = ""
+    shares_plans: bool = True   # are plans broadcast to the team?
+
+    def __init__(self, coupling: str, max_rounds: int = 1, change_tol: float = 1e-3) -> None:
+        self.coupling = coupling
+        self.max_rounds = max_rounds
+        self.change_tol = change_tol
+
+    @abstractmethod
+    def plans_in_round(self, agent: int, n_agents: int, rnd: int) -> bool:
+        """Does ``agent`` (re)plan in round ``rnd``?"""
+
+    @abstractmethod
+    def visible(self, agent: int, step: int, rnd: int, plans: dict[int, Plan]) -> list[Plan]:
+        """The teammates' plans ``agent`` plans against (from the latest it holds)."""
+
+    @abstractmethod
+    def done(self, n_agents: int, rnd: int, changed: bool) -> bool:
+        """Is planning over after round ``rnd``? ``changed``: did any plan move this round."""
+
+    def moved(self, old: np.ndarray | None, new: np.ndarray) -> bool:
+        """Did a plan move by more than the tolerance (or appear)?"""
+        return old is None or bool(np.max(np.abs(np.asarray(old) - new)) > self.change_tol)
+
+
+def make_strategy(name: str, coupling: str, max_rounds: int = 4,
+                  change_tol: float = 1e-3) -> CooperationStrategy:
+    """Build a strategy by name: ``independent``, ``greedy`` or ``full``."""
+    from agents.strategies.full import FullCooperation
+    from agents.strategies.greedy import GreedySequential
+    from agents.strategies.independent import Independent
+
+    table = {"independent": Independent, "greedy": GreedySequential, "full": FullCooperation}
+    if name not in table:
+        raise ValueError(f"strategy must be one of {sorted(table)}, got {name!r}")
+    return table[name](coupling=coupling, max_rounds=max_rounds, change_tol=change_tol)

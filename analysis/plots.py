@@ -1,0 +1,58 @@
+"""Figures of one run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from world.footprint import footprint_corners
+from world.kinematics import roll_angle
+from world.scenario import Scenario
+
+__all__ = ["plot_run"]
+
+
+def plot_run(scenario: Scenario, records: list[dict], path: str | Path,
+             belief: np.ndarray | None = None) -> None:
+    """Trajectories, last footprints, the target's track and the entropy over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = scenario.grid
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 5), dpi=110,
+                                  gridspec_kw={"width_ratios": [1.1, 1]})
+    poses = np.array([r["poses"] for r in records])                 # (K, M, 3)
+    target = np.array([r["target"] for r in records])
+    for j in range(poses.shape[1]):
+        ax.plot(poses[:, j, 0], poses[:, j, 1], lw=1.2, label=f"UAV {j}")
+        u = records[-1]["agents"][j]["control"] or 0.0
+        roll = roll_angle(u, scenario.uav.speed, scenario.world.gravity)
+        c = footprint_corners(poses[-1, j], roll, scenario.uav.altitude, scenario.uav.fov)
+        ax.fill(c[:, 0], c[:, 1], alpha=0.25)
+        est = np.array([r["agents"][j]["mean"] for r in records])
+        if j == 0:
+            ax.plot(est[:, 0], est[:, 1], ":", color="0.4", lw=0.8, label="estimate (UAV 0)")
+    ax.plot(target[:, 0], target[:, 1], "k-", lw=2, label="target")
+    ax.plot(target[-1, 0], target[-1, 1], "k*", ms=12)
+    ax.set_xlim(g.x0, g.x0 + g.width)
+    ax.set_ylim(g.y0, g.y0 + g.height)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title(f"{scenario.team.agents} UAVs, {scenario.team.strategy} / "
+                 f"{scenario.team.coupling}, N = {scenario.planner.horizon}", fontsize=9)
+    steps = [r["step"] for r in records]
+    for j in range(poses.shape[1]):
+        ax2.plot(steps, [r["agents"][j]["entropy"] for r in records], lw=1,
+                 label=f"UAV {j} belief")
+    ax2.set_xlabel("step k [s]")
+    ax2.set_ylabel("entropy of the belief [nats]")
+    ax2.grid(alpha=0.3)
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

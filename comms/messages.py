@@ -1,0 +1,104 @@
+"""The messages of a run: frozen, versioned types (one schema module).
+
+Arrays are numpy float64 with the shapes given; angles in rad, positions in m. An observation
+``z`` is a float, NaN meaning z = ∅ (no detection).
+
+Timing inside step k (docs/ARCHITECTURE.md): agents exchange :class:`Plan` messages in the
+strategy's rounds, send :class:`Control` u_k to the world, the world answers each agent with
+its :class:`Observation` z_k (taken at pose s_k with the roll set by u_k), each agent sends
+its :class:`Likelihood` to the team, fuses all it holds for step k, and predicts to k + 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["SCHEMA_VERSION", "Control", "Likelihood", "Observation", "Plan", "SensorSpec"]
+
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """Everything a receiver needs to rebuild another agent's likelihood or footprint."""
+
+    kind: str          # "bearing" | "range"
+    p_miss: float
+    sigma: float       # rad (bearing) or m (range)
+    altitude: float    # m
+    fov: float         # rad, full angle
+
+    KIND = "sensor_spec"
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """World -> agent j: its own observation at step k and its pose before and after."""
+
+    step: int
+    agent: int
+    pose: NDArray       # (3,) pose s_k at which z was taken
+    roll: float         # rad, set by u_k (Eq. 25)
+    z: float            # NaN = ∅
+    next_pose: NDArray  # (3,) pose s_{k+1}
+
+    KIND = "observation"
+
+
+@dataclass(frozen=True)
+class Control:
+    """Agent j -> world: the turn rate u_k [rad/s] to apply at step k."""
+
+    step: int
+    agent: int
+    u: float
+
+    KIND = "control"
+
+
+@dataclass(frozen=True, eq=False)
+class Likelihood:
+    """Agent j -> team: an observation and the sensor pose that defines it (Eq. 29)."""
+
+    step: int
+    agent: int
+    pose: NDArray       # (3,)
+    roll: float
+    z: float            # NaN = ∅
+    sensor: SensorSpec
+
+    KIND = "likelihood"
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """Agent j -> team: its plan from step k on, in plan round ``round``.
+
+    controls (T,) turn rates u_k .. u_{k+N} [rad/s]; poses (T, 3) the poses at which its
+    T = N + 1 observations will be taken; corners (T, 4, 2) the footprints there [m];
+    individual_cost the agent's own predicted J_j (Eq. 11) [nats].
+    """
+
+    step: int
+    agent: int
+    round: int
+    controls: NDArray
+    poses: NDArray
+    corners: NDArray
+    individual_cost: float
+    sensor: SensorSpec
+
+    KIND = "plan"
+
+    def aligned(self, step: int, steps: int) -> tuple[NDArray, NDArray] | None:
+        """Poses (T, 3) and corners (T, 4, 2) for steps ``step .. step + steps - 1``, or None
+        if this plan does not reach that far (a stale plan is shifted; its last view is held
+        beyond its end)."""
+        offset = step - self.step
+        if offset < 0 or offset >= len(self.controls):
+            return None
+        idx = np.minimum(np.arange(offset, offset + steps), len(self.controls) - 1)
+        return self.poses[idx], self.corners[idx]

@@ -1,0 +1,142 @@
+"""The world core: owns the truth (target and UAVs), in the spirit of PettingZoo's parallel API.
+
+``reset(seed)`` returns each agent's start pose; ``step(controls)`` takes every agent's turn
+rate u_k, sets the rolls (Eq. 25), computes the footprints at the current poses, samples each
+sensor's observation z_k of the true target (Eq. 26), then advances the UAVs (Eq. 24) and the
+target (random walk) to step k + 1, and returns the observations. The truth never leaves the
+core except through :meth:`truth`, for logging.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from comms.messages import Observation, SensorSpec
+from world.footprint import footprint_corners
+from world.kinematics import roll_angle, step_pose
+from world.scenario import Scenario
+from world.sensors import BearingSensor, RangeSensor, Sensor
+from world.target import RandomWalk
+
+__all__ = ["RunSeeds", "WorldCore", "make_sensor", "sensor_spec", "start_poses"]
+
+
+class RunSeeds:
+    """Named, independent random streams of one run, all spawned from the run's seed.
+
+    ``target``: the target's start and walk; ``sensor(j)``: agent j's measurement noise in the
+    world; ``agent(j)``: agent j's planner (its common random numbers).
+    """
+
+    def __init__(self, seed: int, n_agents: int) -> None:
+        root = np.random.SeedSequence(seed)
+        kids = root.spawn(1 + 2 * n_agents)
+        self._target = kids[0]
+        self._sensors = kids[1:1 + n_agents]
+        self._agents = kids[1 + n_agents:]
+
+    def target(self) -> np.random.Generator:
+        """Generator of the target's start and motion."""
+        return np.random.default_rng(self._target)
+
+    def sensor(self, j: int) -> np.random.Generator:
+        """Generator of agent j's observation noise (world side)."""
+        return np.random.default_rng(self._sensors[j])
+
+    def agent(self, j: int) -> np.random.Generator:
+        """Generator of agent j's planner."""
+        return np.random.default_rng(self._agents[j])
+
+
+def sensor_spec(scenario: Scenario) -> SensorSpec:
+    """The team's sensor description from the scenario."""
+    s = scenario.sensor
+    return SensorSpec(kind=s.kind, p_miss=s.p_miss, sigma=s.sigma,
+                      altitude=scenario.uav.altitude, fov=scenario.uav.fov)
+
+
+def make_sensor(scenario: Scenario) -> Sensor:
+    """The measurement model of the scenario's sensors."""
+    s = scenario.sensor
+    if s.kind == "bearing":
+        return BearingSensor(p_miss=s.p_miss, sigma=s.sigma)
+    return RangeSensor(p_miss=s.p_miss, sigma=s.sigma, altitude=scenario.uav.altitude)
+
+
+def start_poses(scenario: Scenario) -> NDArray[np.float64]:
+    """(M, 3) start poses: spread evenly east-west at ``team.start_y`` north of the south edge."""
+    g, team = scenario.grid, scenario.team
+    m = team.agents
+    xs = g.x0 + g.width * (np.arange(m) + 1) / (m + 1)
+    return np.stack([xs, np.full(m, g.y0 + team.start_y), np.full(m, team.start_heading)], -1)
+
+
+class WorldCore:
+    """Truth and sensing of one run."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.n_agents = scenario.team.agents
+        self.sensor = make_sensor(scenario)
+        self.motion = RandomWalk(scenario.target.q)
+        g = scenario.grid
+        self.lo = np.array([g.x0, g.y0])
+        self.hi = np.array([g.x0 + g.width, g.y0 + g.height])
+        self.step_index = 0
+        self.poses = start_poses(scenario)
+        self.target = np.zeros(2)
+        self._seeds: RunSeeds | None = None
+
+    def reset(self, seed: int | None = None) -> dict[int, NDArray]:
+        """Start a run; returns ``{agent: start pose (3,)}``."""
+        seed = self.scenario.seed if seed is None else seed
+        self._seeds = RunSeeds(seed, self.n_agents)
+        self._target_rng = self._seeds.target()
+        self._sensor_rngs = [self._seeds.sensor(j) for j in range(self.n_agents)]
+        t = self.scenario.target
+        if t.start == "fixed":
+            self.target = np.array([t.start_x, t.start_y], dtype=float)
+        else:
+            self.target = self.lo + (self.hi - self.lo) * self._target_rng.random(2)
+        self.poses = start_poses(self.scenario)
+        self.step_index = 0
+        return {j: self.poses[j].copy() for j in range(self.n_agents)}
+
+    @property
+    def seeds(self) -> RunSeeds:
+        """The run's named random streams (after :meth:`reset`)."""
+        if self._seeds is None:
+            raise RuntimeError("reset() the world first")
+        return self._seeds
+
+    def step(self, controls: dict[int, float]) -> dict[int, Observation]:
+        """Apply u_k for every agent, observe, advance to k + 1; returns the observations."""
+        sc = self.scenario
+        missing = [j for j in range(self.n_agents) if j not in controls]
+        if missing:
+            raise ValueError(f"no control for agents {missing} at step {self.step_index}")
+        u = np.array([float(controls[j]) for j in range(self.n_agents)])
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"non-finite control at step {self.step_index}: {u}")
+        u = np.clip(u, -sc.uav.max_turn_rate, sc.uav.max_turn_rate)
+        roll = roll_angle(u, sc.uav.speed, sc.world.gravity)
+        corners = footprint_corners(self.poses, roll, sc.uav.altitude, sc.uav.fov)
+        obs = {}
+        nxt = step_pose(self.poses, u, sc.uav.speed, sc.world.dt, sc.uav.max_turn_rate)
+        for j in range(self.n_agents):
+            z = float(self.sensor.sample(self.poses[j], corners[j], self.target,
+                                         self._sensor_rngs[j]))
+            obs[j] = Observation(step=self.step_index, agent=j, pose=self.poses[j].copy(),
+                                 roll=float(roll[j]), z=z, next_pose=nxt[j].copy())
+        self.poses = nxt
+        self.target = self.motion.sample(self.target, self._target_rng, self.lo, self.hi)
+        self.step_index += 1
+        return obs
+
+    def truth(self) -> dict:
+        """The true state (for logs only): target (2,), poses (M, 3), step."""
+        return {"step": self.step_index, "target": self.target.copy(),
+                "poses": self.poses.copy()}
+
+
