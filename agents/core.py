@@ -45,7 +45,7 @@ class AgentCore:
         self.rng = rng
         self.grid = Grid.from_params(scenario.grid)
         motion = RandomWalk(scenario.target.q)
-        self.filter = GridFilter(self.grid, motion)
+        self.filter = GridFilter(self.grid, motion, self.initial_belief())
         kernel = random_walk_kernel(motion.q, self.grid.cell)
         self.planner = RecedingHorizonPlanner(self.grid, kernel, sensor, spec, scenario.uav,
                                               scenario.world, scenario.planner)
@@ -57,6 +57,16 @@ class AgentCore:
         self.rejected = 0
         self._log: dict = {}
         self._sensors: dict[SensorSpec, object] = {spec: sensor}
+
+    def initial_belief(self) -> NDArray:
+        """The prior P(x_0): uniform (search), or a Gaussian around the target's known start
+        (tracking; ``target.prior = "gaussian"``, needs ``target.start = "fixed"``)."""
+        t = self.scenario.target
+        if t.prior == "uniform":
+            return np.full(self.grid.shape, 1.0 / (self.grid.nx * self.grid.ny))
+        gx, gy = np.meshgrid(self.grid.xs, self.grid.ys)
+        b = np.exp(-0.5 * ((gx - t.start_x) ** 2 + (gy - t.start_y) ** 2) / t.prior_std**2)
+        return b / b.sum()
 
     # --- the step ------------------------------------------------------------------------------
     def begin_step(self, step: int, pose: NDArray) -> None:

@@ -98,21 +98,23 @@ class RecedingHorizonPlanner:
 
     def candidates(self, pose: NDArray, belief: NDArray,
                    previous: NDArray | None) -> NDArray:
-        """The global candidate set (C, T): primitives, the shifted previous plan, the seed."""
+        """The global candidate set (C, T): the paper's seed first (it wins ties, so a UAV with
+        nothing in reach heads for the most likely cell), the shifted previous plan, then
+        constant-turn and turn-then-straight / straight-then-turn primitives."""
         t_steps, umax = self.steps, self.uav.max_turn_rate
-        cands = [np.full(t_steps, a * umax) for a in (-1.0, -0.5, 0.0, 0.5, 1.0)]
+        cands = [self.proportional_seed(pose, belief)]
+        if previous is not None and len(previous) >= 1:
+            prev = np.asarray(previous, float)
+            cands.append(np.resize(np.r_[prev[1:], prev[-1:]], t_steps))
+        cands += [np.full(t_steps, a * umax) for a in (-1.0, -0.5, 0.0, 0.5, 1.0)]
         for a in (-umax, umax):
             for s in sorted({max(1, t_steps // 3), max(1, (2 * t_steps) // 3)}):
                 if s < t_steps:
                     cands.append(np.r_[np.full(s, a), np.zeros(t_steps - s)])
                     cands.append(np.r_[np.zeros(s), np.full(t_steps - s, a)])
-        if previous is not None and len(previous) >= 1:
-            prev = np.asarray(previous, float)
-            shifted = np.r_[prev[1:], prev[-1:]]
-            cands.append(np.resize(shifted, t_steps))
-        cands.append(self.proportional_seed(pose, belief))
-        out = np.unique(np.round(np.array(cands), 12), axis=0)
-        return np.clip(out, -umax, umax)
+        out = np.clip(np.round(np.array(cands), 12), -umax, umax)
+        _, first = np.unique(out, axis=0, return_index=True)
+        return out[np.sort(first)]                    # unique, in the order above
 
     def proportional_seed(self, pose: NDArray, belief: NDArray) -> NDArray:
         """The paper's seed: ``u = gain * (bearing to the most likely cell - heading)``."""
@@ -192,7 +194,7 @@ class RecedingHorizonPlanner:
         values = self.objective(prior, self.track(pose, cands), coupling, others,
                                 draws)["value"]
         used = len(cands)
-        i = int(np.argmin(values))
+        i = int(np.argmin(values))          # the first minimum: the seed wins exact ties
         best, best_v = cands[i].copy(), float(values[i])
         delta = 0.5 * self.uav.max_turn_rate
         umax = self.uav.max_turn_rate

@@ -20,7 +20,8 @@ from agents.grid import Grid
 from world.footprint import footprint_corners
 from world.sensors import BearingSensor
 
-__all__ = ["bench_filter", "format_filter_table", "write_json"]
+__all__ = ["bench_filter", "bench_planner", "format_filter_table", "format_planner_table",
+           "write_json"]
 
 
 def _median_time(fn: Callable[[], object], repeats: int, min_time: float = 0.2) -> float:
@@ -88,3 +89,109 @@ def write_json(result: dict, path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2) + "\n")
+
+
+def _bench_planner_setup(horizon: int):
+    """A planner on the default scenario with the given horizon, and two belief states."""
+    from dataclasses import replace
+
+    from agents.filter import random_walk_kernel
+    from agents.planner import RecedingHorizonPlanner
+    from comms.messages import Plan
+    from world.core import make_sensor, sensor_spec
+    from world.scenario import Scenario
+
+    sc = Scenario()
+    params = replace(sc.planner, horizon=horizon)
+    grid = Grid.from_params(sc.grid)
+    planner = RecedingHorizonPlanner(grid, random_walk_kernel(sc.target.q, grid.cell),
+                                     make_sensor(sc), sensor_spec(sc), sc.uav, sc.world, params)
+    gx, gy = np.meshgrid(grid.xs, grid.ys)
+    track = np.exp(-0.5 * ((gx - 500.0) ** 2 + (gy - 520.0) ** 2) / 30.0**2)
+    states = {"search": (np.full(grid.shape, 1.0 / grid.points.shape[0]),
+                         np.array([450.0, 400.0, np.pi / 2])),
+              "track": (track / track.sum(), np.array([470.0, 400.0, np.pi / 2]))}
+    mate_pose = np.array([560.0, 420.0, np.pi / 2])
+    mate = planner.track(mate_pose, np.zeros((1, planner.steps)))
+    teammate = Plan(step=0, agent=1, round=0, controls=np.zeros(planner.steps),
+                    poses=mate.poses[0], corners=mate.corners[0], individual_cost=0.0,
+                    sensor=planner.spec)
+    return planner, states, teammate
+
+
+def bench_planner(horizons: tuple[int, ...] = (1, 2, 3, 4, 6, 8), decisions: int = 8,
+                  seed: int = 0) -> dict:
+    """Time plan decisions (coupling ``bound``, one teammate) on the default 200 x 200 grid,
+    half in search (uniform belief) and half in tracking; the fast estimator against the
+    reference at equal sampled histories; peak memory. Times in ms."""
+    import resource
+    import tracemalloc
+
+    from agents.estimator import expected_entropy_reference
+
+    rows = []
+    rng = np.random.default_rng(seed)
+    for n in horizons:
+        planner, states, mate = _bench_planner_setup(n)
+        per_state = {}
+        for name, (belief, pose) in states.items():
+            times = []
+            for _ in range(max(1, decisions // 2)):
+                d = planner.plan(belief, pose, 0, "bound", [mate], rng)
+                times.append(d.seconds)
+            per_state[name] = float(np.median(times) * 1e3)
+        both = [per_state["search"], per_state["track"]]
+        rows.append({"horizon": n, "search_ms": per_state["search"],
+                     "track_ms": per_state["track"], "plan_ms": float(np.median(both)),
+                     "evaluations": planner.params.budget})
+
+    # fast vs reference, N = 3, tracking state, equal sampled histories per candidate
+    planner, states, _ = _bench_planner_setup(3)
+    belief, pose = states["track"]
+    from agents.estimator import PredictedPrior, expected_entropy
+
+    t_steps, k = planner.steps, planner.params.samples
+    cands = np.linspace(-0.2, 0.2, planner.params.budget)[:, None] * np.ones(t_steps)
+    tracks = planner.track(pose, cands)
+    draws = planner.draws(rng, 0)["own"]
+
+    def fast():
+        prior = PredictedPrior.build(planner.grid, belief, planner.kernel, t_steps)
+        expected_entropy(prior, [tracks], draws)
+
+    t_fast = _median_time(fast, 3, 0.5) / len(cands)
+    one = planner.track(pose, cands[:1])
+    histories = k * t_steps
+    t0 = time.perf_counter()
+    expected_entropy_reference(planner.grid, belief, planner.kernel, [one], rng, histories)
+    t_ref = time.perf_counter() - t0
+
+    planner, states, mate = _bench_planner_setup(3)
+    tracemalloc.start()
+    for belief, pose in states.values():
+        planner.plan(belief, pose, 0, "bound", [mate], rng)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {"benchmark": "planner", "rows": rows,
+            "plan_ms": {str(r["horizon"]): r["plan_ms"] for r in rows},
+            "fast_eval_ms": t_fast * 1e3, "reference_eval_ms": t_ref * 1e3,
+            "speedup_vs_reference": t_ref / t_fast, "histories_per_eval": histories,
+            "peak_mb": rss, "traced_peak_mb": peak / 2**20, "cores": os.cpu_count()}
+
+
+def format_planner_table(result: dict) -> str:
+    """The planner benchmark as text."""
+    lines = [f"plan decision time, coupling 'bound' with one teammate, default 200x200 grid "
+             f"({result['cores']} cores; one process)",
+             f"{'N':>3} {'search [ms]':>12} {'track [ms]':>11} {'median [ms]':>12} "
+             f"{'evals':>6}"]
+    for r in result["rows"]:
+        lines.append(f"{r['horizon']:>3} {r['search_ms']:>12.1f} {r['track_ms']:>11.1f} "
+                     f"{r['plan_ms']:>12.1f} {r['evaluations']:>6}")
+    lines.append(f"cost evaluation (N = 3, {result['histories_per_eval']} sampled histories): "
+                 f"fast {result['fast_eval_ms']:.2f} ms, reference "
+                 f"{result['reference_eval_ms']:.1f} ms -> {result['speedup_vs_reference']:.0f}x")
+    lines.append(f"peak memory: {result['peak_mb']:.0f} MB RSS of this process, "
+                 f"{result['traced_peak_mb']:.0f} MB allocated by a decision")
+    return "\n".join(lines)

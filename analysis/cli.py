@@ -1,8 +1,11 @@
 """The ``searchtrack`` command line. All user-facing text lives here.
 
 Subcommands:
+  sim [options] --out DIR      run a team in one process (world + agents, in-memory messages)
   figures coupling --out DIR   the paper's Fig. 4 and 5 (I and Î for two scalar sensors)
+  figures planner --out DIR    Fig. 1, 3, 6-8 and the prediction-accuracy table
   bench filter [--json FILE]   speed of the grid filter step
+  bench planner [--json FILE]  time per plan decision by horizon, speed-up, memory
   config [--scenario FILE]     print the fully resolved scenario as TOML
 """
 
@@ -46,6 +49,71 @@ def _cmd_bench_filter(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """The scenario file (or the defaults) with the command-line overrides applied."""
+    from world.scenario import with_overrides
+
+    scenario = load_scenario(args.scenario) if args.scenario else Scenario()
+    pairs = {"team.agents": args.agents, "team.strategy": args.strategy,
+             "team.coupling": args.coupling, "planner.horizon": args.horizon,
+             "run.steps": args.steps, "seed": args.seed, "planner.budget": args.budget,
+             "planner.samples": args.samples}
+    overrides = {k: v for k, v in pairs.items() if v is not None}
+    names = {"team.agents": "--agents", "team.strategy": "--strategy",
+             "team.coupling": "--coupling", "planner.horizon": "--horizon",
+             "run.steps": "--steps", "seed": "--seed", "planner.budget": "--budget",
+             "planner.samples": "--samples"}
+    try:
+        return with_overrides(scenario, overrides)
+    except ConfigError as exc:
+        text = str(exc)
+        for key, flag in names.items():
+            if text.startswith(key + " "):
+                text = f"{flag} ({key})" + text[len(key):]
+                break
+        raise ConfigError(text) from None
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from analysis.run import run_team
+
+    scenario = _scenario_from_args(args)
+    total = scenario.run.steps
+
+    def progress(rec: dict) -> None:
+        k = rec["step"] + 1
+        if k % max(1, total // 20) == 0 or k == total:
+            ent = ", ".join(f"{a['entropy']:.2f}" for a in rec["agents"])
+            print(f"step {k:>5}/{total}  entropy [nats]: {ent}", flush=True)
+
+    summary = run_team(scenario, args.out, progress=progress)
+    print(f"wrote {args.out}: mean entropy {summary['mean_entropy']:.2f} nats, rms error "
+          f"{summary['rmse']:.1f} m, first detection at step {summary['first_detection_step']}"
+          f", {summary['wall_s']:.1f} s")
+    return 0
+
+
+def _cmd_figures_planner(args: argparse.Namespace) -> int:
+    from analysis.planner_figures import format_accuracy, write_planner_figures
+
+    res = write_planner_figures(args.out, seeds=args.seeds, steps=args.steps,
+                                progress=lambda s: print(f"seed {s} done", flush=True))
+    print(format_accuracy(res["accuracy"]))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_bench_planner(args: argparse.Namespace) -> int:
+    from analysis.bench import bench_planner, format_planner_table, write_json
+
+    result = bench_planner(horizons=tuple(args.horizons), decisions=args.decisions)
+    print(format_planner_table(result))
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _cmd_config(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario) if args.scenario else Scenario()
     sys.stdout.write(dump_scenario(scenario))
@@ -73,6 +141,20 @@ def build_parser() -> argparse.ArgumentParser:
                           help="probability of a missed detection (default: 0, as the paper)")
     coupling.set_defaults(func=_cmd_figures_coupling)
 
+    sim = sub.add_parser("sim", help="run a team in one process and write a run directory")
+    sim.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
+    sim.add_argument("--agents", type=int, help="number of UAVs M")
+    sim.add_argument("--strategy", choices=("independent", "greedy", "full"))
+    sim.add_argument("--coupling", choices=("individual", "bound", "joint"))
+    sim.add_argument("--horizon", type=int, help="N: plans of N + 1 turn rates")
+    sim.add_argument("--steps", type=int, help="steps K to simulate")
+    sim.add_argument("--seed", type=int, help="the run's seed")
+    sim.add_argument("--budget", type=int, help="cost evaluations per plan decision")
+    sim.add_argument("--samples", type=int, help="sampled histories per branch")
+    sim.add_argument("--out", type=Path, default=Path("results/sim"),
+                     help="run directory (default: results/sim)")
+    sim.set_defaults(func=_cmd_sim)
+
     bench = sub.add_parser("bench", help="benchmarks (print a table, optionally write JSON)")
     bsub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
     bfilter = bsub.add_parser("filter", help="grid filter predict + update + entropy step")
@@ -84,6 +166,24 @@ def build_parser() -> argparse.ArgumentParser:
                          help="timed rounds per figure; the median is reported (default: 7)")
     bfilter.add_argument("--json", type=Path, help="also write the result as JSON here")
     bfilter.set_defaults(func=_cmd_bench_filter)
+
+    bplanner = bsub.add_parser("planner", help="plan decision time by horizon, speed-up over "
+                               "the reference estimator, peak memory")
+    bplanner.add_argument("--horizons", type=_positive_int, nargs="+",
+                          default=[1, 2, 3, 4, 6, 8], help="horizons N (default: 1 2 3 4 6 8)")
+    bplanner.add_argument("--decisions", type=_positive_int, default=8,
+                          help="plan decisions timed per horizon (default: 8)")
+    bplanner.add_argument("--json", type=Path, help="also write the result as JSON here")
+    bplanner.set_defaults(func=_cmd_bench_planner)
+
+    planner = fsub.add_parser("planner", help="Fig. 1, 3, 6-8 and prediction_accuracy.json")
+    planner.add_argument("--out", type=Path, default=Path("results/planner"),
+                         help="output directory (default: results/planner)")
+    planner.add_argument("--seeds", type=_positive_int, default=10,
+                         help="seeds of the Fig. 6-8 runs (default: 10)")
+    planner.add_argument("--steps", type=_positive_int, default=40,
+                         help="steps of each Fig. 6-8 run (default: 40)")
+    planner.set_defaults(func=_cmd_figures_planner)
 
     config = sub.add_parser("config", help="print the fully resolved scenario as TOML")
     config.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")

@@ -65,10 +65,14 @@ def make_sensor(scenario: Scenario) -> Sensor:
 
 
 def start_poses(scenario: Scenario) -> NDArray[np.float64]:
-    """(M, 3) start poses: spread evenly east-west at ``team.start_y`` north of the south edge."""
+    """(M, 3) start poses at ``team.start_y`` north of the south edge: ``team.spacing`` apart
+    east-west around the centre, or spread evenly over the width when the spacing is 0."""
     g, team = scenario.grid, scenario.team
     m = team.agents
-    xs = g.x0 + g.width * (np.arange(m) + 1) / (m + 1)
+    if team.spacing > 0:
+        xs = g.x0 + 0.5 * g.width + team.spacing * (np.arange(m) - 0.5 * (m - 1))
+    else:
+        xs = g.x0 + g.width * (np.arange(m) + 1) / (m + 1)
     return np.stack([xs, np.full(m, g.y0 + team.start_y), np.full(m, team.start_heading)], -1)
 
 

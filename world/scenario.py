@@ -207,6 +207,10 @@ class TargetParams(_Section):
                     choices=("random", "fixed"))
     start_x: float = _f(500.0, "m", "initial x when start = fixed")
     start_y: float = _f(500.0, "m", "initial y when start = fixed")
+    prior: str = _f("uniform", "", "the agents' initial belief: uniform over the area (search) "
+                    "or a Gaussian around the true start (tracking)",
+                    choices=("uniform", "gaussian"))
+    prior_std: float = _f(30.0, "m", "std of the Gaussian initial belief", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -223,6 +227,8 @@ class TeamParams(_Section):
                         "evenly east-west", lo=0.0)
     start_heading: float = _f(math.pi / 2, "rad", "initial heading (pi/2 = north)",
                               lo=-math.pi, hi=math.pi)
+    spacing: float = _f(0.0, "m", "east-west spacing of the UAVs at the start, centred on the "
+                        "area; 0 spreads them evenly over its width", lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -271,6 +277,10 @@ class Scenario:
         _check_value("seed", self.seed, int, {"lo": 0, "hi": 2**63 - 1})
         # The footprint is bounded only if the tilted pyramid stays below the horizon:
         # max roll + fov/2 < pi/2 (Eq. 25 gives the roll at the maximum turn rate).
+        if self.target.prior == "gaussian" and self.target.start != "fixed":
+            raise ConfigError(f"target.prior = {self.target.prior!r} needs target.start = "
+                              f"'fixed' (the Gaussian is centred on the known start), got "
+                              f"target.start = {self.target.start!r}")
         max_roll = math.atan(self.uav.speed * self.uav.max_turn_rate / self.world.gravity)
         if max_roll + self.uav.fov / 2 >= math.pi / 2 - 1e-6:
             raise ConfigError(
