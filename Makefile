@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 OUT    ?= results
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint bench figures clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -12,8 +12,12 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $@
 
-run: $(VENV)/.installed  ## the main job
+run: $(VENV)/.installed  ## the main job: the default team (2 UAVs, greedy, bound, N = 3)
+	$(VENV)/bin/searchtrack sim --out $(OUT)/run
+
+figures: $(VENV)/.installed  ## the paper's figures and the prediction-accuracy table
 	$(VENV)/bin/searchtrack figures coupling --out $(OUT)/coupling
+	$(VENV)/bin/searchtrack figures planner --out $(OUT)/planner
 
 test: $(VENV)/.installed  ## the test suite
 	$(PY) -m pytest -q
@@ -23,6 +27,7 @@ lint: $(VENV)/.installed
 
 bench: $(VENV)/.installed
 	$(VENV)/bin/searchtrack bench filter --json $(OUT)/bench_filter.json
+	$(VENV)/bin/searchtrack bench planner --json $(OUT)/bench_planner.json
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis

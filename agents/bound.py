@@ -126,10 +126,26 @@ def _bound_exact(w, p_d, mu, in1, w1, sigma, pps) -> NDArray:
     return res
 
 
+def _fast_length(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n (a fast FFT length)."""
+    best = 1 << max(n - 1, 1).bit_length()
+    p5 = 1
+    while p5 < 2 * n:
+        p35 = p5
+        while p35 < 2 * n:
+            m = p35
+            while m < n:
+                m *= 2
+            best = min(best, m)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
 def _bound_circular(w, p_d, mu, in1, w1, sigma, p_miss, pps) -> NDArray:
     """Eq. 23 in KL form for bearings, on a node set over the circle (module docstring)."""
     n_cand = w.shape[0]
-    k_nodes = math.ceil(2.0 * math.pi * pps / sigma)
+    k_nodes = _fast_length(math.ceil(2.0 * math.pi * pps / sigma))
     h = 2.0 * math.pi / k_nodes
     dist = np.minimum(np.arange(k_nodes), k_nodes - np.arange(k_nodes)) * h
     kern_f = np.fft.rfft(gaussian_density(dist, sigma, True))          # noise on the nodes

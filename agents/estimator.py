@@ -108,6 +108,19 @@ def support_box(p: NDArray, pad: int) -> tuple[slice, slice]:
             slice(max(cols[0] - pad, 0), min(cols[-1] + pad + 1, nx)))
 
 
+def diffusion_pad(kernel: NDArray, steps: int) -> int:
+    """Cells of padding that hold the walk's spread over ``steps`` predictions.
+
+    The kernel's radius per step (``r * steps``, no mass can get further), capped at four
+    standard deviations of the walk over those steps plus one radius: beyond that lies less
+    than 1e-4 of the mass, which the window's reflecting edge folds back in rather than
+    losing. Plus one cell for the footprint's edge.
+    """
+    r = kernel.size // 2
+    spread = math.ceil(4.0 * _kernel_std(kernel) * math.sqrt(max(steps, 0))) + r
+    return min(r * steps, spread) + 1
+
+
 def _plogp(p: NDArray) -> NDArray:
     """``p log p`` with 0 log 0 = 0 (the shift by 1e-300 changes no term by more than 1e-297)."""
     return p * np.log(p + 1e-300)
@@ -152,8 +165,7 @@ class PredictedPrior:
     @classmethod
     def build(cls, grid: Grid, prior: NDArray, kernel: NDArray, steps: int) -> PredictedPrior:
         """Crop ``prior`` (ny, nx) to its support padded by the diffusion over ``steps``."""
-        r = kernel.size // 2
-        rows, cols = support_box(prior, r * (steps + 1))
+        rows, cols = support_box(prior, diffusion_pad(kernel, steps + 1))
         crop = prior[rows, cols] / prior[rows, cols].sum()
         commons = [crop]
         for _ in range(1, steps):
@@ -217,7 +229,6 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
     if t_steps != prior.steps:
         raise ValueError(f"tracks have {t_steps} steps, the predicted prior {prior.steps}")
     n_cand = max(tr.poses.shape[0] for tr in tracks)
-    r = kernel.size // 2
     cell = grid.cell
     log_area = math.log(grid.cell_area)
     commons, whole, tables = prior.commons, prior.whole, prior.tables
@@ -230,7 +241,7 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
     poses = [np.broadcast_to(tr.poses, (n_cand, t_steps, 3)) for tr in tracks]
     allc = np.concatenate([c.reshape(n_cand, -1, 2) for c in corners], axis=1)
     lo, hi = allc.min(axis=1), allc.max(axis=1)                 # (C, 2)
-    pad = r * t_steps + 1
+    pad = diffusion_pad(kernel, t_steps)
     wy = min(int(np.ceil((hi[:, 1] - lo[:, 1]).max() / cell)) + 1 + 2 * pad, sy)
     wx = min(int(np.ceil((hi[:, 0] - lo[:, 0]).max() / cell)) + 1 + 2 * pad, sx)
     oy = _origin(lo[:, 1], cy0, cell, pad, wy, sy)
@@ -277,7 +288,7 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
             _branch_observe(br, t, tracks, corners, poses, fields, draws, grid, out)
         # first detection at t, stratified by the first sensor f that detects (in index
         # order): P(x, ∅ before t, sensors < f miss, f detects); one window per candidate
-        bpad = r * (t_steps - 1 - t) + 1
+        bpad = diffusion_pad(kernel, t_steps - 1 - t)
         miss_before = q_minus
         for f in range(len(tracks)):
             stratum = miss_before * fields[f][0]
@@ -290,6 +301,18 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
                 _branch_observe(br, t, tracks, corners, poses, fields, draws, grid, out)
                 branches.append(br)
     return out
+
+
+class _Blocks:
+    """Cut one (by, bx) block per candidate, at its own offset, out of (C, wy, wx) arrays."""
+
+    def __init__(self, oy: NDArray, ox: NDArray, by: int, bx: int) -> None:
+        self.c = np.arange(oy.shape[0])
+        self.oy, self.ox, self.shape = oy, ox, (by, bx)
+
+    def __call__(self, a: NDArray) -> NDArray:
+        view = np.lib.stride_tricks.sliding_window_view(a, self.shape, axis=(1, 2))
+        return view[self.c, self.oy, self.ox]
 
 
 def _branch_start(t: int, f: int, q_minus: NDArray, stratum: NDArray, weight: NDArray,
@@ -319,9 +342,8 @@ def _branch_start(t: int, f: int, q_minus: NDArray, stratum: NDArray, weight: ND
     by_n, bx_n = min(f_cells + 2 * bpad, wy), min(f_cells + 2 * bpad, wx)
     by0 = _origin(fc[..., 1].min(axis=-1), frame["y0"], cell, bpad, by_n, wy)
     bx0 = _origin(fc[..., 0].min(axis=-1), frame["x0"], cell, bpad, bx_n, wx)
-    gather = (np.arange(n_cand)[:, None, None], (by0[:, None] + np.arange(by_n))[:, :, None],
-              (bx0[:, None] + np.arange(bx_n))[:, None, :])         # -> (C, by, bx)
-    belief = np.broadcast_to(q_minus[gather][:, None], (n_cand, draws.samples, by_n, bx_n))
+    gather = _Blocks(by0, bx0, by_n, bx_n)
+    belief = np.broadcast_to(gather(q_minus)[:, None], (n_cand, draws.samples, by_n, bx_n))
     return {"t0": t, "weight": weight, "pos": pos, "detected": detected, "gather": gather,
             "belief": belief}
 
@@ -344,12 +366,18 @@ def _branch_observe(br: dict, t: int, tracks, corners, poses, fields, draws: Dra
         pose = poses[j][:, t, None]                                        # (C, 1, 3)
         z = s._h(pose[..., 0], pose[..., 1], pos[..., 0], pos[..., 1]) \
             + s.sigma * draws.noise[t0, t, :, j][None]
-        p_d = fields[j][0][gather][:, None]                               # (C, 1, by, bx)
-        resid = z[..., None, None] - fields[j][1][gather][:, None]        # (C, K, by, bx)
+        p_d = gather(fields[j][0])[:, None]                               # (C, 1, by, bx)
+        resid = z[..., None, None] - gather(fields[j][1])[:, None]        # (C, K, by, bx)
         if s.circular and s.sigma < 0.5:  # |resid| < 3 pi: one fold of 2 pi suffices
             np.subtract(resid, 2 * np.pi, out=resid, where=resid > np.pi)
             np.add(resid, 2 * np.pi, out=resid, where=resid < -np.pi)
-            dens = p_d * gaussian_density(resid, s.sigma, False)
+            # N(resid; 0, sigma^2) in place: exp(-(resid / sigma)^2 / 2) / (sigma sqrt(2 pi))
+            np.multiply(resid, 1.0 / s.sigma, out=resid)
+            np.square(resid, out=resid)
+            np.multiply(resid, -0.5, out=resid)
+            np.exp(resid, out=resid)
+            np.multiply(resid, p_d * (1.0 / (s.sigma * math.sqrt(2.0 * math.pi))), out=resid)
+            dens = resid
         else:
             dens = p_d * gaussian_density(resid, s.sigma, s.circular)
         liks.append(np.where(det[..., None, None], dens, 1.0 - p_d))

@@ -29,7 +29,6 @@ from numpy.typing import NDArray
 
 from agents.bound import coupling_weights, horizon_bound
 from agents.estimator import Draws, PredictedPrior, SensorTrack, expected_entropy
-from agents.filter import map_cell
 from agents.grid import Grid
 from comms.messages import Plan, SensorSpec
 from world.footprint import footprint_corners
@@ -117,8 +116,12 @@ class RecedingHorizonPlanner:
         return out[np.sort(first)]                    # unique, in the order above
 
     def proportional_seed(self, pose: NDArray, belief: NDArray) -> NDArray:
-        """The paper's seed: ``u = gain * (bearing to the most likely cell - heading)``."""
-        _, target = map_cell(belief, self.grid)
+        """The paper's seed: ``u = gain * (bearing to the most likely cell - heading)``; among
+        equally likely cells (a uniform search prior) the nearest one."""
+        flat = belief.ravel()
+        top = np.flatnonzero(flat >= flat.max() * (1.0 - 1e-9))
+        d2 = ((self.grid.points[top] - np.asarray(pose)[:2]) ** 2).sum(axis=1)
+        target = self.grid.points[top[int(np.argmin(d2))]]
         x = np.asarray(pose, float).copy()
         out = np.zeros(self.steps)
         for t in range(self.steps):
@@ -158,7 +161,8 @@ class RecedingHorizonPlanner:
 
     def draws(self, rng: np.random.Generator, n_others: int) -> dict:
         """Common random numbers of one decision, for the own sensor and for the team."""
-        t, k = self.steps, self.params.samples
+        t = self.steps
+        k = max(1, round(self.params.samples / t))    # the history budget, spread over t
         return {"own": Draws.draw(rng, t, k, 1), "team": Draws.draw(rng, t, k, 1 + n_others)}
 
     def teammate_views(self, plans: list[Plan], step: int) -> list[tuple[SensorTrack, NDArray]]:
@@ -174,6 +178,16 @@ class RecedingHorizonPlanner:
         return views
 
     # --- the optimiser ----------------------------------------------------------------------------
+    @staticmethod
+    def _tie(value: float) -> float:
+        """Cost differences below this are round-off, not information [nats]."""
+        return 1e-9 * max(1.0, abs(value))
+
+    def _first_best(self, values: NDArray) -> int:
+        """Index of the first value within round-off of the minimum (stable tie-break)."""
+        low = float(np.min(values))
+        return int(np.flatnonzero(values <= low + self._tie(low))[0])
+
     def plan(self, belief: NDArray, pose: NDArray, step: int, coupling: str,
              plans: list[Plan], rng: np.random.Generator,
              previous: NDArray | None = None, start: NDArray | None = None) -> Decision:
@@ -191,11 +205,12 @@ class RecedingHorizonPlanner:
         budget = self.params.budget
         cands = self.candidates(pose, belief, previous) if start is None else np.atleast_2d(start)
         cands = cands[:budget]
-        values = self.objective(prior, self.track(pose, cands), coupling, others,
-                                draws)["value"]
+        parts = self.objective(prior, self.track(pose, cands), coupling, others, draws)
+        values = parts["value"]
         used = len(cands)
-        i = int(np.argmin(values))          # the first minimum: the seed wins exact ties
+        i = self._first_best(values)         # the seed wins ties
         best, best_v = cands[i].copy(), float(values[i])
+        best_ind = parts["individual"][i] if "individual" in parts else None
         delta = 0.5 * self.uav.max_turn_rate
         umax = self.uav.max_turn_rate
         while used + 2 <= budget and delta > 1e-3 * umax:
@@ -210,18 +225,20 @@ class RecedingHorizonPlanner:
             if not moves:
                 break
             moves = np.array(moves)
-            vals = self.objective(prior, self.track(pose, moves), coupling, others,
-                                  draws)["value"]
+            parts = self.objective(prior, self.track(pose, moves), coupling, others, draws)
+            vals = parts["value"]
             used += len(moves)
-            j = int(np.argmin(vals))
-            if vals[j] < best_v - 1e-12:
+            j = self._first_best(vals)
+            if vals[j] < best_v - self._tie(best_v):
                 best, best_v = moves[j].copy(), float(vals[j])
+                best_ind = parts["individual"][j] if "individual" in parts else None
             else:
                 delta *= 0.5
         track = self.track(pose, best[None])
-        own_only = self.objective(prior, track, "individual", [], draws)["individual"]
+        if best_ind is None:  # joint mode: J_q of the chosen plan on its own
+            best_ind = self.objective(prior, track, "individual", [], draws)["individual"][0]
         return Decision(controls=best, poses=track.poses[0], corners=track.corners[0],
-                        objective=best_v, individual_cost=float(own_only[0]),
+                        objective=best_v, individual_cost=float(best_ind),
                         evaluations=used, seconds=time.perf_counter() - t0)
 
     def predictions(self, belief: NDArray, pose: NDArray, step: int, controls: NDArray,

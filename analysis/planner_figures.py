@@ -90,7 +90,7 @@ def fig3_setup(horizon: int = 4):
 
     sc = with_overrides(Scenario(), {"grid.width": 500.0, "grid.height": 500.0,
                                      "target.q": 0.0, "planner.horizon": horizon,
-                                     "planner.budget": 60, "planner.samples": 48})
+                                     "planner.budget": 60, "planner.samples": 240})
     grid = Grid.from_params(sc.grid)
     gx, gy = np.meshgrid(grid.xs, grid.ys)
     target = np.array([240.0, 250.0])

@@ -238,8 +238,8 @@ class PlannerParams(_Section):
     _path: typing.ClassVar[str] = "planner"
     horizon: int = _f(3, "steps", "N: the plan holds N + 1 turn rates and its cost N + 1 "
                       "expected entropies", lo=0, hi=12)
-    samples: int = _f(4, "", "sampled histories per first-detection step and sensor",
-                      lo=1, hi=256)
+    samples: int = _f(16, "", "sampled histories per sensor over the horizon, spread evenly "
+                      "over its first-detection steps (at least one per step)", lo=1, hi=4096)
     budget: int = _f(32, "", "cost evaluations per plan decision (candidates + refinement)",
                      lo=1, hi=4096)
     coupling_extension: str = _f("cumulative", "", "how per-step coupling bounds add up over "
