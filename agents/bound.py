@@ -15,11 +15,17 @@ built on a uniform node set over the circle by depositing each cell's mass at it
 component's variance by ``h^2 / 6`` (h = sigma / 4: 1 %), the only approximation.
 ``tests/agents/test_bound.py`` checks it against the exact function.
 
-Extension over the horizon (documented choice, tested against the ``joint`` estimate): the
-coupling term of Eq. 5 sums, over the horizon's steps i, the redundancy of the observation
-*sequences* up to i. With per-step redundancies ``Î_t``, a redundancy at step t stays in every
-later step's belief, so ``J_c ≈ sum_t (T - t) Î_t`` (``"cumulative"``, default); ``"per_step"``
-counts each ``Î_t`` once. Cross-time terms (q at t, m at s != t) are ignored.
+Extension over the horizon (tested against the ``joint`` estimate): the coupling term of
+Eq. 5 sums, over the horizon's steps i, the redundancy of the observation *sequences* up to
+i. Two extensions of the per-step bounds ``Î_t`` (each on the no-observation belief at t):
+``"per_step"`` (default), ``J_c ≈ sum_t Î_t``, and ``"cumulative"``, ``sum_t (T - t) Î_t``,
+which assumes a redundancy at t stays in every later step's belief. Measured on two UAVs
+30 m apart flying straight over a target (N = 3, tests/agents/test_bound.py): the true
+redundancy ``joint - individual`` is 7.7 nats; per_step gives 8.3 and cumulative 19.3 —
+once the first redundant views have localised the target, later views are less informative
+and so less redundant than the no-observation belief says. Cross-time terms (q at t, m at
+s != t) are ignored, so when one UAV's footprint covers ground the other saw a step earlier
+the bound can fall below the truth.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from world.sensors import gaussian_density
 __all__ = ["coupling_weights", "horizon_bound"]
 
 
-def coupling_weights(steps: int, extension: str = "cumulative") -> NDArray[np.float64]:
+def coupling_weights(steps: int, extension: str = "per_step") -> NDArray[np.float64]:
     """Weights (T,) of the per-step bounds in the horizon's coupling term (module docstring)."""
     if extension == "cumulative":
         return np.arange(steps, 0, -1, dtype=float)

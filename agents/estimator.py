@@ -25,7 +25,11 @@ With a moving target the expectation has no closed form (Eq. 14-15). Two estimat
   of the cells holding mass (relative mass below 1e-15 is dropped), padded for the diffusion
   over the horizon.
 
-Both return the per-step expected entropies ``(C, N + 1)``; ``J`` is their sum.
+Both return the per-step expected entropies ``(C, N + 1)``; ``J`` is their sum. They estimate
+the same expectation up to one modelling difference: the fast estimator places the target at
+its cell's centre at the first detection (it is drawn from the grid belief), the reference
+moves it continuously from the start; with q = 10 m^2 on 5 m cells that shifts the expected
+entropies by about 1 % (tests/agents/test_estimator.py), and it vanishes for a static target.
 """
 
 from __future__ import annotations

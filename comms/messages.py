@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["SCHEMA_VERSION", "Control", "Likelihood", "Observation", "Plan", "SensorSpec"]
+__all__ = ["SCHEMA_VERSION", "Control", "Hello", "Likelihood", "Observation", "Plan",
+           "SensorSpec", "Shutdown", "Start", "StepRecord"]
 
 SCHEMA_VERSION = 1
 
@@ -90,6 +91,7 @@ class Plan:
     corners: NDArray
     individual_cost: float
     sensor: SensorSpec
+    moved: bool = True   # did the plan move in this round (full cooperation's stop rule)
 
     KIND = "plan"
 
@@ -102,3 +104,44 @@ class Plan:
             return None
         idx = np.minimum(np.arange(offset, offset + steps), len(self.controls) - 1)
         return self.poses[idx], self.corners[idx]
+
+
+@dataclass(frozen=True, eq=False)
+class Start:
+    """World -> agents: the run begins; every agent's start pose (M, 3)."""
+
+    poses: NDArray
+
+    KIND = "start"
+
+
+@dataclass(frozen=True)
+class Hello:
+    """Agent -> world: agent j (OS process ``pid``) is up and subscribed."""
+
+    agent: int
+    pid: int
+
+    KIND = "hello"
+
+
+@dataclass(frozen=True, eq=False)
+class StepRecord:
+    """Agent -> world: agent j's log record of step k (deterministic content) and its
+    wall-clock timings (kept apart, so that logs of equal runs compare byte for byte)."""
+
+    step: int
+    agent: int
+    record: dict
+    timing: dict
+
+    KIND = "step_record"
+
+
+@dataclass(frozen=True)
+class Shutdown:
+    """World -> agents: stop now (the run ended, or it is being torn down)."""
+
+    reason: str
+
+    KIND = "shutdown"

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "CommsParams",
     "ConfigError",
     "GridParams",
     "PlannerParams",
@@ -242,13 +243,36 @@ class PlannerParams(_Section):
                       "over its first-detection steps (at least one per step)", lo=1, hi=4096)
     budget: int = _f(32, "", "cost evaluations per plan decision (candidates + refinement)",
                      lo=1, hi=4096)
-    coupling_extension: str = _f("cumulative", "", "how per-step coupling bounds add up over "
-                                 "the horizon", choices=("cumulative", "per_step"))
+    coupling_extension: str = _f("per_step", "", "how per-step coupling bounds add up over "
+                                 "the horizon", choices=("per_step", "cumulative"))
     seed_gain: float = _f(0.5, "1/s", "gain of the proportional heading seed toward the most "
                           "likely cell", lo=0.0)
     max_rounds: int = _f(4, "", "plan rounds per step in full cooperation", lo=1, hi=64)
     change_tol: float = _f(1e-3, "rad/s", "full cooperation stops when no planned turn rate "
                            "moves more than this", lo=0.0)
+
+
+@dataclass(frozen=True)
+class CommsParams(_Section):
+    """Limits of every agent-to-agent link, in simulated time (comms/links.py), and the
+    transport. The world <-> agent channel is never limited."""
+
+    _path: typing.ClassVar[str] = "comms"
+    latency: float = _f(0.0, "s", "delay of every message", lo=0.0, hi=3600.0)
+    jitter: float = _f(0.0, "s", "extra delay, uniform in [0, jitter]", lo=0.0, hi=3600.0)
+    bandwidth: float = _f(0.0, "bytes/s", "capacity of each link, FIFO queued; 0 = unlimited",
+                          lo=0.0)
+    loss: float = _f(0.0, "", "probability that a message is lost", lo=0.0, hi=1.0,
+                     hi_open=True)
+    comm_range: float = _f(0.0, "m", "UAVs farther apart than this cannot hear each other; "
+                           "0 = unlimited", lo=0.0)
+    oosm_window: int = _f(10, "steps", "late likelihoods up to this many steps old are fused "
+                          "by re-filtering; older ones are dropped", lo=0, hi=1000)
+    transport: str = _f("zenoh", "", "how agents talk in `searchtrack run`",
+                        choices=("zenoh", "memory"))
+    control_deadline: float = _f(120.0, "s", "wall-clock wait for an agent's control; a "
+                                 "missing control keeps the previous one", lo=0.0,
+                                 lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -271,6 +295,7 @@ class Scenario:
     target: TargetParams = field(default_factory=TargetParams)
     team: TeamParams = field(default_factory=TeamParams)
     planner: PlannerParams = field(default_factory=PlannerParams)
+    comms: CommsParams = field(default_factory=CommsParams)
     run: RunParams = field(default_factory=RunParams)
 
     def __post_init__(self) -> None:

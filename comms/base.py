@@ -1,0 +1,79 @@
+"""The transport contract: an endpoint sends messages to a node and receives checked ones.
+
+Nodes are ``"world"`` and the agents ``0 .. M-1``; ``"team"`` addresses every agent but the
+sender. Every message is encoded and signed (:mod:`comms.codec`) whatever the transport, so
+sizes are the real encoded sizes and every receiver validates what it gets: a malformed or
+unauthenticated message is counted in ``rejected`` (with its reason in ``reasons``) and
+never raised into the caller's loop.
+"""
+
+from __future__ import annotations
+
+import logging
+from abc import ABC, abstractmethod
+from collections import Counter
+
+from comms.codec import Envelope, MessageError, decode, encode
+
+__all__ = ["Endpoint"]
+
+log = logging.getLogger(__name__)
+
+
+class Endpoint(ABC):
+    """One node's connection to the run's message bus."""
+
+    def __init__(self, node: int | str, run: str, key: bytes) -> None:
+        self.node = node
+        self.run = run
+        self.key = key
+        self.seq = 0
+        self.sent_msgs = 0
+        self.sent_bytes = 0
+        self.received = 0
+        self.rejected = 0
+        self.reasons: Counter = Counter()
+
+    def send(self, dest: int | str, msg, time: float, pos=None) -> int:
+        """Encode, sign and send ``msg`` to ``dest``; returns its size in bytes."""
+        data = encode(msg, self.key, self.run, self.node, self.seq, time, pos)
+        self.seq += 1
+        self._put(dest, data)
+        self.sent_msgs += 1
+        self.sent_bytes += len(data)
+        return len(data)
+
+    def recv(self, timeout: float) -> Envelope | None:
+        """The next valid message, or None if none came within ``timeout`` seconds."""
+        while True:
+            data = self._get(timeout)
+            if data is None:
+                return None
+            try:
+                env = decode(data, self.key, self.run)
+            except MessageError as exc:
+                self.rejected += 1
+                self.reasons[str(exc)] += 1
+                log.warning("node %s rejected a message: %s", self.node, exc)
+                continue
+            if env.src == self.node:
+                continue  # own broadcast echoed back
+            self.received += 1
+            return env
+
+    @abstractmethod
+    def _put(self, dest: int | str, data: bytes) -> None:
+        """Move raw bytes to ``dest``."""
+
+    @abstractmethod
+    def _get(self, timeout: float) -> bytes | None:
+        """The next raw bytes for this node, or None after ``timeout`` seconds."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook, nothing to release by default
+        """Release the connection."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

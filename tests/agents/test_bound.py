@@ -1,0 +1,157 @@
+"""Tests of the fast horizon coupling bound (agents/bound.py, Eq. 18-23 over the horizon).
+
+The oracle is the exact full-grid bound :func:`agents.coupling.most_informative_bound` on the
+no-observation predicted belief ``commons[t]`` embedded into the full grid; the information it
+bounds is :func:`agents.coupling.mutual_information` (Eq. 18) with both sensors' full models.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agents.bound import coupling_weights, horizon_bound
+from agents.coupling import (
+    DiscretizedSensor,
+    disjoint_mutual_information,
+    most_informative_bound,
+    mutual_information,
+)
+from agents.estimator import PredictedPrior, SensorTrack
+from agents.filter import random_walk_kernel
+from agents.grid import Grid
+from world.footprint import footprint_corners, points_in_footprint
+from world.kinematics import roll_angle, rollout
+from world.scenario import UAVParams, WorldParams
+from world.sensors import BearingSensor
+
+UAV = UAVParams()
+WORLD = WorldParams()
+GRID = Grid(nx=40, ny=40, cell=5.0)
+KERNEL = random_walk_kernel(10.0, GRID.cell)
+SENSOR = BearingSensor()
+NORTH = math.pi / 2
+STEPS = 3
+OWN = np.array([[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [-0.2, 0.1, 0.0]])
+
+
+def _blob(cx: float, cy: float, std: float) -> np.ndarray:
+    """A normalised Gaussian belief (ny, nx) centred at (cx, cy) [m]."""
+    g = np.exp(-0.5 * ((GRID.xs[None, :] - cx) ** 2 + (GRID.ys[:, None] - cy) ** 2) / std**2)
+    return g / g.sum()
+
+
+def _track(sensor, pose, controls) -> SensorTrack:
+    """Views of candidate plans (C, T) from ``pose`` (as RecedingHorizonPlanner.track)."""
+    controls = np.atleast_2d(np.asarray(controls, dtype=float))
+    n = controls.shape[0]
+    start = np.broadcast_to(np.asarray(pose, dtype=float), (n, 1, 3))
+    later = rollout(pose, controls[:, :-1], UAV.speed, WORLD.dt, UAV.max_turn_rate)
+    poses = np.concatenate([start, later], axis=1)
+    roll = roll_angle(controls, UAV.speed, WORLD.gravity)
+    corners = footprint_corners(poses, roll, UAV.altitude, UAV.fov)
+    return SensorTrack(sensor, poses, corners)
+
+
+def _full(pp: PredictedPrior, t: int) -> np.ndarray:
+    """``commons[t]`` embedded into the full grid, flattened (n,)."""
+    full = np.zeros(GRID.shape)
+    full[pp.rows, pp.cols] = pp.commons[t]
+    return full.ravel()
+
+
+def _views(track: SensorTrack, c: int, t: int) -> DiscretizedSensor:
+    return DiscretizedSensor.from_sensor(track.sensor, track.poses[c, t], track.corners[c, t],
+                                         GRID.points)
+
+
+# other UAV's start x: heavy overlap, partial overlap, touching/disjoint (no common cell)
+SETUPS = [(120.0, 110.0), (150.0, 125.0), (190.0, 140.0)]
+SETUP_IDS = ["overlap-20m", "overlap-50m", "disjoint-90m"]
+
+
+def _setup(other_x: float, centre_x: float):
+    prior = _blob(centre_x, 110.0, 15.0)
+    pp = PredictedPrior.build(GRID, prior, KERNEL, STEPS)
+    own = _track(SENSOR, (100.0, 60.0, NORTH), OWN)
+    other = _track(SENSOR, (other_x, 60.0, NORTH), np.zeros((1, STEPS)))
+    return pp, own, other
+
+
+@pytest.mark.parametrize(("other_x", "centre_x"), SETUPS, ids=SETUP_IDS)
+def test_horizon_bound_matches_full_grid_bound(other_x, centre_x):
+    """horizon_bound equals most_informative_bound on the full grid within 1e-3 relative."""
+    pp, own, other = _setup(other_x, centre_x)
+    fast = horizon_bound(pp, own, other.corners)
+    assert fast.shape == (len(OWN), STEPS)
+    exact = np.zeros_like(fast)
+    for c in range(len(OWN)):
+        for t in range(STEPS):
+            region = points_in_footprint(other.corners[0, t], GRID.points)
+            exact[c, t] = most_informative_bound(_full(pp, t), region, _views(own, c, t))
+    assert np.all(exact > 0)
+    np.testing.assert_allclose(fast, exact, rtol=1e-3, atol=1e-12)
+
+
+@pytest.mark.parametrize(("other_x", "centre_x"), SETUPS, ids=SETUP_IDS)
+def test_horizon_bound_dominates_mutual_information(other_x, centre_x):
+    """horizon_bound >= I(z^m; z^q) of Eq. 18 with both sensors' full models."""
+    pp, own, other = _setup(other_x, centre_x)
+    fast = horizon_bound(pp, own, other.corners)
+    for c in range(len(OWN)):
+        for t in range(STEPS):
+            info = mutual_information(_full(pp, t), _views(other, 0, t), _views(own, c, t))
+            assert info > 0
+            assert fast[c, t] >= info - 1e-9, (c, t, fast[c, t], info)
+
+
+def test_disjoint_region_with_mass_still_bounds():
+    """A disjoint region holding mass gives a positive bound >= the Eq. 20 information."""
+    pp, own, other = _setup(190.0, 140.0)
+    for t in range(STEPS):
+        d_own, d_other = _views(own, 0, t), _views(other, 0, t)
+        assert not np.any((d_own.p_detect > 0) & (d_other.p_detect > 0))
+    fast = horizon_bound(pp, own, other.corners)
+    for t in range(STEPS):
+        eq20 = disjoint_mutual_information(_full(pp, t), _views(other, 0, t), _views(own, 0, t))
+        assert eq20 > 1e-3
+        assert fast[0, t] >= eq20 - 1e-9
+
+
+def test_horizon_bound_zero_when_region_holds_no_mass():
+    """A perfect sensor whose region holds no belief mass carries no information: Î = 0."""
+    prior = _blob(130.0, 150.0, 8.0)
+    pp = PredictedPrior.build(GRID, prior, KERNEL, STEPS)
+    own = _track(SENSOR, (130.0, 100.0, NORTH), OWN)
+    far = _track(SENSOR, (20.0, 0.0, NORTH), np.zeros((1, STEPS)))   # > 10 std away
+    for t in range(STEPS):
+        region = points_in_footprint(far.corners[0, t], GRID.points)
+        assert _full(pp, t)[region].sum() < 1e-20
+        assert np.any(_views(own, 0, t).p_detect[_full(pp, t) > 1e-3] > 0)
+    np.testing.assert_allclose(horizon_bound(pp, own, far.corners), 0.0, rtol=0, atol=1e-9)
+
+
+def test_horizon_bound_broadcasts_regions_over_candidates():
+    """One region set (1, T) against C candidates equals the per-candidate results."""
+    pp, own, other = _setup(150.0, 125.0)
+    batch = horizon_bound(pp, own, other.corners)
+    for c in range(len(OWN)):
+        single = SensorTrack(SENSOR, own.poses[c:c + 1], own.corners[c:c + 1])
+        np.testing.assert_allclose(horizon_bound(pp, single, other.corners)[0], batch[c],
+                                   rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize(("extension", "expected"),
+                         [("cumulative", [4.0, 3.0, 2.0, 1.0]), ("per_step", [1.0] * 4)],
+                         ids=["cumulative", "per-step"])
+def test_coupling_weights(extension, expected):
+    """Cumulative weights are T - t; per-step weights are one."""
+    np.testing.assert_array_equal(coupling_weights(4, extension), expected)
+
+
+def test_coupling_weights_reject_unknown_extension():
+    """An unknown extension raises ValueError naming the allowed ones."""
+    with pytest.raises(ValueError, match=r"cumulative.*per_step"):
+        coupling_weights(4, "joint")

@@ -1,0 +1,232 @@
+"""Tests of the horizon expected-entropy estimators (agents/estimator.py, Eq. 3, 11, 14-15).
+
+The fast, stratified estimator is checked against the plain Monte-Carlo reference within the
+reference's own sampling error, against closed forms where the expectation is exact (no mass
+in any footprint; a point mass inside every footprint with a static target), and for the
+common-random-number properties the planner relies on.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agents.estimator import (
+    Draws,
+    PredictedPrior,
+    SensorTrack,
+    expected_entropy,
+    expected_entropy_reference,
+)
+from agents.filter import entropy, predict, random_walk_kernel, update
+from agents.grid import Grid
+from world.footprint import footprint_corners, points_in_footprint
+from world.kinematics import roll_angle, rollout
+from world.scenario import UAVParams, WorldParams
+from world.sensors import BearingSensor
+
+UAV = UAVParams()
+WORLD = WorldParams()
+GRID = Grid(nx=40, ny=40, cell=5.0)          # 200 m x 200 m
+KERNEL = random_walk_kernel(10.0, GRID.cell)  # the paper's q = 10 m^2
+SENSOR = BearingSensor()
+NORTH = math.pi / 2
+
+
+# --- helpers -----------------------------------------------------------------------------------
+
+def _blob(cx: float, cy: float, std: float, grid: Grid = GRID) -> np.ndarray:
+    """A normalised Gaussian belief (ny, nx) centred at (cx, cy) [m]."""
+    g = np.exp(-0.5 * ((grid.xs[None, :] - cx) ** 2 + (grid.ys[:, None] - cy) ** 2) / std**2)
+    return g / g.sum()
+
+
+def _track(sensor, pose, controls) -> SensorTrack:
+    """Views of candidate plans (C, T) from ``pose``, as RecedingHorizonPlanner.track builds
+    them: observation t at the pose after u_0 .. u_{t-1}, with the roll of u_t."""
+    controls = np.atleast_2d(np.asarray(controls, dtype=float))
+    n = controls.shape[0]
+    start = np.broadcast_to(np.asarray(pose, dtype=float), (n, 1, 3))
+    later = rollout(pose, controls[:, :-1], UAV.speed, WORLD.dt, UAV.max_turn_rate)
+    poses = np.concatenate([start, later], axis=1)
+    roll = roll_angle(controls, UAV.speed, WORLD.gravity)
+    corners = footprint_corners(poses, roll, UAV.altitude, UAV.fov)
+    return SensorTrack(sensor, poses, corners)
+
+
+def _reference_samples(prior, tracks, seed: int, samples: int, kernel=KERNEL) -> np.ndarray:
+    """Single-sample reference estimates (samples, C, T), for a mean and its standard error."""
+    rng = np.random.default_rng(seed)
+    return np.array([expected_entropy_reference(GRID, prior, kernel, tracks, rng, 1)
+                     for _ in range(samples)])
+
+
+def _null_filter_entropies(prior, tracks, kernel=KERNEL) -> np.ndarray:
+    """Entropies (T,) of the deterministic all-∅ filter on the full grid (one candidate)."""
+    b = prior / prior.sum()
+    out = []
+    for t in range(tracks[0].steps):
+        if t > 0:
+            b = predict(b, kernel)
+        liks = [tr.sensor.likelihood(np.nan, tr.poses[0, t], tr.corners[0, t],
+                                     GRID.points).reshape(GRID.shape) for tr in tracks]
+        b, _ = update(b, liks)
+        out.append(float(entropy(b, GRID.cell_area)))
+    return np.array(out)
+
+
+CANDIDATES = np.array([[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [-0.2, 0.0, 0.1]])
+
+
+# --- agreement with the reference ----------------------------------------------------------------
+
+@pytest.mark.parametrize(
+    ("second", "centre"),
+    [(None, (100.0, 110.0)), ((130.0, 70.0, NORTH), (115.0, 110.0))],
+    ids=["one-sensor", "two-sensors"],
+)
+def test_fast_estimator_agrees_with_reference(second, centre):
+    """The stratified estimator equals the plain Monte-Carlo definition within 4 SE + 0.02."""
+    prior = _blob(*centre, 15.0)
+    steps = CANDIDATES.shape[1]
+    tracks = [_track(SENSOR, (100.0, 60.0, NORTH), CANDIDATES)]
+    if second is not None:
+        tracks.append(_track(SENSOR, second, np.zeros((1, steps))))
+    pp = PredictedPrior.build(GRID, prior, KERNEL, steps)
+    fast = expected_entropy(pp, tracks, Draws.draw(np.random.default_rng(11), steps, 400,
+                                                   len(tracks)))
+    ref = _reference_samples(prior, tracks, seed=12, samples=500)
+    mean = ref.mean(axis=0)
+    se = ref.std(axis=0, ddof=1) / math.sqrt(ref.shape[0])
+    assert fast.shape == (len(CANDIDATES), steps)
+    assert np.all(np.isfinite(fast))
+    np.testing.assert_array_less(np.abs(fast - mean), 4.0 * se + 0.02)
+
+
+# --- exact branches ------------------------------------------------------------------------------
+
+def test_no_mass_in_footprints_gives_no_observation_entropies():
+    """With no belief mass in any footprint the result is prior.entropies() (the ∅ filter)."""
+    prior = _blob(30.0, 170.0, 6.0)                  # > 12 std from every footprint
+    steps = 4
+    controls = np.array([[0.0] * steps, [0.2] * steps, [-0.1, 0.1, -0.1, 0.1]])
+    track = _track(SENSOR, (150.0, 40.0, NORTH), controls)
+    pp = PredictedPrior.build(GRID, prior, KERNEL, steps)
+    out = expected_entropy(pp, [track], Draws.draw(np.random.default_rng(0), steps, 16, 1))
+    np.testing.assert_allclose(out, np.broadcast_to(pp.entropies(), out.shape), rtol=0,
+                               atol=1e-9)
+    for c in range(len(controls)):
+        single = SensorTrack(SENSOR, track.poses[c:c + 1], track.corners[c:c + 1])
+        np.testing.assert_allclose(out[c], _null_filter_entropies(prior, [single]), rtol=0,
+                                   atol=1e-9)
+
+
+def test_certain_miss_gives_deterministic_null_filter():
+    """With P_miss = 1 - 1e-13 over the mass the estimate is the ∅-filtered entropy (1e-9)."""
+    sensor = BearingSensor(p_miss=1.0 - 1e-13)
+    prior = _blob(100.0, 100.0, 12.0)
+    steps = 4
+    for controls in ([0.0] * steps, [0.2, -0.2, 0.2, 0.0]):
+        track = _track(sensor, (100.0, 60.0, NORTH), [controls])
+        pp = PredictedPrior.build(GRID, prior, KERNEL, steps)
+        out = expected_entropy(pp, [track], Draws.draw(np.random.default_rng(1), steps, 8, 1))
+        np.testing.assert_allclose(out[0], _null_filter_entropies(prior, [track]), rtol=0,
+                                   atol=1e-9)
+
+
+@pytest.mark.parametrize("p_miss", [0.999, 0.5, 0.1], ids=["pmiss-0.999", "pmiss-0.5",
+                                                          "pmiss-0.1"])
+@pytest.mark.parametrize("n_sensors", [1, 2], ids=["one-sensor", "two-sensors"])
+def test_point_mass_in_footprint_is_exact(p_miss, n_sensors):
+    """Static target, mass 0.3 on one cell seen at every step and 0.7 far away: the expected
+    entropy is alpha_t H(∅ belief) + (1 - alpha_t) log A exactly, alpha_t = P(∅ through t)."""
+    sensor = BearingSensor(p_miss=p_miss)
+    kernel = random_walk_kernel(0.0, GRID.cell)
+    steps = 3
+    poses = [(100.0, 40.0, NORTH), (110.0, 40.0, NORTH)][:n_sensors]
+    tracks = [_track(sensor, p, np.zeros((1, steps))) for p in poses]
+    prior = np.zeros(GRID.shape)
+    iy, ix = GRID.cell_of(np.array([102.5, 62.5]))
+    prior[iy, ix] = 0.3
+    prior[30:40, 0:8] = 0.7 / 80.0                    # x < 40 m, y > 150 m
+    for tr in tracks:                                  # the set-up the closed form assumes
+        for t in range(steps):
+            inside = points_in_footprint(tr.corners[0, t], GRID.points).reshape(GRID.shape)
+            assert inside[iy, ix]
+            assert not np.any(inside[30:40, 0:8])
+    pp = PredictedPrior.build(GRID, prior, kernel, steps)
+    out = expected_entropy(pp, tracks, Draws.draw(np.random.default_rng(2), steps, 8,
+                                                  n_sensors))
+    expected = []
+    for t in range(steps):
+        a_null = 0.3 * p_miss ** (n_sensors * (t + 1))
+        alpha = a_null + 0.7
+        belief = np.array([a_null, *np.full(80, 0.7 / 80.0)]) / alpha
+        h_null = float(-(belief * np.log(belief)).sum() + math.log(GRID.cell_area))
+        expected.append(alpha * h_null + (1.0 - alpha) * math.log(GRID.cell_area))
+    np.testing.assert_allclose(out[0], expected, rtol=0, atol=1e-9)
+
+
+# --- common random numbers ---------------------------------------------------------------------
+
+def test_same_draws_give_identical_output():
+    """The same Draws (or Draws from the same seed) give bit-identical estimates."""
+    prior = _blob(100.0, 110.0, 15.0)
+    tracks = [_track(SENSOR, (100.0, 60.0, NORTH), CANDIDATES),
+              _track(SENSOR, (130.0, 70.0, NORTH), np.zeros((1, 3)))]
+    pp = PredictedPrior.build(GRID, prior, KERNEL, 3)
+    draws = Draws.draw(np.random.default_rng(5), 3, 32, 2)
+    first = expected_entropy(pp, tracks, draws)
+    np.testing.assert_array_equal(expected_entropy(pp, tracks, draws), first)
+    again = Draws.draw(np.random.default_rng(5), 3, 32, 2)
+    np.testing.assert_array_equal(expected_entropy(pp, tracks, again), first)
+    other = expected_entropy(pp, tracks, Draws.draw(np.random.default_rng(6), 3, 32, 2))
+    assert not np.array_equal(other, first)
+
+
+def test_common_random_numbers_reduce_difference_variance():
+    """J(c1) - J(c2) under shared draws varies far less over seeds than J(c1) alone and than
+    the difference under independent draws."""
+    prior = _blob(100.0, 110.0, 15.0)
+    pp = PredictedPrior.build(GRID, prior, KERNEL, 3)
+    track = _track(SENSOR, (100.0, 60.0, NORTH), [[0.0, 0.0, 0.0], [0.01, 0.01, 0.01]])
+    seeds = 10
+    costs = np.array([expected_entropy(pp, [track], Draws.draw(np.random.default_rng(s), 3,
+                                                                16, 1)).sum(axis=1)
+                      for s in range(2 * seeds)])                        # (2 seeds, 2)
+    shared = costs[:seeds, 0] - costs[:seeds, 1]
+    independent = costs[:seeds, 0] - costs[seeds:, 1]
+    alone = costs[:seeds, 0]
+    assert alone.std() > 0
+    assert shared.std() < 0.5 * alone.std()
+    assert shared.std() < 0.5 * independent.std()
+
+
+@pytest.mark.parametrize("n_sensors", [1, 2], ids=["one-sensor", "two-sensors"])
+def test_candidate_result_independent_of_batch(n_sensors):
+    """A candidate's estimate does not depend on which other candidates share its batch."""
+    prior = _blob(100.0, 110.0, 15.0)
+    pp = PredictedPrior.build(GRID, prior, KERNEL, 3)
+    batch = np.array([[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [-0.2, 0.0, 0.1], [0.2, -0.2, 0.2]])
+    draws = Draws.draw(np.random.default_rng(3), 3, 32, n_sensors)
+    other = [_track(SENSOR, (130.0, 70.0, NORTH), np.zeros((1, 3)))][:n_sensors - 1]
+
+    def run(controls):
+        return expected_entropy(pp, [_track(SENSOR, (100.0, 60.0, NORTH), controls), *other],
+                                draws)
+
+    full = run(batch)
+    for i in range(len(batch)):
+        np.testing.assert_allclose(run(batch[i:i + 1])[0], full[i], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(run(batch[::-1])[::-1], full, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(run(batch[[2, 0]]), full[[2, 0]], rtol=1e-9, atol=1e-9)
+
+
+def test_steps_mismatch_is_rejected():
+    """Tracks with a different number of steps than the predicted prior raise ValueError."""
+    pp = PredictedPrior.build(GRID, _blob(100.0, 110.0, 15.0), KERNEL, 3)
+    track = _track(SENSOR, (100.0, 60.0, NORTH), np.zeros((1, 4)))
+    with pytest.raises(ValueError, match="steps"):
+        expected_entropy(pp, [track], Draws.draw(np.random.default_rng(0), 4, 4, 1))

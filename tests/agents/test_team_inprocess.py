@@ -1,0 +1,109 @@
+"""Tests of the in-process team run (analysis/run.py): the run directory it writes, its
+reproducibility from the seed, and every strategy x coupling combination running end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from analysis.run import run_team
+from world.scenario import Scenario, load_scenario, with_overrides
+
+SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 3, "planner.budget": 6,
+         "planner.samples": 2, "team.agents": 2, "target.start": "fixed",
+         "target.start_x": 150.0, "target.start_y": 150.0, "team.start_y": 60.0,
+         "planner.max_rounds": 2}
+TIMING = ("plan_s", "predict_s")
+
+
+def _scenario(**overrides) -> Scenario:
+    return with_overrides(Scenario(), {**SMALL, **overrides})
+
+
+def _records(path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def _without_timing(path) -> list[str]:
+    """The lines of steps.jsonl re-serialised without the wall-time fields."""
+    out = []
+    for rec in _records(path):
+        for agent in rec["agents"]:
+            for key in TIMING:
+                agent.pop(key, None)
+        out.append(json.dumps(rec))
+    return out
+
+
+def test_run_team_writes_the_run_directory(tmp_path):
+    """run_team writes config.toml (round-trips), steps.jsonl (one record per step),
+    summary.json and run.png."""
+    sc = _scenario(**{"run.steps": 4})
+    summary = run_team(sc, tmp_path)
+    assert load_scenario(tmp_path / "config.toml") == sc
+    records = _records(tmp_path / "steps.jsonl")
+    assert len(records) == sc.run.steps
+    m, t_steps = sc.team.agents, sc.planner.horizon + 1
+    umax = sc.uav.max_turn_rate
+    for k, rec in enumerate(records):
+        assert rec["step"] == k
+        assert len(rec["target"]) == 2
+        assert len(rec["poses"]) == m and all(len(p) == 3 for p in rec["poses"])
+        assert len(rec["agents"]) == m
+        for j, agent in enumerate(rec["agents"]):
+            assert agent["agent"] == j and agent["step"] == k
+            assert math.isfinite(agent["entropy"])
+            assert len(agent["mean"]) == 2
+            assert len(agent["cov"]) == 2 and all(len(r) == 2 for r in agent["cov"])
+            assert abs(agent["control"]) <= umax + 1e-12
+            assert len(agent["plan"]) == t_steps
+            assert agent["control"] == agent["plan"][0]
+            assert set(agent["predicted"]) >= {"individual", "bound", "joint"}
+    assert records[0]["poses"][0][1] == pytest.approx(sc.grid.y0 + sc.team.start_y)
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["steps"] == sc.run.steps == summary["steps"]
+    assert saved["strategy"] == sc.team.strategy and saved["seed"] == sc.seed
+    assert (tmp_path / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_same_seed_reproduces_steps(tmp_path):
+    """Two runs of one scenario write identical steps.jsonl apart from the timing fields."""
+    sc = _scenario(**{"team.strategy": "full", "team.coupling": "bound"})
+    run_team(sc, tmp_path / "a")
+    run_team(sc, tmp_path / "b")
+    a, b = (_without_timing(tmp_path / d / "steps.jsonl") for d in ("a", "b"))
+    assert len(a) == sc.run.steps
+    assert a == b
+
+
+def test_different_seed_changes_steps(tmp_path):
+    """Another seed gives a different run."""
+    run_team(_scenario(seed=0), tmp_path / "a")
+    run_team(_scenario(seed=1), tmp_path / "b")
+    a, b = (_without_timing(tmp_path / d / "steps.jsonl") for d in ("a", "b"))
+    assert len(a) == len(b)
+    assert a != b
+
+
+@pytest.mark.parametrize("coupling", ["individual", "bound", "joint"])
+@pytest.mark.parametrize("strategy", ["independent", "greedy", "full"])
+def test_every_strategy_and_coupling_runs(tmp_path, strategy, coupling):
+    """Each strategy with each coupling mode completes a short run with sane records."""
+    sc = _scenario(**{"team.strategy": strategy, "team.coupling": coupling})
+    summary = run_team(sc, tmp_path)
+    records = _records(tmp_path / "steps.jsonl")
+    assert summary["steps"] == len(records) == sc.run.steps
+    assert summary["strategy"] == strategy and summary["coupling"] == coupling
+    assert math.isfinite(summary["mean_entropy"]) and math.isfinite(summary["rmse"])
+    likelihoods = sc.run.steps * sc.team.agents * (sc.team.agents - 1)
+    if strategy == "independent":
+        assert summary["messages"] == likelihoods                 # no plans on the bus
+    else:
+        assert summary["messages"] > likelihoods
+    for rec in records:
+        for agent in rec["agents"]:
+            assert agent["rounds"] >= 1
+            assert agent["evaluations"] <= agent["rounds"] * sc.planner.budget
+            assert sorted(agent["fused"]) == list(range(sc.team.agents))
