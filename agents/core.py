@@ -56,6 +56,12 @@ class AgentCore:
         self.likelihoods: dict[int, dict[int, Likelihood]] = {}   # step -> agent -> msg
         self.rejected = 0
         self._log: dict = {}
+        self._timing: dict = {}
+        # out-of-sequence fusion: for the last steps, the predicted prior and what was fused
+        self.window = scenario.comms.oosm_window
+        self.history: dict[int, tuple[NDArray, dict[int, Likelihood]]] = {}
+        self.late_fused = 0
+        self.too_old = 0
         self._sensors: dict[SensorSpec, object] = {spec: sensor}
 
     def initial_belief(self) -> NDArray:
@@ -73,7 +79,8 @@ class AgentCore:
         """Start step k at pose s_k with the belief predicted to k."""
         self.step = step
         self.pose = np.asarray(pose, dtype=float)
-        self._log = {"agent": self.id, "rounds": 0, "plan_s": 0.0, "evaluations": 0}
+        self._log = {"agent": self.id, "rounds": 0, "evaluations": 0}
+        self._timing = {"agent": self.id, "plan_s": 0.0, "predict_s": 0.0}
 
     def plan_round(self, step: int, rnd: int) -> Plan | None:
         """Plan in round ``rnd`` if the strategy says so; returns the Plan to broadcast."""
@@ -83,16 +90,17 @@ class AgentCore:
         previous = self.own_plan.controls if self.own_plan is not None else None
         decision = self.planner.plan(self.filter.belief, self.pose, step,
                                      self.strategy.coupling, visible, self.rng, previous)
-        plan = Plan(step=step, agent=self.id, round=rnd, controls=decision.controls,
-                    poses=decision.poses, corners=decision.corners,
-                    individual_cost=decision.individual_cost, sensor=self.spec)
-        self._log["rounds"] += 1
-        self._log["plan_s"] += decision.seconds
-        self._log["evaluations"] += decision.evaluations
-        self._log["objective"] = decision.objective
         self._moved = self.strategy.moved(
             self.own_plan.controls if self.own_plan is not None and self.own_plan.step == step
             else None, decision.controls)
+        plan = Plan(step=step, agent=self.id, round=rnd, controls=decision.controls,
+                    poses=decision.poses, corners=decision.corners,
+                    individual_cost=decision.individual_cost, sensor=self.spec,
+                    moved=self._moved)
+        self._log["rounds"] += 1
+        self._timing["plan_s"] += decision.seconds
+        self._log["evaluations"] += decision.evaluations
+        self._log["objective"] = decision.objective
         self.own_plan = plan
         return plan if self.strategy.shares_plans else None
 
@@ -109,7 +117,10 @@ class AgentCore:
             if held is None or (msg.step, msg.round) >= (held.step, held.round):
                 self.plans[msg.agent] = msg
         elif isinstance(msg, Likelihood):
-            self.likelihoods.setdefault(msg.step, {})[msg.agent] = msg
+            if msg.step in self.history or msg.step >= getattr(self, "step", 0):
+                self.likelihoods.setdefault(msg.step, {})[msg.agent] = msg
+            else:
+                self.too_old += 1          # older than the re-filtering window: dropped
         else:
             self.rejected += 1
 
@@ -128,7 +139,7 @@ class AgentCore:
         pred = self.planner.predictions(self.filter.belief, self.pose, step,
                                         self.own_plan.controls, others, self.rng)
         self._log["predicted"] = pred
-        self._log["predict_s"] = time.perf_counter() - t0
+        self._timing["predict_s"] = time.perf_counter() - t0
         return pred
 
     def observe(self, obs: Observation) -> Likelihood:
@@ -149,10 +160,34 @@ class AgentCore:
             self.grid.shape)
 
     def finish_step(self, step: int) -> dict:
-        """Fuse every likelihood held for step k (Eq. 27, 29), log, predict to k + 1 (Eq. 28)."""
+        """Fuse every likelihood held for step k (Eq. 27, 29), and any that arrived late for
+        an earlier step within the window by re-filtering from that step; log; predict to
+        k + 1 (Eq. 28). Returns this step's deterministic log record (timings apart, in
+        :attr:`timing`)."""
+        late = sorted(s for s in self.likelihoods if s < step)
+        collapsed = False
+        if late:
+            first = late[0]
+            belief = self.history[first][0]
+            for s in range(first, step):
+                prior, fused = self.history[s]
+                new = self.likelihoods.pop(s, {})
+                self.late_fused += len(new)
+                fused = {**fused, **new}
+                self.history[s] = (belief, fused)
+                self.filter.belief = belief
+                collapsed |= bool(np.any(self.filter.update(
+                    *[self.likelihood_on_grid(fused[a]) for a in sorted(fused)])))
+                self.filter.predict()
+                belief = self.filter.belief
+        prior = self.filter.belief
         held = self.likelihoods.pop(step, {})
-        liks = [self.likelihood_on_grid(held[a]) for a in sorted(held)]
-        collapsed = bool(np.any(self.filter.update(*liks)))
+        collapsed |= bool(np.any(self.filter.update(
+            *[self.likelihood_on_grid(held[a]) for a in sorted(held)])))
+        if self.window > 0:
+            self.history[step] = (prior, dict(held))
+            for s in [s for s in self.history if s <= step - self.window]:
+                del self.history[s]
         mean = self.filter.mean()
         cov = self.filter.covariance()
         _, map_xy = self.filter.map_cell()
@@ -166,8 +201,11 @@ class AgentCore:
             "control": float(self.own_plan.controls[0]) if self.own_plan else None,
             "plan": self.own_plan.controls.tolist() if self.own_plan else None,
             "fused": sorted(held),
+            "late_fused": self.late_fused,
+            "too_old": self.too_old,
             "collapsed": collapsed,
             "detected": [a for a in sorted(held) if not np.isnan(held[a].z)],
         })
+        self.timing = dict(self._timing)
         self.filter.predict()
         return rec

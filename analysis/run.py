@@ -1,14 +1,19 @@
-"""Run a team in one process: the world core and M agent cores over the in-memory transport.
+"""Run a team: the world and M agents, over the in-memory transport (threads in this process)
+or over Zenoh (one OS process each, :mod:`analysis.orchestrator`). One code path: the same
+runtimes (:class:`world.runtime.WorldRuntime`, :class:`agents.runtime.AgentRuntime`) and the
+same bytes on the wire, so equal seeds give byte-identical ``steps.jsonl`` on both.
 
-Writes a run directory: ``config.toml`` (fully resolved scenario), ``steps.jsonl`` (one JSON
-object per completed step, flushed as it completes, so a killed run stays readable up to its
-last step), ``summary.json`` and ``run.png``.
+A run directory holds ``config.toml`` (fully resolved scenario), ``steps.jsonl`` (one JSON
+object per completed step, flushed as it completes), ``timings.jsonl`` (wall-clock
+figures), ``summary.json`` and ``run.png``.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import secrets
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -16,97 +21,102 @@ from pathlib import Path
 import numpy as np
 
 from agents.core import AgentCore
+from agents.runtime import AgentRuntime
 from agents.strategies import make_strategy
-from comms.memory import MemoryTransport
-from world.core import WorldCore, make_sensor, sensor_spec
+from comms.links import LinkLimits
+from comms.memory import MemoryNetwork
+from world.core import RunSeeds, WorldCore, make_sensor, sensor_spec
+from world.runtime import WorldRuntime
 from world.scenario import Scenario, dump_scenario
 
-__all__ = ["run_team", "summarize"]
+__all__ = ["build_agent", "link_limits", "run_team", "summarize", "write_outputs"]
 
 
-def _deliver(bus: MemoryTransport, agents: list[AgentCore]) -> None:
-    for agent in agents:
-        for msg in bus.drain(agent.id):
-            agent.receive(msg)
+def link_limits(scenario: Scenario) -> LinkLimits:
+    """The scenario's agent-to-agent link limits."""
+    c = scenario.comms
+    return LinkLimits(latency=c.latency, jitter=c.jitter, bandwidth=c.bandwidth, loss=c.loss,
+                      comm_range=c.comm_range)
 
 
-def run_team(scenario: Scenario, out: str | Path | None = None,
-             progress: Callable[[dict], None] | None = None,
-             predictions: bool = True) -> dict:
-    """Run ``scenario`` for ``run.steps`` steps; returns the summary (and writes ``out``)."""
-    t_start = time.perf_counter()
-    m = scenario.team.agents
-    world = WorldCore(scenario)
-    poses = world.reset(scenario.seed)
-    spec, sensor = sensor_spec(scenario), make_sensor(scenario)
+def build_agent(scenario: Scenario, agent: int, predictions: bool = True) -> AgentCore:
+    """Agent ``agent``'s core, with its own random stream of the run."""
     p = scenario.planner
     strategy = make_strategy(scenario.team.strategy, scenario.team.coupling, p.max_rounds,
                              p.change_tol)
-    agents = [AgentCore(j, scenario, strategy, spec, sensor, world.seeds.agent(j),
-                        predictions=predictions) for j in range(m)]
-    bus = MemoryTransport(m)
+    seeds = RunSeeds(scenario.seed, scenario.team.agents)
+    return AgentCore(agent, scenario, strategy, sensor_spec(scenario), make_sensor(scenario),
+                     seeds.agent(agent), predictions=predictions)
+
+
+def run_team(scenario: Scenario, out: str | Path | None = None,
+             progress: Callable[[dict], None] | None = None, predictions: bool = True,
+             wait_timeout: float = 120.0) -> dict:
+    """Run ``scenario`` in this process over the in-memory transport; returns the summary
+    (and writes the run directory ``out`` if given)."""
+    t_start = time.perf_counter()
+    m = scenario.team.agents
     out_dir = Path(out) if out is not None else None
-    log = None
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "config.toml").write_text(dump_scenario(scenario))
-        log = (out_dir / "steps.jsonl").open("w")
-    records = []
-    try:
-        for k in range(scenario.run.steps):
-            for a in agents:
-                a.begin_step(k, poses[a.id])
-            rnd = 0
-            while True:
-                changed = False
-                for a in agents:
-                    msg = a.plan_round(k, rnd)
-                    if strategy.plans_in_round(a.id, m, rnd):
-                        changed |= a.moved_last_round()
-                    if msg is not None:
-                        bus.broadcast(a.id, msg)
-                _deliver(bus, agents)
-                if strategy.done(m, rnd, changed):
-                    break
-                rnd += 1
-            controls = {a.id: a.control(k).u for a in agents}
-            for a in agents:
-                a.account(k)
-            truth = world.truth()
-            obs = world.step(controls)
-            for a in agents:
-                bus.broadcast(a.id, a.observe(obs[a.id]))
-            _deliver(bus, agents)
-            recs = [a.finish_step(k) for a in agents]
-            poses = {j: obs[j].next_pose for j in obs}
-            rec = {"step": k, "target": truth["target"].tolist(),
-                   "poses": truth["poses"].tolist(), "rounds": rnd + 1, "agents": recs}
-            records.append(rec)
-            if log is not None:
-                log.write(json.dumps(rec) + "\n")
-                log.flush()
-            if progress is not None:
-                progress(rec)
-    finally:
-        if log is not None:
-            log.close()
-    summary = summarize(scenario, records, time.perf_counter() - t_start)
-    summary["messages"] = bus.sent
-    if out_dir is not None:
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        from analysis.plots import plot_run
+    net = MemoryNetwork(m, secrets.token_hex(4), secrets.token_bytes(32))
+    limits = link_limits(scenario)
+    runtimes = [AgentRuntime(build_agent(scenario, j, predictions), net.endpoint(j), limits,
+                             scenario.seed, wait_timeout) for j in range(m)]
+    errors: list[BaseException] = []
 
-        plot_run(scenario, records, out_dir / "run.png")
+    def agent_main(rt: AgentRuntime) -> None:
+        try:
+            rt.run()
+        except BaseException as exc:
+            errors.append(exc)
+
+    threads = [threading.Thread(target=agent_main, args=(rt,), daemon=True,
+                                name=f"agent-{rt.id}") for rt in runtimes]
+    for t in threads:
+        t.start()
+    world_rt = WorldRuntime(WorldCore(scenario), net.endpoint("world"), out_dir, progress,
+                            wait_timeout, alive=lambda: not errors)
+    try:
+        lines = world_rt.run()
+    except BaseException:
+        world_rt.abort("the world stopped")
+        if errors:
+            raise errors[0] from None
+        raise
+    finally:
+        for t in threads:
+            t.join(timeout=10.0)
+    if errors:
+        raise errors[0]
+    summary = summarize(scenario, lines, time.perf_counter() - t_start)
+    summary.update({"transport": "memory", "agent_pids": [],
+                    "rejected": world_rt.ep.rejected + sum(rt.ep.rejected for rt in runtimes)})
+    if out_dir is not None:
+        write_outputs(scenario, lines, summary, out_dir)
     return summary
 
 
+def write_outputs(scenario: Scenario, lines: list[dict], summary: dict, out_dir: Path) -> None:
+    """``summary.json`` and ``run.png``."""
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    from analysis.plots import plot_run
+
+    plot_run(scenario, lines, out_dir / "run.png")
+
+
 def summarize(scenario: Scenario, records: list[dict], wall_s: float) -> dict:
-    """Headline figures of a run from its per-step records."""
+    """Headline figures of a run from its per-step lines."""
     ent = np.array([[a["entropy"] for a in r["agents"]] for r in records])      # (K, M)
     err = np.array([[math.dist(a["mean"], r["target"]) for a in r["agents"]]
                     for r in records])
-    plan_s = np.array([[a["plan_s"] for a in r["agents"]] for r in records])
     detected = [r["step"] for r in records if any(a["detected"] for a in r["agents"])]
+    last = [a.get("comms", {}) for a in records[-1]["agents"]] if records else []
+    sent = sum(c.get("sent_bytes", 0) for c in last)
+    dropped = sum(c.get("lost", 0) + c.get("out_of_range", 0) for c in last) + sum(
+        a.get("too_old", 0) for a in (records[-1]["agents"] if records else []))
+    delivered = sum(c.get("delivered", 0) for c in last)
     return {
         "steps": len(records), "agents": scenario.team.agents,
         "strategy": scenario.team.strategy, "coupling": scenario.team.coupling,
@@ -117,5 +127,9 @@ def summarize(scenario: Scenario, records: list[dict], wall_s: float) -> dict:
         "rmse": float(np.sqrt((err**2).mean())) if err.size else math.nan,
         "first_detection_step": detected[0] if detected else None,
         "detections": len(detected),
-        "plan_ms_median": float(np.median(plan_s) * 1e3) if plan_s.size else math.nan,
+        "bytes_sent": int(sent),
+        "messages_sent": int(sum(c.get("sent_msgs", 0) for c in last)),
+        "messages_delivered": int(delivered),
+        "messages_dropped": int(dropped),
+        "missing_controls": int(sum(len(r.get("missing_controls", [])) for r in records)),
     }

@@ -8,6 +8,8 @@ were delivered to its agent.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -99,7 +101,22 @@ def test_make_strategy_rejects_unknown_name():
 def _spy_run(monkeypatch, strategy: str, coupling: str = "bound") -> dict:
     """Run a 2-agent team, recording received messages, sent plans and planner calls."""
     log: dict = {"received": {}, "sent": [], "plan": [], "predict": []}
-    who: list = []
+    stacks: dict = {}        # agents run in threads: one call stack per thread
+
+    class _Who:
+        def _stack(self):
+            return stacks.setdefault(threading.get_ident(), [])
+
+        def append(self, item):
+            self._stack().append(item)
+
+        def pop(self):
+            return self._stack().pop()
+
+        def __getitem__(self, i):
+            return self._stack()[i]
+
+    who = _Who()
     orig_receive, orig_round = AgentCore.receive, AgentCore.plan_round
     orig_account = AgentCore.account
     orig_plan, orig_pred = RecedingHorizonPlanner.plan, RecedingHorizonPlanner.predictions
@@ -209,4 +226,6 @@ def test_independent_team_shares_no_plans(monkeypatch):
     for c in log["plan"]:
         assert c["coupling"] == "individual" and c["plans"] == [] and c["round"] == 0
     sc = log["scenario"]
-    assert log["summary"]["messages"] == sc.run.steps * sc.team.agents * (sc.team.agents - 1)
+    # only likelihoods travel between agents: one per agent per step to every other agent
+    assert log["summary"]["messages_delivered"] == \
+        sc.run.steps * sc.team.agents * (sc.team.agents - 1)

@@ -99,9 +99,9 @@ def test_every_strategy_and_coupling_runs(tmp_path, strategy, coupling):
     assert math.isfinite(summary["mean_entropy"]) and math.isfinite(summary["rmse"])
     likelihoods = sc.run.steps * sc.team.agents * (sc.team.agents - 1)
     if strategy == "independent":
-        assert summary["messages"] == likelihoods                 # no plans on the bus
+        assert summary["messages_delivered"] == likelihoods                 # no plans on the bus
     else:
-        assert summary["messages"] > likelihoods
+        assert summary["messages_delivered"] > likelihoods
     for rec in records:
         for agent in rec["agents"]:
             assert agent["rounds"] >= 1

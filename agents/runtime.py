@@ -1,0 +1,191 @@
+"""The agent's loop: an :class:`AgentCore` behind a transport endpoint, in simulated time.
+
+The same loop runs in a thread over the in-memory transport and in its own OS process over
+Zenoh. Wall-clock waiting only decides *when* the loop may go on; *what* it does depends on
+simulated times alone (the timing model in docs/ARCHITECTURE.md):
+
+- plan round r of step k happens at ``k dt + (dt / 2) r / R`` (R: the strategy's round cap);
+- the control, the observation and the likelihood broadcast at ``k dt + dt / 2``;
+- fusion at ``(k + 1) dt``: every team message whose simulated delivery time
+  (:mod:`comms.links`) has come is handed to the core, the rest wait in a queue ordered by
+  delivery time (late likelihoods are re-filtered by the core, within its window).
+
+To keep that deterministic the loop waits, by the wall clock, until every message that is
+*sent* at a simulated time it depends on has physically arrived (every agent sends its plan
+each round it plans and its likelihood each step, whatever the link then does with them), and
+the round bookkeeping of full cooperation (the plans' ``moved`` flags) is read from every
+sent plan, lost or not: the step clock is the simulator's, not a limited link's.
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from agents.core import AgentCore
+from comms.base import Endpoint
+from comms.links import Link, LinkLimits
+from comms.messages import Hello, Likelihood, Observation, Plan, Shutdown, Start, StepRecord
+
+__all__ = ["AgentRuntime", "RunAborted", "round_cap"]
+
+
+class RunAborted(RuntimeError):
+    """The run was shut down, or a peer stayed silent past the wait limit."""
+
+
+def round_cap(strategy_name: str, n_agents: int, max_rounds: int) -> int:
+    """R, the most plan rounds a step can hold (spaces the rounds in simulated time)."""
+    if strategy_name == "greedy":
+        return max(n_agents, 1)
+    if strategy_name == "full":
+        return max_rounds
+    return 1
+
+
+class AgentRuntime:
+    """Runs one agent for a whole run over ``endpoint``."""
+
+    def __init__(self, core: AgentCore, endpoint: Endpoint, limits: LinkLimits, seed: int,
+                 wait_timeout: float = 120.0,
+                 alive: Callable[[], bool] | None = None) -> None:
+        sc = core.scenario
+        self.core = core
+        self.ep = endpoint
+        self.id = core.id
+        self.m = sc.team.agents
+        self.dt = sc.world.dt
+        self.steps = sc.run.steps
+        self.strategy = core.strategy
+        self.rounds = round_cap(self.strategy.name, self.m, sc.planner.max_rounds)
+        self.links = {a: Link(limits, seed, a, self.id) for a in range(self.m) if a != self.id}
+        self.wait_timeout = wait_timeout
+        self.alive = alive or (lambda: True)
+        self.held: list = []                 # heap of (deliver_at, src, seq, msg)
+        self.plans_sent: dict[tuple[int, int, int], bool] = {}   # (step, round, src) -> moved
+        self.liks_sent: set[tuple[int, int]] = set()             # (step, src)
+        self.observations: dict[int, Observation] = {}
+        self.start: Start | None = None
+        self.pose = None
+        self.stats = {"sent_msgs": 0, "sent_bytes": 0, "team_msgs": 0, "team_bytes": 0,
+                      "delivered": 0, "lost": 0, "out_of_range": 0, "delay_sum": 0.0}
+        self.last_seq: dict[int, int] = {}
+
+    # --- messages ---------------------------------------------------------------------------
+    def _send(self, dest, msg, t: float) -> None:
+        pos = None if self.pose is None else (float(self.pose[0]), float(self.pose[1]))
+        size = self.ep.send(dest, msg, t, pos)
+        self.stats["sent_msgs"] += 1
+        self.stats["sent_bytes"] += size
+
+    def _pump(self, timeout: float) -> bool:
+        """Receive and file one message; False if none came within ``timeout``."""
+        env = self.ep.recv(timeout)
+        if env is None:
+            return False
+        msg = env.msg
+        if isinstance(msg, Plan | Likelihood):
+            src = env.src
+            if not isinstance(src, int) or src not in self.links or msg.agent != src:
+                self.ep.rejected += 1
+                self.ep.reasons["team message from a non-agent or a forged agent id"] += 1
+                return True
+            self.stats["team_msgs"] += 1
+            self.stats["team_bytes"] += env.size
+            if isinstance(msg, Plan):
+                self.plans_sent[(msg.step, msg.round, src)] = msg.moved
+            else:
+                self.liks_sent.add((msg.step, src))
+            if env.seq <= self.last_seq.get(src, -1):
+                self.ep.reasons["team message out of order"] += 1
+            self.last_seq[src] = env.seq
+            mine = None if self.pose is None else (float(self.pose[0]), float(self.pose[1]))
+            link = self.links[src]
+            at = link.admit(env.time, env.size, env.pos, mine)
+            self.stats["lost"], self.stats["out_of_range"] = (
+                sum(lk.lost for lk in self.links.values()),
+                sum(lk.out_of_range for lk in self.links.values()))
+            if at is not None:
+                heapq.heappush(self.held, (at, src, env.seq, msg))
+                self.stats["delay_sum"] += at - env.time
+        elif isinstance(msg, Observation):
+            if msg.agent == self.id and env.src == "world":
+                self.observations[msg.step] = msg
+        elif isinstance(msg, Start):
+            if env.src == "world":
+                self.start = msg
+        elif isinstance(msg, Shutdown):
+            raise RunAborted(f"agent {self.id}: shut down by the world ({msg.reason})")
+        return True
+
+    def _wait(self, ready: Callable[[], bool], what: str) -> None:
+        """Pump messages until ``ready()``; RunAborted after the wait limit."""
+        deadline = time.monotonic() + self.wait_timeout
+        while not ready():
+            if time.monotonic() > deadline:
+                raise RunAborted(f"agent {self.id}: waited {self.wait_timeout:.0f} s for {what}")
+            if not self._pump(0.05) and not self.alive():
+                raise RunAborted(f"agent {self.id}: the orchestrator is gone")
+
+    def _deliver_until(self, t: float) -> None:
+        """Hand the core every held message due by simulated time ``t``."""
+        while self.held and self.held[0][0] <= t + 1e-9:
+            _, _, _, msg = heapq.heappop(self.held)
+            self.stats["delivered"] += 1
+            self.core.receive(msg)
+
+    # --- the run ----------------------------------------------------------------------------
+    def run(self) -> None:
+        """Hello, wait for Start, then every step; raises RunAborted on a shutdown."""
+        self._send("world", Hello(agent=self.id, pid=os.getpid()), 0.0)
+        self._wait(lambda: self.start is not None, "the world's start")
+        self.pose = np.asarray(self.start.poses[self.id], dtype=float)
+        for k in range(self.steps):
+            self.step(k)
+
+    def step(self, k: int) -> None:
+        """One step of the timing model."""
+        core, dt, m = self.core, self.dt, self.m
+        t0 = k * dt
+        wall0 = time.perf_counter()
+        core.begin_step(k, self.pose)
+        planners = []
+        rnd = 0
+        while True:
+            t_r = t0 + 0.5 * dt * rnd / self.rounds
+            self._deliver_until(t_r)
+            planners = [a for a in range(m) if self.strategy.plans_in_round(a, m, rnd)]
+            plan = core.plan_round(k, rnd)
+            if plan is not None:
+                self._send("team", plan, t_r)
+            changed = self.id in planners and core.moved_last_round()
+            if self.strategy.shares_plans:
+                others = [a for a in planners if a != self.id]
+                self._wait(lambda r=rnd, o=others: all((k, r, a) in self.plans_sent for a in o),
+                           f"the plans of round {rnd} of step {k}")
+                changed |= any(self.plans_sent[(k, rnd, a)] for a in others)
+            if self.strategy.done(m, rnd, changed):
+                break
+            rnd += 1
+        t_obs = t0 + 0.5 * dt
+        self._send("world", core.control(k), t_obs)
+        core.account(k)
+        self._wait(lambda: k in self.observations, f"the observation of step {k}")
+        obs = self.observations.pop(k)
+        self._send("team", core.observe(obs), t_obs)
+        self._wait(lambda: all((k, a) in self.liks_sent for a in self.links),
+                   f"the likelihoods of step {k}")
+        self._deliver_until(t0 + dt)
+        rec = core.finish_step(k)
+        rec["comms"] = {key: (round(v, 9) if isinstance(v, float) else v)
+                        for key, v in self.stats.items()}
+        timing = dict(core.timing)
+        timing["step_wall_s"] = time.perf_counter() - wall0
+        timing["rejected"] = self.ep.rejected
+        self._send("world", StepRecord(step=k, agent=self.id, record=rec, timing=timing),
+                   t0 + dt)
+        self.pose = np.asarray(obs.next_pose, dtype=float)

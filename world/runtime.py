@@ -1,0 +1,143 @@
+"""The world's loop: the :class:`WorldCore` behind a transport endpoint, and the run's log.
+
+Each step: wait for every agent's control (a wall-clock deadline; a missing control keeps
+that agent's previous one and is logged), step the world, send each agent its observation,
+collect every agent's step record, and append one line to ``steps.jsonl`` (deterministic
+content) and one to ``timings.jsonl`` (wall-clock figures), flushed at once: a run killed
+at any moment leaves its log readable up to its last completed step.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from comms.base import Endpoint
+from comms.messages import Control, Hello, Shutdown, Start, StepRecord
+from world.core import WorldCore
+
+__all__ = ["WorldRuntime"]
+
+
+class WorldAborted(RuntimeError):
+    """An agent stayed silent past the wait limit."""
+
+
+class WorldRuntime:
+    """Runs the world for a whole run over ``endpoint``; writes the logs into ``out``."""
+
+    def __init__(self, world: WorldCore, endpoint: Endpoint, out: str | Path | None,
+                 progress: Callable[[dict], None] | None = None, wait_timeout: float = 120.0,
+                 alive: Callable[[], bool] | None = None) -> None:
+        self.world = world
+        self.sc = world.scenario
+        self.ep = endpoint
+        self.m = world.n_agents
+        self.out = Path(out) if out is not None else None
+        self.progress = progress
+        self.wait_timeout = wait_timeout
+        self.alive = alive or (lambda: True)
+        self.pids: dict[int, int] = {}
+        self.controls: dict[tuple[int, int], float] = {}
+        self.records: dict[tuple[int, int], StepRecord] = {}
+        self.records_out: list[dict] = []
+        self.previous = {j: 0.0 for j in range(self.m)}
+        self.missing_controls = 0
+
+    def _pump(self, timeout: float) -> bool:
+        env = self.ep.recv(timeout)
+        if env is None:
+            return False
+        msg, src = env.msg, env.src
+        if not isinstance(src, int) or not 0 <= src < self.m:
+            self.ep.rejected += 1
+            self.ep.reasons["message to the world from a non-agent"] += 1
+            return True
+        if isinstance(msg, Hello) and msg.agent == src:
+            self.pids[src] = msg.pid
+        elif isinstance(msg, Control) and msg.agent == src:
+            self.controls[(msg.step, src)] = msg.u
+        elif isinstance(msg, StepRecord) and msg.agent == src:
+            self.records[(msg.step, src)] = msg
+        else:
+            self.ep.rejected += 1
+            self.ep.reasons[f"unexpected {type(msg).__name__} from agent {src}"] += 1
+        return True
+
+    def _wait(self, ready: Callable[[], bool], what: str, limit: float) -> bool:
+        deadline = time.monotonic() + limit
+        while not ready():
+            if time.monotonic() > deadline:
+                return False
+            if not self._pump(0.05) and not self.alive():
+                raise WorldAborted(f"a peer is gone while waiting for {what}")
+        return True
+
+    def run(self) -> list[dict]:
+        """The whole run; returns the per-step lines."""
+        sc, m = self.sc, self.m
+        poses = self.world.reset(sc.seed)
+        if not self._wait(lambda: len(self.pids) == m, "hello", self.wait_timeout):
+            raise WorldAborted(f"only agents {sorted(self.pids)} of {m} said hello within "
+                               f"{self.wait_timeout:.0f} s")
+        steps_f = timings_f = None
+        if self.out is not None:
+            self.out.mkdir(parents=True, exist_ok=True)
+            steps_f = (self.out / "steps.jsonl").open("w")
+            timings_f = (self.out / "timings.jsonl").open("w")
+        start_wall = time.perf_counter()
+        try:
+            import numpy as np
+
+            self.ep.send("team", Start(poses=np.stack([poses[j] for j in range(m)])), 0.0)
+            for k in range(sc.run.steps):
+                wall0 = time.perf_counter()
+                self._wait(lambda k=k: all((k, j) in self.controls for j in range(m)),
+                           "controls", sc.comms.control_deadline)
+                missing = [j for j in range(m) if (k, j) not in self.controls]
+                self.missing_controls += len(missing)
+                u = {j: self.controls.pop((k, j), self.previous[j]) for j in range(m)}
+                self.previous = dict(u)
+                truth = self.world.truth()
+                obs = self.world.step(u)
+                t_obs = (k + 0.5) * sc.world.dt
+                for j in range(m):
+                    self.ep.send(j, obs[j], t_obs)
+                if not self._wait(lambda k=k: all((k, j) in self.records for j in range(m)),
+                                  "step records", self.wait_timeout):
+                    late = [j for j in range(m) if (k, j) not in self.records]
+                    raise WorldAborted(f"no step record of step {k} from agents {late} within "
+                                       f"{self.wait_timeout:.0f} s")
+                recs = [self.records.pop((k, j)) for j in range(m)]
+                line = {"step": k, "target": truth["target"].tolist(),
+                        "poses": truth["poses"].tolist(), "controls": [u[j] for j in range(m)],
+                        "missing_controls": missing,
+                        "rounds": max(r.record.get("rounds", 0) for r in recs),
+                        "agents": [r.record for r in recs]}
+                timing = {"step": k, "wall_s": time.perf_counter() - wall0,
+                          "elapsed_s": time.perf_counter() - start_wall,
+                          "world_rejected": self.ep.rejected,
+                          "agents": [r.timing for r in recs]}
+                self.records_out.append(line)
+                if steps_f is not None:
+                    steps_f.write(json.dumps(line) + "\n")
+                    steps_f.flush()
+                    timings_f.write(json.dumps(timing) + "\n")
+                    timings_f.flush()
+                if self.progress is not None:
+                    self.progress(line | {"_timing": timing})
+            self.ep.send("team", Shutdown(reason="done"), sc.run.steps * sc.world.dt)
+        finally:
+            if steps_f is not None:
+                steps_f.close()
+                timings_f.close()
+        return self.records_out
+
+    def abort(self, reason: str) -> None:
+        """Tell every agent to stop."""
+        try:
+            self.ep.send("team", Shutdown(reason=reason), 0.0)
+        except Exception:
+            pass
