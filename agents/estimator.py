@@ -25,11 +25,10 @@ With a moving target the expectation has no closed form (Eq. 14-15). Two estimat
   of the cells holding mass (relative mass below 1e-15 is dropped), padded for the diffusion
   over the horizon.
 
-Both return the per-step expected entropies ``(C, N + 1)``; ``J`` is their sum. They estimate
-the same expectation up to one modelling difference: the fast estimator places the target at
-its cell's centre at the first detection (it is drawn from the grid belief), the reference
-moves it continuously from the start; with q = 10 m^2 on 5 m cells that shifts the expected
-entropies by about 1 % (tests/agents/test_estimator.py), and it vanishes for a static target.
+Both return the per-step expected entropies ``(C, N + 1)``; ``J`` is their sum. In both the
+true target moves continuously; the fast estimator draws its cell at the first detection from
+the grid belief and its place in the cell uniformly (detection is decided at the cell centre,
+where the grid's p_detect is defined).
 """
 
 from __future__ import annotations
@@ -83,6 +82,7 @@ class Draws:
     det: NDArray         # (T, T, K, M) uniforms: detections
     noise: NDArray       # (T, T, K, M) standard normals: measurement noise
     walk: NDArray        # (T, T, K, 2) standard normals: target random walk
+    jitter: NDArray      # (T, K, 2) uniforms: the target's place inside its cell
 
     @classmethod
     def draw(cls, rng: np.random.Generator, steps: int, samples: int, sensors: int) -> Draws:
@@ -92,7 +92,7 @@ class Draws:
         strata = (np.arange(k) + rng.random((t, k))) / k
         return cls(cell=rng.permuted(strata, axis=1), first=rng.random((t, k)),
                    det=rng.random((t, t, k, m)), noise=rng.standard_normal((t, t, k, m)),
-                   walk=rng.standard_normal((t, t, k, 2)))
+                   walk=rng.standard_normal((t, t, k, 2)), jitter=rng.random((t, k, 2)))
 
     @property
     def samples(self) -> int:
@@ -334,7 +334,10 @@ def _branch_start(t: int, f: int, q_minus: NDArray, stratum: NDArray, weight: ND
     idx = np.searchsorted(cdf.ravel(), u.ravel(), side="right").reshape(u.shape)
     idx = np.clip(idx - offset * flat.shape[1], 0, flat.shape[1] - 1)
     jy, jx = np.divmod(idx, wx)
-    pos = np.stack([frame["cx"][offset, 0, jx], frame["cy"][offset, jy, 0]], axis=-1)
+    # which sensors detect is decided at the cell's centre (where p_detect is defined); the
+    # target itself lies anywhere in the cell, as the world's does
+    centre = np.stack([frame["cx"][offset, 0, jx], frame["cy"][offset, jy, 0]], axis=-1)
+    pos = centre + (draws.jitter[t][None] - 0.5) * cell
     m_sensors = len(fields)
     order = np.arange(m_sensors)
     p_det = np.stack([fl[0][offset, jy, jx] for fl in fields], axis=-1)     # (C, K, M)
@@ -403,7 +406,7 @@ def expected_entropy_reference(grid: Grid, prior: NDArray, kernel: NDArray,
                                samples: int) -> NDArray[np.float64]:
     """The plain Monte-Carlo definition of the horizon's expected entropies (slow oracle).
 
-    For each of ``samples`` draws: a target cell from the prior (at its centre), then for
+    For each of ``samples`` draws: a target cell from the prior (uniform inside it), then for
     each step: every sensor samples its observation of the true position, the full-grid
     belief is updated with all likelihoods (Eq. 27, 29), its entropy recorded, then
     predicted (Eq. 28) while the target walks. Loops over candidates and samples.
@@ -418,7 +421,7 @@ def expected_entropy_reference(grid: Grid, prior: NDArray, kernel: NDArray,
     for c in range(n_cand):
         for _ in range(samples):
             cell = rng.choice(flat_prior.size, p=flat_prior)
-            x = grid.points[cell].copy()
+            x = grid.points[cell] + (rng.random(2) - 0.5) * grid.cell   # anywhere in the cell
             b = prior / prior.sum()
             for t in range(t_steps):
                 if t > 0:

@@ -159,10 +159,11 @@ class RecedingHorizonPlanner:
         parts["value"] = value
         return parts
 
-    def draws(self, rng: np.random.Generator, n_others: int) -> dict:
-        """Common random numbers of one decision, for the own sensor and for the team."""
+    def draws(self, rng: np.random.Generator, n_others: int, samples: int | None = None) -> dict:
+        """Common random numbers of one decision, for the own sensor and for the team;
+        ``samples`` histories per sensor (default: the planner's) spread over the steps."""
         t = self.steps
-        k = max(1, round(self.params.samples / t))    # the history budget, spread over t
+        k = max(1, round((samples or self.params.samples) / t))
         return {"own": Draws.draw(rng, t, k, 1), "team": Draws.draw(rng, t, k, 1 + n_others)}
 
     def teammate_views(self, plans: list[Plan], step: int) -> list[tuple[SensorTrack, NDArray]]:
@@ -254,7 +255,7 @@ class RecedingHorizonPlanner:
         views = self.teammate_views(plans, step)
         fresh = [p for p in plans if p.aligned(step, self.steps) is not None]
         prior = PredictedPrior.build(self.grid, belief, self.kernel, self.steps)
-        draws = self.draws(rng, len(views))
+        draws = self.draws(rng, len(views), self.params.prediction_samples)
         own = self.track(pose, np.asarray(controls)[None])
         m_agents = 1 + len(views)
         c_term = (1 - m_agents) * float(prior.entropies().sum())
