@@ -1,7 +1,9 @@
 """The ``searchtrack`` command line. All user-facing text lives here.
 
 Subcommands:
-  sim [options] --out DIR      run a team in one process (world + agents, in-memory messages)
+  run [options] --out DIR      run a team: a world process and one process per agent (Zenoh)
+  sim [options] --out DIR      alias of `run --transport memory` (one process, threads)
+  world / agent                the process shells that `run` starts
   figures coupling --out DIR   the paper's Fig. 4 and 5 (I and Î for two scalar sensors)
   figures planner --out DIR    Fig. 1, 3, 6-8 and the prediction-accuracy table
   bench filter [--json FILE]   speed of the grid filter step
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -57,12 +60,16 @@ def _scenario_from_args(args: argparse.Namespace) -> Scenario:
     pairs = {"team.agents": args.agents, "team.strategy": args.strategy,
              "team.coupling": args.coupling, "planner.horizon": args.horizon,
              "run.steps": args.steps, "seed": args.seed, "planner.budget": args.budget,
-             "planner.samples": args.samples}
+             "planner.samples": args.samples, "comms.latency": args.latency,
+             "comms.jitter": args.jitter, "comms.bandwidth": args.bandwidth,
+             "comms.loss": args.loss, "comms.comm_range": args.comm_range}
     overrides = {k: v for k, v in pairs.items() if v is not None}
     names = {"team.agents": "--agents", "team.strategy": "--strategy",
              "team.coupling": "--coupling", "planner.horizon": "--horizon",
              "run.steps": "--steps", "seed": "--seed", "planner.budget": "--budget",
-             "planner.samples": "--samples"}
+             "planner.samples": "--samples", "comms.latency": "--latency",
+             "comms.jitter": "--jitter", "comms.bandwidth": "--bandwidth",
+             "comms.loss": "--loss", "comms.comm_range": "--comm-range"}
     try:
         return with_overrides(scenario, overrides)
     except ConfigError as exc:
@@ -74,23 +81,51 @@ def _scenario_from_args(args: argparse.Namespace) -> Scenario:
         raise ConfigError(text) from None
 
 
-def _cmd_sim(args: argparse.Namespace) -> int:
+def _cmd_run(args: argparse.Namespace) -> int:
+    """``run`` and its alias ``sim`` (= ``run --transport memory``): one code path."""
+    from analysis.orchestrator import run_distributed
     from analysis.run import run_team
 
     scenario = _scenario_from_args(args)
+    transport = "memory" if args.command == "sim" else (args.transport
+                                                         or scenario.comms.transport)
     total = scenario.run.steps
+    t0 = time.monotonic()
 
     def progress(rec: dict) -> None:
         k = rec["step"] + 1
         if k % max(1, total // 20) == 0 or k == total:
             ent = ", ".join(f"{a['entropy']:.2f}" for a in rec["agents"])
-            print(f"step {k:>5}/{total}  entropy [nats]: {ent}", flush=True)
+            msgs = sum(a.get("comms", {}).get("sent_msgs", 0) for a in rec["agents"])
+            el = time.monotonic() - t0
+            print(f"step {k:>5}/{total}  entropy [nats] {ent}  messages {msgs}  {el:6.1f} s, "
+                  f"{el / k * (total - k):6.1f} s left", flush=True)
 
-    summary = run_team(scenario, args.out, progress=progress)
-    print(f"wrote {args.out}: mean entropy {summary['mean_entropy']:.2f} nats, rms error "
-          f"{summary['rmse']:.1f} m, first detection at step {summary['first_detection_step']}"
-          f", {summary['wall_s']:.1f} s")
-    return 0
+    if transport == "memory":
+        summary = run_team(scenario, args.out, progress=progress)
+        code = 0
+    else:
+        code, summary = run_distributed(scenario, args.out, timeout=args.timeout,
+                                        printer=lambda s: print(s, flush=True),
+                                        zenoh_config=args.zenoh_config)
+    if summary is not None:
+        print(f"wrote {args.out}: {summary['steps']} steps over {transport}, mean entropy "
+              f"{summary['mean_entropy']:.2f} nats, rms error {summary['rmse']:.1f} m, "
+              f"first detection at step {summary['first_detection_step']}, "
+              f"{summary['wall_s']:.1f} s")
+    return code
+
+
+def _cmd_world(args: argparse.Namespace) -> int:
+    from analysis.processes import world_main
+
+    return world_main(args.config, args.run_id, args.listen, args.out, args.zenoh_config)
+
+
+def _cmd_agent(args: argparse.Namespace) -> int:
+    from analysis.processes import agent_main
+
+    return agent_main(args.id, args.config, args.run_id, args.connect, args.zenoh_config)
 
 
 def _cmd_figures_planner(args: argparse.Namespace) -> int:
@@ -141,19 +176,49 @@ def build_parser() -> argparse.ArgumentParser:
                           help="probability of a missed detection (default: 0, as the paper)")
     coupling.set_defaults(func=_cmd_figures_coupling)
 
-    sim = sub.add_parser("sim", help="run a team in one process and write a run directory")
-    sim.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
-    sim.add_argument("--agents", type=int, help="number of UAVs M")
-    sim.add_argument("--strategy", choices=("independent", "greedy", "full"))
-    sim.add_argument("--coupling", choices=("individual", "bound", "joint"))
-    sim.add_argument("--horizon", type=int, help="N: plans of N + 1 turn rates")
-    sim.add_argument("--steps", type=int, help="steps K to simulate")
-    sim.add_argument("--seed", type=int, help="the run's seed")
-    sim.add_argument("--budget", type=int, help="cost evaluations per plan decision")
-    sim.add_argument("--samples", type=int, help="sampled histories per branch")
-    sim.add_argument("--out", type=Path, default=Path("results/sim"),
-                     help="run directory (default: results/sim)")
-    sim.set_defaults(func=_cmd_sim)
+    for name, text in (("run", "run a team: the world and one process per agent over Zenoh "
+                                "(or --transport memory)"),
+                       ("sim", "alias of `run --transport memory`: the team in one process")):
+        cmd = sub.add_parser(name, help=text)
+        cmd.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
+        cmd.add_argument("--agents", type=int, help="number of UAVs M")
+        cmd.add_argument("--strategy", choices=("independent", "greedy", "full"))
+        cmd.add_argument("--coupling", choices=("individual", "bound", "joint"))
+        cmd.add_argument("--horizon", type=int, help="N: plans of N + 1 turn rates")
+        cmd.add_argument("--steps", type=int, help="steps K to simulate")
+        cmd.add_argument("--seed", type=int, help="the run's seed")
+        cmd.add_argument("--budget", type=int, help="cost evaluations per plan decision")
+        cmd.add_argument("--samples", type=int, help="sampled histories per sensor")
+        cmd.add_argument("--latency", type=float, help="link latency [s]")
+        cmd.add_argument("--jitter", type=float, help="link jitter [s]")
+        cmd.add_argument("--bandwidth", type=float, help="link bandwidth [bytes/s], 0 = no cap")
+        cmd.add_argument("--loss", type=float, help="message loss probability")
+        cmd.add_argument("--comm-range", type=float, help="communication range [m], 0 = any")
+        if name == "run":
+            cmd.add_argument("--transport", choices=("zenoh", "memory"),
+                             help="default: the scenario's comms.transport (zenoh)")
+            cmd.add_argument("--timeout", type=float, help="wall-clock limit [s]")
+            cmd.add_argument("--zenoh-config", help="a Zenoh JSON5 config for every session")
+        cmd.add_argument("--out", type=Path, default=Path(f"results/{name}"),
+                         help=f"run directory (default: results/{name})")
+        cmd.set_defaults(func=_cmd_run)
+
+    world = sub.add_parser("world", help="(internal) the world process of a run")
+    world.add_argument("--config", type=Path, required=True)
+    world.add_argument("--run-id", required=True)
+    world.add_argument("--listen", required=True, help="e.g. tcp/127.0.0.1:7447")
+    world.add_argument("--out", type=Path, required=True)
+    world.add_argument("--zenoh-config")
+    world.set_defaults(func=_cmd_world)
+
+    agent = sub.add_parser("agent", help="an agent process (also on another host: export "
+                           "SEARCHTRACK_KEY and pass --connect tcp/HOST:PORT)")
+    agent.add_argument("--id", type=int, required=True, help="this agent's index j")
+    agent.add_argument("--config", type=Path, required=True, help="the run's config.toml")
+    agent.add_argument("--run-id", required=True)
+    agent.add_argument("--connect", required=True, help="the world's endpoint, tcp/HOST:PORT")
+    agent.add_argument("--zenoh-config")
+    agent.set_defaults(func=_cmd_agent)
 
     bench = sub.add_parser("bench", help="benchmarks (print a table, optionally write JSON)")
     bsub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -23,6 +22,7 @@ import numpy as np
 from agents.core import AgentCore
 from agents.runtime import AgentRuntime
 from agents.strategies import make_strategy
+from comms.codec import new_run
 from comms.links import LinkLimits
 from comms.memory import MemoryNetwork
 from world.core import RunSeeds, WorldCore, make_sensor, sensor_spec
@@ -60,7 +60,7 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "config.toml").write_text(dump_scenario(scenario))
-    net = MemoryNetwork(m, secrets.token_hex(4), secrets.token_bytes(32))
+    net = MemoryNetwork(m, *new_run())
     limits = link_limits(scenario)
     runtimes = [AgentRuntime(build_agent(scenario, j, predictions), net.endpoint(j), limits,
                              scenario.seed, wait_timeout) for j in range(m)]

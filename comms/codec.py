@@ -37,7 +37,7 @@ from comms.messages import (
     StepRecord,
 )
 
-__all__ = ["Envelope", "MessageError", "decode", "encode"]
+__all__ = ["Envelope", "MessageError", "decode", "encode", "new_run"]
 
 _MAX_BYTES = 1 << 22   # 4 MiB: no message of a run is anywhere near
 _MAX_HORIZON = 64
@@ -57,6 +57,13 @@ class Envelope:
     time: float            # simulated send time [s]
     pos: tuple | None      # sender's (x, y) at sending [m]
     size: int              # bytes on the wire
+
+
+def new_run() -> tuple[str, bytes]:
+    """A fresh run id (12 hex digits: every run's envelopes have the same size) and HMAC key."""
+    import secrets
+
+    return secrets.token_hex(6), secrets.token_bytes(32)
 
 
 # --- encoding ----------------------------------------------------------------------------------

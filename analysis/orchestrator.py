@@ -1,0 +1,205 @@
+"""``searchtrack run``: the world and M agents as separate OS processes over Zenoh.
+
+The orchestrator writes the resolved ``config.toml``, picks a free loopback port, starts the
+world process (a Zenoh router listening on ``tcp/127.0.0.1:PORT``) and one process per agent
+(a Zenoh client connecting to it), shows progress from ``steps.jsonl`` as the world writes it,
+and tears everything down on success, Ctrl-C, a crashed child or a timeout. Children are
+fresh interpreters (never forked with a session), get the run's HMAC key through their
+environment (not their command line), die with the orchestrator (``PR_SET_PDEATHSIG`` and a
+parent check in their loops), and leave the log readable up to the last completed step.
+
+Exit codes: 0 done; 2 bad input; 3 a child failed; 4 timeout; 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from comms.codec import new_run
+from world.scenario import Scenario, dump_scenario
+
+__all__ = ["EXIT_CHILD", "EXIT_INTERRUPT", "EXIT_TIMEOUT", "free_port", "run_distributed"]
+
+EXIT_CHILD, EXIT_TIMEOUT, EXIT_INTERRUPT = 3, 4, 130
+KEY_ENV, PARENT_ENV = "SEARCHTRACK_KEY", "SEARCHTRACK_PARENT_PID"
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def _wait_listening(port: int, proc: subprocess.Popen, limit: float = 30.0) -> bool:
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            return False
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.settimeout(0.2)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return True
+        time.sleep(0.05)
+    return False
+
+
+def _tail(path: Path, offset: int) -> tuple[list[dict], int]:
+    """Complete new lines of a JSONL file from ``offset``."""
+    if not path.exists():
+        return [], offset
+    with path.open("rb") as fh:
+        fh.seek(offset)
+        data = fh.read()
+    end = data.rfind(b"\n")
+    if end < 0:
+        return [], offset
+    lines = []
+    for x in data[:end].split(b"\n"):
+        try:
+            lines.append(json.loads(x))
+        except ValueError:
+            continue  # progress only: a line we cannot read is not shown
+    return lines, offset + end + 1
+
+
+def _teardown(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None = None,
+                    printer=print, zenoh_config: str | None = None) -> tuple[int, dict | None]:
+    """Run ``scenario`` as processes; returns (exit code, summary or None)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png"):
+        (out / stale).unlink(missing_ok=True)
+    config = out / "config.toml"
+    config.write_text(dump_scenario(scenario))
+    run_id, key = new_run()
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    env = dict(os.environ, **{KEY_ENV: key.hex(), PARENT_ENV: str(os.getpid())})
+    base = [sys.executable, "-m", "analysis.cli"]
+    extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    procs: list[subprocess.Popen] = []
+    files = []
+
+    def spawn(name: str, args: list[str]) -> subprocess.Popen:
+        fh = (logs / f"{name}.log").open("w")
+        files.append(fh)
+        p = subprocess.Popen(base + args, env=env, stdout=fh, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+        procs.append(p)
+        return p
+
+    t0 = time.monotonic()
+    code = 0
+    try:
+        world = spawn("world", ["world", "--config", str(config), "--run-id", run_id,
+                                "--listen", endpoint, "--out", str(out), *extra])
+        if not _wait_listening(port, world):
+            printer(f"error: the world process did not start listening on {endpoint} "
+                    f"(see {logs / 'world.log'})")
+            return EXIT_CHILD, None
+        agents = [spawn(f"agent{j}", ["agent", "--id", str(j), "--config", str(config),
+                                      "--run-id", run_id, "--connect", endpoint, *extra])
+                  for j in range(scenario.team.agents)]
+        printer(f"run {run_id}: world pid {world.pid} on {endpoint}, agents "
+                f"{[a.pid for a in agents]}; logs in {logs}")
+        offset, done = 0, 0
+        total = scenario.run.steps
+        while True:
+            lines, offset = _tail(out / "steps.jsonl", offset)
+            for line in lines:
+                done = line["step"] + 1
+                if done % max(1, total // 20) == 0 or done == total:
+                    ent = ", ".join(f"{a['entropy']:.2f}" for a in line["agents"])
+                    msgs = sum(a.get("comms", {}).get("sent_msgs", 0) for a in line["agents"])
+                    el = time.monotonic() - t0
+                    eta = el / done * (total - done)
+                    printer(f"step {done:>5}/{total}  entropy [nats] {ent}  messages {msgs}  "
+                            f"{el:6.1f} s, {eta:6.1f} s left")
+            rc = world.poll()
+            if rc is not None:
+                if rc != 0:
+                    printer(f"error: the world process exited with {rc} "
+                            f"(see {logs / 'world.log'})")
+                    code = EXIT_CHILD
+                break
+            failed = [(j, a.returncode) for j, a in enumerate(agents)
+                      if a.poll() is not None and a.returncode != 0]
+            if failed:
+                j, rc = failed[0]
+                printer(f"error: agent {j} exited with {rc} (see {logs / f'agent{j}.log'})")
+                code = EXIT_CHILD
+                break
+            if timeout is not None and time.monotonic() - t0 > timeout:
+                printer(f"error: timeout after {timeout:.0f} s at step {done}/{total}")
+                code = EXIT_TIMEOUT
+                break
+            time.sleep(0.1)
+        if code == 0:
+            for a in agents:
+                try:
+                    a.wait(timeout=15.0)
+                except subprocess.TimeoutExpired:
+                    pass
+    except KeyboardInterrupt:
+        printer("interrupted: stopping every process")
+        code = EXIT_INTERRUPT
+    finally:
+        _teardown(procs)
+        for fh in files:
+            fh.close()
+    summary = None
+    if (out / "summary.json").exists():
+        summary = json.loads((out / "summary.json").read_text())
+        summary["wall_s"] = time.monotonic() - t0
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return code, summary
+
+
+def child_alive() -> bool:
+    """In a child: is the orchestrator that started it still there?"""
+    parent = os.environ.get(PARENT_ENV)
+    return parent is None or os.getppid() == int(parent)
+
+
+def run_key() -> bytes:
+    """In a child: the run's HMAC key, from the environment."""
+    value = os.environ.get(KEY_ENV)
+    if not value:
+        raise SystemExit(f"error: {KEY_ENV} is not set: the run's key comes from the "
+                         f"orchestrator (searchtrack run) or must be exported for remote agents")
+    try:
+        return bytes.fromhex(value)
+    except ValueError:
+        raise SystemExit(f"error: {KEY_ENV} must be hex") from None

@@ -1,0 +1,92 @@
+"""The process shells of a distributed run: ``searchtrack world`` and ``searchtrack agent``.
+
+Each opens its own Zenoh session inside its own process and runs the same runtime as the
+in-process team; nothing here computes anything. SIGTERM ends a shell cleanly (the session is
+closed, the log keeps every completed step).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from pathlib import Path
+
+from agents.runtime import AgentRuntime, RunAborted
+from analysis.orchestrator import child_alive, run_key
+from analysis.run import build_agent, link_limits, summarize, write_outputs
+from comms.messages import Shutdown
+from world.core import WorldCore
+from world.runtime import WorldRuntime
+from world.scenario import load_scenario
+
+__all__ = ["agent_main", "world_main"]
+
+
+def _terminate_on_sigterm() -> None:
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, handler)
+
+
+def world_main(config: Path, run_id: str, listen: str, out: Path,
+               zenoh_config: str | None = None, wait_timeout: float = 120.0) -> int:
+    """The world process: a Zenoh router, the world core, the run's log and summary."""
+    from comms.zenoh_transport import ZenohEndpoint, make_config
+
+    _terminate_on_sigterm()
+    scenario = load_scenario(config)
+    t0 = time.perf_counter()
+    ep = ZenohEndpoint("world", run_id, run_key(),
+                       make_config("router", listen=[listen], config_file=zenoh_config))
+    rt = WorldRuntime(WorldCore(scenario), ep, out, wait_timeout=wait_timeout,
+                      alive=child_alive)
+    try:
+        lines = rt.run()
+        summary = summarize(scenario, lines, time.perf_counter() - t0)
+        summary.update({"transport": "zenoh",
+                        "agent_pids": [rt.pids[j] for j in sorted(rt.pids)],
+                        "rejected": ep.rejected, "rejected_reasons": dict(ep.reasons)})
+        write_outputs(scenario, lines, summary, Path(out))
+        time.sleep(0.2)  # let the shutdown reach the agents before the router closes
+        return 0
+    except BaseException as exc:
+        rt.abort(f"world stopped: {type(exc).__name__}")
+        if isinstance(exc, SystemExit | KeyboardInterrupt):
+            raise
+        print(f"world: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        return 1
+    finally:
+        ep.close()
+
+
+def agent_main(agent: int, config: Path, run_id: str, connect: str,
+               zenoh_config: str | None = None, wait_timeout: float = 120.0) -> int:
+    """An agent process: a Zenoh client, the agent core and its runtime."""
+    from comms.zenoh_transport import ZenohEndpoint, make_config
+
+    _terminate_on_sigterm()
+    scenario = load_scenario(config)
+    if not 0 <= agent < scenario.team.agents:
+        print(f"agent: --id = {agent}: must be in [0, {scenario.team.agents - 1}] for a team "
+              f"of {scenario.team.agents}", file=sys.stderr)
+        return 2
+    ep = ZenohEndpoint(agent, run_id, run_key(),
+                       make_config("client", connect=[connect], config_file=zenoh_config))
+    rt = AgentRuntime(build_agent(scenario, agent), ep, link_limits(scenario), scenario.seed,
+                      wait_timeout, alive=child_alive)
+    try:
+        rt.run()
+        # linger until the world says the run is over, so the last messages get out
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            env = ep.recv(0.1)
+            if env is not None and isinstance(env.msg, Shutdown):
+                break
+        return 0
+    except RunAborted as exc:
+        print(f"agent {agent}: {exc}", file=sys.stderr, flush=True)
+        return 1
+    finally:
+        ep.close()
