@@ -50,6 +50,7 @@ __all__ = ["Draws", "PredictedPrior", "SensorTrack", "expected_entropy",
 
 _MASS_FLOOR = 1e-15   # cells below this probability are outside the support
 _BRANCH_FLOOR = 1e-12  # branches less likely than this are not sampled
+_FULL_SAMPLES_AT = 0.05  # branches at least this likely get all their samples
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,14 @@ class Draws:
     def samples(self) -> int:
         """K."""
         return self.cell.shape[1]
+
+    def head(self, k: int) -> Draws:
+        """The first ``k`` samples of every branch (the same numbers, fewer of them)."""
+        if k >= self.samples:
+            return self
+        return Draws(cell=self.cell[:, :k], first=self.first[:, :k], det=self.det[:, :, :k],
+                     noise=self.noise[:, :, :k], walk=self.walk[:, :, :k],
+                     jitter=self.jitter[:, :k])
 
 
 def support_box(p: NDArray, pad: int) -> tuple[slice, slice]:
@@ -286,10 +295,11 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
         delta = q - common
 
         for br in branches:                                     # first detection before t
-            br["pos"] = reflect_into(br["pos"] + br["step_std"] * draws.walk[br["t0"], t][None],
+            bd = br["draws"]
+            br["pos"] = reflect_into(br["pos"] + br["step_std"] * bd.walk[br["t0"], t][None],
                                      grid.lo, grid.hi)
             br["belief"] = predict(br["belief"], kernel)
-            _branch_observe(br, t, tracks, corners, poses, fields, draws, grid, out)
+            _branch_observe(br, t, tracks, corners, poses, fields, bd, grid, out)
         # first detection at t, stratified by the first sensor f that detects (in index
         # order): P(x, ∅ before t, sensors < f miss, f detects); one window per candidate
         bpad = diffusion_pad(kernel, t_steps - 1 - t)
@@ -298,11 +308,17 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
             stratum = miss_before * fields[f][0]
             miss_before = miss_before * (1.0 - fields[f][0])
             weight = stratum.sum(axis=(-2, -1))
-            if np.any(weight > _BRANCH_FLOOR):
-                br = _branch_start(t, f, q_minus, stratum, weight, corners, fields, draws,
+            top = float(weight.max())
+            if top > _BRANCH_FLOOR:
+                # a rare branch gets fewer samples: its share of J is its weight times its
+                # entropy, so its sampling error is scaled down by the weight
+                k_use = max(1, math.ceil(draws.samples * min(1.0, top / _FULL_SAMPLES_AT)))
+                bd = draws.head(k_use)
+                br = _branch_start(t, f, q_minus, stratum, weight, corners, fields, bd,
                                    frame, cell, bpad)
                 br["step_std"] = _kernel_std(kernel) * cell
-                _branch_observe(br, t, tracks, corners, poses, fields, draws, grid, out)
+                br["draws"] = bd
+                _branch_observe(br, t, tracks, corners, poses, fields, bd, grid, out)
                 branches.append(br)
     return out
 

@@ -20,8 +20,8 @@ from agents.grid import Grid
 from world.footprint import footprint_corners
 from world.sensors import BearingSensor
 
-__all__ = ["bench_filter", "bench_planner", "format_filter_table", "format_planner_table",
-           "write_json"]
+__all__ = ["bench_comms", "bench_filter", "bench_planner", "bench_run", "format_comms_table",
+           "format_filter_table", "format_planner_table", "format_run_table", "write_json"]
 
 
 def _median_time(fn: Callable[[], object], repeats: int, min_time: float = 0.2) -> float:
@@ -194,4 +194,71 @@ def format_planner_table(result: dict) -> str:
                  f"{result['reference_eval_ms']:.1f} ms -> {result['speedup_vs_reference']:.0f}x")
     lines.append(f"peak memory: {result['peak_mb']:.0f} MB RSS of this process, "
                  f"{result['traced_peak_mb']:.0f} MB allocated by a decision")
+    return "\n".join(lines)
+
+
+def bench_comms(messages: int = 2000, pings: int = 300) -> dict:
+    """Comms layer vs raw zenoh-python between two processes (see comms/zenoh_bench.py)."""
+    from analysis.orchestrator import free_port
+    from comms.codec import new_run
+    from comms.zenoh_bench import bench_transport
+
+    run, key = new_run()
+    res = bench_transport(free_port(), run, key, messages, pings)
+    res.update({"benchmark": "comms", "messages": messages, "pings": pings,
+                "cores": os.cpu_count()})
+    return res
+
+
+def format_comms_table(r: dict) -> str:
+    """The comms benchmark as text."""
+    lines = [f"echo between two processes over Zenoh on loopback, {r['comms']['bytes']}-byte "
+             f"plan messages ({r['cores']} cores)",
+             f"{'path':>12} {'msgs/s':>10} {'RTT [ms]':>9}"]
+    for name in ("comms", "raw"):
+        lines.append(f"{name:>12} {r[name]['msgs_per_s']:>10.0f} {r[name]['rtt_ms']:>9.3f}")
+    lines.append(f"comms / raw: throughput {r['throughput_ratio']:.2f}, "
+                 f"round trip {r['rtt_ratio']:.2f}")
+    return "\n".join(lines)
+
+
+def bench_run(teams: tuple[int, ...] = (2, 4, 8), steps: int = 40, seed: int = 0) -> dict:
+    """The default scenario end to end, over Zenoh (processes) and in memory (one process),
+    for each team size; wall time, overhead and sim-time / wall-time."""
+    import tempfile
+
+    from analysis.orchestrator import run_distributed
+    from analysis.run import run_team
+    from world.scenario import Scenario, with_overrides
+
+    rows = []
+    for m in teams:
+        sc = with_overrides(Scenario(), {"team.agents": m, "run.steps": steps, "seed": seed})
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            run_team(sc, Path(tmp) / "memory")
+            t_mem = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            code, _ = run_distributed(sc, Path(tmp) / "zenoh", printer=lambda s: None)
+            t_zen = time.perf_counter() - t0
+            same = ((Path(tmp) / "memory" / "steps.jsonl").read_bytes()
+                    == (Path(tmp) / "zenoh" / "steps.jsonl").read_bytes())
+        if code != 0:
+            raise RuntimeError(f"the Zenoh run of {m} agents failed with exit code {code}")
+        sim = steps * sc.world.dt
+        rows.append({"agents": m, "steps": steps, "memory_s": t_mem, "zenoh_s": t_zen,
+                     "overhead_pct": 100 * (t_zen / t_mem - 1), "realtime_x_zenoh": sim / t_zen,
+                     "realtime_x_memory": sim / t_mem, "identical_logs": same})
+    return {"benchmark": "run", "rows": rows, "cores": os.cpu_count()}
+
+
+def format_run_table(r: dict) -> str:
+    """The end-to-end benchmark as text."""
+    lines = [f"default scenario end to end (greedy, bound, N = 3; {r['cores']} cores)",
+             f"{'M':>3} {'steps':>6} {'memory [s]':>11} {'zenoh [s]':>10} {'overhead':>9} "
+             f"{'x real time':>12} {'same log':>9}"]
+    for row in r["rows"]:
+        lines.append(f"{row['agents']:>3} {row['steps']:>6} {row['memory_s']:>11.1f} "
+                     f"{row['zenoh_s']:>10.1f} {row['overhead_pct']:>8.0f}% "
+                     f"{row['realtime_x_zenoh']:>12.1f} {row['identical_logs']!s:>9}")
     return "\n".join(lines)

@@ -149,6 +149,28 @@ def _cmd_bench_planner(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_comms(args: argparse.Namespace) -> int:
+    from analysis.bench import bench_comms, format_comms_table, write_json
+
+    result = bench_comms(messages=args.messages, pings=args.pings)
+    print(format_comms_table(result))
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_bench_run(args: argparse.Namespace) -> int:
+    from analysis.bench import bench_run, format_run_table, write_json
+
+    result = bench_run(teams=tuple(args.agents), steps=args.steps)
+    print(format_run_table(result))
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _cmd_config(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario) if args.scenario else Scenario()
     sys.stdout.write(dump_scenario(scenario))
@@ -240,6 +262,17 @@ def build_parser() -> argparse.ArgumentParser:
                           help="plan decisions timed per horizon (default: 8)")
     bplanner.add_argument("--json", type=Path, help="also write the result as JSON here")
     bplanner.set_defaults(func=_cmd_bench_planner)
+
+    bcomms = bsub.add_parser("comms", help="comms layer vs raw Zenoh between two processes")
+    bcomms.add_argument("--messages", type=_positive_int, default=2000)
+    bcomms.add_argument("--pings", type=_positive_int, default=300)
+    bcomms.add_argument("--json", type=Path, help="also write the result as JSON here")
+    bcomms.set_defaults(func=_cmd_bench_comms)
+    brun = bsub.add_parser("run", help="the default run over Zenoh vs in memory, by team size")
+    brun.add_argument("--agents", type=_positive_int, nargs="+", default=[2, 4, 8])
+    brun.add_argument("--steps", type=_positive_int, default=40)
+    brun.add_argument("--json", type=Path, help="also write the result as JSON here")
+    brun.set_defaults(func=_cmd_bench_run)
 
     planner = fsub.add_parser("planner", help="Fig. 1, 3, 6-8 and prediction_accuracy.json")
     planner.add_argument("--out", type=Path, default=Path("results/planner"),
