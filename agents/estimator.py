@@ -64,6 +64,7 @@ class SensorTrack:
     sensor: Sensor
     poses: NDArray[np.float64]
     corners: NDArray[np.float64]
+    span: float | None = None   # largest footprint extent this sensor can have [m], if known
 
     @property
     def steps(self) -> int:
@@ -174,6 +175,7 @@ class PredictedPrior:
     commons: list
     whole: list
     tables: list
+    mass_tables: list
 
     @classmethod
     def build(cls, grid: Grid, prior: NDArray, kernel: NDArray, steps: int) -> PredictedPrior:
@@ -186,7 +188,17 @@ class PredictedPrior:
         plogp = [_plogp(c) for c in commons]
         return cls(grid=grid, kernel=kernel, rows=rows, cols=cols, commons=commons,
                    whole=[float(v.sum()) for v in plogp],
-                   tables=[_summed_area(v) for v in plogp])
+                   tables=[_summed_area(v) for v in plogp],
+                   mass_tables=[_summed_area(c) for c in commons])
+
+    def max_box_mass(self, t: int, by: int, bx: int) -> float:
+        """The most probability any (by, bx)-cell box holds at step t (no observation): an
+        upper bound on a footprint's detection probability, the same for every candidate."""
+        table = self.mass_tables[t]
+        sy, sx = self.commons[t].shape
+        by, bx = min(by, sy), min(bx, sx)
+        s = (table[by:, bx:] - table[:-by, bx:] - table[by:, :-bx] + table[:-by, :-bx])
+        return float(s.max())
 
     @property
     def steps(self) -> int:
@@ -265,6 +277,12 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
              "x0": cx0 + ox * cell, "y0": cy0 + oy * cell, "size": (wy, wx)}
 
     out = np.zeros((n_cand, t_steps))
+    spans = [tr.span for tr in tracks]
+    if all(sp is not None for sp in spans):
+        box = math.ceil(max(spans) / cell) + 2
+        max_mass = [prior.max_box_mass(t, box, box) for t in range(t_steps)]
+    else:  # without a known footprint size every branch gets all its samples
+        max_mass = [1.0] * t_steps
     delta = np.zeros((n_cand, wy, wx))
     mass = np.ones(n_cand)                                      # P(∅ through t - 1)
     branches: list[dict] = []
@@ -308,10 +326,12 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
             stratum = miss_before * fields[f][0]
             miss_before = miss_before * (1.0 - fields[f][0])
             weight = stratum.sum(axis=(-2, -1))
-            top = float(weight.max())
-            if top > _BRANCH_FLOOR:
+            if float(weight.max()) > _BRANCH_FLOOR:
                 # a rare branch gets fewer samples: its share of J is its weight times its
-                # entropy, so its sampling error is scaled down by the weight
+                # entropy, so its sampling error is scaled down by the weight. The weight is
+                # bounded by the most mass any footprint-sized box holds, which does not
+                # depend on the candidates (a candidate's cost is the same in any batch)
+                top = max_mass[t]
                 k_use = max(1, math.ceil(draws.samples * min(1.0, top / _FULL_SAMPLES_AT)))
                 bd = draws.head(k_use)
                 br = _branch_start(t, f, q_minus, stratum, weight, corners, fields, bd,

@@ -21,6 +21,7 @@ evaluations of one decision share common random numbers.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -93,7 +94,17 @@ class RecedingHorizonPlanner:
         poses = np.concatenate([start, later], axis=1)
         roll = roll_angle(controls, self.uav.speed, self.world.gravity)
         corners = footprint_corners(poses, roll, self.uav.altitude, self.uav.fov)
-        return SensorTrack(self.sensor, poses, corners)
+        return SensorTrack(self.sensor, poses, corners, self.footprint_span)
+
+    @property
+    def footprint_span(self) -> float:
+        """The largest extent of the footprint at any allowed roll, any heading [m]."""
+        return self._span(self.uav.altitude, self.uav.fov)
+
+    def _span(self, altitude: float, fov: float) -> float:
+        roll = roll_angle(self.uav.max_turn_rate, self.uav.speed, self.world.gravity)
+        c = footprint_corners(np.zeros(3), roll, altitude, fov)
+        return float(max(np.ptp(c[:, 0]), np.ptp(c[:, 1])) * math.sqrt(2.0))
 
     def candidates(self, pose: NDArray, belief: NDArray,
                    previous: NDArray | None) -> NDArray:
@@ -174,8 +185,9 @@ class RecedingHorizonPlanner:
             if aligned is None:
                 continue
             poses, corners = aligned
+            span = self._span(plan.sensor.altitude, plan.sensor.fov)
             views.append((SensorTrack(sensor_from_spec(plan.sensor), poses[None],
-                                      corners[None]), corners[None]))
+                                      corners[None], span), corners[None]))
         return views
 
     # --- the optimiser ----------------------------------------------------------------------------
