@@ -12,8 +12,8 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $@
 
-run: $(VENV)/.installed  ## the main job: the default team (2 UAVs, greedy, bound, N = 3)
-	$(VENV)/bin/searchtrack sim --out $(OUT)/run
+run: $(VENV)/.installed  ## the main job: the default team over Zenoh (2 UAVs, greedy, bound, N = 3)
+	$(VENV)/bin/searchtrack run --out $(OUT)/run
 
 figures: $(VENV)/.installed  ## the paper's figures and the prediction-accuracy table
 	$(VENV)/bin/searchtrack figures coupling --out $(OUT)/coupling
@@ -28,6 +28,8 @@ lint: $(VENV)/.installed
 bench: $(VENV)/.installed
 	$(VENV)/bin/searchtrack bench filter --json $(OUT)/bench_filter.json
 	$(VENV)/bin/searchtrack bench planner --json $(OUT)/bench_planner.json
+	$(VENV)/bin/searchtrack bench comms --json $(OUT)/bench_comms.json
+	$(VENV)/bin/searchtrack bench run --json $(OUT)/bench_run.json
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis
