@@ -198,7 +198,7 @@ def fig678(out: Path, seeds: int = 10, steps: int = 40, first_seed: int = 0,
     for s in range(first_seed, first_seed + seeds):
         sc = tracking_scenario(**{"team.agents": 2, "planner.horizon": horizon,
                                   "run.steps": steps, "seed": s, "team.strategy": "greedy",
-                                  "team.coupling": "bound"})
+                                  "team.coupling": "bound", "planner.prediction_samples": 64})
         recs: list = []
         run_team(sc, None, progress=recs.append)
         runs.append(recs)

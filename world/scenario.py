@@ -241,7 +241,7 @@ class PlannerParams(_Section):
                       "expected entropies", lo=0, hi=12)
     samples: int = _f(16, "", "sampled histories per sensor over the horizon, spread evenly "
                       "over its first-detection steps (at least one per step)", lo=1, hi=4096)
-    prediction_samples: int = _f(64, "", "sampled histories per sensor behind the logged "
+    prediction_samples: int = _f(16, "", "sampled histories per sensor behind the logged "
                                  "team-cost predictions (Fig. 6-8)", lo=1, hi=65536)
     budget: int = _f(32, "", "cost evaluations per plan decision (candidates + refinement)",
                      lo=1, hi=4096)
