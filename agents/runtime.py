@@ -141,8 +141,19 @@ class AgentRuntime:
     # --- the run ----------------------------------------------------------------------------
     def run(self) -> None:
         """Hello, wait for Start, then every step; raises RunAborted on a shutdown."""
-        self._send("world", Hello(agent=self.id, pid=os.getpid()), 0.0)
-        self._wait(lambda: self.start is not None, "the world's start")
+        # say hello until the world starts the run: a hello sent before the world's
+        # subscription was up is lost, so it is repeated (the world ignores repeats)
+        deadline = time.monotonic() + self.wait_timeout
+        while self.start is None:
+            if time.monotonic() > deadline:
+                raise RunAborted(f"agent {self.id}: no start from the world within "
+                                 f"{self.wait_timeout:.0f} s")
+            # bookkeeping, not counted: how many hellos it takes is a wall-clock matter
+            self.ep.send("world", Hello(agent=self.id, pid=os.getpid()), 0.0)
+            until = time.monotonic() + 0.5
+            while self.start is None and time.monotonic() < until:
+                if not self._pump(0.05) and not self.alive():
+                    raise RunAborted(f"agent {self.id}: the orchestrator is gone")
         self.pose = np.asarray(self.start.poses[self.id], dtype=float)
         for k in range(self.steps):
             self.step(k)

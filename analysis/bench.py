@@ -150,10 +150,11 @@ def bench_planner(horizons: tuple[int, ...] = (1, 2, 3, 4, 6, 8), decisions: int
     belief, pose = states["track"]
     from agents.estimator import PredictedPrior, expected_entropy
 
-    t_steps, k = planner.steps, planner.params.samples
+    t_steps = planner.steps
     cands = np.linspace(-0.2, 0.2, planner.params.budget)[:, None] * np.ones(t_steps)
     tracks = planner.track(pose, cands)
     draws = planner.draws(rng, 0)["own"]
+    k = draws.samples                      # histories per first-detection step
 
     def fast():
         prior = PredictedPrior.build(planner.grid, belief, planner.kernel, t_steps)

@@ -45,6 +45,7 @@ class WorldRuntime:
         self.records_out: list[dict] = []
         self.previous = {j: 0.0 for j in range(self.m)}
         self.missing_controls = 0
+        self.started: Start | None = None
 
     def _pump(self, timeout: float) -> bool:
         env = self.ep.recv(timeout)
@@ -57,6 +58,8 @@ class WorldRuntime:
             return True
         if isinstance(msg, Hello) and msg.agent == src:
             self.pids[src] = msg.pid
+            if self.started is not None:     # a repeated hello: the start may be lost
+                self.ep.send(src, self.started, 0.0)
         elif isinstance(msg, Control) and msg.agent == src:
             self.controls[(msg.step, src)] = msg.u
         elif isinstance(msg, StepRecord) and msg.agent == src:
@@ -91,7 +94,8 @@ class WorldRuntime:
         try:
             import numpy as np
 
-            self.ep.send("team", Start(poses=np.stack([poses[j] for j in range(m)])), 0.0)
+            self.started = Start(poses=np.stack([poses[j] for j in range(m)]))
+            self.ep.send("team", self.started, 0.0)
             for k in range(sc.run.steps):
                 wall0 = time.perf_counter()
                 self._wait(lambda k=k: all((k, j) in self.controls for j in range(m)),
