@@ -71,16 +71,22 @@ class AgentRuntime:
         self.observations: dict[int, Observation] = {}
         self.start: Start | None = None
         self.pose = None
-        self.stats = {"sent_msgs": 0, "sent_bytes": 0, "team_msgs": 0, "team_bytes": 0,
-                      "delivered": 0, "lost": 0, "out_of_range": 0, "delay_sum": 0.0}
+        self.stats = {"sent_msgs": 0, "sent_bytes": 0, "delivered": 0}
+        # link outcomes, filed by the simulated send time of the message: a step's record
+        # counts what was sent before its end, however early a later message got here
+        self.admissions: list[tuple[float, int, str, float]] = []
+        self.pose_at: dict[int, np.ndarray] = {}
         self.last_seq: dict[int, int] = {}
 
     # --- messages ---------------------------------------------------------------------------
-    def _send(self, dest, msg, t: float) -> None:
+    def _send(self, dest, msg, t: float, count: bool = True) -> None:
+        """Send ``msg``; count it in the log's figures unless it is bookkeeping whose size
+        depends on the wall clock (the step record carries the rejected-message count)."""
         pos = None if self.pose is None else (float(self.pose[0]), float(self.pose[1]))
         size = self.ep.send(dest, msg, t, pos)
-        self.stats["sent_msgs"] += 1
-        self.stats["sent_bytes"] += size
+        if count:
+            self.stats["sent_msgs"] += 1
+            self.stats["sent_bytes"] += size
 
     def _pump(self, timeout: float) -> bool:
         """Receive and file one message; False if none came within ``timeout``."""
@@ -94,8 +100,6 @@ class AgentRuntime:
                 self.ep.rejected += 1
                 self.ep.reasons["team message from a non-agent or a forged agent id"] += 1
                 return True
-            self.stats["team_msgs"] += 1
-            self.stats["team_bytes"] += env.size
             if isinstance(msg, Plan):
                 self.plans_sent[(msg.step, msg.round, src)] = msg.moved
             else:
@@ -103,15 +107,19 @@ class AgentRuntime:
             if env.seq <= self.last_seq.get(src, -1):
                 self.ep.reasons["team message out of order"] += 1
             self.last_seq[src] = env.seq
-            mine = None if self.pose is None else (float(self.pose[0]), float(self.pose[1]))
+            # the receiver's position when the message was sent (not when it got here)
+            here = self.pose_at.get(int(env.time // self.dt), self.pose)
+            mine = None if here is None else (float(here[0]), float(here[1]))
             link = self.links[src]
+            lost, far = link.lost, link.out_of_range
             at = link.admit(env.time, env.size, env.pos, mine)
-            self.stats["lost"], self.stats["out_of_range"] = (
-                sum(lk.lost for lk in self.links.values()),
-                sum(lk.out_of_range for lk in self.links.values()))
             if at is not None:
                 heapq.heappush(self.held, (at, src, env.seq, msg))
-                self.stats["delay_sum"] += at - env.time
+                self.admissions.append((env.time, env.size, "ok", at - env.time))
+            else:
+                kind = "lost" if link.lost > lost else "out_of_range" if link.out_of_range > far \
+                    else "dropped"
+                self.admissions.append((env.time, env.size, kind, 0.0))
         elif isinstance(msg, Observation):
             if msg.agent == self.id and env.src == "world":
                 self.observations[msg.step] = msg
@@ -130,6 +138,15 @@ class AgentRuntime:
                 raise RunAborted(f"agent {self.id}: waited {self.wait_timeout:.0f} s for {what}")
             if not self._pump(0.05) and not self.alive():
                 raise RunAborted(f"agent {self.id}: the orchestrator is gone")
+
+    def _comms_stats(self, until: float) -> dict:
+        """Cumulative message figures of everything sent before simulated time ``until``."""
+        sent = [a for a in self.admissions if a[0] < until - 1e-9]
+        ok = [a for a in sent if a[2] == "ok"]
+        return {**self.stats, "team_msgs": len(sent), "team_bytes": sum(a[1] for a in sent),
+                "lost": sum(a[2] == "lost" for a in sent),
+                "out_of_range": sum(a[2] == "out_of_range" for a in sent),
+                "delay_mean": round(sum(a[3] for a in ok) / len(ok), 9) if ok else 0.0}
 
     def _deliver_until(self, t: float) -> None:
         """Hand the core every held message due by simulated time ``t``."""
@@ -164,6 +181,7 @@ class AgentRuntime:
         t0 = k * dt
         wall0 = time.perf_counter()
         core.begin_step(k, self.pose)
+        self.pose_at[k] = self.pose
         planners = []
         rnd = 0
         while True:
@@ -192,11 +210,10 @@ class AgentRuntime:
                    f"the likelihoods of step {k}")
         self._deliver_until(t0 + dt)
         rec = core.finish_step(k)
-        rec["comms"] = {key: (round(v, 9) if isinstance(v, float) else v)
-                        for key, v in self.stats.items()}
+        rec["comms"] = self._comms_stats(t0 + dt)
         timing = dict(core.timing)
         timing["step_wall_s"] = time.perf_counter() - wall0
         timing["rejected"] = self.ep.rejected
         self._send("world", StepRecord(step=k, agent=self.id, record=rec, timing=timing),
-                   t0 + dt)
+                   t0 + dt, count=False)
         self.pose = np.asarray(obs.next_pose, dtype=float)

@@ -151,7 +151,8 @@ def _array(body: dict, name: str, shape: tuple) -> np.ndarray:
     _need(isinstance(v, dict) and v.get("d") == "<f8" and isinstance(v.get("s"), list)
           and isinstance(v.get("b"), bytes), f"{name}: must be a float64 array")
     s = v["s"]
-    _need(len(s) == len(shape) and all(isinstance(d, int) and d >= 0 for d in s)
+    _need(len(s) == len(shape)
+          and all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in s)
           and all(w is None or w == d for w, d in zip(shape, s, strict=True)),
           f"{name}: shape {s} is not {list(shape)}")
     n = int(np.prod(s)) if s else 1

@@ -1,0 +1,55 @@
+"""Tests of `searchtrack run` / `searchtrack sim` (analysis/cli.py) over the in-memory
+transport: one code path, so `sim`, `run --transport memory` and run_team write the same
+log, and the command-line link options reach the run."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from analysis.cli import main
+from analysis.run import run_team
+from world.scenario import Scenario, dump_scenario, load_scenario, with_overrides
+
+SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
+         "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
+         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
+         "team.start_y": 60.0, "team.spacing": 80.0, "comms.latency": 1.5, "comms.loss": 0.2,
+         "seed": 3}
+
+
+@pytest.fixture
+def scenario_file(tmp_path):
+    path = tmp_path / "scenario.toml"
+    path.write_text(dump_scenario(with_overrides(Scenario(), SMALL)))
+    return path
+
+
+@pytest.mark.parametrize("argv", [["sim"], ["run", "--transport", "memory"]],
+                         ids=["sim", "run-memory"])
+def test_cli_memory_runs_match_run_team(tmp_path, scenario_file, argv, capsys):
+    """`sim` and `run --transport memory` exit 0 and write the steps.jsonl of run_team of the
+    same scenario, with a summary saying transport = memory."""
+    out = tmp_path / "cli"
+    assert main([*argv, "--scenario", str(scenario_file), "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    sc = load_scenario(scenario_file)
+    run_team(sc, tmp_path / "ref")
+    assert (out / "steps.jsonl").read_bytes() == (tmp_path / "ref" / "steps.jsonl").read_bytes()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["transport"] == "memory" and summary["steps"] == sc.run.steps
+    assert load_scenario(out / "config.toml") == sc
+
+
+def test_cli_link_options_override_the_scenario(tmp_path, scenario_file):
+    """--latency and --loss on the command line replace the scenario's comms values in the
+    run's resolved config.toml and in its log."""
+    out = tmp_path / "cli"
+    assert main(["sim", "--scenario", str(scenario_file), "--latency", "0.2", "--loss", "0.0",
+                 "--out", str(out)]) == 0
+    sc = load_scenario(out / "config.toml")
+    assert sc.comms.latency == 0.2 and sc.comms.loss == 0.0
+    recs = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
+    assert all(a["fused"] == [0, 1] and a["comms"]["lost"] == 0
+               for r in recs for a in r["agents"])

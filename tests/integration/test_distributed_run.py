@@ -1,0 +1,166 @@
+"""Tests of the distributed runtime (analysis/orchestrator.py, analysis/processes.py): a world
+process and one process per agent over Zenoh on loopback, against the in-process team over
+the in-memory transport (analysis/run.py). Same scenario, same bytes: identical steps.jsonl;
+every run directory complete; no process left behind."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from analysis.orchestrator import run_distributed
+from analysis.run import run_team
+from world.scenario import Scenario, load_scenario, with_overrides
+
+SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
+         "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
+         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
+         "team.start_y": 60.0, "team.spacing": 80.0}
+# every link limit at once: latency, jitter, a bandwidth queue, loss, and a range about the
+# UAVs' distance (some messages in range, some not)
+LOSSY = {"comms.latency": 1.5, "comms.loss": 0.2, "comms.jitter": 0.3,
+         "comms.bandwidth": 3000.0, "comms.comm_range": 78.0, "seed": 3}
+RUN_TIMEOUT = 40.0    # wall-clock cap of one small run [s]; a healthy one takes a few seconds
+SUMMARY_KEYS = {"steps", "agents", "strategy", "coupling", "transport", "agent_pids", "wall_s",
+                "sim_s", "mean_entropy", "final_entropy", "rmse", "bytes_sent",
+                "messages_dropped"}
+
+
+def _scenario(**kw) -> Scenario:
+    return with_overrides(Scenario(), {**SMALL, **kw})
+
+
+def _logs(out: Path) -> str:
+    """Every child log of a run directory, for failure messages."""
+    parts = []
+    for f in sorted((out / "logs").glob("*.log")) if (out / "logs").exists() else []:
+        parts.append(f"--- {f.name}\n{f.read_text()[-2000:]}")
+    return "\n".join(parts)
+
+
+def _procs_mentioning(text: str) -> list[int]:
+    """Live processes (other than this one) whose command line contains ``text``."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmd:
+            pids.append(int(d.name))
+    return pids
+
+
+def _exists(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _distributed(sc: Scenario, out: Path) -> tuple[int, dict | None, list[str]]:
+    printed: list[str] = []
+    code, summary = run_distributed(sc, out, timeout=RUN_TIMEOUT, printer=printed.append)
+    return code, summary, printed
+
+
+STRATEGIES = ["independent", "greedy", "full"]
+
+
+def _strategy_scenario(strategy: str) -> Scenario:
+    extra = {"planner.max_rounds": 3} if strategy == "full" else {}
+    return _scenario(**{**LOSSY, "team.strategy": strategy, **extra})
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Runs of the lossy scenario, made on first use and shared by the tests of this module:
+    ``runs(name)`` for a strategy name (one Zenoh run and one memory run of it) or
+    ``"greedy-again"`` (a second Zenoh run of the greedy one)."""
+    base = tmp_path_factory.mktemp("runs")
+    cache: dict[str, dict] = {}
+
+    def get(name: str) -> dict:
+        if name not in cache:
+            strategy = name.removesuffix("-again")
+            sc = _strategy_scenario(strategy)
+            out = base / name
+            code, summary, printed = _distributed(sc, out / "zenoh")
+            memory = None if name.endswith("-again") else run_team(sc, out / "memory")
+            cache[name] = {"scenario": sc, "out": out, "code": code, "summary": summary,
+                           "printed": printed, "memory": memory}
+        return cache[name]
+
+    return get
+
+
+def _ok(run: dict) -> None:
+    zen = run["out"] / "zenoh"
+    assert run["code"] == 0, "\n".join(run["printed"]) + "\n" + _logs(zen)
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES, ids=STRATEGIES)
+def test_zenoh_run_gives_the_memory_run_byte_for_byte(runs, strategy):
+    """A Zenoh run of a scenario with link limits (latency 1.5 s, loss 0.2, jitter, bandwidth,
+    range) writes exactly the steps.jsonl of the in-process run over memory."""
+    run = runs(strategy)
+    _ok(run)
+    assert run["memory"]["messages_dropped"] > 0          # the links really dropped some
+    assert run["summary"]["messages_dropped"] == run["memory"]["messages_dropped"]
+    mem = (run["out"] / "memory" / "steps.jsonl").read_bytes()
+    assert mem and (run["out"] / "zenoh" / "steps.jsonl").read_bytes() == mem
+
+
+def test_two_zenoh_runs_are_byte_identical(runs):
+    """Two Zenoh runs of the same scenario (fresh run ids, ports and processes) write
+    byte-identical steps.jsonl."""
+    first, again = runs("greedy"), runs("greedy-again")
+    _ok(first)
+    _ok(again)
+    a = (first["out"] / "zenoh" / "steps.jsonl").read_bytes()
+    b = (again["out"] / "zenoh" / "steps.jsonl").read_bytes()
+    assert a and a == b
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES, ids=STRATEGIES)
+def test_distributed_run_writes_a_complete_run_directory(runs, strategy):
+    """A short Zenoh run of each strategy exits 0 and writes config.toml, steps.jsonl,
+    timings.jsonl (one line per step), summary.json (with the headline keys) and run.png."""
+    run = runs(strategy)
+    _ok(run)
+    sc, out, summary = run["scenario"], run["out"] / "zenoh", run["summary"]
+    for name in ("config.toml", "steps.jsonl", "timings.jsonl", "summary.json", "run.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    assert load_scenario(out / "config.toml") == sc
+    assert json.loads((out / "summary.json").read_text()) == summary
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["steps"] == sc.run.steps and summary["agents"] == sc.team.agents
+    assert summary["strategy"] == strategy and summary["coupling"] == sc.team.coupling
+    assert summary["transport"] == "zenoh"
+    assert summary["sim_s"] == sc.run.steps * sc.world.dt
+    steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in steps] == list(range(sc.run.steps))
+    timings = [json.loads(x) for x in (out / "timings.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in timings] == list(range(sc.run.steps))
+    assert all(len(r["agents"]) == sc.team.agents for r in timings)
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES, ids=STRATEGIES)
+def test_distributed_run_uses_separate_processes_and_leaves_none(runs, strategy):
+    """The summary's agent pids are distinct and not this process; after the run none of
+    them, and no process naming the run directory, is left."""
+    run = runs(strategy)
+    _ok(run)
+    pids = run["summary"]["agent_pids"]
+    assert len(pids) == run["scenario"].team.agents and len(set(pids)) == len(pids)
+    assert os.getpid() not in pids
+    assert not any(_exists(p) for p in pids)
+    assert _procs_mentioning(str(run["out"])) == []

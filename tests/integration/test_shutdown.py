@@ -1,0 +1,183 @@
+"""Tests of tearing a distributed run down (analysis/orchestrator.py, analysis/processes.py):
+Ctrl-C of `searchtrack run`, a crashed agent, and a killed orchestrator each end every
+process of the run and leave steps.jsonl readable up to the last completed step."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from world.scenario import Scenario, dump_scenario, with_overrides
+
+REPO = Path(__file__).resolve().parents[2]
+LONG = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 200, "planner.budget": 6,
+        "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
+        "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
+        "team.start_y": 60.0, "team.spacing": 80.0}
+START_LIMIT = 45.0     # wall-clock wait for the first steps of the run [s]
+
+
+def _procs_mentioning(text: str) -> dict[int, str]:
+    """Live processes (other than this one) whose command line contains ``text``."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmd:
+            out[int(d.name)] = cmd
+    return out
+
+
+def _exists(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _report(out: Path, console: Path) -> str:
+    parts = [f"--- console\n{console.read_text()[-3000:]}" if console.exists() else ""]
+    for f in sorted((out / "logs").glob("*.log")) if (out / "logs").exists() else []:
+        parts.append(f"--- {f.name}\n{f.read_text()[-2000:]}")
+    return "\n".join(parts)
+
+
+@pytest.fixture
+def started_run(tmp_path):
+    """`searchtrack run` over Zenoh of a 200-step scenario, started as a subprocess and
+    waited on until steps.jsonl holds two steps; yields (process, out dir, children, console
+    path) and kills whatever is left at the end."""
+    scenario = tmp_path / "scenario.toml"
+    scenario.write_text(dump_scenario(with_overrides(Scenario(), LONG)))
+    out = tmp_path / "run"
+    console = tmp_path / "console.txt"
+    with console.open("w") as fh:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "analysis.cli", "run", "--transport", "zenoh",
+             "--scenario", str(scenario), "--out", str(out)],
+            cwd=REPO, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    try:
+        steps = out / "steps.jsonl"
+        deadline = time.monotonic() + START_LIMIT
+        while time.monotonic() < deadline and proc.poll() is None:
+            if steps.exists() and steps.read_text().count("\n") >= 2:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the run ended early\n" + _report(out, console)
+        assert steps.exists() and steps.read_text().count("\n") >= 2, (
+            "the run did not reach step 2\n" + _report(out, console))
+        children = {p: c for p, c in _procs_mentioning(str(out)).items() if p != proc.pid}
+        yield proc, out, children, console
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid in _procs_mentioning(str(out)):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def _check_log(out: Path) -> None:
+    """Every line of steps.jsonl parses and the steps run 0, 1, 2, ... without a gap."""
+    text = (out / "steps.jsonl").read_text()
+    assert text.endswith("\n")
+    recs = [json.loads(line) for line in text.splitlines()]
+    assert len(recs) >= 2
+    assert [r["step"] for r in recs] == list(range(len(recs)))
+    timings = [json.loads(line) for line in (out / "timings.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in timings] == list(range(len(timings)))
+    for f in (out / "logs").glob("*.log"):
+        f.read_text()
+
+
+def _wait_gone(pids, limit: float = 15.0) -> list[int]:
+    """The pids still alive after waiting up to ``limit`` seconds for them to end."""
+    deadline = time.monotonic() + limit
+    alive = [p for p in pids if _exists(p)]
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.05)
+        alive = [p for p in alive if _exists(p)]
+    return alive
+
+
+def test_sigint_stops_every_process_with_code_130(started_run):
+    """SIGINT to `searchtrack run` ends it with exit code 130, every world and agent process
+    is gone, and steps.jsonl is readable with consecutive steps from 0."""
+    proc, out, children, console = started_run
+    roles = sorted(c.split(" analysis.cli ")[1].split()[0] for c in children.values())
+    assert roles == ["agent", "agent", "world"], children
+    proc.send_signal(signal.SIGINT)
+    try:
+        code = proc.wait(timeout=20.0)
+    except subprocess.TimeoutExpired:
+        pytest.fail("searchtrack run did not stop after SIGINT\n" + _report(out, console))
+    assert code == 130, _report(out, console)
+    assert not any(_exists(p) for p in children)
+    assert _procs_mentioning(str(out)) == {}
+    _check_log(out)
+    assert "interrupt" in console.read_text()
+
+
+def test_killed_agent_fails_the_run_with_code_3(started_run):
+    """kill -9 of one agent process makes the orchestrator exit with code 3, end every other
+    process, and leave a readable log."""
+    proc, out, children, console = started_run
+    agents = [p for p, c in children.items() if " agent " in c]
+    assert len(agents) == 2, children
+    os.kill(agents[0], signal.SIGKILL)
+    try:
+        code = proc.wait(timeout=30.0)
+    except subprocess.TimeoutExpired:
+        pytest.fail("searchtrack run did not stop after an agent died\n"
+                    + _report(out, console))
+    assert code == 3, _report(out, console)
+    assert not any(_exists(p) for p in children)
+    assert _procs_mentioning(str(out)) == {}
+    _check_log(out)
+    assert "exited with" in console.read_text()
+
+
+def test_killed_orchestrator_takes_its_children_along(started_run):
+    """kill -9 of `searchtrack run` itself ends the world and agent processes (they die with
+    their parent) and leaves a readable log."""
+    proc, out, children, _console = started_run
+    assert len(children) == 3, children
+    proc.kill()
+    proc.wait()
+    left = _wait_gone(list(children))
+    assert left == [], {p: children[p] for p in left}
+    _check_log(out)
+
+
+def test_timeout_stops_the_run_with_code_4(tmp_path):
+    """run_distributed with a wall-clock timeout shorter than the run returns exit code 4,
+    writes no summary, ends every process, and leaves a readable log."""
+    from analysis.orchestrator import EXIT_TIMEOUT, run_distributed
+
+    sc = with_overrides(Scenario(), {**LONG, "run.steps": 100_000})
+    out = tmp_path / "run"
+    printed: list[str] = []
+    code, summary = run_distributed(sc, out, timeout=4.0, printer=printed.append)
+    assert code == EXIT_TIMEOUT == 4, printed
+    assert summary is None and not (out / "summary.json").exists()
+    assert any("timeout" in line for line in printed)
+    assert _procs_mentioning(str(out)) == {}
+    if (out / "steps.jsonl").exists() and (out / "steps.jsonl").read_text():
+        recs = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
+        assert [r["step"] for r in recs] == list(range(len(recs)))
