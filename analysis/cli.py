@@ -41,17 +41,6 @@ def _cmd_figures_coupling(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_bench_filter(args: argparse.Namespace) -> int:
-    from analysis.bench import bench_filter, format_filter_table, write_json
-
-    result = bench_filter(sizes=tuple(args.sizes), batch=args.batch, repeats=args.repeats)
-    print(format_filter_table(result))
-    if args.json:
-        write_json(result, args.json)
-        print(f"wrote {args.json}")
-    return 0
-
-
 def _scenario_from_args(args: argparse.Namespace) -> Scenario:
     """The scenario file (or the defaults) with the command-line overrides applied."""
     from world.scenario import with_overrides
@@ -138,35 +127,28 @@ def _cmd_figures_planner(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_bench_planner(args: argparse.Namespace) -> int:
-    from analysis.bench import bench_planner, format_planner_table, write_json
+# bench name -> (function, table formatter, keyword arguments from the options)
+_BENCHES = {
+    "filter": ("bench_filter", "format_filter_table",
+               lambda a: {"sizes": tuple(a.sizes), "batch": a.batch, "repeats": a.repeats}),
+    "planner": ("bench_planner", "format_planner_table",
+                lambda a: {"horizons": tuple(a.horizons), "decisions": a.decisions}),
+    "comms": ("bench_comms", "format_comms_table",
+              lambda a: {"messages": a.messages, "pings": a.pings}),
+    "run": ("bench_run", "format_run_table",
+            lambda a: {"teams": tuple(a.agents), "steps": a.steps}),
+}
 
-    result = bench_planner(horizons=tuple(args.horizons), decisions=args.decisions)
-    print(format_planner_table(result))
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    """Run one benchmark, print its table, optionally write its JSON."""
+    from analysis import bench
+
+    fn, fmt, kwargs = _BENCHES[args.bench]
+    result = getattr(bench, fn)(**kwargs(args))
+    print(getattr(bench, fmt)(result))
     if args.json:
-        write_json(result, args.json)
-        print(f"wrote {args.json}")
-    return 0
-
-
-def _cmd_bench_comms(args: argparse.Namespace) -> int:
-    from analysis.bench import bench_comms, format_comms_table, write_json
-
-    result = bench_comms(messages=args.messages, pings=args.pings)
-    print(format_comms_table(result))
-    if args.json:
-        write_json(result, args.json)
-        print(f"wrote {args.json}")
-    return 0
-
-
-def _cmd_bench_run(args: argparse.Namespace) -> int:
-    from analysis.bench import bench_run, format_run_table, write_json
-
-    result = bench_run(teams=tuple(args.agents), steps=args.steps)
-    print(format_run_table(result))
-    if args.json:
-        write_json(result, args.json)
+        bench.write_json(result, args.json)
         print(f"wrote {args.json}")
     return 0
 
@@ -252,7 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     bfilter.add_argument("--repeats", type=_positive_int, default=7,
                          help="timed rounds per figure; the median is reported (default: 7)")
     bfilter.add_argument("--json", type=Path, help="also write the result as JSON here")
-    bfilter.set_defaults(func=_cmd_bench_filter)
+    bfilter.set_defaults(func=_cmd_bench)
 
     bplanner = bsub.add_parser("planner", help="plan decision time by horizon, speed-up over "
                                "the reference estimator, peak memory")
@@ -261,18 +243,18 @@ def build_parser() -> argparse.ArgumentParser:
     bplanner.add_argument("--decisions", type=_positive_int, default=8,
                           help="plan decisions timed per horizon (default: 8)")
     bplanner.add_argument("--json", type=Path, help="also write the result as JSON here")
-    bplanner.set_defaults(func=_cmd_bench_planner)
+    bplanner.set_defaults(func=_cmd_bench)
 
     bcomms = bsub.add_parser("comms", help="comms layer vs raw Zenoh between two processes")
     bcomms.add_argument("--messages", type=_positive_int, default=2000)
     bcomms.add_argument("--pings", type=_positive_int, default=300)
     bcomms.add_argument("--json", type=Path, help="also write the result as JSON here")
-    bcomms.set_defaults(func=_cmd_bench_comms)
+    bcomms.set_defaults(func=_cmd_bench)
     brun = bsub.add_parser("run", help="the default run over Zenoh vs in memory, by team size")
     brun.add_argument("--agents", type=_positive_int, nargs="+", default=[2, 4, 8])
     brun.add_argument("--steps", type=_positive_int, default=40)
     brun.add_argument("--json", type=Path, help="also write the result as JSON here")
-    brun.set_defaults(func=_cmd_bench_run)
+    brun.set_defaults(func=_cmd_bench)
 
     planner = fsub.add_parser("planner", help="Fig. 1, 3, 6-8 and prediction_accuracy.json")
     planner.add_argument("--out", type=Path, default=Path("results/planner"),

@@ -7,11 +7,10 @@ receipt), so a run over it is the reference the Zenoh run must reproduce byte fo
 from __future__ import annotations
 
 import queue
-from collections import deque
 
 from comms.base import Endpoint
 
-__all__ = ["MemoryEndpoint", "MemoryNetwork", "MemoryTransport"]
+__all__ = ["MemoryEndpoint", "MemoryNetwork"]
 
 
 class MemoryNetwork:
@@ -55,33 +54,3 @@ class MemoryEndpoint(Endpoint):
     def inject(self, dest: int | str, data: bytes) -> None:
         """Put raw bytes (possibly garbage) on the bus, for tests of rejection."""
         self._put(dest, data)
-
-
-class MemoryTransport:
-    """Inboxes for agents ``0 .. M-1`` and ``"world"``; counts messages moved."""
-
-    def __init__(self, n_agents: int) -> None:
-        self.n_agents = n_agents
-        self._inbox: dict[object, deque] = {j: deque() for j in range(n_agents)}
-        self._inbox["world"] = deque()
-        self.sent = 0
-
-    def send(self, dest: object, msg: object) -> None:
-        """Queue ``msg`` for one recipient."""
-        if dest not in self._inbox:
-            raise KeyError(f"no such recipient {dest!r}")
-        self._inbox[dest].append(msg)
-        self.sent += 1
-
-    def broadcast(self, sender: int, msg: object) -> None:
-        """Queue ``msg`` for every agent but its sender."""
-        for j in range(self.n_agents):
-            if j != sender:
-                self.send(j, msg)
-
-    def drain(self, dest: object) -> list:
-        """Everything queued for ``dest``, oldest first; empties the inbox."""
-        box = self._inbox[dest]
-        out = list(box)
-        box.clear()
-        return out

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from comms.codec import decode, encode, new_run
-from comms.memory import MemoryEndpoint, MemoryNetwork, MemoryTransport
+from comms.memory import MemoryEndpoint, MemoryNetwork
 from comms.messages import Control, Hello, Likelihood, SensorSpec, Shutdown
 
 SPEC = SensorSpec("bearing", 0.1, 0.05, 100.0, math.pi / 4)
@@ -153,16 +153,3 @@ def test_memory_endpoint_is_an_endpoint_and_closes():
     assert decode(encode(env.msg, net.key, net.run, 0, 0, 0.0), net.key, net.run).msg == env.msg
 
 
-def test_memory_transport_inboxes():
-    """MemoryTransport queues per recipient, broadcasts to all but the sender, drains FIFO."""
-    tr = MemoryTransport(3)
-    tr.send(1, "a")
-    tr.broadcast(1, "b")
-    tr.send("world", "c")
-    assert tr.drain(0) == ["b"]
-    assert tr.drain(1) == ["a"]
-    assert tr.drain(2) == ["b"]
-    assert tr.drain("world") == ["c"]
-    assert tr.drain(0) == [] and tr.sent == 4
-    with pytest.raises(KeyError):
-        tr.send(7, "x")
