@@ -105,6 +105,32 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return code
 
 
+def _cmd_study(args: argparse.Namespace) -> int:
+    from analysis.study import load_study, run_study
+
+    study = load_study(args.file)
+    out = args.out or Path("results") / "studies" / study.name
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers = {args.workers}: must be an integer >= 1")
+
+    def progress(done: int, total: int, failed: int, left: float) -> None:
+        print(f"runs {done}/{total} done, {failed} failed, {left:6.0f} s left", flush=True)
+
+    rows = run_study(study, out, args.workers, args.transport, progress)
+    failed = sum(r["status"] != "ok" for r in rows)
+    print(f"wrote {out}/runs.csv and steps.csv: {len(rows)} runs, {failed} failed")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from analysis.report import write_report
+
+    if not (args.dir / "runs.csv").exists():
+        raise ConfigError(f"{str(args.dir)!r} holds no runs.csv: run `searchtrack study` first")
+    print(f"wrote {write_report(args.dir)}")
+    return 0
+
+
 def _cmd_world(args: argparse.Namespace) -> int:
     from analysis.processes import world_main
 
@@ -206,6 +232,17 @@ def build_parser() -> argparse.ArgumentParser:
         cmd.add_argument("--out", type=Path, default=Path(f"results/{name}"),
                          help=f"run directory (default: results/{name})")
         cmd.set_defaults(func=_cmd_run)
+
+    study = sub.add_parser("study", help="run a study: many runs over a grid of factors")
+    study.add_argument("file", type=Path, help="the study TOML (studies/*.toml)")
+    study.add_argument("--out", type=Path, help="default: results/studies/<name>")
+    study.add_argument("--workers", type=int, help="parallel runs (default: one per core)")
+    study.add_argument("--transport", choices=("zenoh", "memory"),
+                       help="default: the study's (memory)")
+    study.set_defaults(func=_cmd_study)
+    report = sub.add_parser("report", help="REPORT.md of a study directory")
+    report.add_argument("dir", type=Path)
+    report.set_defaults(func=_cmd_report)
 
     world = sub.add_parser("world", help="(internal) the world process of a run")
     world.add_argument("--config", type=Path, required=True)

@@ -1,0 +1,87 @@
+"""Studies: a small study end to end, its tidy tables, resumption, failed-run records and the
+report."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from analysis.report import mean_ci, write_report
+from analysis.study import config_hash, load_study, run_study
+from world.scenario import ConfigError
+
+ROOT = Path(__file__).resolve().parents[2]
+SMOKE = ROOT / "studies" / "smoke.toml"
+
+
+def _rows(path: Path) -> list[dict]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_smoke_study_writes_tidy_tables_and_resumes(tmp_path):
+    """Every run gets a row with its factor values and seed, steps.csv a row per run and
+    step; a second call resumes: nothing is run again and the tables are the same."""
+    study = load_study(SMOKE)
+    rows = run_study(study, tmp_path, workers=2)
+    assert len(rows) == 4 and all(r["status"] == "ok" for r in rows)
+    runs = _rows(tmp_path / "runs.csv")
+    assert {(r["team.strategy"], r["seed"]) for r in runs} == {
+        (s, str(k)) for s in ("independent", "greedy") for k in (0, 1)}
+    steps = _rows(tmp_path / "steps.csv")
+    assert len(steps) == 4 * study.base.run.steps
+    assert {"run", "team.strategy", "seed", "step", "mean_entropy"} <= set(steps[0])
+    logs = {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*/steps.jsonl")}
+    again = run_study(study, tmp_path, workers=2)
+    assert all(r["resumed"] == 1 for r in again)
+    assert {p: p.stat().st_mtime_ns for p in logs} == logs
+    assert _rows(tmp_path / "runs.csv")[0]["mean_entropy"] == runs[0]["mean_entropy"]
+
+
+def test_failed_run_is_recorded_and_does_not_stop_the_study(tmp_path):
+    """A run that cannot write its log fails alone: its row says failed with the error, its
+    directory holds error.txt, and the other runs complete."""
+    study = load_study(SMOKE)
+    _, _, victim = study.runs()[0]
+    bad = tmp_path / "runs" / config_hash(victim) / "steps.jsonl"
+    bad.mkdir(parents=True)            # a directory where the log file should go
+    rows = run_study(study, tmp_path, workers=2)
+    failed = [r for r in rows if r["status"] == "failed"]
+    assert len(failed) == 1 and "steps.jsonl" in failed[0]["error"]
+    assert (bad.parent / "error.txt").exists()
+    assert sum(r["status"] == "ok" for r in rows) == 3
+    report = write_report(tmp_path).read_text()
+    assert "Failed runs" in report and config_hash(victim) in report
+
+
+def test_report_has_means_with_intervals_and_paired_differences(tmp_path):
+    """REPORT.md shows a table of means with 95 % intervals and the paired differences."""
+    run_study(load_study(SMOKE), tmp_path, workers=1)
+    text = write_report(tmp_path).read_text()
+    assert "95 % confidence" in text and "±" in text
+    assert "Paired differences against `independent`" in text
+    assert (tmp_path / "report_entropy.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_mean_ci_matches_student_t():
+    """The interval of [1, 2, 3] is t(0.975, 2) * s / sqrt(3)."""
+    m, h, n = mean_ci([1.0, 2.0, 3.0])
+    assert (m, n) == (2.0, 3)
+    assert h == pytest.approx(4.302652729911275 * 1.0 / 3**0.5)
+
+
+@pytest.mark.parametrize(("text", "needle"), [
+    ("[study]\nseeds = 0\n", "study.seeds = 0"),
+    ("[study]\ntransport = 'carrier pigeon'\n", "study.transport"),
+    ("[factors]\n'team.strategy' = []\n", "factors.team.strategy"),
+    ("[factors]\n'team.strategy' = ['telepathy']\n", "team.strategy = 'telepathy'"),
+    ("[extra]\n", "unknown table [extra]"),
+], ids=["seeds", "transport", "empty-factor", "bad-level", "unknown-table"])
+def test_bad_study_files_are_named(tmp_path, text, needle):
+    """A bad study file raises ConfigError naming the field and the value."""
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]")):
+        load_study(f)
