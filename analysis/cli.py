@@ -116,7 +116,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
     def progress(done: int, total: int, failed: int, left: float) -> None:
         print(f"runs {done}/{total} done, {failed} failed, {left:6.0f} s left", flush=True)
 
-    rows = run_study(study, out, args.workers, args.transport, progress)
+    rows = run_study(study, out, args.workers, args.transport, progress, args.executor)
     failed = sum(r["status"] != "ok" for r in rows)
     print(f"wrote {out}/runs.csv and steps.csv: {len(rows)} runs, {failed} failed")
     return 0
@@ -239,6 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--workers", type=int, help="parallel runs (default: one per core)")
     study.add_argument("--transport", choices=("zenoh", "memory"),
                        help="default: the study's (memory)")
+    study.add_argument("--executor", help="dask://HOST:PORT: run on an existing Dask cluster")
     study.set_defaults(func=_cmd_study)
     report = sub.add_parser("report", help="REPORT.md of a study directory")
     report.add_argument("dir", type=Path)

@@ -214,8 +214,13 @@ def _run_one(job: dict) -> dict:
 
 def run_study(study: Study, out: str | Path, workers: int | None = None,
               transport: str | None = None,
-              progress: Callable[[int, int, int, float], None] | None = None) -> list[dict]:
-    """Run (or resume) every run of ``study`` into ``out``; returns the run rows."""
+              progress: Callable[[int, int, int, float], None] | None = None,
+              executor: str | None = None) -> list[dict]:
+    """Run (or resume) every run of ``study`` into ``out``; returns the run rows.
+
+    ``executor``: None runs ``workers`` local processes (spawned); ``"dask://HOST:PORT"``
+    submits the same runs to an existing Dask cluster (every worker must see ``out``).
+    """
     import dataclasses
 
     out = Path(out)
@@ -231,18 +236,29 @@ def run_study(study: Study, out: str | Path, workers: int | None = None,
                      "scenario": dataclasses.asdict(sc), "transport": transport})
     rows: list[dict] = []
     t0 = time.monotonic()
-    failed = 0
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(_run_one, job) for job in jobs]
-        for fut in as_completed(futures):
-            row = fut.result()
-            rows.append(row)
-            failed += row["status"] != "ok"
-            if progress is not None:
-                el = time.monotonic() - t0
-                left = el / len(rows) * (len(jobs) - len(rows))
-                progress(len(rows), len(jobs), failed, left)
+
+    def collect(row: dict) -> None:
+        rows.append(row)
+        if progress is not None:
+            el = time.monotonic() - t0
+            left = el / len(rows) * (len(jobs) - len(rows))
+            progress(len(rows), len(jobs), sum(r["status"] != "ok" for r in rows), left)
+
+    if executor is None:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            for fut in as_completed([pool.submit(_run_one, job) for job in jobs]):
+                collect(fut.result())
+    elif executor.startswith("dask://"):
+        from distributed import Client
+        from distributed import as_completed as dask_completed
+
+        with Client(f"tcp://{executor[len('dask://'):]}", timeout=30) as client:
+            for fut in dask_completed(client.map(_run_one, jobs, pure=False)):
+                collect(fut.result())
+    else:
+        raise ConfigError(f"--executor = {executor!r}: must be dask://HOST:PORT (or absent "
+                          f"for local processes)")
     order = {job["hash"]: i for i, job in enumerate(jobs)}
     rows.sort(key=lambda r: order[r["run"]])
     _write_tables(study, out, jobs, rows)

@@ -85,3 +85,28 @@ def test_bad_study_files_are_named(tmp_path, text, needle):
     f.write_text(text)
     with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]")):
         load_study(f)
+
+
+def test_dask_executor_on_a_local_cluster(tmp_path):
+    """The same runs submitted to a Dask cluster on loopback give the local tables."""
+    from distributed import LocalCluster
+
+    study = load_study(SMOKE)
+    run_study(study, tmp_path / "local", workers=2)
+    with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                      dashboard_address=None, processes=True) as cluster:
+        address = cluster.scheduler_address.removeprefix("tcp://")
+        rows = run_study(study, tmp_path / "dask", executor=f"dask://{address}")
+    assert all(r["status"] == "ok" and r["resumed"] == 0 for r in rows)
+    for name in ("runs", "steps"):
+        local = _rows(tmp_path / "local" / f"{name}.csv")
+        remote = _rows(tmp_path / "dask" / f"{name}.csv")
+        drop = {"wall_s", "plan_ms_per_step"}          # wall-clock figures differ
+        assert [{k: v for k, v in r.items() if k not in drop} for r in local] == \
+            [{k: v for k, v in r.items() if k not in drop} for r in remote]
+
+
+def test_unknown_executor_is_rejected(tmp_path):
+    """An executor that is not dask://HOST:PORT is refused with the allowed form."""
+    with pytest.raises(ConfigError, match="dask://HOST:PORT"):
+        run_study(load_study(SMOKE), tmp_path, executor="slurm://x")
