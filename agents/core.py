@@ -88,8 +88,13 @@ class AgentCore:
             return None
         visible = self.strategy.visible(self.id, step, rnd, self.plans)
         previous = self.own_plan.controls if self.own_plan is not None else None
-        decision = self.planner.plan(self.filter.belief, self.pose, step,
-                                     self.strategy.coupling, visible, self.rng, previous)
+        if self.strategy.optimise:
+            decision = self.planner.plan(self.filter.belief, self.pose, step,
+                                         self.strategy.coupling, visible, self.rng, previous)
+        else:  # the baseline: the proportional seed toward the most likely cell, as it is
+            seed = self.planner.proportional_seed(self.pose, self.filter.belief)
+            decision = self.planner.plan(self.filter.belief, self.pose, step, "individual", [],
+                                         self.rng, start=seed[None], refine=False)
         self._moved = self.strategy.moved(
             self.own_plan.controls if self.own_plan is not None and self.own_plan.step == step
             else None, decision.controls)

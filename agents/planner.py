@@ -203,13 +203,15 @@ class RecedingHorizonPlanner:
 
     def plan(self, belief: NDArray, pose: NDArray, step: int, coupling: str,
              plans: list[Plan], rng: np.random.Generator,
-             previous: NDArray | None = None, start: NDArray | None = None) -> Decision:
+             previous: NDArray | None = None, start: NDArray | None = None,
+             refine: bool = True) -> Decision:
         """Choose the plan of one agent at ``step``.
 
         belief : (ny, nx) predicted belief ``P(x_k | z_{1:k-1})``. pose : (3,) pose s_k.
         plans : the teammates' latest plans. rng : the agent's generator (common random
         numbers are drawn from it once). previous : the agent's last plan (T,) or None.
         start : optional candidate set (C, T) replacing the global one (for Fig. 3).
+        refine : False skips the coordinate refinement (the best of the candidates wins).
         """
         t0 = time.perf_counter()
         others = self.teammate_views(plans, step) if coupling != "individual" else []
@@ -226,7 +228,7 @@ class RecedingHorizonPlanner:
         best_ind = parts["individual"][i] if "individual" in parts else None
         delta = 0.5 * self.uav.max_turn_rate
         umax = self.uav.max_turn_rate
-        while used + 2 <= budget and delta > 1e-3 * umax:
+        while refine and used + 2 <= budget and delta > 1e-3 * umax:
             moves = []
             for t in range(self.steps):
                 for sgn in (-1.0, 1.0):

@@ -221,7 +221,7 @@ class TeamParams(_Section):
     _path: typing.ClassVar[str] = "team"
     agents: int = _f(2, "", "number of UAVs M", lo=1, hi=16)
     strategy: str = _f("greedy", "", "cooperation strategy",
-                       choices=("independent", "greedy", "full"))
+                       choices=("independent", "greedy", "full", "pursuit"))
     coupling: str = _f("bound", "", "how an agent accounts for the others in its cost",
                        choices=("individual", "bound", "joint"))
     start_y: float = _f(100.0, "m", "UAVs start this far north of the south edge, spread "

@@ -3,7 +3,7 @@
 from agents.strategies.base import CooperationStrategy, make_strategy
 from agents.strategies.full import FullCooperation
 from agents.strategies.greedy import GreedySequential
-from agents.strategies.independent import Independent
+from agents.strategies.independent import Independent, Pursuit
 
 __all__ = ["CooperationStrategy", "FullCooperation", "GreedySequential", "Independent",
-           "make_strategy"]
+           "Pursuit", "make_strategy"]

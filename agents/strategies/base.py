@@ -22,6 +22,7 @@ class CooperationStrategy(ABC):
 
     name: str = ""
     shares_plans: bool = True   # are plans broadcast to the team?
+    optimise: bool = True       # False: fly the proportional seed only (a baseline)
 
     def __init__(self, coupling: str, max_rounds: int = 1, change_tol: float = 1e-3) -> None:
         self.coupling = coupling
@@ -47,12 +48,14 @@ class CooperationStrategy(ABC):
 
 def make_strategy(name: str, coupling: str, max_rounds: int = 4,
                   change_tol: float = 1e-3) -> CooperationStrategy:
-    """Build a strategy by name: ``independent``, ``greedy`` or ``full``."""
+    """Build a strategy by name: ``independent``, ``greedy``, ``full`` or the baseline
+    ``pursuit``."""
     from agents.strategies.full import FullCooperation
     from agents.strategies.greedy import GreedySequential
-    from agents.strategies.independent import Independent
+    from agents.strategies.independent import Independent, Pursuit
 
-    table = {"independent": Independent, "greedy": GreedySequential, "full": FullCooperation}
+    table = {"independent": Independent, "greedy": GreedySequential, "full": FullCooperation,
+             "pursuit": Pursuit}
     if name not in table:
         raise ValueError(f"strategy must be one of {sorted(table)}, got {name!r}")
     return table[name](coupling=coupling, max_rounds=max_rounds, change_tol=change_tol)

@@ -24,3 +24,11 @@ class Independent(CooperationStrategy):
 
     def done(self, n_agents: int, rnd: int, changed: bool) -> bool:
         return True
+
+
+class Pursuit(Independent):
+    """Baseline: every agent flies the paper's seed alone, proportional heading-rate control
+    toward the most likely cell (no optimisation of the expected entropy)."""
+
+    name = "pursuit"
+    optimise = False

@@ -229,3 +229,26 @@ def test_independent_team_shares_no_plans(monkeypatch):
     # only likelihoods travel between agents: one per agent per step to every other agent
     assert log["summary"]["messages_delivered"] == \
         sc.run.steps * sc.team.agents * (sc.team.agents - 1)
+
+
+def test_pursuit_baseline_flies_the_proportional_seed(tmp_path):
+    """Pursuit: every applied control is the first turn rate of the proportional seed toward
+    the most likely cell, one cost evaluation per decision, no plans sent."""
+    import json
+
+    from analysis.run import build_agent
+
+    sc = with_overrides(Scenario(), {**SMALL, "team.strategy": "pursuit",
+                                     "run.steps": 3})
+    run_team(sc, tmp_path)
+    lines = [json.loads(x) for x in (tmp_path / "steps.jsonl").read_text().splitlines()]
+    planner = build_agent(sc, 0).planner
+    for line in lines:
+        for agent in line["agents"]:
+            assert agent["evaluations"] == 1 and agent["rounds"] == 1
+    # the first decision is reproducible from the prior alone
+    core = build_agent(sc, 0)
+    seed = planner.proportional_seed(np.array(lines[0]["poses"][0]), core.filter.belief)
+    assert lines[0]["agents"][0]["control"] == pytest.approx(seed[0])
+    assert lines[-1]["agents"][0]["comms"]["team_msgs"] == \
+        sc.run.steps * (sc.team.agents - 1)               # likelihoods only
