@@ -62,6 +62,7 @@ class AgentCore:
         self.history: dict[int, tuple[NDArray, dict[int, Likelihood]]] = {}
         self.late_fused = 0
         self.too_old = 0
+        self.belief_observer = None   # optional callable(agent, step, posterior (ny, nx))
         self._sensors: dict[SensorSpec, object] = {spec: sensor}
 
     def initial_belief(self) -> NDArray:
@@ -212,5 +213,7 @@ class AgentCore:
             "detected": [a for a in sorted(held) if not np.isnan(held[a].z)],
         })
         self.timing = dict(self._timing)
+        if self.belief_observer is not None:
+            self.belief_observer(self.id, step, self.filter.belief)
         self.filter.predict()
         return rec

@@ -131,6 +131,18 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from analysis.replay import replay
+
+    if not (args.run / "config.toml").exists():
+        raise ConfigError(f"{str(args.run)!r} is not a run directory (no config.toml)")
+    if args.every < 1:
+        raise ConfigError(f"--every = {args.every}: must be an integer >= 1")
+    frames = replay(args.run, args.gif, every=args.every)
+    print(f"wrote {args.gif}: {frames} frames")
+    return 0
+
+
 def _cmd_world(args: argparse.Namespace) -> int:
     from analysis.processes import world_main
 
@@ -244,6 +256,12 @@ def build_parser() -> argparse.ArgumentParser:
     report = sub.add_parser("report", help="REPORT.md of a study directory")
     report.add_argument("dir", type=Path)
     report.set_defaults(func=_cmd_report)
+
+    rep = sub.add_parser("replay", help="an animated GIF of a run (re-run from its config)")
+    rep.add_argument("run", type=Path, help="a run directory")
+    rep.add_argument("--gif", type=Path, required=True, help="the GIF to write")
+    rep.add_argument("--every", type=int, default=1, help="draw every n-th step")
+    rep.set_defaults(func=_cmd_replay)
 
     world = sub.add_parser("world", help="(internal) the world process of a run")
     world.add_argument("--config", type=Path, required=True)

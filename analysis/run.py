@@ -51,9 +51,11 @@ def build_agent(scenario: Scenario, agent: int, predictions: bool = True) -> Age
 
 def run_team(scenario: Scenario, out: str | Path | None = None,
              progress: Callable[[dict], None] | None = None, predictions: bool = True,
-             wait_timeout: float = 120.0) -> dict:
+             wait_timeout: float = 120.0,
+             belief_observer: Callable[[int, int, np.ndarray], None] | None = None) -> dict:
     """Run ``scenario`` in this process over the in-memory transport; returns the summary
-    (and writes the run directory ``out`` if given)."""
+    (and writes the run directory ``out`` if given). ``belief_observer(agent, step,
+    posterior)`` is called with every agent's fused belief of every step."""
     t_start = time.perf_counter()
     m = scenario.team.agents
     out_dir = Path(out) if out is not None else None
@@ -62,8 +64,11 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
         (out_dir / "config.toml").write_text(dump_scenario(scenario))
     net = MemoryNetwork(m, *new_run())
     limits = link_limits(scenario)
-    runtimes = [AgentRuntime(build_agent(scenario, j, predictions), net.endpoint(j), limits,
-                             scenario.seed, wait_timeout) for j in range(m)]
+    cores = [build_agent(scenario, j, predictions) for j in range(m)]
+    for core in cores:
+        core.belief_observer = belief_observer
+    runtimes = [AgentRuntime(core, net.endpoint(core.id), limits, scenario.seed, wait_timeout)
+                for core in cores]
     errors: list[BaseException] = []
 
     def agent_main(rt: AgentRuntime) -> None:

@@ -1,0 +1,81 @@
+"""``searchtrack replay RUN --gif FILE``: an animation of one run.
+
+A run is a function of its config and seed, so the replay re-runs ``RUN/config.toml`` in
+memory (same code, same seeds: the same run, which it checks step by step against
+``RUN/steps.jsonl``) and draws, per step, agent 0's belief as a heat map, the UAV tracks and
+footprints, the target, and the team messages delivered so far.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from world.footprint import footprint_corners
+from world.kinematics import roll_angle
+from world.scenario import load_scenario
+
+__all__ = ["replay"]
+
+
+class ReplayMismatch(RuntimeError):
+    """The re-run did not reproduce the logged run (different code or a corrupted log)."""
+
+
+def replay(run_dir: str | Path, gif: str | Path, every: int = 1, fps: int = 8) -> int:
+    """Write the animation; returns the number of frames."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import PillowWriter
+
+    from analysis.run import run_team
+
+    run_dir = Path(run_dir)
+    scenario = load_scenario(run_dir / "config.toml")
+    logged = [json.loads(x) for x in (run_dir / "steps.jsonl").read_text().splitlines() if x]
+    beliefs: dict[int, np.ndarray] = {}
+
+    def capture(agent: int, step: int, posterior: np.ndarray) -> None:
+        if agent == 0:
+            beliefs[step] = posterior.copy()
+
+    lines: list[dict] = []
+    run_team(scenario, None, progress=lines.append, belief_observer=capture)
+    for a, b in zip(lines, logged, strict=False):
+        if a["target"] != b["target"] or a["agents"] != b["agents"]:
+            raise ReplayMismatch(f"step {a['step']}: the re-run differs from {run_dir}")
+    g, u = scenario.grid, scenario.uav
+    extent = (g.x0, g.x0 + g.width, g.y0, g.y0 + g.height)
+    fig, ax = plt.subplots(figsize=(6, 6), dpi=90)
+    writer = PillowWriter(fps=fps)
+    frames = 0
+    with writer.saving(fig, str(gif), dpi=90):
+        for line in lines[::max(1, every)]:
+            k = line["step"]
+            ax.clear()
+            b = beliefs[k]
+            ax.imshow(np.log10(b + 1e-12), origin="lower", extent=extent, cmap="viridis",
+                      vmin=-8, vmax=max(-1.0, float(np.log10(b.max()))))
+            poses = np.array([r["poses"] for r in lines[:k + 1]])
+            roll = roll_angle(np.array(line["controls"]), u.speed, scenario.world.gravity)
+            corners = footprint_corners(np.array(line["poses"]), roll, u.altitude, u.fov)
+            for j in range(poses.shape[1]):
+                ax.plot(poses[:, j, 0], poses[:, j, 1], "w-", lw=1)
+                ax.fill(corners[j][:, 0], corners[j][:, 1], color=f"C{j + 1}", alpha=0.4)
+            ax.plot(*line["target"], "r*", ms=12)
+            msgs = sum(a["comms"]["delivered"] for a in line["agents"])
+            ent = line["agents"][0]["entropy"]
+            ax.set_title(f"step {k}: entropy {ent:.2f} nats, {msgs} messages delivered",
+                         fontsize=9)
+            ax.set_xlim(extent[:2])
+            ax.set_ylim(extent[2:])
+            ax.set_xlabel("x east [m]")
+            ax.set_ylabel("y north [m]")
+            writer.grab_frame()
+            frames += 1
+    plt.close(fig)
+    return frames
