@@ -143,6 +143,21 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bound_check(args: argparse.Namespace) -> int:
+    from analysis.boundcheck import bound_check
+
+    if not (args.run / "config.toml").exists():
+        raise ConfigError(f"{str(args.run)!r} is not a run directory (no config.toml)")
+    res = bound_check(args.run, every=args.every)
+    for r in res["rows"]:
+        print(f"step {r['step']:>4}: J independent {r['J_independent']:8.3f}  J full "
+              f"{r['J_full']:8.3f}  gap {r['gap']:+7.3f}  bound {r['bound']:7.3f}  "
+              f"{'ok' if r['within'] else 'GAP ABOVE BOUND'}")
+    print(f"gap <= bound at {100 * res['fraction_within']:.0f} % of {res['steps']} steps; "
+          f"wrote {args.run / 'bound_check.json'}")
+    return 0
+
+
 def _cmd_world(args: argparse.Namespace) -> int:
     from analysis.processes import world_main
 
@@ -262,6 +277,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--gif", type=Path, required=True, help="the GIF to write")
     rep.add_argument("--every", type=int, default=1, help="draw every n-th step")
     rep.set_defaults(func=_cmd_replay)
+
+    bc = sub.add_parser("bound-check", help="two agents: at every step, the gap between the "
+                        "independent and the fully cooperative plans against the bound")
+    bc.add_argument("run", type=Path, help="a two-agent run directory")
+    bc.add_argument("--every", type=_positive_int, default=1, help="check every n-th step")
+    bc.set_defaults(func=_cmd_bound_check)
 
     world = sub.add_parser("world", help="(internal) the world process of a run")
     world.add_argument("--config", type=Path, required=True)

@@ -1,0 +1,86 @@
+"""The paper's central claim, checked step by step on a two-agent run.
+
+For two agents, the loss of ignoring the coupling cannot exceed the coupling: if each agent
+optimises its own cost alone (the independent solution u_ind) and the team instead optimises
+the joint cost (u_full), then ``J(u_ind) - J(u_full) <= J_c(u_ind)``, and the coupling at the
+independent solution is bounded by the most informative bound, ``J_c <= sum_t Î_t``.
+
+At every step of a run (re-run from its config, so the beliefs are the run's), this module
+plans both solutions from the same predicted belief and poses, with the same common random
+numbers: u_ind by each agent's ``individual`` optimisation, u_full by rounds of ``joint``
+re-optimisation (full cooperation), and evaluates the team's expected entropy J of both
+(Eq. 3, all sensors simulated) and the bound at u_ind. It reports, per step, the gap, the
+bound, and whether the gap is within the bound.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from agents.bound import coupling_weights, horizon_bound
+from agents.estimator import PredictedPrior, expected_entropy
+from agents.filter import predict
+from analysis.run import build_agent, run_team
+from comms.messages import Plan
+from world.scenario import load_scenario
+
+__all__ = ["bound_check"]
+
+
+def _plan_msg(agent: int, step: int, decision, spec) -> Plan:
+    return Plan(step=step, agent=agent, round=0, controls=decision.controls,
+                poses=decision.poses, corners=decision.corners,
+                individual_cost=decision.individual_cost, sensor=spec)
+
+
+def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
+    """Per-step gap and bound of a two-agent run directory; see the module docstring."""
+    run_dir = Path(run_dir)
+    scenario = load_scenario(run_dir / "config.toml")
+    if scenario.team.agents != 2:
+        raise ValueError(f"team.agents = {scenario.team.agents}: the check is for two agents")
+    beliefs: dict[int, np.ndarray] = {}
+    lines: list[dict] = []
+    run_team(scenario, None, progress=lines.append,
+             belief_observer=lambda a, k, b: beliefs.__setitem__(k, b.copy()) if a == 0
+             else None)
+    core = build_agent(scenario, 0, predictions=False)
+    planner, spec = core.planner, core.spec
+    rng = np.random.default_rng(np.random.SeedSequence([scenario.seed, 0xB0D]))
+    w = coupling_weights(planner.steps, "per_step")
+    rows = []
+    for line in lines[:-1:max(1, every)]:
+        k = line["step"] + 1
+        prior = predict(beliefs[k - 1], planner.kernel)
+        poses = [np.array(p) for p in lines[k]["poses"]]
+        # the independent solution: each agent alone
+        ind = [planner.plan(prior, poses[j], k, "individual", [], rng) for j in range(2)]
+        # full cooperation: rounds of joint re-optimisation against the other's plan
+        full = list(ind)
+        for _ in range(rounds):
+            for j in range(2):
+                other = _plan_msg(1 - j, k, full[1 - j], spec)
+                full[j] = planner.plan(prior, poses[j], k, "joint", [other], rng,
+                                       previous=full[j].controls)
+        pp = PredictedPrior.build(planner.grid, prior, planner.kernel, planner.steps)
+        draws = planner.draws(rng, 1, planner.params.prediction_samples)["team"]
+
+        def team_cost(ds, pp=pp, draws=draws, poses=poses):
+            tracks = [planner.track(poses[j], ds[j].controls[None]) for j in range(2)]
+            return float(expected_entropy(pp, tracks, draws).sum()), tracks
+
+        j_ind, tracks_ind = team_cost(ind)
+        j_full, _ = team_cost(full)
+        bound = float(horizon_bound(pp, tracks_ind[0], tracks_ind[1].corners)[0] @ w)
+        gap = j_ind - j_full
+        rows.append({"step": k, "J_independent": j_ind, "J_full": j_full, "gap": gap,
+                     "bound": bound, "within": bool(gap <= bound + 1e-9)})
+    within = [r["within"] for r in rows]
+    out = {"run": str(run_dir), "steps": len(rows),
+           "fraction_within": float(np.mean(within)) if rows else float("nan"),
+           "failures": [r for r in rows if not r["within"]], "rows": rows}
+    (run_dir / "bound_check.json").write_text(json.dumps(out, indent=2) + "\n")
+    return out

@@ -1,0 +1,38 @@
+"""The per-step check of the coupling bound on a two-agent run."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from analysis.boundcheck import bound_check
+from analysis.run import run_team
+from world.scenario import Scenario, with_overrides
+
+SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
+         "planner.samples": 4, "planner.prediction_samples": 8, "target.start": "fixed",
+         "target.start_x": 150.0, "target.start_y": 150.0, "target.prior": "gaussian",
+         "team.start_y": 90.0, "team.spacing": 40.0}
+
+
+def test_bound_check_reports_every_step(tmp_path):
+    """Every checked step has both costs, the gap, the bound (>= 0) and a verdict that
+    matches gap <= bound; the summary is written as JSON."""
+    run_team(with_overrides(Scenario(), SMALL), tmp_path)
+    res = bound_check(tmp_path)
+    assert res["steps"] == SMALL["run.steps"] - 1
+    for r in res["rows"]:
+        assert r["gap"] == pytest.approx(r["J_independent"] - r["J_full"])
+        assert r["bound"] >= -1e-9
+        assert r["within"] == (r["gap"] <= r["bound"] + 1e-9)
+    assert 0.0 <= res["fraction_within"] <= 1.0
+    saved = json.loads((tmp_path / "bound_check.json").read_text())
+    assert saved["fraction_within"] == res["fraction_within"]
+
+
+def test_bound_check_needs_two_agents(tmp_path):
+    """A team of three is refused with the reason."""
+    run_team(with_overrides(Scenario(), {**SMALL, "team.agents": 3, "run.steps": 2}), tmp_path)
+    with pytest.raises(ValueError, match="two agents"):
+        bound_check(tmp_path)
