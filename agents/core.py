@@ -51,6 +51,8 @@ class AgentCore:
                                               scenario.world, scenario.planner)
         self.predictions_enabled = predictions
         self.pose: NDArray | None = None
+        self.step = 0
+        self._moved = True
         self.plans: dict[int, Plan] = {}           # latest plan held from each agent
         self.own_plan: Plan | None = None
         self.likelihoods: dict[int, dict[int, Likelihood]] = {}   # step -> agent -> msg
@@ -112,7 +114,7 @@ class AgentCore:
 
     def moved_last_round(self) -> bool:
         """Did this agent's plan move in the round it last planned?"""
-        return getattr(self, "_moved", True)
+        return self._moved
 
     def receive(self, msg) -> None:
         """Take a teammate's message. Unknown or malformed ones are counted and dropped."""
@@ -123,7 +125,7 @@ class AgentCore:
             if held is None or (msg.step, msg.round) >= (held.step, held.round):
                 self.plans[msg.agent] = msg
         elif isinstance(msg, Likelihood):
-            if msg.step in self.history or msg.step >= getattr(self, "step", 0):
+            if msg.step in self.history or msg.step >= self.step:
                 self.likelihoods.setdefault(msg.step, {})[msg.agent] = msg
             else:
                 self.too_old += 1          # older than the re-filtering window: dropped

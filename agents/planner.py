@@ -78,6 +78,7 @@ class RecedingHorizonPlanner:
         self.world = world
         self.params = params
         self.steps = params.horizon + 1
+        self._spans: dict[tuple[float, float], float] = {}
 
     # --- models of the own UAV over the horizon -------------------------------------------------
     def track(self, pose: NDArray, controls: NDArray) -> SensorTrack:
@@ -102,9 +103,12 @@ class RecedingHorizonPlanner:
         return self._span(self.uav.altitude, self.uav.fov)
 
     def _span(self, altitude: float, fov: float) -> float:
-        roll = roll_angle(self.uav.max_turn_rate, self.uav.speed, self.world.gravity)
-        c = footprint_corners(np.zeros(3), roll, altitude, fov)
-        return float(max(np.ptp(c[:, 0]), np.ptp(c[:, 1])) * math.sqrt(2.0))
+        if (altitude, fov) not in self._spans:  # cached: track() runs on the hot path
+            roll = roll_angle(self.uav.max_turn_rate, self.uav.speed, self.world.gravity)
+            c = footprint_corners(np.zeros(3), roll, altitude, fov)
+            self._spans[(altitude, fov)] = float(max(np.ptp(c[:, 0]), np.ptp(c[:, 1]))
+                                                 * math.sqrt(2.0))
+        return self._spans[(altitude, fov)]
 
     def candidates(self, pose: NDArray, belief: NDArray,
                    previous: NDArray | None) -> NDArray:

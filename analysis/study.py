@@ -34,7 +34,6 @@ import math
 import multiprocessing
 import os
 import time
-import tomllib
 import traceback
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -50,6 +49,7 @@ from world.scenario import (
     Scenario,
     dump_scenario,
     load_scenario,
+    read_toml,
     scenario_from_dict,
     with_overrides,
 )
@@ -94,12 +94,7 @@ def config_hash(scenario: Scenario) -> str:
 def load_study(path: str | Path) -> Study:
     """Read and validate a study file; ConfigError names what is wrong."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"study file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"study file {str(path)!r} is not valid TOML: {exc}") from None
+    data = read_toml(path, "study")
     unknown = sorted(set(data) - {"study", "base", "factors"})
     if unknown:
         raise ConfigError(f"unknown table [{unknown[0]}] in the study file; allowed: study, "

@@ -14,6 +14,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from comms.base import Endpoint
 from comms.messages import Control, Hello, Shutdown, Start, StepRecord
 from world.core import WorldCore
@@ -92,8 +94,6 @@ class WorldRuntime:
             timings_f = (self.out / "timings.jsonl").open("w")
         start_wall = time.perf_counter()
         try:
-            import numpy as np
-
             self.started = Start(poses=np.stack([poses[j] for j in range(m)]))
             self.ep.send("team", self.started, 0.0)
             for k in range(sc.run.steps):

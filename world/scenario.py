@@ -35,6 +35,7 @@ __all__ = [
     "WorldParams",
     "dump_scenario",
     "load_scenario",
+    "read_toml",
     "scenario_from_dict",
     "scenario_to_dict",
     "with_overrides",
@@ -353,16 +354,20 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     return dataclasses.asdict(scenario)
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read a scenario TOML file; raise :class:`ConfigError` on any bad value."""
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """A TOML file as a dict; ConfigError if it is missing or not TOML (``what``: its role)."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ConfigError(f"scenario file {str(path)!r} does not exist") from None
+        raise ConfigError(f"{what} file {str(path)!r} does not exist") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"scenario file {str(path)!r} is not valid TOML: {exc}") from None
-    return scenario_from_dict(data)
+        raise ConfigError(f"{what} file {str(path)!r} is not valid TOML: {exc}") from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read a scenario TOML file; raise :class:`ConfigError` on any bad value."""
+    return scenario_from_dict(read_toml(path, "scenario"))
 
 
 def _toml_value(value: Any) -> str:
