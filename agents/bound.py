@@ -190,7 +190,9 @@ def _bound_circular(w, p_d, mu, in1, w1, sigma, p_miss, pps) -> NDArray:
     w_b = np.maximum(w1 - w_a, 0.0)
     with np.errstate(divide="ignore"):
         term_b = np.where(w_b > 0, -w_b * np.log(np.where(p_null > 0, p_null, 1.0)), 0.0)
-    p_out = np.maximum(1.0 - w1, 0.0)
+    # P(x outside R1): at least the mass of the window's cells outside it (when R1 holds
+    # nearly everything, 1 - w1 rounds to 0 while those cells may still carry ~1e-20)
+    p_out = np.maximum(1.0 - w1, np.where(~in1.reshape(n_cand, -1), wf, 0.0).sum(axis=1))
     out_cells = (~in1 & (p_d > 0)).reshape(n_cand, -1)
     fo = np.maximum(conv(deposit(np.where(out_cells, a, 0.0))), 0.0)
     null_out = np.maximum(p_out - np.where(out_cells, a, 0.0).sum(axis=1), 0.0)

@@ -20,12 +20,15 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.filter import GridFilter, random_walk_kernel
+from agents.bound import coupling_weights, horizon_bound
+from agents.estimator import PredictedPrior
+from agents.filter import GridFilter, predict, random_walk_kernel
 from agents.grid import Grid
 from agents.planner import RecedingHorizonPlanner, sensor_from_spec
 from agents.strategies.base import CooperationStrategy
 from comms.messages import Control, Likelihood, Observation, Plan, SensorSpec
 from world.footprint import footprint_corners
+from world.kinematics import roll_angle
 from world.scenario import Scenario
 from world.target import RandomWalk
 
@@ -66,6 +69,12 @@ class AgentCore:
         self.too_old = 0
         self.belief_observer = None   # optional callable(agent, step, posterior (ny, nx))
         self._sensors: dict[SensorSpec, object] = {spec: sensor}
+        # adaptive cooperation: the freshest position held of each teammate (step, x, y),
+        # and the recipients of this step's plans (decided and announced a step ahead)
+        self.last_seen: dict[int, tuple[int, float, float]] = {}
+        self.coord_to: tuple[int, ...] = self.default_recipients(agent, scenario.team.agents)
+        self._next_coord: tuple[int, ...] | None = None
+        self._coord_bounds: dict[int, float] = {}
 
     def initial_belief(self) -> NDArray:
         """The prior P(x_0): uniform (search), or a Gaussian around the target's known start
@@ -84,6 +93,10 @@ class AgentCore:
         self.pose = np.asarray(pose, dtype=float)
         self._log = {"agent": self.id, "rounds": 0, "evaluations": 0}
         self._timing = {"agent": self.id, "plan_s": 0.0, "predict_s": 0.0}
+        if self.strategy.adaptive:
+            if self._next_coord is not None:
+                self.coord_to = self._next_coord
+            self._log["coordinate"] = list(self.coord_to)
 
     def plan_round(self, step: int, rnd: int) -> Plan | None:
         """Plan in round ``rnd`` if the strategy says so; returns the Plan to broadcast."""
@@ -125,6 +138,9 @@ class AgentCore:
             if held is None or (msg.step, msg.round) >= (held.step, held.round):
                 self.plans[msg.agent] = msg
         elif isinstance(msg, Likelihood):
+            seen = self.last_seen.get(msg.agent)
+            if msg.agent != self.id and (seen is None or msg.step > seen[0]):
+                self.last_seen[msg.agent] = (msg.step, float(msg.pose[0]), float(msg.pose[1]))
             if msg.step in self.history or msg.step >= self.step:
                 self.likelihoods.setdefault(msg.step, {})[msg.agent] = msg
             else:
@@ -152,11 +168,78 @@ class AgentCore:
 
     def observe(self, obs: Observation) -> Likelihood:
         """Own observation of step k -> the Likelihood message for the team (kept too)."""
+        coordinate = None
+        if self.strategy.adaptive:
+            coordinate = self._next_coord = self.coordination_set(obs.step, obs.next_pose)
         lik = Likelihood(step=obs.step, agent=self.id, pose=obs.pose, roll=obs.roll, z=obs.z,
-                         sensor=self.spec)
+                         sensor=self.spec, coordinate=coordinate)
         self.likelihoods.setdefault(obs.step, {})[self.id] = lik
         self.next_pose = obs.next_pose
         return lik
+
+    # --- adaptive cooperation ---------------------------------------------------------------
+    @staticmethod
+    def default_recipients(agent: int, n_agents: int) -> tuple[int, ...]:
+        """Before anything is known (step 0), an adaptive agent sends its plans to every
+        later agent (the ones that plan after it)."""
+        return tuple(range(agent + 1, n_agents))
+
+    def know_start(self, poses: NDArray) -> None:
+        """The world's Start gives every UAV's start pose (M, 3): where teammates are at
+        step 0, before any of their likelihoods arrive."""
+        for a, pose in enumerate(np.asarray(poses, dtype=float)):
+            if a != self.id:
+                self.last_seen.setdefault(a, (0, float(pose[0]), float(pose[1])))
+
+    def reach(self) -> float:
+        """The farthest a footprint corner can lie from its UAV's ground position [m]."""
+        u = self.scenario.uav
+        rmax = float(roll_angle(u.max_turn_rate, u.speed, self.scenario.world.gravity))
+        c = footprint_corners(np.zeros(3), np.array([0.0, rmax]), u.altitude, u.fov)
+        return float(np.sqrt((c**2).sum(axis=-1)).max())
+
+    def coordination_set(self, step: int, next_pose: NDArray) -> tuple[int, ...]:
+        """The later teammates this agent will send its step ``step + 1`` plans to: those
+        whose coupling with its plan can exceed ``planner.coordination_threshold``.
+
+        For teammate i, last seen at (x_i, y_i) at step s, the bound is ``sum_t Î_t``
+        (Eq. 21-23, per-step extension) with i the perfect sensor on the square of half-side
+        ``V dt (step + 1 + t - s) + reach`` around (x_i, y_i), which holds every footprint i
+        can have at step + 1 + t, and this agent's sensor along its current plan shifted to
+        step + 1 from ``next_pose`` (3,), on the belief predicted to step + 1 without the
+        step's observations (module :mod:`agents.strategies.adaptive`). A teammate never
+        heard from is coordinated with. Returns the recipients (sorted); the bounds [nats]
+        are kept for the log.
+        """
+        m = self.scenario.team.agents
+        later = list(range(self.id + 1, m))
+        self._coord_bounds = {}
+        if not later or self.own_plan is None:
+            return tuple(later)
+        p = self.planner
+        uav, dt = self.scenario.uav, self.scenario.world.dt
+        controls = self.own_plan.controls
+        shifted = np.r_[controls[1:], controls[-1:]]
+        track = p.track(next_pose, shifted[None])
+        prior = PredictedPrior.build(self.grid, predict(self.filter.belief, p.kernel),
+                                     p.kernel, p.steps)
+        w = coupling_weights(p.steps, p.params.coupling_extension)
+        reach = self.reach()
+        out = []
+        for i in later:
+            seen = self.last_seen.get(i)
+            if seen is None:
+                out.append(i)
+                continue
+            s, x, y = seen
+            half = uav.speed * dt * (step + 1 + np.arange(p.steps) - s) + reach      # (T,)
+            sq = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])     # CCW
+            regions = np.array([x, y]) + half[:, None, None] * sq                     # (T, 4, 2)
+            bound = float(horizon_bound(prior, track, regions[None])[0] @ w)
+            self._coord_bounds[i] = bound
+            if bound >= p.params.coordination_threshold:
+                out.append(i)
+        return tuple(out)
 
     def likelihood_on_grid(self, msg: Likelihood) -> NDArray:
         """Rebuild ``P(z | x)`` on this agent's grid from a likelihood message (Eq. 29)."""
@@ -214,6 +297,9 @@ class AgentCore:
             "collapsed": collapsed,
             "detected": [a for a in sorted(held) if not np.isnan(held[a].z)],
         })
+        if self.strategy.adaptive:
+            rec["coordination_bounds"] = {str(a): round(b, 9)
+                                          for a, b in sorted(self._coord_bounds.items())}
         self.timing = dict(self._timing)
         if self.belief_observer is not None:
             self.belief_observer(self.id, step, self.filter.belief)

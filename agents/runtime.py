@@ -40,7 +40,7 @@ class RunAborted(RuntimeError):
 
 def round_cap(strategy_name: str, n_agents: int, max_rounds: int) -> int:
     """R, the most plan rounds a step can hold (spaces the rounds in simulated time)."""
-    if strategy_name == "greedy":
+    if strategy_name in ("greedy", "adaptive"):
         return max(n_agents, 1)
     if strategy_name == "full":
         return max_rounds
@@ -77,6 +77,9 @@ class AgentRuntime:
         self.admissions: list[tuple[float, int, str, float]] = []
         self.pose_at: dict[int, np.ndarray] = {}
         self.last_seq: dict[int, int] = {}
+        # adaptive cooperation: step -> src -> the agents src sends that step's plans to
+        # (announced in src's likelihood of the step before; read from every one sent)
+        self.announced: dict[int, dict[int, tuple[int, ...]]] = {}
 
     # --- messages ---------------------------------------------------------------------------
     def _send(self, dest, msg, t: float, count: bool = True) -> None:
@@ -104,6 +107,8 @@ class AgentRuntime:
                 self.plans_sent[(msg.step, msg.round, src)] = msg.moved
             else:
                 self.liks_sent.add((msg.step, src))
+                if msg.coordinate is not None:
+                    self.announced.setdefault(msg.step + 1, {})[src] = msg.coordinate
             if env.seq <= self.last_seq.get(src, -1):
                 self.ep.reasons["team message out of order"] += 1
             self.last_seq[src] = env.seq
@@ -155,6 +160,28 @@ class AgentRuntime:
             self.stats["delivered"] += 1
             self.core.receive(msg)
 
+    def _send_plan(self, plan: Plan, t: float) -> None:
+        """Broadcast a plan, or, in adaptive cooperation, send it to this step's recipients
+        only (to the team in one message when they are all the teammates)."""
+        if not self.strategy.adaptive:
+            self._send("team", plan, t)
+            return
+        to = self.core.coord_to
+        if set(to) == set(self.links):
+            self._send("team", plan, t)
+        else:
+            for a in to:
+                self._send(a, plan, t)
+
+    def _sends_to_me(self, k: int, src: int) -> bool:
+        """Will ``src`` send its plans of step k to this agent?"""
+        if not self.strategy.adaptive:
+            return True
+        to = self.announced.get(k, {}).get(src)
+        if to is None:
+            to = AgentCore.default_recipients(src, self.m) if k == 0 else ()
+        return self.id in to
+
     # --- the run ----------------------------------------------------------------------------
     def run(self) -> None:
         """Hello, wait for Start, then every step; raises RunAborted on a shutdown."""
@@ -172,6 +199,7 @@ class AgentRuntime:
                 if not self._pump(0.05) and not self.alive():
                     raise RunAborted(f"agent {self.id}: the orchestrator is gone")
         self.pose = np.asarray(self.start.poses[self.id], dtype=float)
+        self.core.know_start(self.start.poses)
         for k in range(self.steps):
             self.step(k)
 
@@ -182,6 +210,7 @@ class AgentRuntime:
         wall0 = time.perf_counter()
         core.begin_step(k, self.pose)
         self.pose_at[k] = self.pose
+        self.announced.pop(k - 1, None)
         planners = []
         rnd = 0
         while True:
@@ -190,10 +219,10 @@ class AgentRuntime:
             planners = [a for a in range(m) if self.strategy.plans_in_round(a, m, rnd)]
             plan = core.plan_round(k, rnd)
             if plan is not None:
-                self._send("team", plan, t_r)
+                self._send_plan(plan, t_r)
             changed = self.id in planners and core.moved_last_round()
             if self.strategy.shares_plans:
-                others = [a for a in planners if a != self.id]
+                others = [a for a in planners if a != self.id and self._sends_to_me(k, a)]
                 self._wait(lambda r=rnd, o=others: all((k, r, a) in self.plans_sent for a in o),
                            f"the plans of round {rnd} of step {k}")
                 changed |= any(self.plans_sent[(k, rnd, a)] for a in others)

@@ -9,8 +9,10 @@ At every step of a run (re-run from its config, so the beliefs are the run's), t
 plans both solutions from the same predicted belief and poses, with the same common random
 numbers: u_ind by each agent's ``individual`` optimisation, u_full by rounds of ``joint``
 re-optimisation (full cooperation), and evaluates the team's expected entropy J of both
-(Eq. 3, all sensors simulated) and the bound at u_ind. It reports, per step, the gap, the
-bound, and whether the gap is within the bound.
+(Eq. 3, all sensors simulated) and the bound at u_ind. It also plans the greedy solution
+(agent 0 alone, agent 1 given agent 0's plan, joint cost), whose gap to full cooperation is
+bounded by the same coupling. It reports, per step, the gaps, the bound, and whether each
+gap is within the bound.
 """
 
 from __future__ import annotations
@@ -58,8 +60,12 @@ def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
         poses = [np.array(p) for p in lines[k]["poses"]]
         # the independent solution: each agent alone
         ind = [planner.plan(prior, poses[j], k, "individual", [], rng) for j in range(2)]
+        # greedy: agent 0 alone, agent 1 against agent 0's plan
+        greedy = [ind[0], planner.plan(prior, poses[1], k, "joint",
+                                       [_plan_msg(0, k, ind[0], spec)], rng,
+                                       previous=ind[1].controls)]
         # full cooperation: rounds of joint re-optimisation against the other's plan
-        full = list(ind)
+        full = list(greedy)
         for _ in range(rounds):
             for j in range(2):
                 other = _plan_msg(1 - j, k, full[1 - j], spec)
@@ -73,14 +79,20 @@ def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
             return float(expected_entropy(pp, tracks, draws).sum()), tracks
 
         j_ind, tracks_ind = team_cost(ind)
+        j_greedy, _ = team_cost(greedy)
         j_full, _ = team_cost(full)
         bound = float(horizon_bound(pp, tracks_ind[0], tracks_ind[1].corners)[0] @ w)
-        gap = j_ind - j_full
-        rows.append({"step": k, "J_independent": j_ind, "J_full": j_full, "gap": gap,
-                     "bound": bound, "within": bool(gap <= bound + 1e-9)})
+        gap, gap_g = j_ind - j_full, j_greedy - j_full
+        rows.append({"step": k, "J_independent": j_ind, "J_greedy": j_greedy, "J_full": j_full,
+                     "gap": gap, "gap_greedy": gap_g, "bound": bound,
+                     "within": bool(gap <= bound + 1e-9),
+                     "within_greedy": bool(gap_g <= bound + 1e-9)})
     within = [r["within"] for r in rows]
     out = {"run": str(run_dir), "steps": len(rows),
            "fraction_within": float(np.mean(within)) if rows else float("nan"),
-           "failures": [r for r in rows if not r["within"]], "rows": rows}
+           "fraction_within_greedy": float(np.mean([r["within_greedy"] for r in rows]))
+           if rows else float("nan"),
+           "failures": [r for r in rows if not (r["within"] and r["within_greedy"])],
+           "rows": rows}
     (run_dir / "bound_check.json").write_text(json.dumps(out, indent=2) + "\n")
     return out

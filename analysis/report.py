@@ -1,8 +1,12 @@
 """``searchtrack report DIR``: a study's tables and figures as REPORT.md.
 
-Means with 95 % confidence intervals (Student t over seeds) per factor combination, and,
-when ``team.strategy`` is a factor, the paired differences between strategies on the same
-seeds (every other factor held equal), which cancel most of the seed-to-seed variation.
+Means with 95 % confidence intervals (Student t over seeds) per factor combination; when
+the study compares variants or strategies, the paired differences between them on the same
+seeds (every other factor held equal), which cancel most of the seed-to-seed variation; the
+step-by-step check of the coupling bound on the two-agent runs, if the study asked for it
+(the fraction of steps where the gap is within the bound, and every step where it is not);
+and a figure per design: metrics against a swept factor with their intervals, or a map over
+two swept factors.
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ def write_report(study_dir: str | Path) -> Path:
     """Write ``REPORT.md`` (and ``report_entropy.png``) into the study directory."""
     d = Path(study_dir)
     meta = json.loads((d / "study.json").read_text())
-    factors = list(meta["factors"])
+    factors = list(meta.get("columns", meta["factors"]))
     with (d / "runs.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     ok = [r for r in rows if r["status"] == "ok"]
@@ -72,8 +76,15 @@ def write_report(study_dir: str | Path) -> Path:
     if failed:
         lines += ["", "## Failed runs", "", "| run | seed | error |", "|---|---|---|"]
         lines += [f"| {r['run']} | {r['seed']} | {r['error']} |" for r in failed]
-    if "team.strategy" in factors:
-        lines += _paired(ok, factors)
+    pair_on = "variant" if "variant" in factors else "team.strategy"
+    if pair_on in factors:
+        lines += _paired(ok, factors, pair_on)
+    if meta.get("bound_check"):
+        lines += _bound_section(d, ok, meta["bound_check"])
+    sweeps = _sweep_figures(d, ok, factors, meta)
+    if sweeps:
+        lines += ["", "## Against the swept factors (means, 95 % intervals over seeds)", ""]
+        lines += [f"![{name}]({name})" for name in sweeps]
     figure = _figure(d, groups, factors, summary)
     if figure:
         lines += ["", f"![mean entropy]({figure})"]
@@ -82,25 +93,27 @@ def write_report(study_dir: str | Path) -> Path:
     return out
 
 
-def _paired(ok: list[dict], factors: list[str]) -> list[str]:
-    """Paired differences of each strategy against the first one, per other-factor level."""
-    others = [f for f in factors if f != "team.strategy"]
-    levels = sorted({r["team.strategy"] for r in ok})
+def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy") -> list[str]:
+    """Paired differences of each strategy (or variant) against independent agents (or the
+    first level), per level of the other factors."""
+    others = [f for f in factors if f != pair_on]
+    levels = sorted({r[pair_on] for r in ok})
     base = "independent" if "independent" in levels else levels[0]
+    label = "variant" if pair_on == "variant" else "strategy"
     lines = ["", f"## Paired differences against `{base}` (same seeds; negative = better)",
-             "", "| " + " | ".join([*others, "strategy", "n", "Δ mean entropy", "Δ rmse"])
-             + " |", "|" + "---|" * (len(others) + 4)]
+             "", "| " + " | ".join([*others, label, "n", "Δ mean entropy", "Δ rmse",
+                                    "Δ bytes sent"]) + " |", "|" + "---|" * (len(others) + 5)]
     by = defaultdict(dict)
     for r in ok:
         key = tuple(r[f] for f in others)
-        by[(key, r["team.strategy"])][r["seed"]] = r
+        by[(key, r[pair_on])][r["seed"]] = r
     for (key, strat), runs in sorted(by.items()):
         if strat == base or (key, base) not in by:
             continue
         ref = by[(key, base)]
         seeds = sorted(set(runs) & set(ref))
         cells = [*key, strat, str(len(seeds))]
-        for metric in ("mean_entropy", "rmse"):
+        for metric in ("mean_entropy", "rmse", "bytes_sent"):
             diffs = [_num(runs[s][metric]) - _num(ref[s][metric]) for s in seeds
                      if _num(runs[s][metric]) is not None and _num(ref[s][metric]) is not None]
             m, h, _ = mean_ci(diffs)
@@ -129,6 +142,176 @@ def _figure(d: Path, groups, factors, summary) -> str | None:
     ax.set_xlabel(", ".join(factors))
     fig.tight_layout()
     name = "report_entropy.png"
+    fig.savefig(d / name)
+    plt.close(fig)
+    return name
+
+
+def _bound_section(d: Path, ok: list[dict], which: str) -> list[str]:
+    """The coupling-bound check aggregated over the checked runs (analysis/boundcheck.py)."""
+    checks = {}
+    for r in ok:
+        f = d / "runs" / r["run"] / "bound_check.json"
+        if f.exists() and r["run"] not in checks:
+            checks[r["run"]] = (r, json.loads(f.read_text()))
+    lines = ["", f"## The coupling bound, step by step (two-agent `{which}` runs)", ""]
+    if not checks:
+        return [*lines, "No two-agent run of it was checked."]
+    steps = [(r, x) for r, c in checks.values() for x in c["rows"]]
+    n = len(steps)
+    within = sum(x["within"] for _, x in steps)
+    within_g = sum(x.get("within_greedy", True) for _, x in steps)
+    gap = mean_ci(x["gap"] for _, x in steps)
+    gap_g = mean_ci(x.get("gap_greedy", math.nan) for _, x in steps)
+    bound = mean_ci(x["bound"] for _, x in steps)
+    lines += [
+        "At every checked step, from the run's belief and poses, the independent, greedy and "
+        "fully cooperative plans are computed with common random numbers; the gaps are the "
+        "team's expected-entropy cost (Eq. 3, summed over the horizon) of the independent "
+        "(or greedy) plans minus that of the full ones, and the bound is the coupling upper "
+        "bound sum_t Î_t (Eq. 23) at the independent plans.", "",
+        "| runs | steps | gap ≤ bound (independent − full) | gap ≤ bound (greedy − full) "
+        "| mean gap ind − full [nats] | mean gap greedy − full [nats] | mean bound [nats] |",
+        "|---|---|---|---|---|---|---|",
+        f"| {len(checks)} | {n} | {within}/{n} ({100 * within / n:.1f} %) | {within_g}/{n} "
+        f"({100 * within_g / n:.1f} %) | {gap[0]:.3g} ± {gap[1]:.2g} | "
+        f"{gap_g[0]:.3g} ± {gap_g[1]:.2g} | {bound[0]:.3g} ± {bound[1]:.2g} |"]
+    bad = [(r, x) for r, x in steps if not (x["within"] and x.get("within_greedy", True))]
+    if bad:
+        bad.sort(key=lambda rx: -(max(rx[1]["gap"], rx[1].get("gap_greedy", -math.inf))
+                                 - rx[1]["bound"]))
+        lines += ["", f"Steps where a gap exceeds the bound ({len(bad)}; worst first, at most "
+                  "20): the bound ignores redundancy between different time steps, and the "
+                  "costs are Monte-Carlo estimates.", "",
+                  "| run | seed | step | gap ind − full | gap greedy − full | bound |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {r['run']} | {r['seed']} | {x['step']} | {x['gap']:.3g} | "
+                  f"{x.get('gap_greedy', math.nan):.3g} | {x['bound']:.3g} |"
+                  for r, x in bad[:20]]
+    else:
+        lines += ["", "The gap never exceeds the bound."]
+    fig = _bound_figure(d, steps)
+    return [*lines, "", f"![bound check]({fig})"]
+
+
+def _bound_figure(d: Path, steps) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    b = np.array([x["bound"] for _, x in steps])
+    g = np.array([x["gap"] for _, x in steps])
+    gg = np.array([x.get("gap_greedy", math.nan) for _, x in steps])
+    fig, ax = plt.subplots(figsize=(4.8, 4.2), dpi=110)
+    top = max(float(np.nanmax(b)), float(np.nanmax(g)), 1e-3) * 1.05
+    ax.plot([0, top], [0, top], "k--", lw=1, label="gap = bound")
+    ax.scatter(b, g, s=10, alpha=0.6, label="independent − full")
+    ax.scatter(b, gg, s=10, alpha=0.6, marker="x", label="greedy − full")
+    ax.set_xlabel("coupling bound Σ Î at the independent plans [nats]")
+    ax.set_ylabel("team-cost gap to full cooperation [nats]")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    name = "report_bound.png"
+    fig.savefig(d / name)
+    plt.close(fig)
+    return name
+
+
+def _is_number(v: str) -> bool:
+    return _num(v) is not None
+
+
+def _sweep_figures(d: Path, ok: list[dict], factors: list[str], meta: dict) -> list[str]:
+    """Per design (or for the whole study): mean entropy and rms error against each swept
+    numeric factor, one line per level of the other factors; for two swept numeric factors, a
+    map of the mean entropy per level of the others."""
+    designs = meta.get("designs") or {"": meta["factors"]}
+    out = []
+    for dname, dfactors in designs.items():
+        rows = [r for r in ok if not dname or r.get("design") == dname]
+        swept = [f for f in dfactors if len(dfactors[f]) > 1
+                 and all(isinstance(v, int | float) and not isinstance(v, bool)
+                         for v in dfactors[f])]
+        series_cols = [f for f in factors if f not in swept and f != "design"]
+        if len(swept) == 1:
+            out.append(_line_figure(d, rows, swept[0], series_cols, dname))
+        elif len(swept) == 2:
+            out.append(_map_figure(d, rows, swept, series_cols, dname))
+    return out
+
+
+def _series(rows: list[dict], cols: list[str]) -> dict[tuple, list[dict]]:
+    by: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        by[tuple(r.get(c, "") for c in cols)].append(r)
+    return dict(sorted(by.items()))
+
+
+def _line_figure(d: Path, rows: list[dict], x: str, series_cols: list[str], dname: str) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), dpi=110)
+    for key, group in _series(rows, series_cols).items():
+        levels = sorted({float(r[x]) for r in group})
+        for ax, metric in zip(axes, ("mean_entropy", "rmse"), strict=True):
+            stats_ = [mean_ci(_num(r[metric]) for r in group if float(r[x]) == v)
+                      for v in levels]
+            ax.errorbar(levels, [m for m, _, _ in stats_],
+                        yerr=[h if math.isfinite(h) else 0.0 for _, h, _ in stats_],
+                        marker="o", capsize=3, label=", ".join(key) or "all")
+    axes[0].set_ylabel("mean entropy [nats]")
+    axes[1].set_ylabel("rms error of the estimate mean [m]")
+    for ax in axes:
+        ax.set_xlabel(x)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"{dname or 'study'}: 95 % intervals over seeds", fontsize=9)
+    fig.tight_layout()
+    name = f"report_{(dname or 'sweep').replace(' ', '_')}.png"
+    fig.savefig(d / name)
+    plt.close(fig)
+    return name
+
+
+def _map_figure(d: Path, rows: list[dict], swept: list[str], series_cols: list[str],
+                dname: str) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = _series(rows, series_cols)
+    fig, axes = plt.subplots(1, len(series), figsize=(4.4 * len(series), 3.8), dpi=110,
+                             squeeze=False)
+    xs = sorted({float(r[swept[0]]) for r in rows})
+    ys = sorted({float(r[swept[1]]) for r in rows})
+    grids = {}
+    for key, group in series.items():
+        grid = np.full((len(ys), len(xs)), np.nan)
+        for i, yv in enumerate(ys):
+            for j, xv in enumerate(xs):
+                vals = [_num(r["mean_entropy"]) for r in group
+                        if float(r[swept[0]]) == xv and float(r[swept[1]]) == yv]
+                grid[i, j] = mean_ci(vals)[0]
+        grids[key] = grid
+    lo = np.nanmin([np.nanmin(g) for g in grids.values()])
+    hi = np.nanmax([np.nanmax(g) for g in grids.values()])
+    for ax, (key, grid) in zip(axes[0], grids.items(), strict=True):
+        im = ax.imshow(grid, origin="lower", cmap="viridis", vmin=lo, vmax=hi, aspect="auto")
+        for i in range(len(ys)):
+            for j in range(len(xs)):
+                ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                        color="w")
+        ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
+        ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+        ax.set_xlabel(swept[0])
+        ax.set_ylabel(swept[1])
+        ax.set_title(", ".join(key) or "all", fontsize=8)
+    fig.colorbar(im, ax=axes[0].tolist(), label="mean entropy [nats]")
+    name = f"report_{(dname or 'map').replace(' ', '_')}.png"
     fig.savefig(d / name)
     plt.close(fig)
     return name

@@ -46,7 +46,7 @@ def build_agent(scenario: Scenario, agent: int, predictions: bool = True) -> Age
                              p.change_tol)
     seeds = RunSeeds(scenario.seed, scenario.team.agents)
     return AgentCore(agent, scenario, strategy, sensor_spec(scenario), make_sensor(scenario),
-                     seeds.agent(agent), predictions=predictions)
+                     seeds.agent(agent), predictions=predictions and scenario.run.predictions)
 
 
 def run_team(scenario: Scenario, out: str | Path | None = None,

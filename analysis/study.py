@@ -15,6 +15,19 @@ A study file (TOML)::
     "team.strategy" = ["independent", "greedy", "full"]
     "team.agents" = [2, 3]
 
+    [variants]                           # optional: named override sets, column "variant"
+    surfing = {"team.strategy" = "independent", "planner.horizon" = 1}
+
+    [[designs]]                          # optional: several sweeps in one study, column
+    name = "latency"                     # "design"; each is crossed with [factors]
+    factors = {"comms.latency" = [0.0, 1.0, 2.5]}
+
+With variants, every variant is crossed with the factors (a variant's overrides win over the
+factors'); with designs, the study is the union of the designs, and a run that two designs
+share (the same resolved config) is run once. ``study.bound_check = "<variant or strategy>"``
+checks the coupling bound (:mod:`analysis.boundcheck`) on that variant's two-agent runs,
+every ``study.bound_check_every`` steps.
+
 Every run is exactly what ``searchtrack run`` does with that scenario, in its own directory
 ``DIR/runs/<hash>`` named by a hash of its fully resolved config; a run whose directory holds
 a ``summary.json`` is not run again (resumption), and a run that fails leaves ``error.txt``
@@ -37,7 +50,7 @@ import time
 import traceback
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -70,20 +83,47 @@ class Study:
     factors: dict[str, list]
     seeds: list[int]
     transport: str
+    variants: dict[str, dict] = field(default_factory=dict)
+    designs: dict[str, dict[str, list]] = field(default_factory=dict)
+    bound_check: str = ""
+    bound_check_every: int = 2
+
+    @property
+    def columns(self) -> list[str]:
+        """The factor columns of the tables, in order."""
+        cols = (["design"] if self.designs else []) + (["variant"] if self.variants else [])
+        for d in [self.factors, *self.designs.values()]:
+            cols += [k for k in d if k not in cols]
+        return cols
 
     def runs(self) -> list[tuple[dict, int, Scenario]]:
         """Every (factor values, seed, resolved scenario) of the study, in a stable order."""
-        keys = list(self.factors)
+        designs = self.designs or {"": {}}
+        variants = self.variants or {"": {}}
         out = []
-        for values in itertools.product(*(self.factors[k] for k in keys)):
-            combo = dict(zip(keys, values, strict=True))
-            for seed in self.seeds:
-                try:
-                    sc = with_overrides(self.base, {**combo, "seed": seed})
-                except ConfigError as exc:
-                    raise ConfigError(f"factor values {combo}: {exc}") from None
-                out.append((combo, seed, sc))
+        for dname, dfactors in designs.items():
+            factors = {**self.factors, **dfactors}
+            keys = list(factors)
+            for vname, voverrides in variants.items():
+                for values in itertools.product(*(factors[k] for k in keys)):
+                    combo = dict(zip(keys, values, strict=True))
+                    label = ({"design": dname} if self.designs else {}) | (
+                        {"variant": vname} if self.variants else {})
+                    for seed in self.seeds:
+                        try:
+                            sc = with_overrides(self.base, {**combo, **voverrides,
+                                                            "seed": seed})
+                        except ConfigError as exc:
+                            where = f"variant {vname!r}, " if vname else ""
+                            raise ConfigError(f"{where}factor values {combo}: {exc}") from None
+                        out.append(({**label, **combo}, seed, sc))
         return out
+
+    def checks_bound(self, combo: dict, scenario: Scenario) -> bool:
+        """Is this run one whose coupling bound is checked step by step?"""
+        if not self.bound_check or scenario.team.agents != 2:
+            return False
+        return combo.get("variant", scenario.team.strategy) == self.bound_check
 
 
 def config_hash(scenario: Scenario) -> str:
@@ -91,19 +131,21 @@ def config_hash(scenario: Scenario) -> str:
     return hashlib.sha256(dump_scenario(scenario).encode()).hexdigest()[:12]
 
 
+_HEAD = {"name", "base", "seeds", "transport", "bound_check", "bound_check_every"}
+
+
 def load_study(path: str | Path) -> Study:
     """Read and validate a study file; ConfigError names what is wrong."""
     path = Path(path)
     data = read_toml(path, "study")
-    unknown = sorted(set(data) - {"study", "base", "factors"})
+    unknown = sorted(set(data) - {"study", "base", "factors", "variants", "designs"})
     if unknown:
         raise ConfigError(f"unknown table [{unknown[0]}] in the study file; allowed: study, "
-                          f"base, factors")
+                          f"base, factors, variants, designs")
     head = data.get("study", {})
-    bad = sorted(set(head) - {"name", "base", "seeds", "transport"})
+    bad = sorted(set(head) - _HEAD)
     if bad:
-        raise ConfigError(f"unknown field study.{bad[0]}; allowed: base, name, seeds, "
-                          f"transport")
+        raise ConfigError(f"unknown field study.{bad[0]}; allowed: {', '.join(sorted(_HEAD))}")
     base = Scenario()
     if "base" in head:
         base = load_scenario((path.parent / head["base"]).resolve())
@@ -121,14 +163,61 @@ def load_study(path: str | Path) -> Study:
     transport = head.get("transport", "memory")
     if transport not in ("memory", "zenoh"):
         raise ConfigError(f"study.transport = {transport!r}: must be 'memory' or 'zenoh'")
-    factors = _flatten(data.get("factors", {}))
-    for key, values in factors.items():
-        if not isinstance(values, list) or not values:
-            raise ConfigError(f"factors.{key} = {values!r}: must be a non-empty list")
+    factors = _levels(data.get("factors", {}), "factors")
+    variants = {}
+    vtable = data.get("variants", {})
+    if not isinstance(vtable, dict):
+        raise ConfigError("[variants] must be a table of named override tables")
+    for vname, vover in vtable.items():
+        if not isinstance(vover, dict) or not vover:
+            raise ConfigError(f"variants.{vname} = {vover!r}: must be a non-empty table of "
+                              f"dotted overrides")
+        variants[vname] = _flatten(vover)
+    designs = {}
+    dlist = data.get("designs", [])
+    if not isinstance(dlist, list) or not all(isinstance(d, dict) for d in dlist):
+        raise ConfigError("designs must be an array of tables ([[designs]])")
+    for i, d in enumerate(dlist):
+        extra = sorted(set(d) - {"name", "factors"})
+        if extra or not isinstance(d.get("name"), str) or not d.get("name"):
+            raise ConfigError(f"designs[{i}]: needs a name (a string) and factors, and nothing "
+                              f"else" + (f"; got {extra[0]}" if extra else ""))
+        if d["name"] in designs:
+            raise ConfigError(f"designs[{i}].name = {d['name']!r}: used twice")
+        designs[d["name"]] = _levels(d.get("factors", {}), f"designs.{d['name']}.factors")
+    check = head.get("bound_check", "")
+    if not isinstance(check, str):
+        raise ConfigError(f"study.bound_check = {check!r}: must be a variant or strategy name")
+    if check and check not in (variants or {}) and check not in _strategy_levels(
+            base, factors, designs):
+        raise ConfigError(f"study.bound_check = {check!r}: must be one of the study's "
+                          f"{'variants' if variants else 'strategies'}: "
+                          f"{sorted(variants) or sorted(_strategy_levels(base, factors, designs))}")
+    every = head.get("bound_check_every", 2)
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise ConfigError(f"study.bound_check_every = {every!r}: must be an integer >= 1")
     study = Study(name=str(head.get("name", path.stem)), base=base, factors=factors,
-                  seeds=seeds, transport=transport)
+                  seeds=seeds, transport=transport, variants=variants, designs=designs,
+                  bound_check=check, bound_check_every=every)
     study.runs()  # validates every combination now, before anything runs
     return study
+
+
+def _levels(table, where: str) -> dict[str, list]:
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{where}] must be a table of dotted keys and lists of levels")
+    out = _flatten(table)
+    for key, values in out.items():
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"{where}.{key} = {values!r}: must be a non-empty list")
+    return out
+
+
+def _strategy_levels(base: Scenario, factors: dict, designs: dict) -> set[str]:
+    levels = {base.team.strategy, *factors.get("team.strategy", [])}
+    for d in designs.values():
+        levels |= set(d.get("team.strategy", []))
+    return levels
 
 
 def _flatten(table: dict, prefix: str = "") -> dict:
@@ -176,10 +265,10 @@ def run_metrics(scenario: Scenario, run_dir: Path) -> tuple[dict, list[dict]]:
 
 
 def _run_one(job: dict) -> dict:
-    """Worker: one run of the study (a fresh process); never raises."""
+    """Worker: one run of the study (a fresh process), and its bound check if asked; never
+    raises. Returns the run's outcome: status, error, resumed and metrics."""
     run_dir = Path(job["dir"])
-    row = {"run": job["hash"], **job["factors"], "seed": job["seed"], "status": "ok",
-           "error": ""}
+    row = {"run": job["hash"], "status": "ok", "error": ""}
     try:
         scenario = scenario_from_dict(job["scenario"])
         if not (run_dir / "summary.json").exists():
@@ -196,6 +285,10 @@ def _run_one(job: dict) -> dict:
             row["resumed"] = 0
         else:
             row["resumed"] = 1
+        if job.get("bound_check_every") and not (run_dir / "bound_check.json").exists():
+            from analysis.boundcheck import bound_check
+
+            bound_check(run_dir, every=job["bound_check_every"])
         metrics, _ = run_metrics(scenario, run_dir)
         row.update(metrics)
         (run_dir / "error.txt").unlink(missing_ok=True)
@@ -211,57 +304,70 @@ def run_study(study: Study, out: str | Path, workers: int | None = None,
               transport: str | None = None,
               progress: Callable[[int, int, int, float], None] | None = None,
               executor: str | None = None) -> list[dict]:
-    """Run (or resume) every run of ``study`` into ``out``; returns the run rows.
+    """Run (or resume) every run of ``study`` into ``out``; returns the rows (one per run of
+    each design, in the study's order).
 
     ``executor``: None runs ``workers`` local processes (spawned); ``"dask://HOST:PORT"``
     submits the same runs to an existing Dask cluster (every worker must see ``out``).
     """
     import dataclasses
 
+    if executor is not None and not executor.startswith("dask://"):
+        raise ConfigError(f"--executor = {executor!r}: must be dask://HOST:PORT (or absent "
+                          f"for local processes)")
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     transport = transport or study.transport
     workers = workers or os.cpu_count() or 1
-    jobs = []
+    entries = []                      # (hash, factor values, seed): a row each
+    jobs: dict[str, dict] = {}        # hash -> job: a run each
     for combo, seed, sc in study.runs():
         h = config_hash(sc)
-        run_dir = out / "runs" / h
-        run_dir.mkdir(parents=True, exist_ok=True)
-        jobs.append({"hash": h, "dir": str(run_dir), "factors": combo, "seed": seed,
-                     "scenario": dataclasses.asdict(sc), "transport": transport})
-    rows: list[dict] = []
+        entries.append((h, combo, seed))
+        job = jobs.get(h)
+        if job is None:
+            run_dir = out / "runs" / h
+            run_dir.mkdir(parents=True, exist_ok=True)
+            job = jobs[h] = {"hash": h, "dir": str(run_dir), "scenario": dataclasses.asdict(sc),
+                             "transport": transport, "bound_check_every": 0}
+        if study.checks_bound(combo, sc):
+            job["bound_check_every"] = study.bound_check_every
+    done: dict[str, dict] = {}
     t0 = time.monotonic()
 
     def collect(row: dict) -> None:
-        rows.append(row)
+        done[row["run"]] = row
         if progress is not None:
             el = time.monotonic() - t0
-            left = el / len(rows) * (len(jobs) - len(rows))
-            progress(len(rows), len(jobs), sum(r["status"] != "ok" for r in rows), left)
+            left = el / len(done) * (len(jobs) - len(done))
+            progress(len(done), len(jobs), sum(r["status"] != "ok" for r in done.values()),
+                     left)
 
+    todo = list(jobs.values())
     if executor is None:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            for fut in as_completed([pool.submit(_run_one, job) for job in jobs]):
+            for fut in as_completed([pool.submit(_run_one, job) for job in todo]):
                 collect(fut.result())
-    elif executor.startswith("dask://"):
+    else:
         from distributed import Client
         from distributed import as_completed as dask_completed
 
         with Client(f"tcp://{executor[len('dask://'):]}", timeout=30) as client:
-            for fut in dask_completed(client.map(_run_one, jobs, pure=False)):
+            for fut in dask_completed(client.map(_run_one, todo, pure=False)):
                 collect(fut.result())
-    else:
-        raise ConfigError(f"--executor = {executor!r}: must be dask://HOST:PORT (or absent "
-                          f"for local processes)")
-    order = {job["hash"]: i for i, job in enumerate(jobs)}
-    rows.sort(key=lambda r: order[r["run"]])
-    _write_tables(study, out, jobs, rows)
+    rows = []
+    for h, combo, seed in entries:
+        outcome = done[h]
+        rows.append({"run": h, **combo, "seed": seed,
+                     **{k: v for k, v in outcome.items() if k != "run"}})
+    _write_tables(study, out, jobs, entries, rows)
     return rows
 
 
-def _write_tables(study: Study, out: Path, jobs: list[dict], rows: list[dict]) -> None:
-    factor_cols = list(study.factors)
+def _write_tables(study: Study, out: Path, jobs: dict[str, dict], entries: list,
+                  rows: list[dict]) -> None:
+    factor_cols = study.columns
     cols = ["run", *factor_cols, "seed", "status", "error", "resumed", *METRICS]
     with (out / "runs.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, cols, extrasaction="ignore")
@@ -270,17 +376,21 @@ def _write_tables(study: Study, out: Path, jobs: list[dict], rows: list[dict]) -
             w.writerow({c: row.get(c, "") for c in cols})
     step_cols = ["run", *factor_cols, "seed", "step", "mean_entropy", "rms_error", "in_view",
                  "detections"]
+    steps_of: dict[str, list[dict]] = {}
     with (out / "steps.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, step_cols)
+        w = csv.DictWriter(fh, step_cols, restval="")
         w.writeheader()
-        for job, row in zip(jobs, rows, strict=True):
+        for (h, combo, seed), row in zip(entries, rows, strict=True):
             if row["status"] != "ok":
                 continue
-            sc = scenario_from_dict(job["scenario"])
-            _, steps = run_metrics(sc, Path(job["dir"]))
-            for s in steps:
-                w.writerow({"run": job["hash"], **job["factors"], "seed": job["seed"], **s})
+            if h not in steps_of:
+                sc = scenario_from_dict(jobs[h]["scenario"])
+                steps_of[h] = run_metrics(sc, Path(jobs[h]["dir"]))[1]
+            for s in steps_of[h]:
+                w.writerow({"run": h, **combo, "seed": seed, **s})
     (out / "study.json").write_text(json.dumps(
-        {"name": study.name, "factors": study.factors, "seeds": study.seeds,
-         "transport": jobs[0]["transport"] if jobs else study.transport,
-         "runs": len(rows), "failed": sum(r["status"] != "ok" for r in rows)}, indent=2))
+        {"name": study.name, "factors": study.factors, "columns": factor_cols,
+         "variants": study.variants, "designs": study.designs, "seeds": study.seeds,
+         "transport": next(iter(jobs.values()))["transport"] if jobs else study.transport,
+         "bound_check": study.bound_check, "runs": len(jobs), "rows": len(rows),
+         "failed": sum(r["status"] != "ok" for r in rows)}, indent=2))

@@ -89,8 +89,11 @@ def _body(msg) -> dict:
     if isinstance(msg, Control):
         return {"step": msg.step, "agent": msg.agent, "u": msg.u}
     if isinstance(msg, Likelihood):
-        return {"step": msg.step, "agent": msg.agent, "pose": _arr(msg.pose), "roll": msg.roll,
+        body = {"step": msg.step, "agent": msg.agent, "pose": _arr(msg.pose), "roll": msg.roll,
                 "z": _z(msg.z), "sensor": _spec(msg.sensor)}
+        if msg.coordinate is not None:
+            body["coord"] = [int(a) for a in msg.coordinate]
+        return body
     if isinstance(msg, Plan):
         return {"step": msg.step, "agent": msg.agent, "round": msg.round,
                 "controls": _arr(msg.controls), "poses": _arr(msg.poses),
@@ -187,9 +190,17 @@ def _decode_body(kind: str, b: dict):
         return Control(step=_int(b, "step"), agent=_int(b, "agent", 0, 4095),
                        u=_float(b, "u", -100.0, 100.0))
     if kind == Likelihood.KIND:
+        coord = b.get("coord")
+        if coord is not None:
+            _need(isinstance(coord, list) and len(coord) <= 4096
+                  and all(isinstance(a, int) and not isinstance(a, bool) and 0 <= a < 4096
+                          for a in coord) and len(set(coord)) == len(coord),
+                  f"coord = {coord!r}: must be a list of distinct agent ids")
+            coord = tuple(coord)
         return Likelihood(step=_int(b, "step"), agent=_int(b, "agent", 0, 4095),
                           pose=_pose(b, "pose"), roll=_float(b, "roll", -1.57, 1.57),
-                          z=_float(b, "z", -1e9, 1e9, none_ok=True), sensor=_sensor(b))
+                          z=_float(b, "z", -1e9, 1e9, none_ok=True), sensor=_sensor(b),
+                          coordinate=coord)
     if kind == Plan.KIND:
         controls = _array(b, "controls", (None,))
         t = controls.shape[0]

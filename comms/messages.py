@@ -70,6 +70,9 @@ class Likelihood:
     roll: float
     z: float            # NaN = ∅
     sensor: SensorSpec
+    # adaptive cooperation: the agents the sender will send its next step's plans to
+    # (None: the strategy does not choose recipients)
+    coordinate: tuple[int, ...] | None = None
 
     KIND = "likelihood"
 

@@ -222,7 +222,7 @@ class TeamParams(_Section):
     _path: typing.ClassVar[str] = "team"
     agents: int = _f(2, "", "number of UAVs M", lo=1, hi=16)
     strategy: str = _f("greedy", "", "cooperation strategy",
-                       choices=("independent", "greedy", "full", "pursuit"))
+                       choices=("independent", "greedy", "full", "adaptive", "pursuit"))
     coupling: str = _f("bound", "", "how an agent accounts for the others in its cost",
                        choices=("individual", "bound", "joint"))
     start_y: float = _f(100.0, "m", "UAVs start this far north of the south edge, spread "
@@ -253,6 +253,9 @@ class PlannerParams(_Section):
     max_rounds: int = _f(4, "", "plan rounds per step in full cooperation", lo=1, hi=64)
     change_tol: float = _f(1e-3, "rad/s", "full cooperation stops when no planned turn rate "
                            "moves more than this", lo=0.0)
+    coordination_threshold: float = _f(
+        1.0, "nats", "adaptive strategy: an agent sends its plans to a teammate only while the "
+        "bound on their coupling over the horizon reaches this", lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -284,6 +287,9 @@ class RunParams(_Section):
 
     _path: typing.ClassVar[str] = "run"
     steps: int = _f(200, "", "simulated steps K", lo=1, hi=1_000_000)
+    predictions: bool = _f(True, "", "log every agent's team-cost predictions (Fig. 6-8) "
+                           "each step; they cost planning time and draw from the agent's "
+                           "random stream, so turning them off changes the run")
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ class CooperationStrategy(ABC):
     name: str = ""
     shares_plans: bool = True   # are plans broadcast to the team?
     optimise: bool = True       # False: fly the proportional seed only (a baseline)
+    adaptive: bool = False      # True: plans go only to the teammates chosen each step
 
     def __init__(self, coupling: str, max_rounds: int = 1, change_tol: float = 1e-3) -> None:
         self.coupling = coupling
@@ -48,14 +49,15 @@ class CooperationStrategy(ABC):
 
 def make_strategy(name: str, coupling: str, max_rounds: int = 4,
                   change_tol: float = 1e-3) -> CooperationStrategy:
-    """Build a strategy by name: ``independent``, ``greedy``, ``full`` or the baseline
-    ``pursuit``."""
+    """Build a strategy by name: ``independent``, ``greedy``, ``full``, ``adaptive`` or the
+    baseline ``pursuit``."""
+    from agents.strategies.adaptive import AdaptiveCooperation
     from agents.strategies.full import FullCooperation
     from agents.strategies.greedy import GreedySequential
     from agents.strategies.independent import Independent, Pursuit
 
     table = {"independent": Independent, "greedy": GreedySequential, "full": FullCooperation,
-             "pursuit": Pursuit}
+             "adaptive": AdaptiveCooperation, "pursuit": Pursuit}
     if name not in table:
         raise ValueError(f"strategy must be one of {sorted(table)}, got {name!r}")
     return table[name](coupling=coupling, max_rounds=max_rounds, change_tol=change_tol)

@@ -26,7 +26,11 @@ def test_bound_check_reports_every_step(tmp_path):
         assert r["gap"] == pytest.approx(r["J_independent"] - r["J_full"])
         assert r["bound"] >= -1e-9
         assert r["within"] == (r["gap"] <= r["bound"] + 1e-9)
+        assert r["gap_greedy"] == pytest.approx(r["J_greedy"] - r["J_full"])
+        assert r["within_greedy"] == (r["gap_greedy"] <= r["bound"] + 1e-9)
     assert 0.0 <= res["fraction_within"] <= 1.0
+    assert 0.0 <= res["fraction_within_greedy"] <= 1.0
+    assert all(not (r["within"] and r["within_greedy"]) for r in res["failures"])
     saved = json.loads((tmp_path / "bound_check.json").read_text())
     assert saved["fraction_within"] == res["fraction_within"]
 

@@ -53,6 +53,10 @@ MESSAGES = {
     "likelihood_value": Likelihood(step=5, agent=3, pose=np.array([100.0, 1.0, -2.0]),
                                    roll=0.2, z=-0.75,
                                    sensor=SensorSpec("range", 0.0, 5.0, 80.0, 0.7)),
+    "likelihood_coord": Likelihood(step=7, agent=1, pose=np.array([3.0, 4.0, 0.5]), roll=0.1,
+                                   z=0.25, sensor=SPEC, coordinate=(2, 3)),
+    "likelihood_no_recipients": Likelihood(step=7, agent=1, pose=np.array([3.0, 4.0, 0.5]),
+                                           roll=0.1, z=math.nan, sensor=SPEC, coordinate=()),
     "plan": _plan(),
     "plan_horizon0": _plan(t=1, seed=1),
     "start": Start(poses=np.array([[60.0, 60.0, math.pi / 2], [140.0, 60.0, math.pi / 2]])),
@@ -342,3 +346,22 @@ def test_authenticated_malformed_envelopes_only_raise_message_error(name, pick, 
     except MessageError:
         return
     assert isinstance(env_out, Envelope)
+
+
+@pytest.mark.parametrize("coord", [[1, 1], [-1], [True], ["a"], 7, {"a": 1}, [1.5]],
+                         ids=["duplicate", "negative", "bool", "string", "not-a-list", "map",
+                              "float"])
+def test_likelihood_recipient_list_is_validated(coord):
+    """The adaptive recipients of a likelihood must be distinct agent ids; anything else is
+    a MessageError naming the field."""
+
+    def change(env):
+        env["body"]["coord"] = coord
+
+    with pytest.raises(MessageError, match="coord"):
+        decode(_resigned(MESSAGES["likelihood_coord"], change), KEY, RUN)
+
+
+def test_likelihood_without_recipients_has_no_coord_field():
+    """Strategies that do not choose recipients send the same bytes as before."""
+    assert "coord" not in _open(encode(MESSAGES["likelihood_value"], KEY, RUN, 1, 0, 0.0))["body"]

@@ -72,7 +72,7 @@ def _distributed(sc: Scenario, out: Path) -> tuple[int, dict | None, list[str]]:
     return code, summary, printed
 
 
-STRATEGIES = ["independent", "greedy", "full"]
+STRATEGIES = ["independent", "greedy", "full", "adaptive"]
 
 
 def _strategy_scenario(strategy: str) -> Scenario:

@@ -1,0 +1,126 @@
+"""Study files with variants, several designs and the bound check: the runs they expand to,
+shared runs done once, and the report's bound section and sweep figures."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from analysis.report import write_report
+from analysis.study import load_study, run_study
+from world.scenario import ConfigError
+
+ROOT = Path(__file__).resolve().parents[2]
+
+STUDY = """
+[study]
+name = "designs"
+base = "{base}"
+seeds = 2
+bound_check = "independent"
+bound_check_every = 2
+
+[base]
+"run.steps" = 4
+"grid.width" = 300.0
+"grid.height" = 300.0
+"planner.budget" = 6
+"planner.samples" = 2
+"planner.prediction_samples" = 4
+"target.start" = "fixed"
+"target.start_x" = 150.0
+"target.start_y" = 150.0
+"target.prior" = "gaussian"
+"team.start_y" = 60.0
+"team.spacing" = 80.0
+"run.predictions" = false
+
+[variants]
+independent = {{ "team.strategy" = "independent" }}
+surfing = {{ "team.strategy" = "independent", "planner.horizon" = 1 }}
+
+[[designs]]
+name = "latency"
+factors = {{ "comms.latency" = [0.0, 2.0] }}
+
+[[designs]]
+name = "map"
+factors = {{ "comms.latency" = [0.0, 2.0], "comms.loss" = [0.0, 0.5] }}
+"""
+
+
+def _rows(path: Path) -> list[dict]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture(scope="module")
+def study_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("designs")
+    f = d / "designs.toml"
+    f.write_text(STUDY.format(base=(ROOT / "scenarios" / "default.toml").as_posix()))
+    study = load_study(f)
+    rows = run_study(study, d / "out", workers=2)
+    return study, rows, d / "out"
+
+
+def test_designs_and_variants_expand_and_share_runs(study_dir):
+    """2 variants x (2 + 4 design points) x 2 seeds = 24 rows; the latency design's points
+    are also points of the map design, so only 16 distinct runs exist, each run once."""
+    study, rows, out = study_dir
+    assert study.columns == ["design", "variant", "comms.latency", "comms.loss"]
+    assert len(rows) == 24 and all(r["status"] == "ok" for r in rows)
+    assert len({r["run"] for r in rows}) == 16
+    assert len(list((out / "runs").glob("*/summary.json"))) == 16
+    table = _rows(out / "runs.csv")
+    assert {r["design"] for r in table} == {"latency", "map"}
+    assert {r["variant"] for r in table} == {"independent", "surfing"}
+    shared = next(r for r in table if r["design"] == "latency" and r["comms.latency"] == "2.0"
+              and r["variant"] == "surfing" and r["seed"] == "1")
+    twin = next(r for r in table if r["design"] == "map" and r["comms.latency"] == "2.0"
+            and r["comms.loss"] == "0.0" and r["variant"] == "surfing" and r["seed"] == "1")
+    assert shared["run"] == twin["run"] and shared["mean_entropy"] == twin["mean_entropy"]
+    assert shared["comms.loss"] == ""            # not a factor of that design
+    steps = _rows(out / "steps.csv")
+    assert len(steps) == 24 * 4
+
+
+def test_bound_check_runs_on_the_named_variant_only(study_dir):
+    """Every independent (horizon 3) run has its bound check; surfing runs have none."""
+    _, rows, out = study_dir
+    for r in rows:
+        has = (out / "runs" / r["run"] / "bound_check.json").exists()
+        assert has == (r["variant"] == "independent")
+
+
+def test_report_has_the_bound_check_and_a_figure_per_design(study_dir):
+    """REPORT.md: paired differences between variants, the bound section with its fraction,
+    a line figure for the one-factor design and a map for the two-factor one."""
+    _, _, out = study_dir
+    text = write_report(out).read_text()
+    assert "Paired differences against `independent`" in text
+    assert "The coupling bound, step by step" in text and "gap ≤ bound" in text
+    for name in ("report_latency.png", "report_map.png", "report_bound.png"):
+        assert f"]({name})" in text
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize(("text", "needle"), [
+    ("[variants]\nx = 3\n", "variants.x = 3"),
+    ("[variants]\nx = {}\n", "variants.x"),
+    ("[variants]\nx = { 'team.agents' = 0 }\n", "variant 'x'"),
+    ("[[designs]]\nfactors = {}\n", "designs[0]: needs a name"),
+    ("[[designs]]\nname = 'a'\nfactors = { 'comms.loss' = 0.1 }\n", "designs.a.factors"),
+    ("[[designs]]\nname = 'a'\n[[designs]]\nname = 'a'\n", "used twice"),
+    ("[study]\nbound_check = 'telepathy'\n", "study.bound_check = 'telepathy'"),
+    ("[study]\nbound_check_every = 0\n", "study.bound_check_every = 0"),
+], ids=["variant-not-table", "variant-empty", "variant-bad-value", "design-no-name",
+        "design-bad-levels", "design-twice", "bound-check-name", "bound-check-every"])
+def test_bad_variants_and_designs_are_named(tmp_path, text, needle):
+    """A bad variant, design or bound-check field raises ConfigError naming it."""
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]")):
+        load_study(f)
