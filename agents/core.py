@@ -104,9 +104,14 @@ class AgentCore:
             return None
         visible = self.strategy.visible(self.id, step, rnd, self.plans)
         previous = self.own_plan.controls if self.own_plan is not None else None
+        same_step = self.own_plan is not None and self.own_plan.step == step
         if self.strategy.optimise:
+            # a later round of this step re-plans from this step's plan, as it is; the first
+            # round starts from the last step's plan (shifted by the candidate set)
             decision = self.planner.plan(self.filter.belief, self.pose, step,
-                                         self.strategy.coupling, visible, self.rng, previous)
+                                         self.strategy.coupling, visible, self.rng,
+                                         None if same_step else previous,
+                                         keep=previous if same_step else None)
         else:  # the baseline: the proportional seed toward the most likely cell, as it is
             seed = self.planner.proportional_seed(self.pose, self.filter.belief)
             decision = self.planner.plan(self.filter.belief, self.pose, step, "individual", [],

@@ -331,5 +331,8 @@ def disjoint_mutual_information(prior: ArrayLike, s1: DiscretizedSensor,
     w = _check_prior(prior, s1.n)
     n1, n2 = 1.0 - s1.p_detect, 1.0 - s2.p_detect
     p1, p2 = float(w @ n1), float(w @ n2)
+    # the detection probabilities summed directly (not as 1 - P(∅), which can round to a
+    # tiny negative number beside a P(∅) of exactly 0 and give -inf)
+    q1, q2 = float(w @ s1.p_detect), float(w @ s2.p_detect)
     p12 = float(w @ (n1 * n2))
-    return float(-xlogy(1.0 - p1, p2) - xlogy(1.0 - p2, p1) + rel_entr(p12, p1 * p2))
+    return float(-xlogy(q1, p2) - xlogy(q2, p1) + rel_entr(p12, p1 * p2))

@@ -208,7 +208,7 @@ class RecedingHorizonPlanner:
     def plan(self, belief: NDArray, pose: NDArray, step: int, coupling: str,
              plans: list[Plan], rng: np.random.Generator,
              previous: NDArray | None = None, start: NDArray | None = None,
-             refine: bool = True) -> Decision:
+             refine: bool = True, keep: NDArray | None = None) -> Decision:
         """Choose the plan of one agent at ``step``.
 
         belief : (ny, nx) predicted belief ``P(x_k | z_{1:k-1})``. pose : (3,) pose s_k.
@@ -216,6 +216,8 @@ class RecedingHorizonPlanner:
         numbers are drawn from it once). previous : the agent's last plan (T,) or None.
         start : optional candidate set (C, T) replacing the global one (for Fig. 3).
         refine : False skips the coordinate refinement (the best of the candidates wins).
+        keep : (T,) a plan of this same step (an earlier plan round's) tried first, as it is:
+        it wins ties, so a re-planning round moves a plan only for a real gain.
         """
         t0 = time.perf_counter()
         others = self.teammate_views(plans, step) if coupling != "individual" else []
@@ -223,6 +225,10 @@ class RecedingHorizonPlanner:
         draws = self.draws(rng, len(others))
         budget = self.params.budget
         cands = self.candidates(pose, belief, previous) if start is None else np.atleast_2d(start)
+        if keep is not None:
+            keep = np.clip(np.asarray(keep, float)[None], -self.uav.max_turn_rate,
+                           self.uav.max_turn_rate)
+            cands = np.concatenate([keep, cands[~np.all(cands == keep, axis=1)]])
         cands = cands[:budget]
         parts = self.objective(prior, self.track(pose, cands), coupling, others, draws)
         values = parts["value"]

@@ -20,8 +20,9 @@ from agents.grid import Grid
 from world.footprint import footprint_corners
 from world.sensors import BearingSensor
 
-__all__ = ["bench_comms", "bench_filter", "bench_planner", "bench_run", "format_comms_table",
-           "format_filter_table", "format_planner_table", "format_run_table", "write_json"]
+__all__ = ["bench_comms", "bench_filter", "bench_planner", "bench_run", "bench_study",
+           "format_comms_table", "format_filter_table", "format_planner_table",
+           "format_run_table", "format_study_table", "write_json"]
 
 
 def _median_time(fn: Callable[[], object], repeats: int, min_time: float = 0.2) -> float:
@@ -262,4 +263,50 @@ def format_run_table(r: dict) -> str:
         lines.append(f"{row['agents']:>3} {row['steps']:>6} {row['memory_s']:>11.1f} "
                      f"{row['zenoh_s']:>10.1f} {row['overhead_pct']:>8.0f}% "
                      f"{row['realtime_x_zenoh']:>12.1f} {row['identical_logs']!s:>9}")
+    return "\n".join(lines)
+
+
+def bench_study(study_file: str | Path = "studies/strategies.toml", runs: int = 12,
+                workers: tuple[int, ...] = (1, 2),
+                transports: tuple[str, ...] = ("memory", "zenoh")) -> dict:
+    """Study throughput: the first ``runs`` runs of a study (its order: every variant and
+    factor level of the first seeds), for each transport and worker count, into fresh
+    directories (nothing resumed); runs per hour, and the speed-up over one worker."""
+    import dataclasses
+    import tempfile
+
+    from analysis.study import load_study, run_study
+
+    study = load_study(study_file)
+    per_seed = max(1, len(study.runs()) // len(study.seeds))
+    seeds = study.seeds[:max(1, -(-runs // per_seed))]
+    small = dataclasses.replace(study, seeds=seeds)
+    n = len(small.runs())
+    rows = []
+    for transport in transports:
+        first = None
+        for w in workers:
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                out = run_study(small, tmp, workers=w, transport=transport)
+                wall = time.perf_counter() - t0
+            failed = sum(r["status"] != "ok" for r in out)
+            first = first or wall
+            rows.append({"transport": transport, "workers": w, "runs": n, "failed": failed,
+                         "wall_s": wall, "runs_per_hour": 3600 * n / wall,
+                         "speedup": first / wall})
+    return {"benchmark": "study", "study": str(study_file), "name": study.name,
+            "seeds": seeds, "rows": rows, "cores": os.cpu_count()}
+
+
+def format_study_table(r: dict) -> str:
+    """The study benchmark as text."""
+    lines = [f"study {r['name']} ({r['study']}), seeds {r['seeds']}: {r['rows'][0]['runs']} "
+             f"runs per row ({r['cores']} cores)",
+             f"{'transport':>9} {'workers':>8} {'wall [s]':>9} {'runs/hour':>10} "
+             f"{'speed-up':>9} {'failed':>7}"]
+    for row in r["rows"]:
+        lines.append(f"{row['transport']:>9} {row['workers']:>8} {row['wall_s']:>9.1f} "
+                     f"{row['runs_per_hour']:>10.0f} {row['speedup']:>8.2f}x "
+                     f"{row['failed']:>7}")
     return "\n".join(lines)

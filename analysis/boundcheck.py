@@ -13,6 +13,13 @@ re-optimisation (full cooperation), and evaluates the team's expected entropy J 
 (agent 0 alone, agent 1 given agent 0's plan, joint cost), whose gap to full cooperation is
 bounded by the same coupling. It reports, per step, the gaps, the bound, and whether each
 gap is within the bound.
+
+The argument needs u_ind to *minimise* the sum of the individual costs:
+``J(u_ind) - J(u_full) = [sum_q J_q(u_ind) - sum_q J_q(u_full)] + J_c(u_ind) - J_c(u_full)``,
+and the bracket is <= 0 only then. The optimiser is local and budgeted, so each step also
+records the bracket (``individual_gain_of_full``, with common random numbers): a step where
+the full plans beat the independent ones on their own objective (``independent_suboptimal``)
+is one where the premise failed, not the bound.
 """
 
 from __future__ import annotations
@@ -63,28 +70,39 @@ def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
         # greedy: agent 0 alone, agent 1 against agent 0's plan
         greedy = [ind[0], planner.plan(prior, poses[1], k, "joint",
                                        [_plan_msg(0, k, ind[0], spec)], rng,
-                                       previous=ind[1].controls)]
+                                       keep=ind[1].controls)]
         # full cooperation: rounds of joint re-optimisation against the other's plan
         full = list(greedy)
         for _ in range(rounds):
             for j in range(2):
                 other = _plan_msg(1 - j, k, full[1 - j], spec)
                 full[j] = planner.plan(prior, poses[j], k, "joint", [other], rng,
-                                       previous=full[j].controls)
+                                       keep=full[j].controls)
         pp = PredictedPrior.build(planner.grid, prior, planner.kernel, planner.steps)
         draws = planner.draws(rng, 1, planner.params.prediction_samples)["team"]
+
+        own_draws = planner.draws(rng, 0, planner.params.prediction_samples)["own"]
 
         def team_cost(ds, pp=pp, draws=draws, poses=poses):
             tracks = [planner.track(poses[j], ds[j].controls[None]) for j in range(2)]
             return float(expected_entropy(pp, tracks, draws).sum()), tracks
+
+        def individual_costs(ds, pp=pp, draws=own_draws, poses=poses):
+            return sum(float(expected_entropy(pp, [planner.track(poses[j], ds[j].controls[None])],
+                                              draws).sum()) for j in range(2))
 
         j_ind, tracks_ind = team_cost(ind)
         j_greedy, _ = team_cost(greedy)
         j_full, _ = team_cost(full)
         bound = float(horizon_bound(pp, tracks_ind[0], tracks_ind[1].corners)[0] @ w)
         gap, gap_g = j_ind - j_full, j_greedy - j_full
+        # the bound needs u_ind to minimise the individual costs; if the full plans have lower
+        # ones, the (budgeted, local) optimiser missed the independent optimum
+        ind_gain = individual_costs(ind) - individual_costs(full)
         rows.append({"step": k, "J_independent": j_ind, "J_greedy": j_greedy, "J_full": j_full,
                      "gap": gap, "gap_greedy": gap_g, "bound": bound,
+                     "independent_suboptimal": bool(ind_gain > 1e-9),
+                     "individual_gain_of_full": ind_gain,
                      "within": bool(gap <= bound + 1e-9),
                      "within_greedy": bool(gap_g <= bound + 1e-9)})
     within = [r["within"] for r in rows]

@@ -8,6 +8,9 @@ Subcommands:
   figures planner --out DIR    Fig. 1, 3, 6-8 and the prediction-accuracy table
   bench filter [--json FILE]   speed of the grid filter step
   bench planner [--json FILE]  time per plan decision by horizon, speed-up, memory
+  bench comms | run | study    comms layer vs raw Zenoh; whole runs; study throughput
+  study FILE / report DIR      many runs over factors, in parallel; their REPORT.md
+  replay RUN / bound-check RUN animate a run; check the coupling bound step by step
   config [--scenario FILE]     print the fully resolved scenario as TOML
 """
 
@@ -190,6 +193,9 @@ _BENCHES = {
               lambda a: {"messages": a.messages, "pings": a.pings}),
     "run": ("bench_run", "format_run_table",
             lambda a: {"teams": tuple(a.agents), "steps": a.steps}),
+    "study": ("bench_study", "format_study_table",
+              lambda a: {"study_file": a.study, "runs": a.runs, "workers": tuple(a.workers),
+                         "transports": tuple(a.transports)}),
 }
 
 
@@ -332,6 +338,18 @@ def build_parser() -> argparse.ArgumentParser:
     brun.add_argument("--steps", type=_positive_int, default=40)
     brun.add_argument("--json", type=Path, help="also write the result as JSON here")
     brun.set_defaults(func=_cmd_bench)
+    bstudy = bsub.add_parser("study", help="study throughput (runs per hour) by transport and "
+                             "worker count")
+    bstudy.add_argument("--study", type=Path, default=Path("studies/strategies.toml"),
+                        help="the study whose first runs are timed (default: "
+                        "studies/strategies.toml)")
+    bstudy.add_argument("--runs", type=_positive_int, default=12,
+                        help="at least this many runs, whole seeds (default: 12)")
+    bstudy.add_argument("--workers", type=_positive_int, nargs="+", default=[1, 2])
+    bstudy.add_argument("--transports", nargs="+", choices=("memory", "zenoh"),
+                        default=["memory", "zenoh"])
+    bstudy.add_argument("--json", type=Path, help="also write the result as JSON here")
+    bstudy.set_defaults(func=_cmd_bench)
 
     planner = fsub.add_parser("planner", help="Fig. 1, 3, 6-8 and prediction_accuracy.json")
     planner.add_argument("--out", type=Path, default=Path("results/planner"),

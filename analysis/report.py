@@ -164,6 +164,8 @@ def _bound_section(d: Path, ok: list[dict], which: str) -> list[str]:
     gap = mean_ci(x["gap"] for _, x in steps)
     gap_g = mean_ci(x.get("gap_greedy", math.nan) for _, x in steps)
     bound = mean_ci(x["bound"] for _, x in steps)
+    opt = [x for _, x in steps if not x.get("independent_suboptimal", False)]
+    opt_within = sum(x["within"] for x in opt)
     lines += [
         "At every checked step, from the run's belief and poses, the independent, greedy and "
         "fully cooperative plans are computed with common random numbers; the gaps are the "
@@ -171,22 +173,30 @@ def _bound_section(d: Path, ok: list[dict], which: str) -> list[str]:
         "(or greedy) plans minus that of the full ones, and the bound is the coupling upper "
         "bound sum_t Î_t (Eq. 23) at the independent plans.", "",
         "| runs | steps | gap ≤ bound (independent − full) | gap ≤ bound (greedy − full) "
+        "| gap ≤ bound where the independent plans were not beaten on their own costs "
         "| mean gap ind − full [nats] | mean gap greedy − full [nats] | mean bound [nats] |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
         f"| {len(checks)} | {n} | {within}/{n} ({100 * within / n:.1f} %) | {within_g}/{n} "
-        f"({100 * within_g / n:.1f} %) | {gap[0]:.3g} ± {gap[1]:.2g} | "
+        f"({100 * within_g / n:.1f} %) | {opt_within}/{len(opt)} "
+        f"({100 * opt_within / max(len(opt), 1):.1f} %) | {gap[0]:.3g} ± {gap[1]:.2g} | "
         f"{gap_g[0]:.3g} ± {gap_g[1]:.2g} | {bound[0]:.3g} ± {bound[1]:.2g} |"]
     bad = [(r, x) for r, x in steps if not (x["within"] and x.get("within_greedy", True))]
     if bad:
         bad.sort(key=lambda rx: -(max(rx[1]["gap"], rx[1].get("gap_greedy", -math.inf))
                                  - rx[1]["bound"]))
-        lines += ["", f"Steps where a gap exceeds the bound ({len(bad)}; worst first, at most "
-                  "20): the bound ignores redundancy between different time steps, and the "
-                  "costs are Monte-Carlo estimates.", "",
-                  "| run | seed | step | gap ind − full | gap greedy − full | bound |",
-                  "|---|---|---|---|---|---|"]
+        premise = sum(x.get("independent_suboptimal", False) for _, x in bad)
+        lines += ["", f"Steps where a gap exceeds the bound: {len(bad)}. At {premise} of them "
+                  "the full plans also beat the independent plans on the sum of the "
+                  "individual costs, i.e. the budgeted local optimiser missed the independent "
+                  "optimum the bound's argument assumes; the others are the bound's own "
+                  "misses (it ignores redundancy between different time steps; the costs are "
+                  "Monte-Carlo estimates). Worst first, at most 20:", "",
+                  "| run | seed | step | gap ind − full | gap greedy − full | bound | "
+                  "independent optimiser beaten by |",
+                  "|---|---|---|---|---|---|---|"]
         lines += [f"| {r['run']} | {r['seed']} | {x['step']} | {x['gap']:.3g} | "
-                  f"{x.get('gap_greedy', math.nan):.3g} | {x['bound']:.3g} |"
+                  f"{x.get('gap_greedy', math.nan):.3g} | {x['bound']:.3g} | "
+                  f"{x.get('individual_gain_of_full', math.nan):.3g} |"
                   for r, x in bad[:20]]
     else:
         lines += ["", "The gap never exceeds the bound."]

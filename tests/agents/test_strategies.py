@@ -146,12 +146,13 @@ def _spy_run(monkeypatch, strategy: str, coupling: str = "bound") -> dict:
         got = log["received"].get(agent, [])
         return [any(p is m for m in got) for p in plans]
 
-    def plan(self, belief, pose, step, coupling, plans, rng, previous=None, start=None):
+    def plan(self, belief, pose, step, coupling, plans, rng, previous=None, start=None,
+             **kw):
         agent, st, rnd = who[-1]
         log["plan"].append({"agent": agent, "step": st, "round": rnd, "coupling": coupling,
                             "plans": [(p.agent, p.step, p.round) for p in plans],
                             "delivered": _delivered(agent, plans)})
-        return orig_plan(self, belief, pose, step, coupling, plans, rng, previous, start)
+        return orig_plan(self, belief, pose, step, coupling, plans, rng, previous, start, **kw)
 
     def predictions(self, belief, pose, step, controls, plans, rng):
         agent, st, _ = who[-1]
