@@ -228,8 +228,7 @@ def _bound_figure(d: Path, steps) -> str:
     return name
 
 
-def _is_number(v: str) -> bool:
-    return _num(v) is not None
+_ZERO_IS_UNLIMITED = ("comms.bandwidth", "comms.comm_range")
 
 
 def _sweep_figures(d: Path, ok: list[dict], factors: list[str], meta: dict) -> list[str]:
@@ -265,18 +264,32 @@ def _line_figure(d: Path, rows: list[dict], x: str, series_cols: list[str], dnam
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), dpi=110)
+    levels_all = sorted({float(r[x]) for r in rows})
+    # 0 means "unlimited" for these limits: drawn at the right end of a log axis, as ∞
+    unlimited = x in _ZERO_IS_UNLIMITED and 0.0 in levels_all and len(levels_all) > 1
+    finite = [v for v in levels_all if v > 0]
+    at_inf = 2.0 * max(finite) if unlimited else 0.0
+
+    def pos(v: float) -> float:
+        return at_inf if unlimited and v == 0.0 else v
+
     for key, group in _series(rows, series_cols).items():
         levels = sorted({float(r[x]) for r in group})
         for ax, metric in zip(axes, ("mean_entropy", "rmse"), strict=True):
             stats_ = [mean_ci(_num(r[metric]) for r in group if float(r[x]) == v)
                       for v in levels]
-            ax.errorbar(levels, [m for m, _, _ in stats_],
+            ax.errorbar([pos(v) for v in levels], [m for m, _, _ in stats_],
                         yerr=[h if math.isfinite(h) else 0.0 for _, h, _ in stats_],
                         marker="o", capsize=3, label=", ".join(key) or "all")
     axes[0].set_ylabel("mean entropy [nats]")
     axes[1].set_ylabel("rms error of the estimate mean [m]")
     for ax in axes:
-        ax.set_xlabel(x)
+        ax.set_xlabel(x + (" (∞ = unlimited)" if unlimited else ""))
+        if unlimited:
+            ax.set_xscale("log")
+            ticks = [*finite, at_inf]
+            ax.set_xticks(ticks, [f"{v:g}" for v in finite] + ["∞"])
+            ax.minorticks_off()
     axes[0].legend(fontsize=7)
     fig.suptitle(f"{dname or 'study'}: 95 % intervals over seeds", fontsize=9)
     fig.tight_layout()
@@ -296,8 +309,17 @@ def _map_figure(d: Path, rows: list[dict], swept: list[str], series_cols: list[s
     series = _series(rows, series_cols)
     fig, axes = plt.subplots(1, len(series), figsize=(4.4 * len(series), 3.8), dpi=110,
                              squeeze=False)
-    xs = sorted({float(r[swept[0]]) for r in rows})
-    ys = sorted({float(r[swept[1]]) for r in rows})
+    def order(key: str) -> list[float]:
+        """Levels from the mildest limit to the harshest (0 = unlimited first)."""
+        levels = sorted({float(r[key]) for r in rows})
+        if key in _ZERO_IS_UNLIMITED and 0.0 in levels:
+            return [0.0, *sorted((v for v in levels if v > 0), reverse=True)]
+        return levels
+
+    def label(key: str, v: float) -> str:
+        return "∞" if key in _ZERO_IS_UNLIMITED and v == 0.0 else f"{v:g}"
+
+    xs, ys = order(swept[0]), order(swept[1])
     grids = {}
     for key, group in series.items():
         grid = np.full((len(ys), len(xs)), np.nan)
@@ -315,8 +337,8 @@ def _map_figure(d: Path, rows: list[dict], swept: list[str], series_cols: list[s
             for j in range(len(xs)):
                 ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=7,
                         color="w")
-        ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
-        ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+        ax.set_xticks(range(len(xs)), [label(swept[0], v) for v in xs])
+        ax.set_yticks(range(len(ys)), [label(swept[1], v) for v in ys])
         ax.set_xlabel(swept[0])
         ax.set_ylabel(swept[1])
         ax.set_title(", ".join(key) or "all", fontsize=8)

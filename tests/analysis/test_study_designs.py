@@ -124,3 +124,29 @@ def test_bad_variants_and_designs_are_named(tmp_path, text, needle):
     f.write_text(text)
     with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]")):
         load_study(f)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "studies").glob("*.toml")),
+                         ids=lambda p: p.stem)
+def test_every_shipped_study_file_loads(path):
+    """Every study file in studies/ parses, and every one of its runs is a valid scenario."""
+    study = load_study(path)
+    assert study.runs()
+
+
+def test_bench_study_reports_runs_per_hour(tmp_path):
+    """`searchtrack bench study` times whole seeds of a study and writes runs per hour (the
+    figure itself is the benchmark's business, not a test's)."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "bench.json"
+    res = subprocess.run([sys.executable, "-m", "analysis.cli", "bench", "study", "--study",
+                          str(ROOT / "studies" / "smoke.toml"), "--runs", "2", "--workers",
+                          "1", "--transports", "memory", "--json", str(out)],
+                         capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "runs/hour" in res.stdout
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["runs"] == 2 and row["failed"] == 0 and row["runs_per_hour"] > 0
