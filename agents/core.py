@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from agents.bound import coupling_weights, horizon_bound
 from agents.estimator import PredictedPrior
-from agents.filter import GridFilter, predict, random_walk_kernel
+from agents.filter import GridFilter, cell_likelihood, predict, random_walk_kernel
 from agents.grid import Grid
 from agents.planner import RecedingHorizonPlanner, sensor_from_spec
 from agents.strategies.base import CooperationStrategy
@@ -247,13 +247,13 @@ class AgentCore:
         return tuple(out)
 
     def likelihood_on_grid(self, msg: Likelihood) -> NDArray:
-        """Rebuild ``P(z | x)`` on this agent's grid from a likelihood message (Eq. 29)."""
+        """Rebuild ``P(z | x)`` on this agent's grid from a likelihood message, averaged over
+        each cell (Eq. 29, :func:`agents.filter.cell_likelihood`)."""
         sensor = self._sensors.get(msg.sensor)
         if sensor is None:
             sensor = self._sensors[msg.sensor] = sensor_from_spec(msg.sensor)
         corners = footprint_corners(msg.pose, msg.roll, msg.sensor.altitude, msg.sensor.fov)
-        return sensor.likelihood(msg.z, msg.pose, corners, self.grid.points).reshape(
-            self.grid.shape)
+        return cell_likelihood(sensor, msg.z, msg.pose, corners, self.grid)
 
     def finish_step(self, step: int) -> dict:
         """Fuse every likelihood held for step k (Eq. 27, 29), and any that arrived late for

@@ -24,6 +24,7 @@ from world.target import MotionModel, RandomWalk
 __all__ = [
     "BeliefCollapseError",
     "GridFilter",
+    "cell_likelihood",
     "covariance",
     "entropy",
     "map_cell",
@@ -37,6 +38,41 @@ __all__ = [
 ]
 
 _TINY = 1e-280  # below this total mass the linear-space product is redone in log space
+
+
+def cell_likelihood(sensor, z: float, pose: ArrayLike, corners: ArrayLike, grid: Grid,
+                    sub: int = 4) -> NDArray[np.float64]:
+    """The likelihood of one observation on the grid, averaged over each cell (Eq. 29).
+
+    A cell's belief is the probability that the target lies *somewhere* in it, so its
+    likelihood is the average of ``P(z | x)`` over the cell, here over ``sub x sub`` evenly
+    spaced points: a cell the footprint edge cuts gets the detection probability of the part
+    inside, and the bearing spread across the cell is kept. Evaluated only on the cells the
+    footprint touches; elsewhere ``P(∅ | x) = 1`` and a detection has likelihood 0. (Deciding
+    at the cell centre alone can give a detection zero likelihood on every cell near the
+    target, when two footprints that both see it overlap in a sliver holding no centre.)
+
+    sensor : a :class:`world.sensors.Sensor`. z : the observation (NaN = ∅). pose : (3,).
+    corners : (4, 2) footprint [m]. Returns (ny, nx): a probability for ∅, a density
+    [1/rad or 1/m] for a detection.
+    """
+    corners = np.asarray(corners, dtype=float)
+    null = math.isnan(z)
+    out = np.ones(grid.shape) if null else np.zeros(grid.shape)
+    ix0 = max(int(np.floor((corners[:, 0].min() - grid.x0) / grid.cell)), 0)
+    ix1 = min(int(np.ceil((corners[:, 0].max() - grid.x0) / grid.cell)), grid.nx)
+    iy0 = max(int(np.floor((corners[:, 1].min() - grid.y0) / grid.cell)), 0)
+    iy1 = min(int(np.ceil((corners[:, 1].max() - grid.y0) / grid.cell)), grid.ny)
+    if ix0 >= ix1 or iy0 >= iy1:
+        return out
+    offs = ((np.arange(sub) + 0.5) / sub - 0.5) * grid.cell                 # (sub,)
+    px = (grid.xs[ix0:ix1, None] + offs).ravel()                             # (wx sub,)
+    py = (grid.ys[iy0:iy1, None] + offs).ravel()                             # (wy sub,)
+    gx, gy = np.meshgrid(px, py)
+    lik = sensor.likelihood(z, pose, corners, np.stack([gx.ravel(), gy.ravel()], -1))
+    wy, wx = iy1 - iy0, ix1 - ix0
+    out[iy0:iy1, ix0:ix1] = lik.reshape(wy, sub, wx, sub).mean(axis=(1, 3))
+    return out
 
 
 class BeliefCollapseError(RuntimeError):

@@ -7,12 +7,12 @@ independent solution is bounded by the most informative bound, ``J_c <= sum_t Î
 
 At every step of a run (re-run from its config, so the beliefs are the run's), this module
 plans both solutions from the same predicted belief and poses, with the same common random
-numbers: u_ind by each agent's ``individual`` optimisation, u_full by rounds of ``joint``
-re-optimisation (full cooperation), and evaluates the team's expected entropy J of both
-(Eq. 3, all sensors simulated) and the bound at u_ind. It also plans the greedy solution
-(agent 0 alone, agent 1 given agent 0's plan, joint cost), whose gap to full cooperation is
-bounded by the same coupling. It reports, per step, the gaps, the bound, and whether each
-gap is within the bound.
+numbers: u_ind by each agent's ``individual`` optimisation (given as many passes as full
+cooperation gets), u_full by rounds of ``joint`` re-optimisation, and evaluates the team's
+expected entropy J of both (Eq. 3, all sensors simulated) and the bound at u_ind. It also
+plans the greedy solution (agent 0 alone, agent 1 given agent 0's plan, joint cost), whose
+gap to full cooperation is bounded by the same coupling. It reports, per step, the gaps,
+the bound, and whether each gap is within the bound.
 
 The argument needs u_ind to *minimise* the sum of the individual costs:
 ``J(u_ind) - J(u_full) = [sum_q J_q(u_ind) - sum_q J_q(u_full)] + J_c(u_ind) - J_c(u_full)``,
@@ -67,6 +67,11 @@ def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
         poses = [np.array(p) for p in lines[k]["poses"]]
         # the independent solution: each agent alone
         ind = [planner.plan(prior, poses[j], k, "individual", [], rng) for j in range(2)]
+        # as much search for the independent plans as full cooperation gets (greedy's
+        # decision and its rounds), each pass re-optimising from the plan as it is
+        for _ in range(rounds + 1):
+            ind = [planner.plan(prior, poses[j], k, "individual", [], rng,
+                                keep=ind[j].controls) for j in range(2)]
         # greedy: agent 0 alone, agent 1 against agent 0's plan
         greedy = [ind[0], planner.plan(prior, poses[1], k, "joint",
                                        [_plan_msg(0, k, ind[0], spec)], rng,

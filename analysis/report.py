@@ -79,6 +79,12 @@ def write_report(study_dir: str | Path) -> Path:
     pair_on = "variant" if "variant" in factors else "team.strategy"
     if pair_on in factors:
         lines += _paired(ok, factors, pair_on)
+        levels = {r[pair_on] for r in ok}
+        if {"adaptive", "greedy"} <= levels:   # what adaptive saves, and what it costs
+            lines += _paired(ok, factors, pair_on, base="greedy", only=("adaptive",))
+        fig = _paired_figure(d, ok, factors, pair_on)
+        if fig:
+            lines += ["", f"![paired differences]({fig})"]
     if meta.get("bound_check"):
         lines += _bound_section(d, ok, meta["bound_check"])
     sweeps = _sweep_figures(d, ok, factors, meta)
@@ -93,12 +99,15 @@ def write_report(study_dir: str | Path) -> Path:
     return out
 
 
-def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy") -> list[str]:
-    """Paired differences of each strategy (or variant) against independent agents (or the
-    first level), per level of the other factors."""
+def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy",
+            base: str | None = None, only: tuple[str, ...] | None = None) -> list[str]:
+    """Paired differences of each strategy (or variant; or those in ``only``) against
+    ``base`` (default: independent agents, or the first level), per level of the other
+    factors."""
     others = [f for f in factors if f != pair_on]
     levels = sorted({r[pair_on] for r in ok})
-    base = "independent" if "independent" in levels else levels[0]
+    if base is None:
+        base = "independent" if "independent" in levels else levels[0]
     label = "variant" if pair_on == "variant" else "strategy"
     lines = ["", f"## Paired differences against `{base}` (same seeds; negative = better)",
              "", "| " + " | ".join([*others, label, "n", "Δ mean entropy", "Δ rmse",
@@ -108,7 +117,7 @@ def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy") 
         key = tuple(r[f] for f in others)
         by[(key, r[pair_on])][r["seed"]] = r
     for (key, strat), runs in sorted(by.items()):
-        if strat == base or (key, base) not in by:
+        if strat == base or (key, base) not in by or (only and strat not in only):
             continue
         ref = by[(key, base)]
         seeds = sorted(set(runs) & set(ref))
@@ -344,6 +353,56 @@ def _map_figure(d: Path, rows: list[dict], swept: list[str], series_cols: list[s
         ax.set_title(", ".join(key) or "all", fontsize=8)
     fig.colorbar(im, ax=axes[0].tolist(), label="mean entropy [nats]")
     name = f"report_{(dname or 'map').replace(' ', '_')}.png"
+    fig.savefig(d / name)
+    plt.close(fig)
+    return name
+
+
+def _paired_figure(d: Path, ok: list[dict], factors: list[str], pair_on: str) -> str | None:
+    """Paired Δ mean entropy against independent agents, and bytes sent per run, for each
+    strategy (or variant) against the one other factor (e.g. team size); None if the study
+    has no such single other factor."""
+    others = [f for f in factors if f not in (pair_on, "design")]
+    levels = sorted({r[pair_on] for r in ok})
+    if len(others) != 1 or "independent" not in levels:
+        return None
+    x = others[0]
+    xs = sorted({r[x] for r in ok}, key=lambda v: (_num(v) is None, _num(v) or 0.0, v))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by: dict[tuple, dict] = defaultdict(dict)
+    for r in ok:
+        by[(r[x], r[pair_on])][r["seed"]] = r
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    shown = [v for v in levels if v != "independent"]
+    width = 0.8 / max(len(shown), 1)
+    for i, v in enumerate(shown):
+        means, halves, kbytes = [], [], []
+        for xv in xs:
+            runs, ref = by.get((xv, v), {}), by.get((xv, "independent"), {})
+            seeds = sorted(set(runs) & set(ref))
+            m, h, _ = mean_ci(_num(runs[s]["mean_entropy"]) - _num(ref[s]["mean_entropy"])
+                              for s in seeds)
+            means.append(m)
+            halves.append(h if math.isfinite(h) else 0.0)
+            sent = [_num(r["bytes_sent"]) for r in runs.values()]
+            kbytes.append(np.mean(sent) / 1e3 if sent else math.nan)
+        pos = np.arange(len(xs)) + (i - (len(shown) - 1) / 2) * width
+        axes[0].bar(pos, means, width, yerr=halves, capsize=2, label=v)
+        axes[1].bar(pos, kbytes, width, label=v)
+    for ax in axes:
+        ax.set_xticks(range(len(xs)), xs)
+        ax.set_xlabel(x)
+    axes[0].axhline(0.0, color="k", lw=0.8)
+    axes[0].set_ylabel("Δ mean entropy vs independent [nats]\n(paired, 95 % CI; < 0 better)")
+    axes[1].set_ylabel("bytes sent per run [kB]")
+    axes[1].set_yscale("log")
+    axes[0].legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    name = "report_paired.png"
     fig.savefig(d / name)
     plt.close(fig)
     return name
