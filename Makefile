@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 OUT    ?= results
 
-.PHONY: run test lint bench figures clean
+.PHONY: run test lint bench figures studies clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,12 @@ figures: $(VENV)/.installed  ## the paper's figures and the prediction-accuracy 
 	$(VENV)/bin/searchtrack figures coupling --out $(OUT)/coupling
 	$(VENV)/bin/searchtrack figures planner --out $(OUT)/planner
 
+studies: $(VENV)/.installed  ## both studies and their reports (about 30 min on 2 cores)
+	$(VENV)/bin/searchtrack study studies/strategies.toml --out $(OUT)/studies/strategies
+	$(VENV)/bin/searchtrack report $(OUT)/studies/strategies
+	$(VENV)/bin/searchtrack study studies/comms.toml --out $(OUT)/studies/comms
+	$(VENV)/bin/searchtrack report $(OUT)/studies/comms
+
 test: $(VENV)/.installed  ## the test suite
 	$(PY) -m pytest -q
 
@@ -30,6 +36,7 @@ bench: $(VENV)/.installed
 	$(VENV)/bin/searchtrack bench planner --json $(OUT)/bench_planner.json
 	$(VENV)/bin/searchtrack bench comms --json $(OUT)/bench_comms.json
 	$(VENV)/bin/searchtrack bench run --json $(OUT)/bench_run.json
+	$(VENV)/bin/searchtrack bench study --json $(OUT)/bench_study.json
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis

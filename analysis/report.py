@@ -38,6 +38,13 @@ def mean_ci(values) -> tuple[float, float, int]:
     return float(x.mean()), float(half), n
 
 
+def _level_key(key: tuple) -> tuple:
+    """Sort factor levels numerically where they are numbers (blank: a design's absent
+    factor, first)."""
+    return tuple((0, 0.0, "") if v == "" else (1, _num(v), "") if _num(v) is not None
+                 else (2, 0.0, v) for v in key)
+
+
 def _num(v: str):
     try:
         return float(v)
@@ -63,7 +70,7 @@ def write_report(study_dir: str | Path) -> Path:
              "| " + " | ".join([*factors, "n", *HEADLINE]) + " |",
              "|" + "---|" * (len(factors) + 1 + len(HEADLINE))]
     summary = {}
-    for key in sorted(groups):
+    for key in sorted(groups, key=_level_key):
         cells = [*key]
         group = groups[key]
         cells.append(str(len(group)))
@@ -116,7 +123,8 @@ def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy",
     for r in ok:
         key = tuple(r[f] for f in others)
         by[(key, r[pair_on])][r["seed"]] = r
-    for (key, strat), runs in sorted(by.items()):
+    for (key, strat), runs in sorted(by.items(), key=lambda kv: (_level_key(kv[0][0]),
+                                                                 kv[0][1])):
         if strat == base or (key, base) not in by or (only and strat not in only):
             continue
         ref = by[(key, base)]
@@ -251,7 +259,9 @@ def _sweep_figures(d: Path, ok: list[dict], factors: list[str], meta: dict) -> l
         swept = [f for f in dfactors if len(dfactors[f]) > 1
                  and all(isinstance(v, int | float) and not isinstance(v, bool)
                          for v in dfactors[f])]
-        series_cols = [f for f in factors if f not in swept and f != "design"]
+        # the other factors that vary within this design's rows name the series
+        series_cols = [f for f in factors if f not in swept and f != "design"
+                       and len({r.get(f, "") for r in rows}) > 1]
         if len(swept) == 1:
             out.append(_line_figure(d, rows, swept[0], series_cols, dname))
         elif len(swept) == 2:
@@ -283,7 +293,7 @@ def _line_figure(d: Path, rows: list[dict], x: str, series_cols: list[str], dnam
         return at_inf if unlimited and v == 0.0 else v
 
     for key, group in _series(rows, series_cols).items():
-        levels = sorted({float(r[x]) for r in group})
+        levels = sorted({float(r[x]) for r in group}, key=pos)
         for ax, metric in zip(axes, ("mean_entropy", "rmse"), strict=True):
             stats_ = [mean_ci(_num(r[metric]) for r in group if float(r[x]) == v)
                       for v in levels]
