@@ -105,7 +105,13 @@ class AgentCore:
         visible = self.strategy.visible(self.id, step, rnd, self.plans)
         previous = self.own_plan.controls if self.own_plan is not None else None
         same_step = self.own_plan is not None and self.own_plan.step == step
-        if self.strategy.optimise:
+        if self.strategy.optimise and not self.planner.inside_area(self.pose):
+            # outside the area nothing is in view over the horizon: fly back in
+            back = self.planner.return_seed(self.pose, self.filter.belief)
+            decision = self.planner.plan(self.filter.belief, self.pose, step, "individual", [],
+                                         self.rng, start=back[None], refine=False)
+            self._log["returning"] = True
+        elif self.strategy.optimise:
             # a later round of this step re-plans from this step's plan, as it is; the first
             # round starts from the last step's plan (shifted by the candidate set)
             decision = self.planner.plan(self.filter.belief, self.pose, step,

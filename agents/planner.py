@@ -17,6 +17,12 @@ previous plan shifted by a step, and the paper's seed (proportional heading-rate
 toward the most likely cell) — then refines the best by coordinate search (each turn rate
 ±delta, delta halving when no move helps) until the evaluation budget is spent. All
 evaluations of one decision share common random numbers.
+
+A UAV whose ground position is outside the area sees none of it over a horizon of a few
+steps (a U-turn takes pi / psi_dot_max = 16 s), so no candidate is better than another and the
+myopic optimum can keep it outside, circling beyond the edge; there it flies back instead, by
+the same proportional control toward the centre of the most probable footprint-sized box
+(:meth:`RecedingHorizonPlanner.return_seed`).
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.ndimage import uniform_filter
 
 from agents.bound import coupling_weights, horizon_bound
 from agents.estimator import Draws, PredictedPrior, SensorTrack, expected_entropy
@@ -133,7 +140,27 @@ class RecedingHorizonPlanner:
     def proportional_seed(self, pose: NDArray, belief: NDArray) -> NDArray:
         """The paper's seed: ``u = gain * (bearing to the most likely cell - heading)``; among
         equally likely cells (a uniform search prior) the nearest one."""
-        flat = belief.ravel()
+        return self._steer(pose, belief)
+
+    def inside_area(self, pose: NDArray) -> bool:
+        """Is the UAV's ground position (pose (3,) [m]) over the area?"""
+        lo, hi = self.grid.lo, self.grid.hi
+        return bool(lo[0] <= pose[0] <= hi[0] and lo[1] <= pose[1] <= hi[1])
+
+    def return_seed(self, pose: NDArray, belief: NDArray) -> NDArray:
+        """Turn rates (T,) back into the area: proportional control (gain ``seed_gain``)
+        toward the centre of the footprint-sized box of cells holding the most probability
+        (the nearest among equals), so that a UAV outside comes back to where there is most
+        to see rather than to an edge cell."""
+        side = 2.0 * self.uav.altitude * math.tan(0.5 * self.uav.fov)
+        f = max(1, round(side / self.grid.cell))
+        boxes = uniform_filter(np.asarray(belief, float), size=f, mode="constant")
+        return self._steer(pose, boxes)
+
+    def _steer(self, pose: NDArray, field_: NDArray) -> NDArray:
+        """Proportional heading-rate control toward the nearest cell where ``field_``
+        (ny, nx) is largest."""
+        flat = field_.ravel()
         top = np.flatnonzero(flat >= flat.max() * (1.0 - 1e-9))
         d2 = ((self.grid.points[top] - np.asarray(pose)[:2]) ** 2).sum(axis=1)
         target = self.grid.points[top[int(np.argmin(d2))]]
