@@ -52,7 +52,8 @@ class AgentRuntime:
 
     def __init__(self, core: AgentCore, endpoint: Endpoint, limits: LinkLimits, seed: int,
                  wait_timeout: float = 120.0,
-                 alive: Callable[[], bool] | None = None) -> None:
+                 alive: Callable[[], bool] | None = None,
+                 message_observer: Callable[[dict], None] | None = None) -> None:
         sc = core.scenario
         self.core = core
         self.ep = endpoint
@@ -80,6 +81,8 @@ class AgentRuntime:
         # adaptive cooperation: step -> src -> the agents src sends that step's plans to
         # (announced in src's likelihood of the step before; read from every one sent)
         self.announced: dict[int, dict[int, tuple[int, ...]]] = {}
+        # optional: told of every team message this agent's links admit or drop (replays)
+        self.message_observer = message_observer
 
     # --- messages ---------------------------------------------------------------------------
     def _send(self, dest, msg, t: float, count: bool = True) -> None:
@@ -121,10 +124,15 @@ class AgentRuntime:
             if at is not None:
                 heapq.heappush(self.held, (at, src, env.seq, msg))
                 self.admissions.append((env.time, env.size, "ok", at - env.time))
+                kind = "ok"
             else:
                 kind = "lost" if link.lost > lost else "out_of_range" if link.out_of_range > far \
                     else "dropped"
                 self.admissions.append((env.time, env.size, kind, 0.0))
+            if self.message_observer is not None:
+                self.message_observer({"src": src, "dst": self.id, "msg": msg.KIND,
+                                       "sent": env.time, "delivered": at, "outcome": kind,
+                                       "from": env.pos, "to": mine})
         elif isinstance(msg, Observation):
             if msg.agent == self.id and env.src == "world":
                 self.observations[msg.step] = msg

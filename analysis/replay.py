@@ -3,7 +3,9 @@
 A run is a function of its config and seed, so the replay re-runs ``RUN/config.toml`` in
 memory (same code, same seeds: the same run, which it checks step by step against
 ``RUN/steps.jsonl``) and draws, per step, agent 0's belief as a heat map, the UAV tracks and
-footprints, the target, and the team messages delivered so far.
+footprints, the target, and the team messages in flight at mid-step (sent, not yet delivered:
+a line from where the sender was to where the receiver was, dashed for plans, solid for
+likelihoods) and the ones the links lost that step (a red cross at the sender).
 """
 
 from __future__ import annotations
@@ -17,11 +19,22 @@ from world.footprint import footprint_corners
 from world.kinematics import roll_angle
 from world.scenario import load_scenario
 
-__all__ = ["replay"]
+__all__ = ["in_flight", "replay"]
 
 
 class ReplayMismatch(RuntimeError):
     """The re-run did not reproduce the logged run (different code or a corrupted log)."""
+
+
+def in_flight(messages: list[dict], step: int, dt: float) -> tuple[list[dict], list[dict]]:
+    """The team messages in flight at mid-step ``step`` (sent by then, delivered later), and
+    those lost or out of range that were sent during the step."""
+    t = (step + 0.5) * dt
+    flying = [m for m in messages if m["outcome"] == "ok"
+              and m["sent"] <= t + 1e-9 < m["delivered"]]
+    lost = [m for m in messages if m["outcome"] != "ok" and step * dt <= m["sent"]
+            < (step + 1) * dt]
+    return flying, lost
 
 
 def replay(run_dir: str | Path, gif: str | Path, every: int = 1, fps: int = 8) -> int:
@@ -44,7 +57,9 @@ def replay(run_dir: str | Path, gif: str | Path, every: int = 1, fps: int = 8) -
             beliefs[step] = posterior.copy()
 
     lines: list[dict] = []
-    run_team(scenario, None, progress=lines.append, belief_observer=capture)
+    messages: list[dict] = []
+    run_team(scenario, None, progress=lines.append, belief_observer=capture,
+             message_observer=messages.append)
     for a, b in zip(lines, logged, strict=False):
         if a["target"] != b["target"] or a["agents"] != b["agents"]:
             raise ReplayMismatch(f"step {a['step']}: the re-run differs from {run_dir}")
@@ -67,10 +82,18 @@ def replay(run_dir: str | Path, gif: str | Path, every: int = 1, fps: int = 8) -
                 ax.plot(poses[:, j, 0], poses[:, j, 1], "w-", lw=1)
                 ax.fill(corners[j][:, 0], corners[j][:, 1], color=f"C{j + 1}", alpha=0.4)
             ax.plot(*line["target"], "r*", ms=12)
+            flying, lost = in_flight(messages, k, scenario.world.dt)
+            for m in flying:
+                if m["from"] is not None and m["to"] is not None:
+                    ax.plot([m["from"][0], m["to"][0]], [m["from"][1], m["to"][1]],
+                            "--" if m["msg"] == "plan" else "-", color="w", lw=0.8, alpha=0.8)
+            for m in lost:
+                if m["from"] is not None:
+                    ax.plot(*m["from"], "rx", ms=8)
             msgs = sum(a["comms"]["delivered"] for a in line["agents"])
             ent = line["agents"][0]["entropy"]
-            ax.set_title(f"step {k}: entropy {ent:.2f} nats, {msgs} messages delivered",
-                         fontsize=9)
+            ax.set_title(f"step {k}: entropy {ent:.2f} nats; messages: {len(flying)} in "
+                         f"flight, {len(lost)} lost, {msgs} delivered so far", fontsize=8)
             ax.set_xlim(extent[:2])
             ax.set_ylim(extent[2:])
             ax.set_xlabel("x east [m]")

@@ -52,10 +52,13 @@ def build_agent(scenario: Scenario, agent: int, predictions: bool = True) -> Age
 def run_team(scenario: Scenario, out: str | Path | None = None,
              progress: Callable[[dict], None] | None = None, predictions: bool = True,
              wait_timeout: float = 120.0,
-             belief_observer: Callable[[int, int, np.ndarray], None] | None = None) -> dict:
+             belief_observer: Callable[[int, int, np.ndarray], None] | None = None,
+             message_observer: Callable[[dict], None] | None = None) -> dict:
     """Run ``scenario`` in this process over the in-memory transport; returns the summary
     (and writes the run directory ``out`` if given). ``belief_observer(agent, step,
-    posterior)`` is called with every agent's fused belief of every step."""
+    posterior)`` is called with every agent's fused belief of every step;
+    ``message_observer(record)`` with every team message a link admits or drops (its
+    source, destination, kind, simulated send and delivery times, outcome, positions)."""
     t_start = time.perf_counter()
     m = scenario.team.agents
     out_dir = Path(out) if out is not None else None
@@ -67,8 +70,8 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     cores = [build_agent(scenario, j, predictions) for j in range(m)]
     for core in cores:
         core.belief_observer = belief_observer
-    runtimes = [AgentRuntime(core, net.endpoint(core.id), limits, scenario.seed, wait_timeout)
-                for core in cores]
+    runtimes = [AgentRuntime(core, net.endpoint(core.id), limits, scenario.seed, wait_timeout,
+                             message_observer=message_observer) for core in cores]
     errors: list[BaseException] = []
 
     def agent_main(rt: AgentRuntime) -> None:

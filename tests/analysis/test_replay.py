@@ -36,3 +36,23 @@ def test_replay_refuses_a_log_it_cannot_reproduce(tmp_path):
     log.write_text("".join(json.dumps(x) + "\n" for x in lines))
     with pytest.raises(ReplayMismatch, match="step 2"):
         replay(tmp_path / "run", tmp_path / "run.gif")
+
+
+def test_messages_in_flight_follow_the_link_model(tmp_path):
+    """With 1.5 s of latency and 30 % loss: every admitted message arrives 1.5 s after it was
+    sent, messages are in flight at mid-step (the ones of the step before), lost ones are
+    reported in the step that sent them, and the replay draws them."""
+    from analysis.replay import in_flight
+
+    sc = with_overrides(Scenario(), {**SMALL, "run.steps": 5, "comms.latency": 1.5,
+                                     "comms.loss": 0.3, "seed": 2})
+    messages: list[dict] = []
+    run_team(sc, tmp_path / "run", message_observer=messages.append)
+    ok = [m for m in messages if m["outcome"] == "ok"]
+    assert ok and all(m["delivered"] == pytest.approx(m["sent"] + 1.5) for m in ok)
+    assert {m["msg"] for m in messages} == {"plan", "likelihood"}
+    assert any(m["outcome"] == "lost" for m in messages)
+    flying, lost = in_flight(messages, 2, sc.world.dt)
+    assert flying and all(m["sent"] <= 2.5 < m["delivered"] for m in flying)
+    assert all(2.0 <= m["sent"] < 3.0 and m["outcome"] != "ok" for m in lost)
+    assert replay(tmp_path / "run", tmp_path / "run.gif") == 5
