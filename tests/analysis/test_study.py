@@ -110,3 +110,26 @@ def test_unknown_executor_is_rejected(tmp_path):
     """An executor that is not dask://HOST:PORT is refused with the allowed form."""
     with pytest.raises(ConfigError, match="dask://HOST:PORT"):
         run_study(load_study(SMOKE), tmp_path, executor="slurm://x")
+
+
+def test_smoke_study_over_zenoh_gives_the_memory_tables(tmp_path):
+    """`--transport zenoh`: every run is a real distributed run (world + agent processes,
+    Zenoh on loopback), and the tables equal the in-memory study's (wall-clock columns
+    apart), bound checks included."""
+    study = load_study(SMOKE)
+    run_study(study, tmp_path / "memory", workers=1, transport="memory")
+    rows = run_study(study, tmp_path / "zenoh", workers=1, transport="zenoh")
+    assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
+    assert all((tmp_path / "zenoh" / "runs" / r["run"] / "logs").is_dir() for r in rows)
+    drop = {"wall_s", "plan_ms_per_step"}
+    for name in ("runs", "steps"):
+        mem = _rows(tmp_path / "memory" / f"{name}.csv")
+        zen = _rows(tmp_path / "zenoh" / f"{name}.csv")
+        assert [{k: v for k, v in r.items() if k not in drop} for r in mem] == \
+            [{k: v for k, v in r.items() if k not in drop} for r in zen]
+    for r in rows:
+        if r["team.strategy"] == "independent":
+            a = (tmp_path / "memory" / "runs" / r["run"] / "bound_check.json").read_text()
+            b = (tmp_path / "zenoh" / "runs" / r["run"] / "bound_check.json").read_text()
+            assert a.replace(str(tmp_path / "memory"), "") == b.replace(str(tmp_path / "zenoh"),
+                                                                         "")
