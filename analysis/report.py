@@ -370,14 +370,15 @@ def _map_figure(d: Path, rows: list[dict], swept: list[str], series_cols: list[s
 
 def _paired_figure(d: Path, ok: list[dict], factors: list[str], pair_on: str) -> str | None:
     """Paired Δ mean entropy against independent agents, and bytes sent per run, for each
-    strategy (or variant) against the one other factor (e.g. team size); None if the study
-    has no such single other factor."""
+    strategy (or variant), against the one other factor if there is one (e.g. team size);
+    None if the study has several other factors."""
     others = [f for f in factors if f not in (pair_on, "design")]
     levels = sorted({r[pair_on] for r in ok})
-    if len(others) != 1 or "independent" not in levels:
+    if len(others) > 1 or "independent" not in levels:
         return None
-    x = others[0]
-    xs = sorted({r[x] for r in ok}, key=lambda v: (_num(v) is None, _num(v) or 0.0, v))
+    x = others[0] if others else None
+    xs = sorted({r[x] if x else "" for r in ok},
+                key=lambda v: (_num(v) is None, _num(v) or 0.0, v))
     import matplotlib
 
     matplotlib.use("Agg")
@@ -385,7 +386,7 @@ def _paired_figure(d: Path, ok: list[dict], factors: list[str], pair_on: str) ->
 
     by: dict[tuple, dict] = defaultdict(dict)
     for r in ok:
-        by[(r[x], r[pair_on])][r["seed"]] = r
+        by[(r[x] if x else "", r[pair_on])][r["seed"]] = r
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
     shown = [v for v in levels if v != "independent"]
     width = 0.8 / max(len(shown), 1)
@@ -405,7 +406,7 @@ def _paired_figure(d: Path, ok: list[dict], factors: list[str], pair_on: str) ->
         axes[1].bar(pos, kbytes, width, label=v)
     for ax in axes:
         ax.set_xticks(range(len(xs)), xs)
-        ax.set_xlabel(x)
+        ax.set_xlabel(x or "")
     axes[0].axhline(0.0, color="k", lw=0.8)
     axes[0].set_ylabel("Δ mean entropy vs independent [nats]\n(paired, 95 % CI; < 0 better)")
     axes[1].set_ylabel("bytes sent per run [kB]")
