@@ -19,9 +19,11 @@ figures: $(VENV)/.installed  ## the paper's figures and the prediction-accuracy 
 	$(VENV)/bin/searchtrack figures coupling --out $(OUT)/coupling
 	$(VENV)/bin/searchtrack figures planner --out $(OUT)/planner
 
-studies: $(VENV)/.installed  ## both studies and their reports (about 30 min on 2 cores)
+studies: $(VENV)/.installed  ## the studies and their reports (about 25 min on 2 cores)
 	$(VENV)/bin/searchtrack study studies/strategies.toml --out $(OUT)/studies/strategies
 	$(VENV)/bin/searchtrack report $(OUT)/studies/strategies
+	$(VENV)/bin/searchtrack study studies/adaptive.toml --out $(OUT)/studies/adaptive
+	$(VENV)/bin/searchtrack report $(OUT)/studies/adaptive
 	$(VENV)/bin/searchtrack study studies/comms.toml --out $(OUT)/studies/comms
 	$(VENV)/bin/searchtrack report $(OUT)/studies/comms
 
