@@ -16,6 +16,7 @@ around a transport) calls, for each step k:
 from __future__ import annotations
 
 import time
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +34,9 @@ from world.scenario import Scenario
 from world.target import RandomWalk
 
 __all__ = ["AgentCore"]
+
+# corners of the square [-1, 1]^2, counter-clockwise (footprint order)
+_UNIT_SQUARE = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
 
 
 class AgentCore:
@@ -202,6 +206,7 @@ class AgentCore:
             if a != self.id:
                 self.last_seen.setdefault(a, (0, float(pose[0]), float(pose[1])))
 
+    @cached_property
     def reach(self) -> float:
         """The farthest a footprint corner can lie from its UAV's ground position [m]."""
         u = self.scenario.uav
@@ -235,7 +240,6 @@ class AgentCore:
         prior = PredictedPrior.build(self.grid, predict(self.filter.belief, p.kernel),
                                      p.kernel, p.steps)
         w = coupling_weights(p.steps, p.params.coupling_extension)
-        reach = self.reach()
         out = []
         for i in later:
             seen = self.last_seen.get(i)
@@ -243,9 +247,8 @@ class AgentCore:
                 out.append(i)
                 continue
             s, x, y = seen
-            half = uav.speed * dt * (step + 1 + np.arange(p.steps) - s) + reach      # (T,)
-            sq = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])     # CCW
-            regions = np.array([x, y]) + half[:, None, None] * sq                     # (T, 4, 2)
+            half = uav.speed * dt * (step + 1 + np.arange(p.steps) - s) + self.reach  # (T,)
+            regions = np.array([x, y]) + half[:, None, None] * _UNIT_SQUARE           # (T, 4, 2)
             bound = float(horizon_bound(prior, track, regions[None])[0] @ w)
             self._coord_bounds[i] = bound
             if bound >= p.params.coordination_threshold:

@@ -85,25 +85,17 @@ def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
                                        keep=full[j].controls)
         pp = PredictedPrior.build(planner.grid, prior, planner.kernel, planner.steps)
         draws = planner.draws(rng, 1, planner.params.prediction_samples)["team"]
-
         own_draws = planner.draws(rng, 0, planner.params.prediction_samples)["own"]
-
-        def team_cost(ds, pp=pp, draws=draws, poses=poses):
-            tracks = [planner.track(poses[j], ds[j].controls[None]) for j in range(2)]
-            return float(expected_entropy(pp, tracks, draws).sum()), tracks
-
-        def individual_costs(ds, pp=pp, draws=own_draws, poses=poses):
-            return sum(float(expected_entropy(pp, [planner.track(poses[j], ds[j].controls[None])],
-                                              draws).sum()) for j in range(2))
-
-        j_ind, tracks_ind = team_cost(ind)
-        j_greedy, _ = team_cost(greedy)
-        j_full, _ = team_cost(full)
-        bound = float(horizon_bound(pp, tracks_ind[0], tracks_ind[1].corners)[0] @ w)
+        t_ind, t_greedy, t_full = ([planner.track(poses[j], ds[j].controls[None])
+                                    for j in range(2)] for ds in (ind, greedy, full))
+        j_ind, j_greedy, j_full = (float(expected_entropy(pp, tr, draws).sum())
+                                   for tr in (t_ind, t_greedy, t_full))
+        bound = float(horizon_bound(pp, t_ind[0], t_ind[1].corners)[0] @ w)
         gap, gap_g = j_ind - j_full, j_greedy - j_full
         # the bound needs u_ind to minimise the individual costs; if the full plans have lower
         # ones, the (budgeted, local) optimiser missed the independent optimum
-        ind_gain = individual_costs(ind) - individual_costs(full)
+        ind_gain = (sum(float(expected_entropy(pp, [t], own_draws).sum()) for t in t_ind)
+                    - sum(float(expected_entropy(pp, [t], own_draws).sum()) for t in t_full))
         rows.append({"step": k, "J_independent": j_ind, "J_greedy": j_greedy, "J_full": j_full,
                      "gap": gap, "gap_greedy": gap_g, "bound": bound,
                      "independent_suboptimal": bool(ind_gain > 1e-9),

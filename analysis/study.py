@@ -289,8 +289,9 @@ def _run_one(job: dict) -> dict:
             from analysis.boundcheck import bound_check
 
             bound_check(run_dir, every=job["bound_check_every"])
-        metrics, _ = run_metrics(scenario, run_dir)
+        metrics, steps = run_metrics(scenario, run_dir)
         row.update(metrics)
+        row["_steps"] = steps
         (run_dir / "error.txt").unlink(missing_ok=True)
     except Exception as exc:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -333,9 +334,11 @@ def run_study(study: Study, out: str | Path, workers: int | None = None,
         if study.checks_bound(combo, sc):
             job["bound_check_every"] = study.bound_check_every
     done: dict[str, dict] = {}
+    steps_of: dict[str, list[dict]] = {}      # per run: its per-step rows, from the worker
     t0 = time.monotonic()
 
     def collect(row: dict) -> None:
+        steps_of[row["run"]] = row.pop("_steps", [])
         done[row["run"]] = row
         if progress is not None:
             el = time.monotonic() - t0
@@ -361,12 +364,12 @@ def run_study(study: Study, out: str | Path, workers: int | None = None,
         outcome = done[h]
         rows.append({"run": h, **combo, "seed": seed,
                      **{k: v for k, v in outcome.items() if k != "run"}})
-    _write_tables(study, out, jobs, entries, rows)
+    _write_tables(study, out, jobs, entries, rows, steps_of)
     return rows
 
 
 def _write_tables(study: Study, out: Path, jobs: dict[str, dict], entries: list,
-                  rows: list[dict]) -> None:
+                  rows: list[dict], steps_of: dict[str, list[dict]]) -> None:
     factor_cols = study.columns
     cols = ["run", *factor_cols, "seed", "status", "error", "resumed", *METRICS]
     with (out / "runs.csv").open("w", newline="") as fh:
@@ -376,16 +379,12 @@ def _write_tables(study: Study, out: Path, jobs: dict[str, dict], entries: list,
             w.writerow({c: row.get(c, "") for c in cols})
     step_cols = ["run", *factor_cols, "seed", "step", "mean_entropy", "rms_error", "in_view",
                  "detections"]
-    steps_of: dict[str, list[dict]] = {}
     with (out / "steps.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, step_cols, restval="")
         w.writeheader()
         for (h, combo, seed), row in zip(entries, rows, strict=True):
             if row["status"] != "ok":
                 continue
-            if h not in steps_of:
-                sc = scenario_from_dict(jobs[h]["scenario"])
-                steps_of[h] = run_metrics(sc, Path(jobs[h]["dir"]))[1]
             for s in steps_of[h]:
                 w.writerow({"run": h, **combo, "seed": seed, **s})
     (out / "study.json").write_text(json.dumps(

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from _grid_setup import GRID, KERNEL, blob, make_track
 
 from agents.bound import coupling_weights, horizon_bound
 from agents.coupling import (
@@ -20,39 +21,13 @@ from agents.coupling import (
     mutual_information,
 )
 from agents.estimator import PredictedPrior, SensorTrack
-from agents.filter import random_walk_kernel
-from agents.grid import Grid
-from world.footprint import footprint_corners, points_in_footprint
-from world.kinematics import roll_angle, rollout
-from world.scenario import UAVParams, WorldParams
+from world.footprint import points_in_footprint
 from world.sensors import BearingSensor
 
-UAV = UAVParams()
-WORLD = WorldParams()
-GRID = Grid(nx=40, ny=40, cell=5.0)
-KERNEL = random_walk_kernel(10.0, GRID.cell)
 SENSOR = BearingSensor()
 NORTH = math.pi / 2
 STEPS = 3
 OWN = np.array([[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [-0.2, 0.1, 0.0]])
-
-
-def _blob(cx: float, cy: float, std: float) -> np.ndarray:
-    """A normalised Gaussian belief (ny, nx) centred at (cx, cy) [m]."""
-    g = np.exp(-0.5 * ((GRID.xs[None, :] - cx) ** 2 + (GRID.ys[:, None] - cy) ** 2) / std**2)
-    return g / g.sum()
-
-
-def _track(sensor, pose, controls) -> SensorTrack:
-    """Views of candidate plans (C, T) from ``pose`` (as RecedingHorizonPlanner.track)."""
-    controls = np.atleast_2d(np.asarray(controls, dtype=float))
-    n = controls.shape[0]
-    start = np.broadcast_to(np.asarray(pose, dtype=float), (n, 1, 3))
-    later = rollout(pose, controls[:, :-1], UAV.speed, WORLD.dt, UAV.max_turn_rate)
-    poses = np.concatenate([start, later], axis=1)
-    roll = roll_angle(controls, UAV.speed, WORLD.gravity)
-    corners = footprint_corners(poses, roll, UAV.altitude, UAV.fov)
-    return SensorTrack(sensor, poses, corners)
 
 
 def _full(pp: PredictedPrior, t: int) -> np.ndarray:
@@ -73,10 +48,10 @@ SETUP_IDS = ["overlap-20m", "overlap-50m", "disjoint-90m"]
 
 
 def _setup(other_x: float, centre_x: float):
-    prior = _blob(centre_x, 110.0, 15.0)
+    prior = blob(centre_x, 110.0, 15.0)
     pp = PredictedPrior.build(GRID, prior, KERNEL, STEPS)
-    own = _track(SENSOR, (100.0, 60.0, NORTH), OWN)
-    other = _track(SENSOR, (other_x, 60.0, NORTH), np.zeros((1, STEPS)))
+    own = make_track(SENSOR, (100.0, 60.0, NORTH), OWN)
+    other = make_track(SENSOR, (other_x, 60.0, NORTH), np.zeros((1, STEPS)))
     return pp, own, other
 
 
@@ -122,10 +97,10 @@ def test_disjoint_region_with_mass_still_bounds():
 
 def test_horizon_bound_zero_when_region_holds_no_mass():
     """A perfect sensor whose region holds no belief mass carries no information: Î = 0."""
-    prior = _blob(130.0, 150.0, 8.0)
+    prior = blob(130.0, 150.0, 8.0)
     pp = PredictedPrior.build(GRID, prior, KERNEL, STEPS)
-    own = _track(SENSOR, (130.0, 100.0, NORTH), OWN)
-    far = _track(SENSOR, (20.0, 0.0, NORTH), np.zeros((1, STEPS)))   # > 10 std away
+    own = make_track(SENSOR, (130.0, 100.0, NORTH), OWN)
+    far = make_track(SENSOR, (20.0, 0.0, NORTH), np.zeros((1, STEPS)))   # > 10 std away
     for t in range(STEPS):
         region = points_in_footprint(far.corners[0, t], GRID.points)
         assert _full(pp, t)[region].sum() < 1e-20

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from _grid_setup import GRID, KERNEL, blob, make_track
 
 from agents.estimator import (
     Draws,
@@ -21,40 +22,14 @@ from agents.estimator import (
     expected_entropy_reference,
 )
 from agents.filter import entropy, predict, random_walk_kernel, update
-from agents.grid import Grid
-from world.footprint import footprint_corners, points_in_footprint
-from world.kinematics import roll_angle, rollout
-from world.scenario import UAVParams, WorldParams
+from world.footprint import points_in_footprint
 from world.sensors import BearingSensor
 
-UAV = UAVParams()
-WORLD = WorldParams()
-GRID = Grid(nx=40, ny=40, cell=5.0)          # 200 m x 200 m
-KERNEL = random_walk_kernel(10.0, GRID.cell)  # the paper's q = 10 m^2
 SENSOR = BearingSensor()
 NORTH = math.pi / 2
 
 
 # --- helpers -----------------------------------------------------------------------------------
-
-def _blob(cx: float, cy: float, std: float, grid: Grid = GRID) -> np.ndarray:
-    """A normalised Gaussian belief (ny, nx) centred at (cx, cy) [m]."""
-    g = np.exp(-0.5 * ((grid.xs[None, :] - cx) ** 2 + (grid.ys[:, None] - cy) ** 2) / std**2)
-    return g / g.sum()
-
-
-def _track(sensor, pose, controls) -> SensorTrack:
-    """Views of candidate plans (C, T) from ``pose``, as RecedingHorizonPlanner.track builds
-    them: observation t at the pose after u_0 .. u_{t-1}, with the roll of u_t."""
-    controls = np.atleast_2d(np.asarray(controls, dtype=float))
-    n = controls.shape[0]
-    start = np.broadcast_to(np.asarray(pose, dtype=float), (n, 1, 3))
-    later = rollout(pose, controls[:, :-1], UAV.speed, WORLD.dt, UAV.max_turn_rate)
-    poses = np.concatenate([start, later], axis=1)
-    roll = roll_angle(controls, UAV.speed, WORLD.gravity)
-    corners = footprint_corners(poses, roll, UAV.altitude, UAV.fov)
-    return SensorTrack(sensor, poses, corners)
-
 
 def _reference_samples(prior, tracks, seed: int, samples: int, kernel=KERNEL) -> np.ndarray:
     """Single-sample reference estimates (samples, C, T), for a mean and its standard error."""
@@ -89,11 +64,11 @@ CANDIDATES = np.array([[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [-0.2, 0.0, 0.1]])
 )
 def test_fast_estimator_agrees_with_reference(second, centre):
     """The stratified estimator equals the plain Monte-Carlo definition within 4 SE + 0.02."""
-    prior = _blob(*centre, 15.0)
+    prior = blob(*centre, 15.0)
     steps = CANDIDATES.shape[1]
-    tracks = [_track(SENSOR, (100.0, 60.0, NORTH), CANDIDATES)]
+    tracks = [make_track(SENSOR, (100.0, 60.0, NORTH), CANDIDATES)]
     if second is not None:
-        tracks.append(_track(SENSOR, second, np.zeros((1, steps))))
+        tracks.append(make_track(SENSOR, second, np.zeros((1, steps))))
     pp = PredictedPrior.build(GRID, prior, KERNEL, steps)
     fast = expected_entropy(pp, tracks, Draws.draw(np.random.default_rng(11), steps, 400,
                                                    len(tracks)))
@@ -109,10 +84,10 @@ def test_fast_estimator_agrees_with_reference(second, centre):
 
 def test_no_mass_in_footprints_gives_no_observation_entropies():
     """With no belief mass in any footprint the result is prior.entropies() (the ∅ filter)."""
-    prior = _blob(30.0, 170.0, 6.0)                  # > 12 std from every footprint
+    prior = blob(30.0, 170.0, 6.0)                  # > 12 std from every footprint
     steps = 4
     controls = np.array([[0.0] * steps, [0.2] * steps, [-0.1, 0.1, -0.1, 0.1]])
-    track = _track(SENSOR, (150.0, 40.0, NORTH), controls)
+    track = make_track(SENSOR, (150.0, 40.0, NORTH), controls)
     pp = PredictedPrior.build(GRID, prior, KERNEL, steps)
     out = expected_entropy(pp, [track], Draws.draw(np.random.default_rng(0), steps, 16, 1))
     np.testing.assert_allclose(out, np.broadcast_to(pp.entropies(), out.shape), rtol=0,
@@ -126,10 +101,10 @@ def test_no_mass_in_footprints_gives_no_observation_entropies():
 def test_certain_miss_gives_deterministic_null_filter():
     """With P_miss = 1 - 1e-13 over the mass the estimate is the ∅-filtered entropy (1e-9)."""
     sensor = BearingSensor(p_miss=1.0 - 1e-13)
-    prior = _blob(100.0, 100.0, 12.0)
+    prior = blob(100.0, 100.0, 12.0)
     steps = 4
     for controls in ([0.0] * steps, [0.2, -0.2, 0.2, 0.0]):
-        track = _track(sensor, (100.0, 60.0, NORTH), [controls])
+        track = make_track(sensor, (100.0, 60.0, NORTH), [controls])
         pp = PredictedPrior.build(GRID, prior, KERNEL, steps)
         out = expected_entropy(pp, [track], Draws.draw(np.random.default_rng(1), steps, 8, 1))
         np.testing.assert_allclose(out[0], _null_filter_entropies(prior, [track]), rtol=0,
@@ -146,7 +121,7 @@ def test_point_mass_in_footprint_is_exact(p_miss, n_sensors):
     kernel = random_walk_kernel(0.0, GRID.cell)
     steps = 3
     poses = [(100.0, 40.0, NORTH), (110.0, 40.0, NORTH)][:n_sensors]
-    tracks = [_track(sensor, p, np.zeros((1, steps))) for p in poses]
+    tracks = [make_track(sensor, p, np.zeros((1, steps))) for p in poses]
     prior = np.zeros(GRID.shape)
     iy, ix = GRID.cell_of(np.array([102.5, 62.5]))
     prior[iy, ix] = 0.3
@@ -173,9 +148,9 @@ def test_point_mass_in_footprint_is_exact(p_miss, n_sensors):
 
 def test_same_draws_give_identical_output():
     """The same Draws (or Draws from the same seed) give bit-identical estimates."""
-    prior = _blob(100.0, 110.0, 15.0)
-    tracks = [_track(SENSOR, (100.0, 60.0, NORTH), CANDIDATES),
-              _track(SENSOR, (130.0, 70.0, NORTH), np.zeros((1, 3)))]
+    prior = blob(100.0, 110.0, 15.0)
+    tracks = [make_track(SENSOR, (100.0, 60.0, NORTH), CANDIDATES),
+              make_track(SENSOR, (130.0, 70.0, NORTH), np.zeros((1, 3)))]
     pp = PredictedPrior.build(GRID, prior, KERNEL, 3)
     draws = Draws.draw(np.random.default_rng(5), 3, 32, 2)
     first = expected_entropy(pp, tracks, draws)
@@ -189,9 +164,9 @@ def test_same_draws_give_identical_output():
 def test_common_random_numbers_reduce_difference_variance():
     """J(c1) - J(c2) under shared draws varies far less over seeds than J(c1) alone and than
     the difference under independent draws."""
-    prior = _blob(100.0, 110.0, 15.0)
+    prior = blob(100.0, 110.0, 15.0)
     pp = PredictedPrior.build(GRID, prior, KERNEL, 3)
-    track = _track(SENSOR, (100.0, 60.0, NORTH), [[0.0, 0.0, 0.0], [0.01, 0.01, 0.01]])
+    track = make_track(SENSOR, (100.0, 60.0, NORTH), [[0.0, 0.0, 0.0], [0.01, 0.01, 0.01]])
     seeds = 10
     costs = np.array([expected_entropy(pp, [track], Draws.draw(np.random.default_rng(s), 3,
                                                                 16, 1)).sum(axis=1)
@@ -207,14 +182,14 @@ def test_common_random_numbers_reduce_difference_variance():
 @pytest.mark.parametrize("n_sensors", [1, 2], ids=["one-sensor", "two-sensors"])
 def test_candidate_result_independent_of_batch(n_sensors):
     """A candidate's estimate does not depend on which other candidates share its batch."""
-    prior = _blob(100.0, 110.0, 15.0)
+    prior = blob(100.0, 110.0, 15.0)
     pp = PredictedPrior.build(GRID, prior, KERNEL, 3)
     batch = np.array([[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [-0.2, 0.0, 0.1], [0.2, -0.2, 0.2]])
     draws = Draws.draw(np.random.default_rng(3), 3, 32, n_sensors)
-    other = [_track(SENSOR, (130.0, 70.0, NORTH), np.zeros((1, 3)))][:n_sensors - 1]
+    other = [make_track(SENSOR, (130.0, 70.0, NORTH), np.zeros((1, 3)))][:n_sensors - 1]
 
     def run(controls):
-        return expected_entropy(pp, [_track(SENSOR, (100.0, 60.0, NORTH), controls), *other],
+        return expected_entropy(pp, [make_track(SENSOR, (100.0, 60.0, NORTH), controls), *other],
                                 draws)
 
     full = run(batch)
@@ -226,7 +201,7 @@ def test_candidate_result_independent_of_batch(n_sensors):
 
 def test_steps_mismatch_is_rejected():
     """Tracks with a different number of steps than the predicted prior raise ValueError."""
-    pp = PredictedPrior.build(GRID, _blob(100.0, 110.0, 15.0), KERNEL, 3)
-    track = _track(SENSOR, (100.0, 60.0, NORTH), np.zeros((1, 4)))
+    pp = PredictedPrior.build(GRID, blob(100.0, 110.0, 15.0), KERNEL, 3)
+    track = make_track(SENSOR, (100.0, 60.0, NORTH), np.zeros((1, 4)))
     with pytest.raises(ValueError, match="steps"):
         expected_entropy(pp, [track], Draws.draw(np.random.default_rng(0), 4, 4, 1))

@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 
 import pytest
+from _procs import exists, procs_mentioning
 
 from analysis.orchestrator import run_distributed
 from analysis.run import run_team
@@ -39,31 +40,6 @@ def _logs(out: Path) -> str:
     for f in sorted((out / "logs").glob("*.log")) if (out / "logs").exists() else []:
         parts.append(f"--- {f.name}\n{f.read_text()[-2000:]}")
     return "\n".join(parts)
-
-
-def _procs_mentioning(text: str) -> list[int]:
-    """Live processes (other than this one) whose command line contains ``text``."""
-    pids = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if text in cmd:
-            pids.append(int(d.name))
-    return pids
-
-
-def _exists(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _distributed(sc: Scenario, out: Path) -> tuple[int, dict | None, list[str]]:
@@ -162,5 +138,5 @@ def test_distributed_run_uses_separate_processes_and_leaves_none(runs, strategy)
     pids = run["summary"]["agent_pids"]
     assert len(pids) == run["scenario"].team.agents and len(set(pids)) == len(pids)
     assert os.getpid() not in pids
-    assert not any(_exists(p) for p in pids)
-    assert _procs_mentioning(str(run["out"])) == []
+    assert not any(exists(p) for p in pids)
+    assert procs_mentioning(str(run["out"])) == {}

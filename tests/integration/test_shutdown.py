@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _procs import exists, procs_mentioning
 
 from world.scenario import Scenario, dump_scenario, with_overrides
 
@@ -22,31 +23,6 @@ LONG = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 200, "planner.bu
         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
         "team.start_y": 60.0, "team.spacing": 80.0}
 START_LIMIT = 45.0     # wall-clock wait for the first steps of the run [s]
-
-
-def _procs_mentioning(text: str) -> dict[int, str]:
-    """Live processes (other than this one) whose command line contains ``text``."""
-    out = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if text in cmd:
-            out[int(d.name)] = cmd
-    return out
-
-
-def _exists(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _report(out: Path, console: Path) -> str:
@@ -80,13 +56,13 @@ def started_run(tmp_path):
         assert proc.poll() is None, "the run ended early\n" + _report(out, console)
         assert steps.exists() and steps.read_text().count("\n") >= 2, (
             "the run did not reach step 2\n" + _report(out, console))
-        children = {p: c for p, c in _procs_mentioning(str(out)).items() if p != proc.pid}
+        children = {p: c for p, c in procs_mentioning(str(out)).items() if p != proc.pid}
         yield proc, out, children, console
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-        for pid in _procs_mentioning(str(out)):
+        for pid in procs_mentioning(str(out)):
             try:
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
@@ -109,10 +85,10 @@ def _check_log(out: Path) -> None:
 def _wait_gone(pids, limit: float = 15.0) -> list[int]:
     """The pids still alive after waiting up to ``limit`` seconds for them to end."""
     deadline = time.monotonic() + limit
-    alive = [p for p in pids if _exists(p)]
+    alive = [p for p in pids if exists(p)]
     while alive and time.monotonic() < deadline:
         time.sleep(0.05)
-        alive = [p for p in alive if _exists(p)]
+        alive = [p for p in alive if exists(p)]
     return alive
 
 
@@ -128,8 +104,8 @@ def test_sigint_stops_every_process_with_code_130(started_run):
     except subprocess.TimeoutExpired:
         pytest.fail("searchtrack run did not stop after SIGINT\n" + _report(out, console))
     assert code == 130, _report(out, console)
-    assert not any(_exists(p) for p in children)
-    assert _procs_mentioning(str(out)) == {}
+    assert not any(exists(p) for p in children)
+    assert procs_mentioning(str(out)) == {}
     _check_log(out)
     assert "interrupt" in console.read_text()
 
@@ -147,8 +123,8 @@ def test_killed_agent_fails_the_run_with_code_3(started_run):
         pytest.fail("searchtrack run did not stop after an agent died\n"
                     + _report(out, console))
     assert code == 3, _report(out, console)
-    assert not any(_exists(p) for p in children)
-    assert _procs_mentioning(str(out)) == {}
+    assert not any(exists(p) for p in children)
+    assert procs_mentioning(str(out)) == {}
     _check_log(out)
     assert "exited with" in console.read_text()
 
@@ -177,7 +153,7 @@ def test_timeout_stops_the_run_with_code_4(tmp_path):
     assert code == EXIT_TIMEOUT == 4, printed
     assert summary is None and not (out / "summary.json").exists()
     assert any("timeout" in line for line in printed)
-    assert _procs_mentioning(str(out)) == {}
+    assert procs_mentioning(str(out)) == {}
     if (out / "steps.jsonl").exists() and (out / "steps.jsonl").read_text():
         recs = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
         assert [r["step"] for r in recs] == list(range(len(recs)))
