@@ -31,17 +31,19 @@ the bound can fall below the truth.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import rel_entr
 
+from agents import kernels
 from agents.coupling import DiscretizedSensor, most_informative_bound, noise_entropy
 from agents.estimator import PredictedPrior, SensorTrack
 from world.footprint import inside_footprint
-from world.sensors import gaussian_density
+from world.sensors import BearingSensor, gaussian_density
 
-__all__ = ["coupling_weights", "horizon_bound"]
+__all__ = ["coupling_weights", "horizon_bound", "horizon_bound_numpy"]
 
 
 def coupling_weights(steps: int, extension: str = "per_step") -> NDArray[np.float64]:
@@ -67,9 +69,53 @@ def _window(prior: PredictedPrior, corners: NDArray) -> tuple[NDArray, NDArray, 
     return oy[:, None] + np.arange(fy), ox[:, None] + np.arange(fx), f
 
 
+@lru_cache(maxsize=16)
+def _noise_nodes(sigma: float, points_per_sigma: float) -> tuple[NDArray, int, float] | None:
+    """The bearing noise density on the node offsets 0 .. D of the uniform node set over the
+    circle (taps beyond D are below 1e-20 of the peak), the node count and the noise entropy;
+    None when the density does not decay within half the circle (very wide noise)."""
+    k_nodes = _fast_length(math.ceil(2.0 * math.pi * points_per_sigma / sigma))
+    h = 2.0 * math.pi / k_nodes
+    dens = gaussian_density(np.arange(k_nodes // 2) * h, sigma, True)
+    big = np.flatnonzero(dens >= 1e-20 * dens[0])
+    if big[-1] >= k_nodes // 2 - 1:
+        return None
+    return np.ascontiguousarray(dens[:big[-1] + 1]), k_nodes, noise_entropy(sigma, True)
+
+
 def horizon_bound(prior: PredictedPrior, track: SensorTrack, regions: NDArray,
                   points_per_sigma: float = 4.0) -> NDArray[np.float64]:
-    """Per-step most informative bounds ``Î(z^perfect_t; z^track_t)`` (Eq. 23) [nats].
+    """Per-step most informative bounds ``Î(z^perfect_t; z^track_t)`` (Eq. 21-23) [nats].
+
+    Compiled for bearing sensors (:func:`agents.kernels.horizon_bound`: each candidate's
+    windows sized for its own footprints, the noise convolution taken directly on the nodes
+    instead of by FFT; the same numbers as :func:`horizon_bound_numpy` to round-off), the
+    NumPy path otherwise. Shapes as :func:`horizon_bound_numpy`.
+    """
+    s = track.sensor
+    nodes = _noise_nodes(float(s.sigma), float(points_per_sigma)) \
+        if isinstance(s, BearingSensor) else None
+    if nodes is None:
+        return horizon_bound_numpy(prior, track, regions, points_per_sigma)
+    kern, k_nodes, h_noise = nodes
+    t_steps = track.steps
+    regions = np.asarray(regions, dtype=float)
+    n_cand = max(track.poses.shape[0], regions.shape[0])
+    poses = np.ascontiguousarray(np.broadcast_to(track.poses, (n_cand, t_steps, 3)))
+    corners = np.ascontiguousarray(np.broadcast_to(track.corners, (n_cand, t_steps, 4, 2)))
+    if regions.shape[0] != 1:
+        regions = np.broadcast_to(regions, (n_cand, t_steps, 4, 2))
+    x0, y0 = prior.origin
+    return kernels.horizon_bound(prior.commons, np.ascontiguousarray(prior.xs),
+                                 np.ascontiguousarray(prior.ys), x0, y0, prior.grid.cell,
+                                 poses, corners, np.ascontiguousarray(regions), 0,
+                                 float(s.p_miss), float(s.sigma), 0.0, kern, k_nodes, h_noise)
+
+
+def horizon_bound_numpy(prior: PredictedPrior, track: SensorTrack, regions: NDArray,
+                        points_per_sigma: float = 4.0) -> NDArray[np.float64]:
+    """Per-step most informative bounds ``Î(z^perfect_t; z^track_t)`` (Eq. 23) [nats], in
+    NumPy (the compiled kernel's oracle, and the path for non-bearing sensors).
 
     Parameters
     ----------

@@ -21,9 +21,15 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from agents import kernels
 from agents.bound import coupling_weights, horizon_bound
 from agents.estimator import PredictedPrior
-from agents.filter import GridFilter, cell_likelihood, predict, random_walk_kernel
+from agents.filter import (
+    BoxLikelihood,
+    GridFilter,
+    cell_likelihood_box,
+    random_walk_kernel,
+)
 from agents.grid import Grid
 from agents.planner import RecedingHorizonPlanner, sensor_from_spec
 from agents.strategies.base import CooperationStrategy
@@ -237,7 +243,7 @@ class AgentCore:
         controls = self.own_plan.controls
         shifted = np.r_[controls[1:], controls[-1:]]
         track = p.track(next_pose, shifted[None])
-        prior = PredictedPrior.build(self.grid, predict(self.filter.belief, p.kernel),
+        prior = PredictedPrior.build(self.grid, kernels.predict(self.filter.belief, p.kernel),
                                      p.kernel, p.steps)
         w = coupling_weights(p.steps, p.params.coupling_extension)
         out = []
@@ -255,14 +261,15 @@ class AgentCore:
                 out.append(i)
         return tuple(out)
 
-    def likelihood_on_grid(self, msg: Likelihood) -> NDArray:
+    def likelihood_on_grid(self, msg: Likelihood) -> BoxLikelihood:
         """Rebuild ``P(z | x)`` on this agent's grid from a likelihood message, averaged over
-        each cell (Eq. 29, :func:`agents.filter.cell_likelihood`)."""
+        each cell, on the cells its footprint touches (Eq. 29,
+        :func:`agents.filter.cell_likelihood_box`)."""
         sensor = self._sensors.get(msg.sensor)
         if sensor is None:
             sensor = self._sensors[msg.sensor] = sensor_from_spec(msg.sensor)
         corners = footprint_corners(msg.pose, msg.roll, msg.sensor.altitude, msg.sensor.fov)
-        return cell_likelihood(sensor, msg.z, msg.pose, corners, self.grid)
+        return cell_likelihood_box(sensor, msg.z, msg.pose, corners, self.grid)
 
     def finish_step(self, step: int) -> dict:
         """Fuse every likelihood held for step k (Eq. 27, 29), and any that arrived late for
@@ -281,14 +288,14 @@ class AgentCore:
                 fused = {**fused, **new}
                 self.history[s] = (belief, fused)
                 self.filter.belief = belief
-                collapsed |= bool(np.any(self.filter.update(
-                    *[self.likelihood_on_grid(fused[a]) for a in sorted(fused)])))
+                collapsed |= self.filter.update_boxes(
+                    [self.likelihood_on_grid(fused[a]) for a in sorted(fused)])
                 self.filter.predict()
                 belief = self.filter.belief
         prior = self.filter.belief
         held = self.likelihoods.pop(step, {})
-        collapsed |= bool(np.any(self.filter.update(
-            *[self.likelihood_on_grid(held[a]) for a in sorted(held)])))
+        collapsed |= self.filter.update_boxes(
+            [self.likelihood_on_grid(held[a]) for a in sorted(held)])
         if self.window > 0:
             self.history[step] = (prior, dict(held))
             for s in [s for s in self.history if s <= step - self.window]:

@@ -8,11 +8,17 @@ plan makes, from the current step k to the horizon k + N. A plan is N + 1 turn r
 controls. (For N = 3 that is four summed entropies, the paper's Fig. 7-8 cost.) The sum
 starts from the predicted belief ``P(x_k | z_{1:k-1})``.
 
-With a moving target the expectation has no closed form (Eq. 14-15). Two estimators:
+With a moving target the expectation has no closed form (Eq. 14-15). The estimators share
+one contract, :class:`HorizonEstimator` — ``estimator(prior, tracks, draws) -> (C, T)`` —
+so that the planner, the tests and the benchmarks can swap them:
 
-- :func:`expected_entropy_reference`: the definition, a plain loop over sampled target
-  trajectories and observation sequences, each filtered on the full grid.
-- :func:`expected_entropy`: the same expectation, stratified on the *first detection*.
+- :class:`MonteCarloEstimator` (:func:`expected_entropy_reference`): the definition, a plain
+  loop over sampled target trajectories and observation sequences, each filtered on the full
+  grid.
+- :class:`StratifiedEstimator` (:func:`expected_entropy`, the planner's): the same
+  expectation, stratified on the *first detection*, compiled
+  (:func:`agents.kernels.horizon_entropy`); its NumPy twin
+  (:mod:`agents.estimator_numpy`) is the oracle it is tested against to round-off.
   Without false alarms, every history that is all-∅ up to step t leaves one and the same
   belief, so that branch is computed exactly (no sampling), with its probability
   ``alpha_t = prod_s P(∅_s | ∅ before)``. A history whose first detection is at step tau has
@@ -25,28 +31,35 @@ With a moving target the expectation has no closed form (Eq. 14-15). Two estimat
   of the cells holding mass (relative mass below 1e-15 is dropped), padded for the diffusion
   over the horizon.
 
-Both return the per-step expected entropies ``(C, N + 1)``; ``J`` is their sum. In both the
-true target moves continuously; the fast estimator draws its cell at the first detection from
-the grid belief and its place in the cell uniformly (detection is decided at the cell centre,
-where the grid's p_detect is defined).
+The stratified estimator computes each candidate on its own (its windows are sized for its
+own footprints), so a candidate's cost is a pure function of the predicted prior, its views
+and the draws, whatever else shares its batch: the planner may evaluate candidates in any
+grouping, or ahead of time, and get the same numbers.
+
+All return the per-step expected entropies ``(C, N + 1)``; ``J`` is their sum. In all the
+true target moves continuously; the stratified estimator draws its cell at the first
+detection from the grid belief and its place in the cell uniformly (detection is decided at
+the cell centre, where the grid's p_detect is defined).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from agents import kernels
 from agents.filter import entropy, predict, update
 from agents.grid import Grid
-from world.footprint import inside_footprint
-from world.sensors import Sensor, gaussian_density
+from world.sensors import BearingSensor, RangeSensor, Sensor
 from world.target import reflect_into
 
-__all__ = ["Draws", "PredictedPrior", "SensorTrack", "expected_entropy",
-           "expected_entropy_reference", "support_box"]
+__all__ = ["Draws", "HorizonEstimator", "MonteCarloEstimator", "PredictedPrior", "SensorTrack",
+           "StratifiedEstimator", "diffusion_pad", "expected_entropy",
+           "expected_entropy_reference", "kernel_std", "support_box"]
 
 _MASS_FLOOR = 1e-15   # cells below this probability are outside the support
 _BRANCH_FLOOR = 1e-12  # branches less likely than this are not sampled
@@ -101,6 +114,15 @@ class Draws:
         """K."""
         return self.cell.shape[1]
 
+    def arrays(self, sensors: int) -> tuple:
+        """(cell, det, noise, walk, jitter) as contiguous arrays for ``sensors`` sensors, as
+        :func:`agents.kernels.horizon_entropy` takes them."""
+        c = np.ascontiguousarray
+        m = self.det.shape[-1]
+        det, noise = (self.det, self.noise) if sensors == m else (self.det[..., :sensors],
+                                                                   self.noise[..., :sensors])
+        return c(self.cell), c(det), c(noise), c(self.walk), c(self.jitter)
+
     def head(self, k: int) -> Draws:
         """The first ``k`` samples of every branch (the same numbers, fewer of them)."""
         if k >= self.samples:
@@ -131,32 +153,15 @@ def diffusion_pad(kernel: NDArray, steps: int) -> int:
     losing. Plus one cell for the footprint's edge.
     """
     r = kernel.size // 2
-    spread = math.ceil(4.0 * _kernel_std(kernel) * math.sqrt(max(steps, 0))) + r
+    spread = math.ceil(4.0 * kernel_std(kernel) * math.sqrt(max(steps, 0))) + r
     return min(r * steps, spread) + 1
 
 
-def _plogp(p: NDArray) -> NDArray:
-    """``p log p`` with 0 log 0 = 0 (the shift by 1e-300 changes no term by more than 1e-297)."""
-    return p * np.log(p + 1e-300)
-
-
-def _box_sums(table: NDArray, oy: NDArray, ox: NDArray, wy: int, wx: int) -> NDArray:
-    """Sums over boxes ``[oy, oy + wy) x [ox, ox + wx)`` from a summed-area table (ny+1, nx+1)."""
-    return (table[oy + wy, ox + wx] - table[oy, ox + wx] - table[oy + wy, ox]
-            + table[oy, ox])
-
-
-def _summed_area(a: NDArray) -> NDArray:
-    table = np.zeros((a.shape[0] + 1, a.shape[1] + 1))
-    table[1:, 1:] = a.cumsum(axis=0).cumsum(axis=1)
-    return table
-
-
-def _origin(lo: NDArray, start: float, cell: float, pad: int, size: int, limit: int) -> NDArray:
-    """First cell index of windows of ``size`` cells holding coordinates from ``lo`` [m] on,
-    padded by ``pad`` cells, clamped into ``[0, limit - size]``."""
-    i = np.floor((lo - start) / cell).astype(np.intp) - pad
-    return np.clip(i, 0, max(limit - size, 0))
+def kernel_std(kernel: NDArray) -> float:
+    """Standard deviation of a 1-D transition kernel (2r + 1,) [cells]."""
+    r = kernel.size // 2
+    off = np.arange(-r, r + 1)
+    return math.sqrt(float(kernel @ off**2))
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,41 +169,82 @@ class PredictedPrior:
     """The belief predicted over the horizon with no new observation, cropped to its support.
 
     Computed once per plan decision and shared by every cost evaluation: ``commons[t]`` is
-    ``P(x_{k+t} | z_{1:k-1})`` (sy, sx) on the crop, with its ``sum p log p`` (``whole``) and
-    summed-area tables of ``p log p`` (``tables``) for window sums.
+    ``P(x_{k+t} | z_{1:k-1})`` (sy, sx) on the crop (commons (T, sy, sx)), with its
+    ``sum p log p`` (``whole`` (T,)) and summed-area tables (T, sy + 1, sx + 1) of ``p log p``
+    (``tables``) and of ``p`` (``mass_tables``) for window sums; ``belief`` is the full prior
+    (ny, nx) it was cropped from.
     """
 
     grid: Grid
     kernel: NDArray
     rows: slice
     cols: slice
-    commons: list
-    whole: list
-    tables: list
-    mass_tables: list
+    commons: NDArray
+    whole: NDArray
+    tables: NDArray
+    mass_tables: NDArray
+    belief: NDArray
+    _box_mass: dict = field(default_factory=dict, repr=False)   # cached derived values
 
     @classmethod
     def build(cls, grid: Grid, prior: NDArray, kernel: NDArray, steps: int) -> PredictedPrior:
-        """Crop ``prior`` (ny, nx) to its support padded by the diffusion over ``steps``."""
+        """Crop ``prior`` (ny, nx) to its support padded by the diffusion over ``steps``, and
+        predict it over the horizon (Eq. 28; :func:`agents.kernels.build_prior`)."""
+        prior = np.asarray(prior, dtype=float)
         rows, cols = support_box(prior, diffusion_pad(kernel, steps + 1))
-        crop = prior[rows, cols] / prior[rows, cols].sum()
-        commons = [crop]
-        for _ in range(1, steps):
-            commons.append(predict(commons[-1], kernel))
-        plogp = [_plogp(c) for c in commons]
+        crop = prior[rows, cols]
+        crop = np.ascontiguousarray(crop / crop.sum())
+        commons, whole, tables, mass = kernels.build_prior(
+            crop, np.ascontiguousarray(kernel, dtype=float), steps)
         return cls(grid=grid, kernel=kernel, rows=rows, cols=cols, commons=commons,
-                   whole=[float(v.sum()) for v in plogp],
-                   tables=[_summed_area(v) for v in plogp],
-                   mass_tables=[_summed_area(c) for c in commons])
+                   whole=whole, tables=tables, mass_tables=mass, belief=prior)
 
     def max_box_mass(self, t: int, by: int, bx: int) -> float:
         """The most probability any (by, bx)-cell box holds at step t (no observation): an
         upper bound on a footprint's detection probability, the same for every candidate."""
-        table = self.mass_tables[t]
-        sy, sx = self.commons[t].shape
-        by, bx = min(by, sy), min(bx, sx)
-        s = (table[by:, bx:] - table[:-by, bx:] - table[by:, :-bx] + table[:-by, :-bx])
-        return float(s.max())
+        key = (t, by, bx)
+        if key not in self._box_mass:
+            self._box_mass[key] = float(kernels.max_box_sum(self.mass_tables[t], by, bx))
+        return self._box_mass[key]
+
+    def kernel_inputs(self) -> tuple:
+        """The crop's arrays and constants as :func:`agents.kernels.horizon_entropy` takes
+        them (computed once)."""
+        if "inputs" not in self._box_mass:
+            g, c = self.grid, np.ascontiguousarray
+            x0c, y0c = self.origin
+            self._box_mass["inputs"] = (
+                self.commons, self.whole, self.tables, c(self.xs), c(self.ys), x0c, y0c, g.cell,
+                math.log(g.cell_area), c(self.kernel, dtype=float), g.x0, g.y0,
+                g.x0 + g.nx * g.cell, g.y0 + g.ny * g.cell, kernel_std(self.kernel) * g.cell)
+        return self._box_mass["inputs"]
+
+    def paddings(self) -> tuple[int, NDArray[np.int64]]:
+        """The ∅ window's padding and each first-detection step's branch padding (T,) [cells]
+        (:func:`diffusion_pad`)."""
+        if "pads" not in self._box_mass:
+            t = self.steps
+            self._box_mass["pads"] = (diffusion_pad(self.kernel, t), np.array(
+                [diffusion_pad(self.kernel, t - 1 - s) for s in range(t)], dtype=np.int64))
+        return self._box_mass["pads"]
+
+    def samples_per_step(self, draws: Draws, span: float | None) -> NDArray[np.int64]:
+        """Samples K_t (T,) of the first-detection branches of each step: all K, but fewer
+        for a step where no footprint-sized box (side ``span`` [m]) holds 5 % of the mass
+        (a rare branch's share of J is its weight times its entropy, so its sampling error
+        is scaled down by the weight). The same for every candidate."""
+        k = draws.samples
+        key = ("k", k, span)
+        if key not in self._box_mass:
+            if span is None:   # without a known footprint size every branch gets all samples
+                self._box_mass[key] = np.full(self.steps, k, dtype=np.int64)
+            else:
+                box = math.ceil(span / self.grid.cell) + 2
+                self._box_mass[key] = np.array(
+                    [max(1, math.ceil(k * min(1.0, self.max_box_mass(t, box, box)
+                                          / _FULL_SAMPLES_AT))) for t in range(self.steps)],
+                    dtype=np.int64)
+        return self._box_mass[key]
 
     @property
     def steps(self) -> int:
@@ -226,9 +272,78 @@ class PredictedPrior:
         return -np.array(self.whole) + math.log(self.grid.cell_area)
 
 
+# --- the estimators ---------------------------------------------------------------------------
+
+class HorizonEstimator(Protocol):
+    """The estimator contract: the horizon's expected entropies for C candidates.
+
+    ``estimator(prior, tracks, draws)``: ``prior`` the decision's :class:`PredictedPrior`,
+    ``tracks`` M :class:`SensorTrack` with poses (C | 1, T, 3) and corners (C | 1, T, 4, 2),
+    ``draws`` the decision's common random numbers (T steps, M sensors). Returns (C, T)
+    expected entropies [nats]; the cost J (Eq. 3) is their sum over the last axis.
+    """
+
+    name: str
+
+    def __call__(self, prior: PredictedPrior, tracks: list[SensorTrack],
+                 draws: Draws) -> NDArray[np.float64]: ...
+
+
+class StratifiedEstimator:
+    """The planner's estimator: stratified on the first detection, compiled
+    (:func:`expected_entropy`)."""
+
+    name = "stratified"
+
+    def __call__(self, prior: PredictedPrior, tracks: list[SensorTrack],
+                 draws: Draws) -> NDArray[np.float64]:
+        return expected_entropy(prior, tracks, draws)
+
+
+class MonteCarloEstimator:
+    """The definition (:func:`expected_entropy_reference`) behind the contract: ``samples``
+    histories per candidate, drawn from its own generator ``rng`` (the draws only give T)."""
+
+    name = "monte-carlo"
+
+    def __init__(self, rng: np.random.Generator, samples: int) -> None:
+        self.rng = rng
+        self.samples = samples
+
+    def __call__(self, prior: PredictedPrior, tracks: list[SensorTrack],
+                 draws: Draws) -> NDArray[np.float64]:
+        return expected_entropy_reference(prior.grid, prior.belief, prior.kernel, tracks,
+                                          self.rng, self.samples)
+
+
+_SENSOR_ARRAYS: dict[tuple, tuple] = {}
+
+
+def _sensor_arrays(tracks: list[SensorTrack]) -> tuple:
+    """Per-sensor parameters (M,) for the kernel: kind (0 bearing, 1 range), P_miss, sigma,
+    altitude, circular (cached per team of sensor models)."""
+    key = tuple(tr.sensor for tr in tracks)
+    if key not in _SENSOR_ARRAYS:
+        kinds, alt = [], []
+        for s in key:
+            if isinstance(s, BearingSensor):
+                kinds.append(0)
+                alt.append(0.0)
+            elif isinstance(s, RangeSensor):
+                kinds.append(1)
+                alt.append(s.altitude)
+            else:
+                raise TypeError(f"the compiled estimator has no model of {type(s).__name__}")
+        _SENSOR_ARRAYS[key] = (np.array(kinds, dtype=np.int64),
+                               np.array([s.p_miss for s in key]),
+                               np.array([s.sigma for s in key]), np.array(alt),
+                               np.array([s.circular for s in key]))
+    return _SENSOR_ARRAYS[key]
+
+
 def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
                      draws: Draws) -> NDArray[np.float64]:
-    """Expected filtered entropy at each step of the horizon, for C candidates (fast).
+    """Expected filtered entropy at each step of the horizon, for C candidates (Eq. 3, 14-15).
 
     The ∅ branch is kept as ``common + delta``: ``common_t`` is the prior predicted t steps
     with no observation (one array for all candidates), and ``delta`` the probability that
@@ -237,7 +352,9 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
     per candidate only that window is touched. The ∅ branch's entropy is
     ``-(1/m) [S_t - S_t(window) + sum_window q log q] + log m + log A`` with ``S_t`` the
     whole-crop ``sum p log p`` of ``common_t`` and ``S_t(window)`` read from a summed-area
-    table; its mass m is ``P(∅ through t)``.
+    table; its mass m is ``P(∅ through t)``. Histories after a first detection are sampled
+    and filtered on windows around the detecting footprint
+    (:func:`agents.kernels.horizon_entropy`).
 
     Parameters
     ----------
@@ -249,190 +366,27 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
     -------
     (C, T) expected entropies [nats]; the cost J (Eq. 3) is their sum over the last axis.
     """
-    grid, kernel = prior.grid, prior.kernel
     t_steps = tracks[0].steps
     if t_steps != prior.steps:
         raise ValueError(f"tracks have {t_steps} steps, the predicted prior {prior.steps}")
+    m = len(tracks)
+    if draws.det.shape[-1] < m or draws.cell.shape[0] != t_steps:
+        raise ValueError(f"draws for {draws.det.shape[-1]} sensors and "
+                         f"{draws.cell.shape[0]} steps, tracks {m} and {t_steps}")
     n_cand = max(tr.poses.shape[0] for tr in tracks)
-    cell = grid.cell
-    log_area = math.log(grid.cell_area)
-    commons, whole, tables = prior.commons, prior.whole, prior.tables
-    sy, sx = commons[0].shape
-    cx0, cy0 = prior.origin
-    xs, ys = prior.xs, prior.ys
-
-    # --- one window per candidate holding all its footprints over the horizon ----------------
-    corners = [np.broadcast_to(tr.corners, (n_cand, t_steps, 4, 2)) for tr in tracks]
-    poses = [np.broadcast_to(tr.poses, (n_cand, t_steps, 3)) for tr in tracks]
-    allc = np.concatenate([c.reshape(n_cand, -1, 2) for c in corners], axis=1)
-    lo, hi = allc.min(axis=1), allc.max(axis=1)                 # (C, 2)
-    pad = diffusion_pad(kernel, t_steps)
-    wy = min(int(np.ceil((hi[:, 1] - lo[:, 1]).max() / cell)) + 1 + 2 * pad, sy)
-    wx = min(int(np.ceil((hi[:, 0] - lo[:, 0]).max() / cell)) + 1 + 2 * pad, sx)
-    oy = _origin(lo[:, 1], cy0, cell, pad, wy, sy)
-    ox = _origin(lo[:, 0], cx0, cell, pad, wx, sx)
-    iy = oy[:, None] + np.arange(wy)                            # (C, wy)
-    ix = ox[:, None] + np.arange(wx)                            # (C, wx)
-    frame = {"cx": xs[ix][:, None, :], "cy": ys[iy][:, :, None],  # (C,1,wx), (C,wy,1)
-             "x0": cx0 + ox * cell, "y0": cy0 + oy * cell, "size": (wy, wx)}
-
-    out = np.zeros((n_cand, t_steps))
-    spans = [tr.span for tr in tracks]
-    if all(sp is not None for sp in spans):
-        box = math.ceil(max(spans) / cell) + 2
-        max_mass = [prior.max_box_mass(t, box, box) for t in range(t_steps)]
-    else:  # without a known footprint size every branch gets all its samples
-        max_mass = [1.0] * t_steps
-    delta = np.zeros((n_cand, wy, wx))
-    mass = np.ones(n_cand)                                      # P(∅ through t - 1)
-    branches: list[dict] = []
-    for t in range(t_steps):
-        common = commons[t][iy[:, :, None], ix[:, None, :]]    # (C, wy, wx)
-        if t > 0:
-            delta = predict(delta, kernel)
-        q_minus = common + delta                                # P(x_t, ∅ before t)
-        fields = []
-        null_lik = np.ones_like(q_minus)
+    if m == 1 and tracks[0].poses.flags.c_contiguous and tracks[0].corners.flags.c_contiguous:
+        poses, corners = tracks[0].poses[None], tracks[0].corners[None]
+    else:
+        poses = np.empty((m, n_cand, t_steps, 3))
+        corners = np.empty((m, n_cand, t_steps, 4, 2))
         for j, tr in enumerate(tracks):
-            inside = inside_footprint(corners[j][:, t, None, None], frame["cx"], frame["cy"])
-            p_d = (1.0 - tr.sensor.p_miss) * inside
-            pose = poses[j][:, t]
-            mu = tr.sensor._h(pose[:, 0, None, None], pose[:, 1, None, None],
-                              frame["cx"], frame["cy"])
-            fields.append((p_d, mu))
-            null_lik = null_lik * (1.0 - p_d)
-        q = q_minus * null_lik                                  # P(x_t, ∅ through t)
-        det_mass = q_minus - q                                  # P(x_t, ∅ before, det at t)
-        p_branch = np.maximum(det_mass.sum(axis=(-2, -1)), 0.0)
-        mass = np.maximum(mass - p_branch, 0.0)
-        s_all = (whole[t] - _box_sums(tables[t], oy, ox, wy, wx)
-                 + _plogp(q).sum(axis=(-2, -1)))                # sum q log q over the crop
-        # m H(q / m) = -S + m log m + m log A
-        out[:, t] += -s_all + np.where(mass > 0, mass * np.log(np.where(mass > 0, mass, 1.0)),
-                                       0.0) + mass * log_area
-        delta = q - common
-
-        for br in branches:                                     # first detection before t
-            bd = br["draws"]
-            br["pos"] = reflect_into(br["pos"] + br["step_std"] * bd.walk[br["t0"], t][None],
-                                     grid.lo, grid.hi)
-            br["belief"] = predict(br["belief"], kernel)
-            _branch_observe(br, t, tracks, corners, poses, fields, bd, grid, out)
-        # first detection at t, stratified by the first sensor f that detects (in index
-        # order): P(x, ∅ before t, sensors < f miss, f detects); one window per candidate
-        bpad = diffusion_pad(kernel, t_steps - 1 - t)
-        miss_before = q_minus
-        for f in range(len(tracks)):
-            stratum = miss_before * fields[f][0]
-            miss_before = miss_before * (1.0 - fields[f][0])
-            weight = stratum.sum(axis=(-2, -1))
-            if float(weight.max()) > _BRANCH_FLOOR:
-                # a rare branch gets fewer samples: its share of J is its weight times its
-                # entropy, so its sampling error is scaled down by the weight. The weight is
-                # bounded by the most mass any footprint-sized box holds, which does not
-                # depend on the candidates (a candidate's cost is the same in any batch)
-                top = max_mass[t]
-                k_use = max(1, math.ceil(draws.samples * min(1.0, top / _FULL_SAMPLES_AT)))
-                bd = draws.head(k_use)
-                br = _branch_start(t, f, q_minus, stratum, weight, corners, fields, bd,
-                                   frame, cell, bpad)
-                br["step_std"] = _kernel_std(kernel) * cell
-                br["draws"] = bd
-                _branch_observe(br, t, tracks, corners, poses, fields, bd, grid, out)
-                branches.append(br)
-    return out
-
-
-class _Blocks:
-    """Cut one (by, bx) block per candidate, at its own offset, out of (C, wy, wx) arrays."""
-
-    def __init__(self, oy: NDArray, ox: NDArray, by: int, bx: int) -> None:
-        self.c = np.arange(oy.shape[0])
-        self.oy, self.ox, self.shape = oy, ox, (by, bx)
-
-    def __call__(self, a: NDArray) -> NDArray:
-        view = np.lib.stride_tricks.sliding_window_view(a, self.shape, axis=(1, 2))
-        return view[self.c, self.oy, self.ox]
-
-
-def _branch_start(t: int, f: int, q_minus: NDArray, stratum: NDArray, weight: NDArray,
-                  corners, fields, draws: Draws, frame: dict, cell: float, bpad: int) -> dict:
-    """Sample the histories whose first detection is at step t by sensor f: the target cell
-    ∝ ``stratum`` (inverse CDF with the shared uniforms), sensors before f miss, f detects,
-    those after f detect independently; cut the window around f's footprint."""
-    n_cand, wy, wx = stratum.shape
-    flat = stratum.reshape(n_cand, -1)
-    cdf = np.cumsum(flat, axis=1)
-    tot = np.where(cdf[:, -1:] > 0, cdf[:, -1:], 1.0)
-    offset = np.arange(n_cand)[:, None]
-    cdf = cdf / tot + offset                                    # rows stacked on one axis
-    u = draws.cell[t][None, :] + offset                         # (C, K)
-    idx = np.searchsorted(cdf.ravel(), u.ravel(), side="right").reshape(u.shape)
-    idx = np.clip(idx - offset * flat.shape[1], 0, flat.shape[1] - 1)
-    jy, jx = np.divmod(idx, wx)
-    # which sensors detect is decided at the cell's centre (where p_detect is defined); the
-    # target itself lies anywhere in the cell, as the world's does
-    centre = np.stack([frame["cx"][offset, 0, jx], frame["cy"][offset, jy, 0]], axis=-1)
-    pos = centre + (draws.jitter[t][None] - 0.5) * cell
-    m_sensors = len(fields)
-    order = np.arange(m_sensors)
-    p_det = np.stack([fl[0][offset, jy, jx] for fl in fields], axis=-1)     # (C, K, M)
-    detected = (order == f) | ((order > f) & (draws.det[t, t][None] < p_det))
-    # the window: f's footprint at t, padded by the diffusion over the remaining steps
-    fc = corners[f][:, t]                                                   # (C, 4, 2)
-    f_cells = int(np.ceil(max(np.ptp(fc[..., 0], axis=-1).max(),
-                              np.ptp(fc[..., 1], axis=-1).max()) / cell)) + 2
-    by_n, bx_n = min(f_cells + 2 * bpad, wy), min(f_cells + 2 * bpad, wx)
-    by0 = _origin(fc[..., 1].min(axis=-1), frame["y0"], cell, bpad, by_n, wy)
-    bx0 = _origin(fc[..., 0].min(axis=-1), frame["x0"], cell, bpad, bx_n, wx)
-    gather = _Blocks(by0, bx0, by_n, bx_n)
-    belief = np.broadcast_to(gather(q_minus)[:, None], (n_cand, draws.samples, by_n, bx_n))
-    return {"t0": t, "weight": weight, "pos": pos, "detected": detected, "gather": gather,
-            "belief": belief}
-
-
-def _branch_observe(br: dict, t: int, tracks, corners, poses, fields, draws: Draws,
-                    grid: Grid, out: NDArray) -> None:
-    """Update a branch's window beliefs (C, K, by, bx) with every sensor's observation at step
-    t and add the branch's probability times its mean entropy to ``out[:, t]``."""
-    t0 = br["t0"]
-    pos = br["pos"]
-    gather = br["gather"]
-    liks = []
-    for j, tr in enumerate(tracks):
-        s = tr.sensor
-        if t == t0:
-            det = br["detected"][..., j]
-        else:
-            inside = inside_footprint(corners[j][:, t, None], pos[..., 0], pos[..., 1])
-            det = inside & (draws.det[t0, t, :, j][None] >= s.p_miss)
-        pose = poses[j][:, t, None]                                        # (C, 1, 3)
-        z = s._h(pose[..., 0], pose[..., 1], pos[..., 0], pos[..., 1]) \
-            + s.sigma * draws.noise[t0, t, :, j][None]
-        p_d = gather(fields[j][0])[:, None]                               # (C, 1, by, bx)
-        resid = z[..., None, None] - gather(fields[j][1])[:, None]        # (C, K, by, bx)
-        if s.circular and s.sigma < 0.5:  # |resid| < 3 pi: one fold of 2 pi suffices
-            np.subtract(resid, 2 * np.pi, out=resid, where=resid > np.pi)
-            np.add(resid, 2 * np.pi, out=resid, where=resid < -np.pi)
-            # N(resid; 0, sigma^2) in place: exp(-(resid / sigma)^2 / 2) / (sigma sqrt(2 pi))
-            np.multiply(resid, 1.0 / s.sigma, out=resid)
-            np.square(resid, out=resid)
-            np.multiply(resid, -0.5, out=resid)
-            np.exp(resid, out=resid)
-            np.multiply(resid, p_d * (1.0 / (s.sigma * math.sqrt(2.0 * math.pi))), out=resid)
-            dens = resid
-        else:
-            dens = p_d * gaussian_density(resid, s.sigma, s.circular)
-        liks.append(np.where(det[..., None, None], dens, 1.0 - p_d))
-    post, _ = update(br["belief"], liks)
-    br["belief"] = post
-    out[:, t] += br["weight"] * entropy(post, grid.cell_area).mean(axis=1)
-
-
-def _kernel_std(kernel: NDArray) -> float:
-    r = kernel.size // 2
-    off = np.arange(-r, r + 1)
-    return math.sqrt(float(kernel @ off**2))
+            poses[j] = tr.poses
+            corners[j] = tr.corners
+    spans = [tr.span for tr in tracks]
+    span = max(spans) if all(sp is not None for sp in spans) else None
+    return kernels.horizon_entropy(*prior.kernel_inputs(), *_sensor_arrays(tracks), poses,
+                                   corners, *draws.arrays(m),
+                                   prior.samples_per_step(draws, span), *prior.paddings())
 
 
 # --- the reference -----------------------------------------------------------------------------
@@ -451,7 +405,7 @@ def expected_entropy_reference(grid: Grid, prior: NDArray, kernel: NDArray,
     """
     t_steps = tracks[0].steps
     n_cand = max(tr.poses.shape[0] for tr in tracks)
-    std = _kernel_std(kernel) * grid.cell
+    std = kernel_std(kernel) * grid.cell
     out = np.zeros((n_cand, t_steps))
     flat_prior = prior.ravel() / prior.sum()
     for c in range(n_cand):

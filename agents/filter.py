@@ -13,18 +13,23 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.ndimage import convolve1d
 
+from agents import kernels
 from agents.grid import Grid
+from world.sensors import BearingSensor, RangeSensor
 from world.target import MotionModel, RandomWalk
 
 __all__ = [
     "BeliefCollapseError",
+    "BoxLikelihood",
     "GridFilter",
     "cell_likelihood",
+    "cell_likelihood_box",
     "covariance",
     "entropy",
     "map_cell",
@@ -73,6 +78,54 @@ def cell_likelihood(sensor, z: float, pose: ArrayLike, corners: ArrayLike, grid:
     wy, wx = iy1 - iy0, ix1 - ix0
     out[iy0:iy1, ix0:ix1] = lik.reshape(wy, sub, wx, sub).mean(axis=(1, 3))
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class BoxLikelihood:
+    """A likelihood on the grid that differs from a constant only on a box of cells:
+    ``values`` (rows, cols) there, ``outside`` (1 for ∅, 0 for a detection) elsewhere."""
+
+    rows: slice
+    cols: slice
+    values: NDArray[np.float64]
+    outside: float
+
+    def dense(self, grid: Grid) -> NDArray[np.float64]:
+        """The likelihood on every cell (ny, nx)."""
+        out = np.full(grid.shape, float(self.outside))
+        out[self.rows, self.cols] = self.values
+        return out
+
+
+def _footprint_box(corners: NDArray, grid: Grid) -> tuple[int, int, int, int]:
+    """Rows [iy0, iy1) and columns [ix0, ix1) of the cells a footprint (4, 2) touches."""
+    ix0 = max(int(np.floor((corners[:, 0].min() - grid.x0) / grid.cell)), 0)
+    ix1 = min(int(np.ceil((corners[:, 0].max() - grid.x0) / grid.cell)), grid.nx)
+    iy0 = max(int(np.floor((corners[:, 1].min() - grid.y0) / grid.cell)), 0)
+    iy1 = min(int(np.ceil((corners[:, 1].max() - grid.y0) / grid.cell)), grid.ny)
+    return iy0, iy1, ix0, ix1
+
+
+def cell_likelihood_box(sensor, z: float, pose: ArrayLike, corners: ArrayLike, grid: Grid,
+                        sub: int = 4) -> BoxLikelihood:
+    """:func:`cell_likelihood` on the cells the footprint touches, compiled
+    (:func:`agents.kernels.cell_likelihood_box`; NumPy for other sensor models): the same
+    values to round-off, without the full-grid array."""
+    corners = np.ascontiguousarray(corners, dtype=float)
+    null = math.isnan(z)
+    iy0, iy1, ix0, ix1 = _footprint_box(corners, grid)
+    if ix0 >= ix1 or iy0 >= iy1:
+        return BoxLikelihood(slice(0, 0), slice(0, 0), np.zeros((0, 0)), 1.0 if null else 0.0)
+    if isinstance(sensor, BearingSensor | RangeSensor):
+        kind = 0 if isinstance(sensor, BearingSensor) else 1
+        alt = getattr(sensor, "altitude", 0.0)
+        values = kernels.cell_likelihood_box(
+            kind, float(sensor.p_miss), float(sensor.sigma), float(alt), bool(sensor.circular),
+            float(z), np.asarray(pose, dtype=float), corners, grid.xs[ix0:ix1],
+            grid.ys[iy0:iy1], float(grid.cell), int(sub))
+    else:
+        values = cell_likelihood(sensor, z, pose, corners, grid, sub)[iy0:iy1, ix0:ix1]
+    return BoxLikelihood(slice(iy0, iy1), slice(ix0, ix1), values, 1.0 if null else 0.0)
 
 
 class BeliefCollapseError(RuntimeError):
@@ -291,7 +344,7 @@ class GridFilter:
             raise TypeError(f"the grid filter has no predictor for {type(motion).__name__}")
         self.grid = grid
         self.motion = motion
-        self.kernel = random_walk_kernel(motion.q, grid.cell)
+        self.kernel = np.ascontiguousarray(random_walk_kernel(motion.q, grid.cell))
         self.on_collapse = on_collapse
         self.belief = uniform_belief(grid) if belief is None else normalize(belief)
         if self.belief.shape[-2:] != grid.shape:
@@ -300,8 +353,12 @@ class GridFilter:
         self.collapses = 0
 
     def predict(self) -> NDArray[np.float64]:
-        """Advance the belief one step (Eq. 28)."""
-        self.belief = predict(self.belief, self.kernel)
+        """Advance the belief one step (Eq. 28; compiled for a single belief, the same numbers
+        as :func:`predict`)."""
+        if self.belief.ndim == 2 and self.kernel.size > 1:
+            self.belief = kernels.predict(np.ascontiguousarray(self.belief), self.kernel)
+        else:
+            self.belief = predict(self.belief, self.kernel)
         return self.belief
 
     def update(self, *likelihoods: ArrayLike) -> NDArray[np.bool_]:
@@ -310,8 +367,28 @@ class GridFilter:
         self.collapses += int(np.sum(collapsed))
         return collapsed
 
+    def update_boxes(self, likelihoods: list[BoxLikelihood]) -> bool:
+        """Fuse likelihoods given on boxes (Eq. 27, 29), the same numbers as :meth:`update`
+        with their dense arrays: the products are taken box by box in the same order, and
+        the rare underflow or collapse goes to :func:`update`. Returns the collapse flag."""
+        post = self.belief.copy()
+        for lik in likelihoods:
+            post[lik.rows, lik.cols] *= lik.values
+            if lik.outside != 1.0:
+                keep = post[lik.rows, lik.cols].copy()
+                post *= lik.outside
+                post[lik.rows, lik.cols] = keep
+        z = post.sum(axis=(-2, -1), keepdims=True)
+        if self.belief.ndim != 2 or not z > _TINY:
+            return bool(np.any(self.update(*[lik.dense(self.grid) for lik in likelihoods])))
+        self.belief = post / z
+        return False
+
     def entropy(self) -> NDArray[np.float64]:
-        """Differential entropy [nats] (Eq. 1)."""
+        """Differential entropy [nats] (Eq. 1; compiled for a single belief)."""
+        if self.belief.ndim == 2:
+            return np.float64(kernels.entropy(np.ascontiguousarray(self.belief),
+                                              math.log(self.grid.cell_area)))
         return entropy(self.belief, self.grid.cell_area)
 
     def mean(self) -> NDArray[np.float64]:

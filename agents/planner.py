@@ -18,6 +18,16 @@ toward the most likely cell) — then refines the best by coordinate search (eac
 ±delta, delta halving when no move helps) until the evaluation budget is spent. All
 evaluations of one decision share common random numbers.
 
+One decision's shared work lives in a :class:`DecisionContext`: the predicted prior (built
+once per belief), the common random numbers, the candidate set and every individual cost
+``J_q`` evaluated so far. ``J_q`` of a candidate does not depend on the teammates' plans, nor
+(the estimator computes each candidate on its own) on which candidates share its batch, so a
+context can evaluate ahead of time: an agent that waits for the plans of the agents before it
+(greedy) evaluates its candidate set and the individual-only refinement path meanwhile
+(:meth:`DecisionContext.speculate`), and when the plans arrive only adds their coupling and
+evaluates the moves that path did not reach. The decision is the same, whatever was
+evaluated ahead of time.
+
 A UAV whose ground position is outside the area sees none of it over a horizon of a few
 steps (a U-turn takes pi / psi_dot_max = 16 s), so no candidate is better than another and the
 myopic optimum can keep it outside, circling beyond the edge; there it flies back instead, by
@@ -29,22 +39,31 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import uniform_filter
 
+from agents import kernels
 from agents.bound import coupling_weights, horizon_bound
-from agents.estimator import Draws, PredictedPrior, SensorTrack, expected_entropy
+from agents.estimator import (
+    Draws,
+    HorizonEstimator,
+    PredictedPrior,
+    SensorTrack,
+    StratifiedEstimator,
+)
 from agents.grid import Grid
 from comms.messages import Plan, SensorSpec
 from world.footprint import footprint_corners
-from world.kinematics import roll_angle, rollout, wrap_angle
+from world.kinematics import roll_angle, wrap_angle
 from world.scenario import PlannerParams, UAVParams, WorldParams
 from world.sensors import BearingSensor, RangeSensor, Sensor
 
-__all__ = ["COUPLINGS", "Decision", "RecedingHorizonPlanner", "sensor_from_spec"]
+__all__ = ["COUPLINGS", "Decision", "DecisionContext", "RecedingHorizonPlanner",
+           "sensor_from_spec"]
 
 COUPLINGS = ("individual", "bound", "joint")
 
@@ -72,36 +91,98 @@ class Decision:
     costs: dict = field(default_factory=dict)  # per-candidate diagnostics (optional)
 
 
+class DecisionContext:
+    """The shared work of one plan decision (module docstring).
+
+    Holds the predicted prior, the own sensor's common random numbers (drawn from the agent's
+    generator when the context is made), the candidate set, and a memo of the individual
+    costs ``J_q`` per step (T,) of every control sequence evaluated, keyed by its bytes.
+    """
+
+    def __init__(self, planner: RecedingHorizonPlanner, belief: NDArray, pose: NDArray,
+                 rng: np.random.Generator, previous: NDArray | None = None,
+                 start: NDArray | None = None, keep: NDArray | None = None) -> None:
+        self.planner = planner
+        self.belief = belief
+        self.pose = np.asarray(pose, dtype=float)
+        self.rng = rng
+        self.prior = planner.prior(belief)
+        t = planner.steps
+        self.k = max(1, round(planner.params.samples / t))
+        self.own_draws = Draws.draw(rng, t, self.k, 1)
+        umax = planner.uav.max_turn_rate
+        cands = (planner.candidates(self.pose, belief, previous) if start is None
+                 else np.atleast_2d(np.asarray(start, dtype=float)))
+        if keep is not None:
+            keep = np.clip(np.asarray(keep, float)[None], -umax, umax)
+            cands = np.concatenate([keep, cands[~np.all(cands == keep, axis=1)]])
+        self.cands = np.ascontiguousarray(cands[:planner.params.budget])
+        self._memo: dict[bytes, NDArray] = {}
+        self._spec: Iterator | None = None
+        self.speculated = 0          # evaluations made ahead of time
+
+    def individual(self, controls: NDArray) -> NDArray[np.float64]:
+        """``J_q`` per step (C, T) [nats] of candidate controls (C, T), from the memo where
+        they were evaluated before (the same numbers: a candidate's cost does not depend on
+        its batch)."""
+        controls = np.ascontiguousarray(controls, dtype=float)
+        keys = [row.tobytes() for row in controls]
+        todo = [i for i, key in enumerate(keys) if key not in self._memo]
+        if todo:
+            p = self.planner
+            track = p.track(self.pose, controls[todo])
+            values = p.estimator(self.prior, [track], self.own_draws)
+            for i, v in zip(todo, values, strict=True):
+                self._memo[keys[i]] = v
+        return np.array([self._memo[key] for key in keys])
+
+    def speculate(self) -> bool:
+        """Evaluate one more batch of the individual-only search (the candidate set first,
+        then the coordinate refinement ``plan`` would make with no coupling), for later
+        lookups; False when that search is over."""
+        if self._spec is None:
+            self._spec = self.planner._search(self, lambda c: self.individual(c).sum(axis=1),
+                                              True)
+        before = len(self._memo)
+        try:
+            next(self._spec)
+        except StopIteration:
+            return False
+        self.speculated += len(self._memo) - before
+        return True
+
+
 class RecedingHorizonPlanner:
-    """Plans one agent's turn rates; pure computation (no messaging, no state but params)."""
+    """Plans one agent's turn rates; pure computation (no messaging, no state but params
+    and the predicted prior of the belief it last planned on)."""
 
     def __init__(self, grid: Grid, kernel: NDArray, sensor: Sensor, spec: SensorSpec,
-                 uav: UAVParams, world: WorldParams, params: PlannerParams) -> None:
+                 uav: UAVParams, world: WorldParams, params: PlannerParams,
+                 estimator: HorizonEstimator | None = None) -> None:
         self.grid = grid
-        self.kernel = kernel
+        self.kernel = np.ascontiguousarray(kernel, dtype=float)
         self.sensor = sensor
         self.spec = spec
         self.uav = uav
         self.world = world
         self.params = params
+        self.estimator = estimator if estimator is not None else StratifiedEstimator()
         self.steps = params.horizon + 1
         self._spans: dict[tuple[float, float], float] = {}
+        self._prior: tuple[NDArray, PredictedPrior] | None = None
 
     # --- models of the own UAV over the horizon -------------------------------------------------
     def track(self, pose: NDArray, controls: NDArray) -> SensorTrack:
         """Views of C candidate plans: controls (C, T) from ``pose`` (3,) -> SensorTrack.
 
-        Observation t is taken at the pose after ``u_0 .. u_{t-1}`` with roll from ``u_t``.
+        Observation t is taken at the pose after ``u_0 .. u_{t-1}`` (Eq. 24) with roll from
+        ``u_t`` (Eq. 25) (:func:`agents.kernels.track`).
         """
-        controls = np.clip(np.atleast_2d(controls), -self.uav.max_turn_rate,
-                           self.uav.max_turn_rate)
-        n = controls.shape[0]
-        start = np.broadcast_to(np.asarray(pose, float), (n, 1, 3))
-        later = rollout(pose, controls[:, :-1], self.uav.speed, self.world.dt,
-                        self.uav.max_turn_rate)
-        poses = np.concatenate([start, later], axis=1)
-        roll = roll_angle(controls, self.uav.speed, self.world.gravity)
-        corners = footprint_corners(poses, roll, self.uav.altitude, self.uav.fov)
+        controls = np.ascontiguousarray(np.atleast_2d(controls), dtype=float)
+        u = self.uav
+        poses, corners = kernels.track(np.asarray(pose, dtype=float), controls, u.speed,
+                                       self.world.dt, u.max_turn_rate, self.world.gravity,
+                                       u.altitude, u.fov)
         return SensorTrack(self.sensor, poses, corners, self.footprint_span)
 
     @property
@@ -116,6 +197,15 @@ class RecedingHorizonPlanner:
             self._spans[(altitude, fov)] = float(max(np.ptp(c[:, 0]), np.ptp(c[:, 1]))
                                                  * math.sqrt(2.0))
         return self._spans[(altitude, fov)]
+
+    def prior(self, belief: NDArray) -> PredictedPrior:
+        """The predicted prior of ``belief`` (ny, nx) over the horizon, built once per belief
+        (the plan rounds of a step and its predictions share it; beliefs are never changed in
+        place)."""
+        if self._prior is None or self._prior[0] is not belief:
+            self._prior = (belief, PredictedPrior.build(self.grid, belief, self.kernel,
+                                                        self.steps))
+        return self._prior[1]
 
     def candidates(self, pose: NDArray, belief: NDArray,
                    previous: NDArray | None) -> NDArray:
@@ -159,19 +249,22 @@ class RecedingHorizonPlanner:
 
     def _steer(self, pose: NDArray, field_: NDArray) -> NDArray:
         """Proportional heading-rate control toward the nearest cell where ``field_``
-        (ny, nx) is largest."""
-        flat = field_.ravel()
-        top = np.flatnonzero(flat >= flat.max() * (1.0 - 1e-9))
-        d2 = ((self.grid.points[top] - np.asarray(pose)[:2]) ** 2).sum(axis=1)
-        target = self.grid.points[top[int(np.argmin(d2))]]
-        x = np.asarray(pose, float).copy()
+        (ny, nx) is largest (within 1e-9 relative)."""
+        pose = np.asarray(pose, dtype=float)
+        tx, ty = kernels.nearest_max_cell(np.ascontiguousarray(field_, dtype=float),
+                                          float(pose[0]), float(pose[1]), self.grid.xs,
+                                          self.grid.ys, 1e-9)
+        u = self.uav
         out = np.zeros(self.steps)
+        x, y, psi = float(pose[0]), float(pose[1]), float(pose[2])
         for t in range(self.steps):
-            err = wrap_angle(np.arctan2(target[1] - x[1], target[0] - x[0]) - x[2])
-            out[t] = np.clip(self.params.seed_gain * err, -self.uav.max_turn_rate,
-                             self.uav.max_turn_rate)
-            x = rollout(x, out[t:t + 1], self.uav.speed, self.world.dt,
-                        self.uav.max_turn_rate)[0]
+            err = float(wrap_angle(math.atan2(ty - y, tx - x) - psi))
+            out[t] = min(max(self.params.seed_gain * err, -u.max_turn_rate), u.max_turn_rate)
+            if t + 1 < self.steps:   # the pose after this turn rate (Eq. 24)
+                poses, _ = kernels.track(np.array([x, y, psi]), np.array([[out[t], 0.0]]),
+                                         u.speed, self.world.dt, u.max_turn_rate,
+                                         self.world.gravity, u.altitude, u.fov)
+                x, y, psi = poses[0, 1]
         return out
 
     # --- the objective ----------------------------------------------------------------------------
@@ -186,20 +279,25 @@ class RecedingHorizonPlanner:
             raise ValueError(f"coupling must be one of {COUPLINGS}, got {coupling!r}")
         parts: dict = {}
         if coupling == "joint" and others:
-            team = expected_entropy(prior, [own] + [o[0] for o in others], draws["team"])
+            team = self.estimator(prior, [own] + [o[0] for o in others], draws["team"])
             parts["joint"] = team.sum(axis=1)
             parts["value"] = parts["joint"]
             return parts
-        ind = expected_entropy(prior, [own], draws["own"])
+        ind = self.estimator(prior, [own], draws["own"])
         parts["individual"] = ind.sum(axis=1)
         value = parts["individual"]
         if coupling == "bound" and others:
-            w = coupling_weights(self.steps, self.params.coupling_extension)
-            coup = sum(horizon_bound(prior, own, corners) @ w for _, corners in others)
+            coup = self.coupling(prior, own, others)
             parts["coupling"] = coup
             value = value + coup
         parts["value"] = value
         return parts
+
+    def coupling(self, prior: PredictedPrior, own: SensorTrack,
+                 others: list[tuple[SensorTrack, NDArray]]) -> NDArray[np.float64]:
+        """The bound coupling term ``sum_m sum_t w_t Î_t(z^m; z^q)`` (C,) [nats] (Eq. 9, 23)."""
+        w = coupling_weights(self.steps, self.params.coupling_extension)
+        return sum(horizon_bound(prior, own, corners) @ w for _, corners in others)
 
     def draws(self, rng: np.random.Generator, n_others: int, samples: int | None = None) -> dict:
         """Common random numbers of one decision, for the own sensor and for the team;
@@ -232,39 +330,21 @@ class RecedingHorizonPlanner:
         low = float(np.min(values))
         return int(np.flatnonzero(values <= low + self._tie(low))[0])
 
-    def plan(self, belief: NDArray, pose: NDArray, step: int, coupling: str,
-             plans: list[Plan], rng: np.random.Generator,
-             previous: NDArray | None = None, start: NDArray | None = None,
-             refine: bool = True, keep: NDArray | None = None) -> Decision:
-        """Choose the plan of one agent at ``step``.
-
-        belief : (ny, nx) predicted belief ``P(x_k | z_{1:k-1})``. pose : (3,) pose s_k.
-        plans : the teammates' latest plans. rng : the agent's generator (common random
-        numbers are drawn from it once). previous : the agent's last plan (T,) or None.
-        start : optional candidate set (C, T) replacing the global one (for Fig. 3).
-        refine : False skips the coordinate refinement (the best of the candidates wins).
-        keep : (T,) a plan of this same step (an earlier plan round's) tried first, as it is:
-        it wins ties, so a re-planning round moves a plan only for a real gain.
-        """
-        t0 = time.perf_counter()
-        others = self.teammate_views(plans, step) if coupling != "individual" else []
-        prior = PredictedPrior.build(self.grid, belief, self.kernel, self.steps)
-        draws = self.draws(rng, len(others))
+    def _search(self, ctx: DecisionContext, value: Callable[[NDArray], NDArray],
+                refine: bool) -> Iterator[tuple]:
+        """The optimiser, one evaluated batch per step of the iterator: the candidate set,
+        then coordinate refinement of the best (each turn rate ±delta, delta halving when no
+        move helps) until the budget is spent. Yields (best controls (T,), its value, its
+        index in its batch, the batch, evaluations used) after each batch."""
         budget = self.params.budget
-        cands = self.candidates(pose, belief, previous) if start is None else np.atleast_2d(start)
-        if keep is not None:
-            keep = np.clip(np.asarray(keep, float)[None], -self.uav.max_turn_rate,
-                           self.uav.max_turn_rate)
-            cands = np.concatenate([keep, cands[~np.all(cands == keep, axis=1)]])
-        cands = cands[:budget]
-        parts = self.objective(prior, self.track(pose, cands), coupling, others, draws)
-        values = parts["value"]
+        umax = self.uav.max_turn_rate
+        cands = ctx.cands
+        values = value(cands)
         used = len(cands)
         i = self._first_best(values)         # the seed wins ties
         best, best_v = cands[i].copy(), float(values[i])
-        best_ind = parts["individual"][i] if "individual" in parts else None
-        delta = 0.5 * self.uav.max_turn_rate
-        umax = self.uav.max_turn_rate
+        yield best, best_v, i, cands, used
+        delta = 0.5 * umax
         while refine and used + 2 <= budget and delta > 1e-3 * umax:
             moves = []
             for t in range(self.steps):
@@ -277,20 +357,66 @@ class RecedingHorizonPlanner:
             if not moves:
                 break
             moves = np.array(moves)
-            parts = self.objective(prior, self.track(pose, moves), coupling, others, draws)
-            vals = parts["value"]
+            vals = value(moves)
             used += len(moves)
             j = self._first_best(vals)
             if vals[j] < best_v - self._tie(best_v):
                 best, best_v = moves[j].copy(), float(vals[j])
-                best_ind = parts["individual"][j] if "individual" in parts else None
+                yield best, best_v, j, moves, used
             else:
                 delta *= 0.5
-        track = self.track(pose, best[None])
-        if best_ind is None:  # joint mode: J_q of the chosen plan on its own
-            best_ind = self.objective(prior, track, "individual", [], draws)["individual"][0]
+                yield best, best_v, None, moves, used
+
+    def begin(self, belief: NDArray, pose: NDArray, rng: np.random.Generator,
+              previous: NDArray | None = None, start: NDArray | None = None,
+              keep: NDArray | None = None) -> DecisionContext:
+        """The context of a decision (draws the own sensor's common random numbers from
+        ``rng`` now); :meth:`plan` with ``context=`` completes it."""
+        return DecisionContext(self, belief, pose, rng, previous, start, keep)
+
+    def plan(self, belief: NDArray, pose: NDArray, step: int, coupling: str,
+             plans: list[Plan], rng: np.random.Generator,
+             previous: NDArray | None = None, start: NDArray | None = None,
+             refine: bool = True, keep: NDArray | None = None,
+             context: DecisionContext | None = None) -> Decision:
+        """Choose the plan of one agent at ``step``.
+
+        belief : (ny, nx) predicted belief ``P(x_k | z_{1:k-1})``. pose : (3,) pose s_k.
+        plans : the teammates' latest plans. rng : the agent's generator (common random
+        numbers are drawn from it once). previous : the agent's last plan (T,) or None.
+        start : optional candidate set (C, T) replacing the global one (for Fig. 3).
+        refine : False skips the coordinate refinement (the best of the candidates wins).
+        keep : (T,) a plan of this same step (an earlier plan round's) tried first, as it is:
+        it wins ties, so a re-planning round moves a plan only for a real gain.
+        context : a :meth:`begin` made for this decision (with the same belief, pose, rng,
+        previous, start and keep), possibly with costs evaluated ahead of time; the
+        decision is the same as without it.
+        """
+        t0 = time.perf_counter()
+        if coupling not in COUPLINGS:
+            raise ValueError(f"coupling must be one of {COUPLINGS}, got {coupling!r}")
+        ctx = context if context is not None else self.begin(belief, pose, rng, previous,
+                                                             start, keep)
+        others = self.teammate_views(plans, step) if coupling != "individual" else []
+        team_draws = Draws.draw(rng, self.steps, ctx.k, 1 + len(others))
+        prior = ctx.prior
+        if coupling == "joint" and others:
+            def value(controls):
+                own = self.track(ctx.pose, controls)
+                return self.estimator(prior, [own] + [o[0] for o in others],
+                                      team_draws).sum(axis=1)
+        elif coupling == "bound" and others:
+            def value(controls):
+                return (ctx.individual(controls).sum(axis=1)
+                        + self.coupling(prior, self.track(ctx.pose, controls), others))
+        else:
+            def value(controls):
+                return ctx.individual(controls).sum(axis=1)
+        *_, (best, best_v, _, _, used) = self._search(ctx, value, refine)
+        track = self.track(ctx.pose, best[None])
+        best_ind = float(ctx.individual(best[None])[0].sum())
         return Decision(controls=best, poses=track.poses[0], corners=track.corners[0],
-                        objective=best_v, individual_cost=float(best_ind),
+                        objective=best_v, individual_cost=best_ind,
                         evaluations=used, seconds=time.perf_counter() - t0)
 
     def predictions(self, belief: NDArray, pose: NDArray, step: int, controls: NDArray,
@@ -305,12 +431,12 @@ class RecedingHorizonPlanner:
         """
         views = self.teammate_views(plans, step)
         fresh = [p for p in plans if p.aligned(step, self.steps) is not None]
-        prior = PredictedPrior.build(self.grid, belief, self.kernel, self.steps)
+        prior = self.prior(belief)
         draws = self.draws(rng, len(views), self.params.prediction_samples)
         own = self.track(pose, np.asarray(controls)[None])
         m_agents = 1 + len(views)
         c_term = (1 - m_agents) * float(prior.entropies().sum())
-        j_own = float(expected_entropy(prior, [own], draws["own"]).sum())
+        j_own = float(self.estimator(prior, [own], draws["own"]).sum())
         j_others = sum(p.individual_cost for p in fresh)
         individual = c_term + j_own + j_others
         w = coupling_weights(self.steps, self.params.coupling_extension)
@@ -319,6 +445,6 @@ class RecedingHorizonPlanner:
         for a in range(len(tracks)):
             for b in range(a + 1, len(tracks)):
                 coupling += float(horizon_bound(prior, tracks[a], tracks[b].corners)[0] @ w)
-        joint = float(expected_entropy(prior, tracks, draws["team"]).sum())
+        joint = float(self.estimator(prior, tracks, draws["team"]).sum())
         return {"individual": individual, "bound": individual + coupling, "joint": joint,
                 "C": c_term, "J_own": j_own, "coupling": coupling}

@@ -1,0 +1,1523 @@
+"""Compiled kernels (Numba) for the hot paths of the filter and the planner.
+
+Every function here takes and returns plain NumPy arrays and numbers; nothing here knows a
+scenario, a message or a class. Each kernel has a NumPy reference elsewhere that it is
+tested against (``tests/agents/test_kernels.py``): the filter's pure functions in
+:mod:`agents.filter`, the stratified estimator and its Monte-Carlo definition in
+:mod:`agents.estimator`, the horizon bound in :mod:`agents.bound`, the kinematics and
+footprints in :mod:`world`.
+
+Numerics
+--------
+- ``_log`` and ``_exp`` are the fdlibm algorithms (error below 1 ulp), written so that LLVM
+  vectorises the loops that call them (the C library's scalar ``log``/``exp`` are not);
+  they differ from NumPy's by at most 1 ulp on a small fraction of inputs.
+- Sums that must vectorise are taken in two passes (values into a scratch row, then a sum
+  compiled with re-association allowed), so their round-off differs from NumPy's
+  pairwise sums at the 1e-16 relative level. Everything else keeps NumPy's order of
+  operations.
+- ``cache=True``: each machine compiles a kernel once (``__pycache__`` beside this file);
+  ``error_model="numpy"`` (a float division by zero gives inf, not an exception, and lets
+  divisions vectorise); ``nogil=True``, so agents that share a process (the in-memory
+  transport) really run their kernels in parallel.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+
+import numpy as np
+from llvmlite import ir
+from numba import njit
+from numba.core import cgutils, types
+from numba.extending import intrinsic
+
+__all__ = [
+    "build_prior",
+    "cell_likelihood_box",
+    "entropy",
+    "horizon_bound",
+    "horizon_entropy",
+    "max_box_sum",
+    "moments",
+    "multiply_normalize_entropy",
+    "nearest_max_cell",
+    "plogp_sum",
+    "predict",
+    "track",
+    "warm_up",
+]
+
+_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+_INLINE = {"inline": "always", "error_model": "numpy"}
+_HELPER = {"cache": True, "error_model": "numpy", "nogil": True}
+_SUM = {"cache": True, "error_model": "numpy", "nogil": True, "fastmath": {"reassoc"}}
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+_TINY = 1e-280          # as agents.filter: below this total the product is redone in log space
+_SHIFT = 1e-300         # p log(p + 1e-300): 0 log 0 = 0
+_BRANCH_FLOOR = 1e-12   # as agents.estimator
+
+
+# --- elementary functions --------------------------------------------------------------------
+
+@intrinsic
+def _bits(typingctx, x):
+    """The IEEE-754 bits of a float64 as an int64 (a bit cast, no conversion)."""
+    sig = types.int64(types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return sig, codegen
+
+
+@intrinsic
+def _from_bits(typingctx, x):
+    """The float64 whose IEEE-754 bits are the int64 ``x``."""
+    sig = types.float64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return sig, codegen
+
+
+_X86 = platform.machine().lower() in ("x86_64", "amd64")
+
+
+@intrinsic
+def _mxcsr_swap(typingctx, bits):
+    """Set the x86 SSE control register to ``bits`` (int64), returning its old value; a no-op
+    returning 0 elsewhere."""
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        if not _X86:
+            return ir.Constant(ir.IntType(64), 0)
+        i32 = ir.IntType(32)
+        ptr = cgutils.alloca_once(builder, i32)
+        fnty = ir.FunctionType(ir.VoidType(), [ptr.type])
+        st = cgutils.get_or_insert_function(builder.module, fnty, "llvm.x86.sse.stmxcsr")
+        ld = cgutils.get_or_insert_function(builder.module, fnty, "llvm.x86.sse.ldmxcsr")
+        builder.call(st, [ptr])
+        old = builder.load(ptr)
+        builder.store(builder.trunc(args[0], i32), ptr)
+        builder.call(ld, [ptr])
+        return builder.zext(old, ir.IntType(64))
+
+    return sig, codegen
+
+
+_FTZ_DAZ = 0x8040   # flush subnormal results to zero, read subnormal inputs as zero
+
+
+@njit(**_INLINE)
+def _flush_on():
+    """Flush subnormals to zero in this thread (until :func:`_flush_off`); returns the old
+    control word. Subnormal arithmetic costs about a hundred cycles an operation, and the
+    tails of Gaussian likelihoods are full of it; no result here depends on values below
+    2.2e-308."""
+    old = _mxcsr_swap(0x1F80)
+    _mxcsr_swap(old | _FTZ_DAZ)
+    return old
+
+
+@njit(**_INLINE)
+def _flush_off(old):
+    _mxcsr_swap(old)
+
+
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_LG1, _LG2 = 6.666666666666735130e-01, 3.999999999940941908e-01
+_LG3, _LG4 = 2.857142874366239149e-01, 2.222219843214978396e-01
+_LG5, _LG6 = 1.818357216161805012e-01, 1.531383769920937332e-01
+_LG7 = 1.479819860511658591e-01
+
+
+@njit(**_INLINE)
+def _log(x):
+    """Natural log of a positive, finite, normal float64 (fdlibm's ``__ieee754_log``, < 1 ulp)."""
+    b = _bits(x) + (0x3FF0000000000000 - 0x3FE6A09E00000000)
+    k = (b >> 52) - 1023
+    m = _from_bits((b & 0x000FFFFFFFFFFFFF) + 0x3FE6A09E00000000)   # in [sqrt(2)/2, sqrt(2))
+    f = m - 1.0
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    t1 = w * (_LG2 + w * (_LG4 + w * _LG6))
+    t2 = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
+    hfsq = 0.5 * f * f
+    dk = float(k)
+    return dk * _LN2_HI - ((hfsq - (s * (hfsq + (t2 + t1)) + dk * _LN2_LO)) - f)
+
+
+_P1, _P2 = 1.66666666666666019037e-01, -2.77777777770155933842e-03
+_P3, _P4 = 6.61375632143793436117e-05, -1.65339022054652515390e-06
+_P5 = 4.13813679705723846039e-08
+_INV_LN2 = 1.44269504088896338700e00
+
+
+_EXP_MIN = -708.3964185322641   # log of the smallest normal float64
+
+
+@njit(**_INLINE)
+def _exp(x):
+    """``exp(x)`` for x <= 709 (fdlibm's ``__ieee754_exp``, < 1 ulp), 0 where the result would
+    be subnormal (x < -708.4): subnormal arithmetic costs a hundred cycles an operation, and
+    no result here depends on values below 2.2e-308."""
+    small = x < _EXP_MIN
+    x = min(max(x, _EXP_MIN), 709.0)
+    k = math.floor(x * _INV_LN2 + 0.5)
+    dk = float(k)
+    hi = x - dk * _LN2_HI
+    lo = dk * _LN2_LO
+    r = hi - lo
+    rr = r * r
+    c = r - rr * (_P1 + rr * (_P2 + rr * (_P3 + rr * (_P4 + rr * _P5))))
+    y = 1.0 - ((lo - (r * c) / (2.0 - c)) - hi)
+    k1 = k >> 1                       # 2^k as two normal factors
+    k2 = k - k1
+    v = y * _from_bits((k1 + 1023) << 52) * _from_bits((k2 + 1023) << 52)
+    return 0.0 if small else v
+
+
+@njit(**_SUM)
+def _sum(v, n):
+    """``sum(v[:n])`` (re-associated, so that it vectorises)."""
+    s = 0.0
+    for i in range(n):
+        s += v[i]
+    return s
+
+
+@njit(**_INLINE)
+def _wrap(a):
+    """Angle wrapped to [-pi, pi) (as :func:`world.kinematics.wrap_angle`)."""
+    w = (a + _PI) % _TWO_PI - _PI
+    if w >= _PI:
+        w = -_PI
+    return w
+
+
+@njit(**_INLINE)
+def _refl(i, n):
+    """Index ``i`` folded into [0, n) by half-sample reflection (scipy.ndimage ``reflect``)."""
+    if 0 <= i < n:
+        return i
+    if n == 1:
+        return 0
+    m = 2 * n
+    i = i % m
+    if i >= n:
+        i = m - 1 - i
+    return i
+
+
+@njit(**_INLINE)
+def _density(resid, sigma, circular):
+    """Measurement-noise density at ``resid`` (as :func:`world.sensors.gaussian_density`)."""
+    inv = 1.0 / sigma
+    norm = inv * _INV_SQRT_2PI
+    if not circular:
+        return norm * math.exp(-0.5 * (resid * inv) ** 2)
+    r = _wrap(resid)
+    out = norm * math.exp(-0.5 * (r * inv) ** 2)
+    if sigma >= 0.5:
+        n = math.ceil((8.6 * sigma / _PI + 1.0) / 2.0)
+        for k in range(1, n + 1):
+            out = out + norm * (math.exp(-0.5 * ((r + k * _TWO_PI) * inv) ** 2)
+                                + math.exp(-0.5 * ((r - k * _TWO_PI) * inv) ** 2))
+    return out
+
+
+@njit(**_INLINE)
+def _inside4(ax0, ay0, ax1, ay1, ax2, ay2, ax3, ay3, x, y):
+    """Is (x, y) inside (or on) the counter-clockwise quadrilateral of corners 0 .. 3?
+    (as :func:`world.footprint.inside_footprint`, tolerance 1e-9; branch-free)."""
+    e0 = (ax1 - ax0) * (y - ay0) - (ay1 - ay0) * (x - ax0)
+    e1 = (ax2 - ax1) * (y - ay1) - (ay2 - ay1) * (x - ax1)
+    e2 = (ax3 - ax2) * (y - ay2) - (ay3 - ay2) * (x - ax2)
+    e3 = (ax0 - ax3) * (y - ay3) - (ay0 - ay3) * (x - ax3)
+    return min(min(e0, e1), min(e2, e3)) >= -1e-9
+
+
+@njit(**_INLINE)
+def _inside(cn, x, y):
+    """:func:`_inside4` for corners ``cn`` (4, 2)."""
+    return _inside4(cn[0, 0], cn[0, 1], cn[1, 0], cn[1, 1], cn[2, 0], cn[2, 1], cn[3, 0],
+                    cn[3, 1], x, y)
+
+
+# Cephes atan: a rational approximation on |x| <= 0.66 (< 1 ulp there)
+_AP0, _AP1 = -8.750608600031904122785e-01, -1.615753718733365076637e01
+_AP2, _AP3 = -7.500855792314704667340e01, -1.228866684490136173410e02
+_AP4 = -6.485021904942025371773e01
+_AQ0, _AQ1 = 2.485846490142306297962e01, 1.650270098316988542046e02
+_AQ2, _AQ3 = 4.328810604912902668951e02, 4.853903996359136964868e02
+_AQ4 = 1.945506571482613964425e02
+_MOREBITS = 6.123233995736765886130e-17
+
+
+@njit(**_INLINE)
+def _atan2(y, x):
+    """``atan2(y, x)`` [rad] for finite (x, y) (Cephes' ``atan`` on a branch-free reduction;
+    within a few ulp of the C library's, and vectorisable). atan2(0, 0) = 0."""
+    ax = abs(x)
+    ay = abs(y)
+    big = max(ax, ay)
+    t = min(ax, ay) / (big if big > 0.0 else 1.0)       # in [0, 1]
+    hi = t > 0.66
+    s = (t - 1.0) / (t + 1.0) if hi else t
+    z = s * s
+    p = (((_AP0 * z + _AP1) * z + _AP2) * z + _AP3) * z + _AP4
+    q = ((((z + _AQ0) * z + _AQ1) * z + _AQ2) * z + _AQ3) * z + _AQ4
+    a = s * (z * p / q) + s
+    a = (0.25 * _PI + (a + 0.5 * _MOREBITS)) if hi else a
+    a = (0.5 * _PI - a) + _MOREBITS if ay > ax else a
+    a = (_PI - a) + 2.0 * _MOREBITS if x < 0.0 else a
+    return -a if y < 0.0 else a
+
+
+@njit(**_INLINE)
+def _h(kind, alt, sx, sy, tx, ty):
+    """Noise-free measurement: kind 0 bearing ``atan2`` [rad], 1 slant range [m]."""
+    if kind == 0:
+        return _atan2(ty - sy, tx - sx)
+    dx = tx - sx
+    dy = ty - sy
+    return math.sqrt(dx * dx + dy * dy + alt * alt)
+
+
+@njit(**_INLINE)
+def _reflect_into(v, lo, hi):
+    """``v`` mirrored into [lo, hi] (as :func:`world.target.reflect_into`, one axis)."""
+    span = hi - lo
+    t = (v - lo) % (2.0 * span)
+    if t > span:
+        return lo + (2.0 * span - t)
+    return lo + t
+
+
+# --- the grid filter (Eq. 27-29) ----------------------------------------------------------------
+
+# Hot loops index 1-D row views from 0 (``row[e]``, e in range(n)): Numba wraps negative
+# indices, and only an index LLVM can prove non-negative gives contiguous vector loads.
+
+@njit(**_HELPER)
+def _row_pass(src, r0, r1, c0, c1, nx, w, out, ext, C0, C1, scale):
+    """Correlate rows ``r0 .. r1`` of ``scale * src`` (zero outside columns [c0, c1),
+    reflected at 0 and nx) with the symmetric kernel ``w``; write columns [C0, C1) of
+    those rows into ``out``."""
+    r = w.size // 2
+    n = C1 - C0
+    wc = w[r]
+    mid = ext[r:]
+    inner = C0 - r >= 0 and C1 + r <= nx       # no tap reaches a border: no reflection
+    lo_c = max(c0, C0 - r)
+    hi_c = min(c1, C1 + r)
+    for i in range(r0, r1):
+        if inner:
+            for e in range(n + 2 * r):
+                ext[e] = 0.0
+            if lo_c < hi_c:
+                srow = src[i, lo_c:hi_c]
+                dst = ext[lo_c - (C0 - r):]
+                for e in range(hi_c - lo_c):
+                    dst[e] = srow[e] * scale
+        else:
+            for e in range(n + 2 * r):
+                s = _refl(C0 - r + e, nx)
+                ext[e] = src[i, s] * scale if c0 <= s < c1 else 0.0
+        orow = out[i, C0:C1]
+        for e in range(n):
+            orow[e] = wc * mid[e]
+        for k in range(r, 0, -1):       # scipy's order: the outermost taps first
+            wk = w[r + k]
+            lo = ext[r - k:]
+            hi = ext[r + k:]
+            for e in range(n):
+                orow[e] += (lo[e] + hi[e]) * wk
+
+
+@njit(**_HELPER)
+def _col_row(tmp, r0, r1, i, C0, C1, ny, w, orow):
+    """Row i of the correlation along columns, on columns [C0, C1), into ``orow`` (C1 - C0,),
+    from ``tmp`` (zero outside rows [r0, r1), reflected at 0 and ny)."""
+    r = w.size // 2
+    wc = w[r]
+    n = C1 - C0
+    s0 = _refl(i, ny)
+    if r0 <= s0 < r1:
+        a = tmp[s0, C0:C1]
+        for e in range(n):
+            orow[e] = wc * a[e]
+    else:
+        for e in range(n):
+            orow[e] = 0.0
+    for k in range(r, 0, -1):
+        lo = _refl(i - k, ny)
+        hi = _refl(i + k, ny)
+        wk = w[r + k]
+        vl = r0 <= lo < r1
+        vh = r0 <= hi < r1
+        if vl and vh:
+            u = tmp[lo, C0:C1]
+            v = tmp[hi, C0:C1]
+            for e in range(n):
+                orow[e] += (u[e] + v[e]) * wk
+        elif vl:
+            u = tmp[lo, C0:C1]
+            for e in range(n):
+                orow[e] += u[e] * wk
+        elif vh:
+            v = tmp[hi, C0:C1]
+            for e in range(n):
+                orow[e] += v[e] * wk
+
+
+@njit(**_HELPER)
+def _col_pass(tmp, r0, r1, R0, R1, C0, C1, ny, w, out):
+    """Correlate along columns: ``out[R0:R1, C0:C1]`` from ``tmp`` (zero outside rows
+    [r0, r1), reflected at 0 and ny)."""
+    for i in range(R0, R1):
+        _col_row(tmp, r0, r1, i, C0, C1, ny, w, out[i, C0:C1])
+
+
+@njit(**_INLINE)
+def _whole_vectors(c0, c1, n):
+    """Columns [c0, c1) widened within [0, n) to a multiple of 4 cells: the vectorised loops
+    then have no scalar remainder (the extra cells are computed exactly like the others)."""
+    extra = (-(c1 - c0)) % 4
+    hi = min(c1 + extra, n)
+    lo = max(c0 - (extra - (hi - c1)), 0)
+    return lo, hi
+
+
+@njit(**_INLINE)
+def _dilate(r0, r1, c0, c1, r, ny, nx):
+    """The box [r0, r1) x [c0, c1) grown by r cells, clipped to (ny, nx): every cell whose
+    taps (reflected or not) reach the box."""
+    return max(r0 - r, 0), min(r1 + r, ny), max(c0 - r, 0), min(c1 + r, nx)
+
+
+@njit(**_HELPER)
+def _predict_box(src, dst, tmp, ext, r0, r1, c0, c1, ny, nx, w):
+    """Eq. 28 on the box [r0, r1) x [c0, c1) of ``src`` (zero outside it), the array being
+    the ``(ny, nx)`` top-left corner of the buffers, with reflecting edges at its borders;
+    writes the dilated box into ``dst`` (through ``tmp``) and returns that box."""
+    r = w.size // 2
+    if r0 >= r1 or c0 >= c1:
+        return 0, 0, 0, 0
+    if r == 0:
+        for i in range(r0, r1):
+            for e in range(c0, c1):
+                dst[i, e] = src[i, e] * w[0]
+        return r0, r1, c0, c1
+    R0, R1, C0, C1 = _dilate(r0, r1, c0, c1, r, ny, nx)
+    _row_pass(src, r0, r1, c0, c1, nx, w, tmp, ext, C0, C1, 1.0)
+    _col_pass(tmp, r0, r1, R0, R1, C0, C1, ny, w, dst)
+    return R0, R1, C0, C1
+
+
+@njit(**_HELPER)
+def _predict(p, w):
+    ny, nx = p.shape
+    r = w.size // 2
+    out = np.empty((ny, nx))
+    tmp = np.empty((ny, nx))
+    ext = np.empty(nx + 2 * r + 1)
+    _predict_box(p, out, tmp, ext, 0, ny, 0, nx, ny, nx, w)
+    return out
+
+
+@njit(**_JIT)
+def predict(p, w):
+    """Chapman-Kolmogorov prediction (Eq. 28) of one belief ``p`` (ny, nx) with the separable,
+    symmetric kernel ``w`` (2r + 1,): along x, then y, reflecting at the borders (as
+    :func:`agents.filter.predict`). Returns a new (ny, nx) array."""
+    old = _flush_on()
+    out = _predict(p, w)
+    _flush_off(old)
+    return out
+
+
+@njit(**_HELPER)
+def _plogp_sum(p):
+    flat = p.ravel()
+    n = flat.size
+    buf = np.empty(n)
+    for i in range(n):
+        x = flat[i]
+        buf[i] = x * _log(x + _SHIFT)
+    return _sum(buf, n)
+
+
+@njit(**_JIT)
+def plogp_sum(p):
+    """``sum p log(p + 1e-300)`` over a belief of any shape (0 log 0 = 0)."""
+    old = _flush_on()
+    out = _plogp_sum(p)
+    _flush_off(old)
+    return out
+
+
+@njit(**_JIT)
+def entropy(p, log_area):
+    """Differential entropy [nats] of a belief that sums to one (Eq. 1):
+    ``-sum p log p + log A``."""
+    return -plogp_sum(p) + log_area
+
+
+@njit(**_HELPER)
+def _multiply_normalize_entropy(p, lik, log_area):
+    ny, nx = p.shape
+    post = np.empty((ny, nx))
+    buf = np.empty(nx)
+    z = 0.0
+    for i in range(ny):
+        for e in range(nx):
+            v = p[i, e] * lik[i, e]
+            post[i, e] = v
+            buf[e] = v
+        z += _sum(buf, nx)
+    if not z > _TINY:
+        return post, math.nan, z
+    inv = 1.0 / z
+    acc = 0.0
+    for i in range(ny):
+        for e in range(nx):
+            v = post[i, e] * inv
+            post[i, e] = v
+            buf[e] = v * _log(v + _SHIFT)
+        acc += _sum(buf, nx)
+    return post, -acc + log_area, z
+
+
+@njit(**_JIT)
+def multiply_normalize_entropy(p, lik, log_area):
+    """Bayes update of ``p`` (ny, nx) by one likelihood ``lik`` (ny, nx) (Eq. 27) fused with
+    its entropy (Eq. 1): returns (posterior, entropy [nats], total). A total below 1e-280
+    returns the unnormalised product and NaN entropy: the caller redoes it in log space
+    (:func:`agents.filter.update`)."""
+    old = _flush_on()
+    out = _multiply_normalize_entropy(p, lik, log_area)
+    _flush_off(old)
+    return out
+
+
+@njit(**_HELPER)
+def _moments(p, xs, ys):
+    ny, nx = p.shape
+    px = np.zeros(nx)
+    py = np.zeros(ny)
+    sxy = 0.0
+    best = -1.0
+    arg = 0
+    for i in range(ny):
+        row = 0.0
+        rx = 0.0
+        for e in range(nx):
+            v = p[i, e]
+            px[e] += v
+            row += v
+            rx += v * xs[e]
+            if v > best:
+                best = v
+                arg = i * nx + e
+        py[i] = row
+        sxy += rx * ys[i]
+    mx = 0.0
+    vxx = 0.0
+    for e in range(nx):
+        mx += px[e] * xs[e]
+        vxx += px[e] * xs[e] * xs[e]
+    my = 0.0
+    vyy = 0.0
+    for i in range(ny):
+        my += py[i] * ys[i]
+        vyy += py[i] * ys[i] * ys[i]
+    mean = np.array([mx, my])
+    cov = np.empty((2, 2))
+    cov[0, 0] = vxx - mx * mx
+    cov[1, 1] = vyy - my * my
+    cov[0, 1] = cov[1, 0] = sxy - mx * my
+    return mean, cov, arg
+
+
+@njit(**_JIT)
+def moments(p, xs, ys):
+    """Mean (2,) [m], covariance (2, 2) [m^2] (cell centres) and the flat index of the most
+    likely cell (the first among equals) of a belief ``p`` (ny, nx), in one pass (as
+    :func:`agents.filter.mean`, :func:`~agents.filter.covariance` and
+    :func:`~agents.filter.map_cell`)."""
+    old = _flush_on()
+    out = _moments(p, xs, ys)
+    _flush_off(old)
+    return out
+
+
+@njit(**_HELPER)
+def _cell_likelihood_box(kind, p_miss, sigma, alt, circular, z, pose, corners, xs, ys, cell,
+                        sub):
+    wy, wx = ys.size, xs.size
+    out = np.empty((wy, wx))
+    null = math.isnan(z)
+    p_d = 1.0 - p_miss
+    offs = np.empty(sub)
+    for a in range(sub):
+        offs[a] = ((a + 0.5) / sub - 0.5) * cell
+    inv = 1.0 / (sub * sub)
+    for i in range(wy):
+        for e in range(wx):
+            acc = 0.0
+            for b in range(sub):
+                py = ys[i] + offs[b]
+                for a in range(sub):
+                    px = xs[e] + offs[a]
+                    det = p_d if _inside(corners, px, py) else 0.0
+                    if null:
+                        acc += 1.0 - det
+                    elif det > 0.0:
+                        mu = _h(kind, alt, pose[0], pose[1], px, py)
+                        acc += det * _density(z - mu, sigma, circular)
+            out[i, e] = acc * inv
+    return out
+
+
+@njit(**_JIT)
+def cell_likelihood_box(kind, p_miss, sigma, alt, circular, z, pose, corners, xs, ys, cell,
+                        sub):
+    """``P(z | x)`` averaged over ``sub x sub`` points of each cell of a box (Eq. 29), as
+    :func:`agents.filter.cell_likelihood` on its footprint box.
+
+    kind 0 bearing / 1 range; z NaN = ∅. pose (3,), corners (4, 2) [m]; xs (wx,), ys (wy,)
+    the box's cell centres [m]. Returns (wy, wx): probabilities for ∅, densities otherwise.
+    """
+    old = _flush_on()
+    out = _cell_likelihood_box(kind, p_miss, sigma, alt, circular, z, pose, corners, xs, ys, cell,
+                               sub)
+    _flush_off(old)
+    return out
+
+
+# --- kinematics and footprints (Eq. 24, 25) ----------------------------------------------------
+
+@njit(**_JIT)
+def track(pose, controls, speed, dt, umax, gravity, altitude, fov):
+    """Views of C candidate plans: observation t from the pose after ``u_0 .. u_{t-1}`` (Eq. 24,
+    exact arcs) with the roll of ``u_t`` (Eq. 25) and the rolled camera's footprint.
+
+    pose (3,) [m, m, rad]; controls (C, T) [rad/s], clipped to ``umax``. Returns poses
+    (C, T, 3) and corners (C, T, 4, 2) [m] (as ``RecedingHorizonPlanner.track`` with
+    :func:`world.kinematics.rollout` and :func:`world.footprint.footprint_corners`).
+    """
+    n, t_steps = controls.shape
+    poses = np.empty((n, t_steps, 3))
+    corners = np.empty((n, t_steps, 4, 2))
+    tf = math.tan(0.5 * fov)
+    step = speed * dt
+    for c in range(n):
+        # cumulative sums as NumPy's rollout takes them: x0 + (dx_0 + dx_1 + ...)
+        cum_psi = 0.0
+        cum_x = 0.0
+        cum_y = 0.0
+        for t in range(t_steps):
+            if t > 0:
+                u = min(max(controls[c, t - 1], -umax), umax)
+                dpsi = u * dt
+                cum_psi += dpsi
+                psi_end = pose[2] + cum_psi
+                psi_start = psi_end - dpsi
+                tt = dpsi / _TWO_PI
+                yy = _PI * (tt if tt != 0.0 else 1e-20)
+                length = step * (math.sin(yy) / yy)
+                mid = psi_start + 0.5 * dpsi
+                cum_x += length * math.cos(mid)
+                cum_y += length * math.sin(mid)
+                poses[c, t, 0] = pose[0] + cum_x
+                poses[c, t, 1] = pose[1] + cum_y
+                poses[c, t, 2] = _wrap(psi_end)
+            else:
+                poses[c, t, 0] = pose[0]
+                poses[c, t, 1] = pose[1]
+                poses[c, t, 2] = pose[2]
+            x = poses[c, t, 0]
+            y = poses[c, t, 1]
+            u_t = min(max(controls[c, t], -umax), umax)
+            phi = math.atan(speed * u_t / gravity)
+            cphi = math.cos(phi)
+            sphi = math.sin(phi)
+            hc = math.cos(poses[c, t, 2])
+            hs = math.sin(poses[c, t, 2])
+            for q in range(4):
+                sf = 1.0 if q < 2 else -1.0
+                sr = 1.0 if (q == 0 or q == 3) else -1.0
+                t_f = tf * sf
+                t_r = tf * sr
+                denom = cphi - t_r * sphi
+                if denom <= 1e-9:
+                    raise ValueError("footprint unbounded: |roll| + fov/2 must be below pi/2")
+                a_f = altitude * t_f / denom
+                a_r = altitude * (sphi + t_r * cphi) / denom
+                corners[c, t, q, 0] = x + a_f * hc + a_r * hs
+                corners[c, t, q, 1] = y + a_f * hs - a_r * hc
+    return poses, corners
+
+
+@njit(**_JIT)
+def nearest_max_cell(field, px, py, xs, ys, rel):
+    """The cell centre (x, y) [m] nearest to (px, py) among the cells where ``field``
+    (ny, nx) is within a factor ``1 - rel`` of its maximum (first among equals)."""
+    ny, nx = field.shape
+    top = -np.inf
+    for i in range(ny):
+        for e in range(nx):
+            if field[i, e] > top:
+                top = field[i, e]
+    floor = top * (1.0 - rel)
+    best = np.inf
+    bx, by = xs[0], ys[0]
+    for i in range(ny):
+        dy = ys[i] - py
+        for e in range(nx):
+            if field[i, e] >= floor:
+                dx = xs[e] - px
+                d2 = dx * dx + dy * dy
+                if d2 < best:
+                    best = d2
+                    bx, by = xs[e], ys[i]
+    return bx, by
+
+
+# --- the predicted prior of a decision ---------------------------------------------------------
+
+@njit(**_HELPER)
+def _build_prior(crop, w, steps):
+    sy, sx = crop.shape
+    r = w.size // 2
+    commons = np.empty((steps, sy, sx))
+    commons[0] = crop
+    tmp = np.empty((sy, sx))
+    ext = np.empty(sx + 2 * r + 1)
+    for t in range(1, steps):
+        _predict_box(commons[t - 1], commons[t], tmp, ext, 0, sy, 0, sx, sy, sx, w)
+    whole = np.empty(steps)
+    tables = np.zeros((steps, sy + 1, sx + 1))
+    mass = np.zeros((steps, sy + 1, sx + 1))
+    buf = np.empty(sx)
+    for t in range(steps):
+        acc = 0.0
+        c = commons[t]
+        tab = tables[t]
+        mt = mass[t]
+        for i in range(sy):
+            for e in range(sx):
+                v = c[i, e] * _log(c[i, e] + _SHIFT)
+                buf[e] = v
+                tab[i + 1, e + 1] = tab[i, e + 1] + v       # cumulative down the rows
+                mt[i + 1, e + 1] = mt[i, e + 1] + c[i, e]
+            acc += _sum(buf, sx)
+        whole[t] = acc
+        for i in range(1, sy + 1):                           # then along each row
+            for e in range(1, sx + 1):
+                tab[i, e] += tab[i, e - 1]
+                mt[i, e] += mt[i, e - 1]
+    return commons, whole, tables, mass
+
+
+@njit(**_JIT)
+def build_prior(crop, w, steps):
+    """The no-observation beliefs over the horizon on a crop, and their tables.
+
+    crop (sy, sx) sums to one. Returns commons (T, sy, sx) (``commons[t]`` predicted t
+    steps, Eq. 28), whole (T,) ``sum p log p``, and summed-area tables (T, sy + 1, sx + 1)
+    of ``p log p`` and of ``p`` (cumulative sums along rows, then columns, as
+    ``a.cumsum(0).cumsum(1)``).
+    """
+    old = _flush_on()
+    out = _build_prior(crop, w, steps)
+    _flush_off(old)
+    return out
+
+
+@njit(**_JIT)
+def max_box_sum(table, by, bx):
+    """The largest sum over any (by, bx) box of the array whose summed-area table (sy + 1,
+    sx + 1) is ``table``."""
+    sy = table.shape[0] - 1
+    sx = table.shape[1] - 1
+    by = min(by, sy)
+    bx = min(bx, sx)
+    best = -np.inf
+    for i in range(sy - by + 1):
+        for e in range(sx - bx + 1):
+            s = (table[i + by, e + bx] - table[i, e + bx] - table[i + by, e]) + table[i, e]
+            if s > best:
+                best = s
+    return best
+
+
+@njit(**_INLINE)
+def _box_sum(table, oy, ox, wy, wx):
+    return (table[oy + wy, ox + wx] - table[oy, ox + wx] - table[oy + wy, ox]) + table[oy, ox]
+
+
+# --- the expected entropy over the horizon (Eq. 3, 11, 14-15) ----------------------------------
+
+@njit(**_INLINE)
+def _origin(lo, start, cell, pad, size, limit):
+    i = math.floor((lo - start) / cell) - pad
+    return min(max(i, 0), max(limit - size, 0))
+
+
+@njit(**_HELPER)
+def _horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area, w,
+                    lo_x, lo_y, hi_x, hi_y, step_std, kinds, p_miss, sigma, alt, circular,
+                    poses, corners, d_cell, d_det, d_noise, d_walk, d_jitter, k_use, pad,
+                    bpad):
+    n_sens = poses.shape[0]
+    n_cand = poses.shape[1]
+    t_steps = poses.shape[2]
+    sy, sx = commons.shape[1], commons.shape[2]
+    r = w.size // 2
+    k_max = d_cell.shape[1]
+    out = np.zeros((n_cand, t_steps))
+    # --- window sizes of every candidate (scratch is sized once for the largest) -------------
+    wys = np.empty(n_cand, np.int64)
+    wxs = np.empty(n_cand, np.int64)
+    oys = np.empty(n_cand, np.int64)
+    oxs = np.empty(n_cand, np.int64)
+    fcell = np.empty((n_cand, t_steps, n_sens), np.int64)
+    for c in range(n_cand):
+        lx, ly, hx, hy = np.inf, np.inf, -np.inf, -np.inf
+        for j in range(n_sens):
+            for t in range(t_steps):
+                fx0, fy0, fx1, fy1 = np.inf, np.inf, -np.inf, -np.inf
+                for q in range(4):
+                    vx = corners[j, c, t, q, 0]
+                    vy = corners[j, c, t, q, 1]
+                    fx0, fx1 = min(fx0, vx), max(fx1, vx)
+                    fy0, fy1 = min(fy0, vy), max(fy1, vy)
+                lx, hx = min(lx, fx0), max(hx, fx1)
+                ly, hy = min(ly, fy0), max(hy, fy1)
+                fcell[c, t, j] = math.ceil(max(fx1 - fx0, fy1 - fy0) / cell) + 2
+        wy = min(math.ceil((hy - ly) / cell) + 1 + 2 * pad, sy)
+        wx = min(math.ceil((hx - lx) / cell) + 1 + 2 * pad, sx)
+        wys[c], wxs[c] = wy, wx
+        oys[c] = _origin(ly, y0c, cell, pad, wy, sy)
+        oxs[c] = _origin(lx, x0c, cell, pad, wx, sx)
+    wy_m = max(wys.max(), 1)
+    wx_m = max(wxs.max(), 1)
+    n_br = t_steps * n_sens
+    # per (t, j): detection probability and noise-free measurement on the window, and the
+    # box of the footprint's cells
+    pdw = np.zeros((t_steps, n_sens, wy_m, wx_m))
+    muw = np.zeros((t_steps, n_sens, wy_m, wx_m))
+    fbox = np.zeros((t_steps, n_sens, 4), np.int64)
+    delta = np.zeros((wy_m, wx_m))
+    qm = np.zeros((wy_m, wx_m))
+    mb = np.zeros((wy_m, wx_m))
+    dtmp = np.zeros((wy_m, wx_m))
+    dnew = np.zeros((wy_m, wx_m))
+    ext = np.zeros(max(wy_m, wx_m) + 2 * r + 2)
+    row = np.zeros(max(wy_m, wx_m) + 2)
+    row2 = np.zeros(max(wy_m, wx_m) + 2)
+    cdf = np.zeros(wy_m * wx_m)
+    cdf_cell = np.zeros(wy_m * wx_m, np.int64)
+    # branches: beliefs (n_br, K, wy, wx) on their windows, support boxes, state
+    bel = np.zeros((n_br, k_max, wy_m, wx_m))
+    bscale = np.ones((n_br, k_max))
+    pred = np.zeros((wy_m, wx_m))
+    btmp = np.zeros((wy_m, wx_m))
+    sup = np.zeros((n_br, k_max, 4), np.int64)
+    bpos = np.zeros((n_br, k_max, 2))
+    bdet = np.zeros((n_br, k_max, n_sens), np.bool_)
+    binfo = np.zeros((n_br, 7), np.int64)       # t0, k, by0, bx0, by_n, bx_n, alive
+    bweight = np.zeros(n_br)
+    zlist = np.zeros(n_sens)
+    dlist = np.zeros(n_sens, np.bool_)
+
+    for c in range(n_cand):
+        wy, wx, oy, ox = wys[c], wxs[c], oys[c], oxs[c]
+        x0w = x0c + ox * cell
+        y0w = y0c + oy * cell
+        # --- footprint fields on this window ------------------------------------------------
+        for t in range(t_steps):
+            for j in range(n_sens):
+                _footprint_field(pdw, muw, fbox, t, j, corners, poses, c, kinds[j], alt[j],
+                                 1.0 - p_miss[j], xs_c, ys_c, ox, oy, wx, wy, x0w, y0w, cell,
+                                 row)
+        # --- the ∅ branch, and the branches of the first detections -------------------------
+        d0, d1, d2, d3 = 0, 0, 0, 0           # the box where delta may be non-zero
+        mass = 1.0
+        for b in range(n_br):
+            binfo[b, 6] = 0
+        for t in range(t_steps):
+            if t > 0 and d0 < d1 and d2 < d3:
+                d0, d1, d2, d3 = _predict_box(delta, dnew, dtmp, ext, d0, d1, d2, d3, wy, wx, w)
+                for i in range(d0, d1):
+                    for e in range(d2, d3):
+                        delta[i, e] = dnew[i, e]
+            a0, a1, a2, a3 = d0, d1, d2, d3
+            for j in range(n_sens):
+                f0, f1, f2, f3 = fbox[t, j, 0], fbox[t, j, 1], fbox[t, j, 2], fbox[t, j, 3]
+                if f0 < f1:
+                    if a0 < a1:
+                        a0, a1, a2, a3 = min(a0, f0), max(a1, f1), min(a2, f2), max(a3, f3)
+                    else:
+                        a0, a1, a2, a3 = f0, f1, f2, f3
+            s_box = 0.0
+            det_sum = 0.0
+            na = a3 - a2
+            for i in range(a0, a1):
+                crow = commons[t, oy + i, ox + a2:ox + a3]
+                qrow = qm[i, a2:a3]
+                mrow = mb[i, a2:a3]
+                for e in range(na):
+                    qrow[e] = crow[e]
+                if d0 <= i < d1 and d2 < d3:
+                    drow = delta[i, d2:d3]
+                    qd = qm[i, d2:d3]
+                    for e in range(d3 - d2):
+                        qd[e] = qd[e] + drow[e]
+                for e in range(na):
+                    mrow[e] = 1.0
+                for j in range(n_sens):
+                    prow = pdw[t, j, i, a2:a3]
+                    for e in range(na):
+                        mrow[e] = mrow[e] * (1.0 - prow[e])
+                for e in range(na):
+                    v = qrow[e]
+                    q = v * mrow[e]
+                    mrow[e] = q
+                    row[e] = v - q
+                    row2[e] = q * _log(q + _SHIFT)
+                det_sum += _sum(row, na)
+                s_box += _sum(row2, na)
+            p_branch = max(det_sum, 0.0)
+            mass = max(mass - p_branch, 0.0)
+            s_all = whole[t] + s_box
+            if a0 < a1:
+                s_all -= _box_sum(tables[t], oy + a0, ox + a2, a1 - a0, a3 - a2)
+            out[c, t] += -s_all + (mass * math.log(mass) if mass > 0 else 0.0) + mass * log_area
+            for i in range(a0, a1):                        # delta = q - common
+                crow = commons[t, oy + i, ox + a2:ox + a3]
+                mrow = mb[i, a2:a3]
+                drow = delta[i, a2:a3]
+                for e in range(na):
+                    drow[e] = mrow[e] - crow[e]
+            d0, d1, d2, d3 = a0, a1, a2, a3
+
+            # --- branches whose first detection came before t: walk, predict, observe ------
+            for b in range(n_br):
+                if binfo[b, 6] == 0:
+                    continue
+                t0 = binfo[b, 0]
+                for k in range(binfo[b, 1]):
+                    bpos[b, k, 0] = _reflect_into(bpos[b, k, 0] + step_std * d_walk[t0, t, k, 0],
+                                                  lo_x, hi_x)
+                    bpos[b, k, 1] = _reflect_into(bpos[b, k, 1] + step_std * d_walk[t0, t, k, 1],
+                                                  lo_y, hi_y)
+                    out[c, t] += _branch_step(b, k, t, t0, False, bel, bscale, pred, btmp, ext, sup,
+                                              bpos, bdet, binfo, w, pdw, muw, fbox, kinds,
+                                              p_miss, sigma, alt, circular, poses, corners, c,
+                                              d_det, d_noise, zlist, dlist, row, log_area,
+                                              bweight, qm)
+            # --- first detection at t, by sensor f (the first to detect, in index order) ----
+            for i in range(a0, a1):
+                for e in range(a2, a3):
+                    mb[i, e] = qm[i, e]
+            for f in range(n_sens):
+                f0, f1, f2, f3 = fbox[t, f, 0], fbox[t, f, 1], fbox[t, f, 2], fbox[t, f, 3]
+                n = 0
+                acc = 0.0
+                for i in range(f0, f1):
+                    for e in range(f2, f3):
+                        s = mb[i, e] * pdw[t, f, i, e]
+                        mb[i, e] = mb[i, e] * (1.0 - pdw[t, f, i, e])
+                        if s > 0.0:
+                            acc += s
+                            cdf[n] = acc
+                            cdf_cell[n] = i * wx + e
+                            n += 1
+                weight = acc
+                if not weight > _BRANCH_FLOOR:
+                    continue
+                b = t * n_sens + f
+                kb = k_use[t]
+                binfo[b, 0], binfo[b, 1], binfo[b, 6] = t, kb, 1
+                bweight[b] = weight
+                bp = bpad[t]
+                fx0, fy0 = np.inf, np.inf
+                for q in range(4):
+                    fx0 = min(fx0, corners[f, c, t, q, 0])
+                    fy0 = min(fy0, corners[f, c, t, q, 1])
+                by_n = min(fcell[c, t, f] + 2 * bp, wy)
+                bx_n = min(fcell[c, t, f] + 2 * bp, wx)
+                binfo[b, 2] = _origin(fy0, y0w, cell, bp, by_n, wy)
+                binfo[b, 3] = _origin(fx0, x0w, cell, bp, bx_n, wx)
+                binfo[b, 4], binfo[b, 5] = by_n, bx_n
+                for k in range(kb):
+                    u = d_cell[t, k]
+                    # inverse CDF: the first cell whose cumulative share exceeds u
+                    lo_i, hi_i = 0, n
+                    while lo_i < hi_i:
+                        mid = (lo_i + hi_i) >> 1
+                        if cdf[mid] / weight <= u:
+                            lo_i = mid + 1
+                        else:
+                            hi_i = mid
+                    idx = cdf_cell[min(lo_i, n - 1)]
+                    jy, jx = idx // wx, idx % wx
+                    bpos[b, k, 0] = xs_c[ox + jx] + (d_jitter[t, k, 0] - 0.5) * cell
+                    bpos[b, k, 1] = ys_c[oy + jy] + (d_jitter[t, k, 1] - 0.5) * cell
+                    for j in range(n_sens):
+                        if j == f:
+                            bdet[b, k, j] = True
+                        elif j > f:
+                            bdet[b, k, j] = d_det[t, t, k, j] < pdw[t, j, jy, jx]
+                        else:
+                            bdet[b, k, j] = False
+                    out[c, t] += _branch_step(b, k, t, t, True, bel, bscale, pred, btmp, ext, sup,
+                                              bpos, bdet, binfo, w, pdw, muw, fbox, kinds,
+                                              p_miss, sigma, alt, circular, poses, corners, c,
+                                              d_det, d_noise, zlist, dlist, row, log_area,
+                                              bweight, qm)
+    return out
+
+
+@njit(**_JIT)
+def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area, w,
+                    lo_x, lo_y, hi_x, hi_y, step_std, kinds, p_miss, sigma, alt, circular,
+                    poses, corners, d_cell, d_det, d_noise, d_walk, d_jitter, k_use, pad,
+                    bpad):
+    """Expected filtered entropy at each step of the horizon, per candidate (Eq. 3, 14-15;
+    the fast estimator of :mod:`agents.estimator`, whose NumPy twin is
+    ``expected_entropy_numpy``).
+
+    The ∅ branch is ``common + delta`` on a window around the candidate's footprints, with
+    the rest of its entropy sum read from the summed-area tables; histories are sampled from
+    their first detection on (stratified by step and by first detecting sensor) and filtered
+    on windows around the detecting footprint. Each candidate is computed on its own
+    (windows sized for its own footprints), so its estimate does not depend on the batch.
+    Work is confined to the boxes where a belief can be non-zero (the ∅ branch's carved
+    region, a branch's support), which changes only the order of the sums.
+
+    commons (T, sy, sx), whole (T,), tables (T, sy + 1, sx + 1): the decision's predicted
+    prior on its crop (cell centres xs_c (sx,), ys_c (sy,), south-west corner x0c, y0c [m]).
+    w (2r + 1,) the walk's kernel; lo/hi the area's corners [m]; step_std the walk's std per
+    step [m]. Per sensor j (M,): kinds (0 bearing, 1 range), p_miss, sigma, alt, circular.
+    poses (M, C, T, 3), corners (M, C, T, 4, 2). Draws: d_cell (T, K), d_det and d_noise
+    (T, T, K, M), d_walk (T, T, K, 2), d_jitter (T, K, 2); k_use (T,) samples per
+    first-detection step; pad, bpad (T,) the diffusion paddings. Returns (C, T) [nats].
+    """
+    old = _flush_on()
+    out = _horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area, w, lo_x,
+                           lo_y, hi_x, hi_y, step_std, kinds, p_miss, sigma, alt, circular, poses,
+                           corners, d_cell, d_det, d_noise, d_walk, d_jitter, k_use, pad, bpad)
+    _flush_off(old)
+    return out
+
+
+@njit(**_HELPER)
+def _footprint_field(pdw, muw, fbox, t, j, corners, poses, c, kind, alt, pd_j, xs_c, ys_c, ox,
+                     oy, wx, wy, x0w, y0w, cell, row):
+    """Sensor j's detection probability and noise-free measurement at step t on the cells
+    of the window (pdw[t, j], muw[t, j]; zero detection outside the footprint), and the box
+    of the footprint's cells (fbox[t, j])."""
+    for i in range(wy):
+        for e in range(wx):
+            pdw[t, j, i, e] = 0.0
+    fx0, fy0, fx1, fy1 = np.inf, np.inf, -np.inf, -np.inf
+    for q in range(4):
+        fx0, fx1 = min(fx0, corners[j, c, t, q, 0]), max(fx1, corners[j, c, t, q, 0])
+        fy0, fy1 = min(fy0, corners[j, c, t, q, 1]), max(fy1, corners[j, c, t, q, 1])
+    ix0 = max(math.floor((fx0 - x0w) / cell - 0.5), 0)
+    ix1 = min(math.ceil((fx1 - x0w) / cell - 0.5) + 1, wx)
+    iy0 = max(math.floor((fy0 - y0w) / cell - 0.5), 0)
+    iy1 = min(math.ceil((fy1 - y0w) / cell - 0.5) + 1, wy)
+    ax0, ay0 = corners[j, c, t, 0, 0], corners[j, c, t, 0, 1]
+    ax1, ay1 = corners[j, c, t, 1, 0], corners[j, c, t, 1, 1]
+    ax2, ay2 = corners[j, c, t, 2, 0], corners[j, c, t, 2, 1]
+    ax3, ay3 = corners[j, c, t, 3, 0], corners[j, c, t, 3, 1]
+    px, py = poses[j, c, t, 0], poses[j, c, t, 1]
+    b0, b1, b2, b3 = wy, 0, wx, 0
+    for i in range(iy0, iy1):
+        yc = ys_c[oy + i]
+        lo_e, hi_e = wx, 0
+        for e in range(ix0, ix1):
+            xc = xs_c[ox + e]
+            ins = _inside4(ax0, ay0, ax1, ay1, ax2, ay2, ax3, ay3, xc, yc)
+            pdw[t, j, i, e] = pd_j if ins else 0.0
+            if kind == 0:
+                muw[t, j, i, e] = _atan2(yc - py, xc - px)
+            else:
+                dx = xc - px
+                dy = yc - py
+                muw[t, j, i, e] = math.sqrt(dx * dx + dy * dy + alt * alt)
+            if ins:
+                lo_e = min(lo_e, e)
+                hi_e = max(hi_e, e + 1)
+        if lo_e < hi_e:
+            b0, b1 = min(b0, i), max(b1, i + 1)
+            b2, b3 = min(b2, lo_e), max(b3, hi_e)
+    if b0 >= b1:
+        b0, b1, b2, b3 = 0, 0, 0, 0
+    fbox[t, j, 0], fbox[t, j, 1], fbox[t, j, 2], fbox[t, j, 3] = b0, b1, b2, b3
+
+
+@njit(**_HELPER)
+def _branch_step(b, k, t, t0, first, bel, bscale, pred, btmp, ext, sup, bpos, bdet, binfo, w,
+                 pdw, muw, fbox, kinds, p_miss, sigma, alt, circular, poses, corners, c, d_det,
+                 d_noise, zlist, dlist, row, log_area, bweight, qm):
+    """One sample of branch b at step t: the predicted belief (its window copy of the ∅
+    branch at the first detection), every sensor's observation of the sampled target, the
+    posterior (Eq. 27-29); returns ``weight * H / K`` for ``out[c, t]``.
+
+    The posterior is stored unnormalised with its ``1 / total`` (applied by the next
+    prediction), and its entropy is ``-sum q log q / Z + log Z + log A``: the same numbers
+    as normalising first, up to round-off, in one pass less. The prediction, the
+    likelihoods and the sums are fused row by row over the cells that can be non-zero:
+    the predicted support, cut to every detecting sensor's footprint."""
+    n_sens = pdw.shape[1]
+    by0, bx0, by_n, bx_n = binfo[b, 2], binfo[b, 3], binfo[b, 4], binfo[b, 5]
+    kb = binfo[b, 1]
+    belief = bel[b, k]
+    r = w.size // 2
+    s0, s1, s2, s3 = sup[b, k, 0], sup[b, k, 1], sup[b, k, 2], sup[b, k, 3]
+    # --- where the predicted belief may be non-zero ----------------------------------------
+    if first:
+        # the detecting sensor's likelihood is zero outside its footprint: start there
+        f = 0
+        for j in range(n_sens):
+            if bdet[b, k, j]:
+                f = j
+                break
+        r0 = max(fbox[t, f, 0] - by0, 0)
+        r1 = min(fbox[t, f, 1] - by0, by_n)
+        c0 = max(fbox[t, f, 2] - bx0, 0)
+        c1 = min(fbox[t, f, 3] - bx0, bx_n)
+    else:
+        r0, r1, c0, c1 = _dilate(s0, s1, s2, s3, r, by_n, bx_n)
+    q0, q1, q2, q3 = r0, r1, c0, c1
+    # --- observations of the sampled target ------------------------------------------------
+    tx, ty = bpos[b, k, 0], bpos[b, k, 1]
+    for j in range(n_sens):
+        if first:
+            dj = bdet[b, k, j]
+        else:
+            dj = (_inside4(corners[j, c, t, 0, 0], corners[j, c, t, 0, 1],
+                           corners[j, c, t, 1, 0], corners[j, c, t, 1, 1],
+                           corners[j, c, t, 2, 0], corners[j, c, t, 2, 1],
+                           corners[j, c, t, 3, 0], corners[j, c, t, 3, 1], tx, ty)
+                  and d_det[t0, t, k, j] >= p_miss[j])
+        dlist[j] = dj
+        zlist[j] = (_h(kinds[j], alt[j], poses[j, c, t, 0], poses[j, c, t, 1], tx, ty)
+                    + sigma[j] * d_noise[t0, t, k, j])
+        if dj:   # the posterior is zero outside the detecting footprint
+            r0 = max(r0, fbox[t, j, 0] - by0)
+            r1 = min(r1, fbox[t, j, 1] - by0)
+            c0 = max(c0, fbox[t, j, 2] - bx0)
+            c1 = min(c1, fbox[t, j, 3] - bx0)
+    if c0 < c1:
+        c0, c1 = _whole_vectors(c0, c1, bx_n)
+    nc = c1 - c0
+    total = 0.0
+    acc = 0.0
+    if r0 < r1 and c0 < c1:
+        if not first:   # the prediction along x of the rows the support holds
+            if r == 0:
+                for i in range(s0, s1):
+                    for e in range(c0, c1):
+                        btmp[i, e] = belief[i, e] * bscale[b, k] * w[0]
+            else:
+                _row_pass(belief, s0, s1, s2, s3, bx_n, w, btmp, ext, c0, c1, bscale[b, k])
+        for i in range(r0, r1):
+            wi = by0 + i
+            prow = pred[i, c0:c1]
+            if first:
+                qrow = qm[wi, bx0 + c0:bx0 + c1]
+                for e in range(nc):
+                    prow[e] = qrow[e]
+            elif r == 0:
+                trow = btmp[i, c0:c1]
+                for e in range(nc):
+                    prow[e] = trow[e] if s0 <= i < s1 else 0.0
+            else:
+                _col_row(btmp, s0, s1, i, c0, c1, by_n, w, prow)
+            for j in range(n_sens):
+                pdr = pdw[t, j, wi, bx0 + c0:bx0 + c1]
+                if dlist[j]:
+                    mur = muw[t, j, wi, bx0 + c0:bx0 + c1]
+                    zj = zlist[j]
+                    sg = sigma[j]
+                    inv = 1.0 / sg
+                    if circular[j] and sg < 0.5:   # |resid| < 3 pi: one fold suffices
+                        norm = inv * _INV_SQRT_2PI
+                        for e in range(nc):
+                            res = zj - mur[e]
+                            res = res - _TWO_PI if res > _PI else res
+                            res = res + _TWO_PI if res < -_PI else res
+                            res = res * inv
+                            prow[e] *= _exp(-0.5 * (res * res)) * (pdr[e] * norm)
+                    else:
+                        for e in range(nc):
+                            prow[e] *= pdr[e] * _density(zj - mur[e], sg, circular[j])
+                else:
+                    for e in range(nc):
+                        prow[e] *= 1.0 - pdr[e]
+            for e in range(nc):
+                v = prow[e]
+                row[e] = v * _log(v + _SHIFT)
+            total += _sum(prow, nc)
+            acc += _sum(row, nc)
+    if total > _TINY:
+        for i in range(r0, r1):
+            prow = pred[i, c0:c1]
+            brow = belief[i, c0:c1]
+            for e in range(nc):
+                brow[e] = prow[e]
+        h = -acc / total + math.log(total) + log_area
+        bscale[b, k] = 1.0 / total
+    else:
+        # the rare path: the predicted belief on its whole box, then log space
+        if first:
+            for i in range(q0, q1):
+                for e in range(q2, q3):
+                    pred[i, e] = qm[by0 + i, bx0 + e]
+        elif r == 0:
+            for i in range(q0, q1):
+                for e in range(q2, q3):
+                    pred[i, e] = belief[i, e] * bscale[b, k] * w[0]
+        else:
+            _row_pass(belief, s0, s1, s2, s3, bx_n, w, btmp, ext, q2, q3, bscale[b, k])
+            _col_pass(btmp, s0, s1, q0, q1, q2, q3, by_n, w, pred)
+        r0, r1, c0, c1, h = _branch_log_space(t, belief, pred, by0, bx0, by_n, bx_n, pdw,
+                                              muw, sigma, circular, zlist, dlist, log_area,
+                                              q0, q1, q2, q3)
+        bscale[b, k] = 1.0
+    sup[b, k, 0], sup[b, k, 1], sup[b, k, 2], sup[b, k, 3] = r0, r1, c0, c1
+    return bweight[b] * h / kb
+
+
+@njit(**_INLINE)
+def _lik(j, t, wi, we, dj, zj, pdw, muw, sigma, circular):
+    pd = pdw[t, j, wi, we]
+    if dj:
+        return pd * _density(zj - muw[t, j, wi, we], sigma[j], circular[j])
+    return 1.0 - pd
+
+
+@njit(**_HELPER)
+def _branch_log_space(t, belief, pred, by0, bx0, by_n, bx_n, pdw, muw, sigma, circular, zlist,
+                      dlist, log_area, q0, q1, q2, q3):
+    """The rare path of :func:`agents.filter.update`: the product underflowed, so it is
+    redone in log space; if nothing is left (a collapse) the belief restarts from the
+    uniform prior times the likelihoods on the branch window. ``pred`` holds the predicted
+    belief on [q0, q1) x [q2, q3) (zero elsewhere). Returns the new support (the whole
+    window) and the posterior's entropy."""
+    n_sens = pdw.shape[1]
+    logs = np.full((by_n, bx_n), -np.inf)
+    for attempt in range(2):           # 0: prior times likelihoods; 1: uniform times them
+        top = -np.inf
+        for i in range(by_n):
+            for e in range(bx_n):
+                if attempt == 0:
+                    v = pred[i, e] if (q0 <= i < q1 and q2 <= e < q3) else 0.0
+                    lv = math.log(v) if v > 0.0 else -np.inf
+                else:
+                    lv = 0.0
+                for j in range(n_sens):
+                    lk = _lik(j, t, by0 + i, bx0 + e, dlist[j], zlist[j], pdw, muw, sigma,
+                              circular)
+                    lv += math.log(lk) if lk > 0.0 else -np.inf
+                logs[i, e] = lv
+                top = max(top, lv)
+        z = 0.0
+        if math.isfinite(top):
+            for i in range(by_n):
+                for e in range(bx_n):
+                    lv = logs[i, e]
+                    v = math.exp(lv - top) if lv > -np.inf else 0.0
+                    belief[i, e] = v
+                    z += v
+        if z > 0.0:
+            break
+    if not z > 0.0:
+        for i in range(by_n):
+            for e in range(bx_n):
+                belief[i, e] = 1.0
+        z = float(by_n * bx_n)
+    acc = 0.0
+    for i in range(by_n):
+        for e in range(bx_n):
+            v = belief[i, e] / z
+            belief[i, e] = v
+            acc += v * math.log(v + _SHIFT)
+    return 0, by_n, 0, bx_n, -acc + log_area
+
+
+# --- the most informative bound over the horizon (Eq. 21-23) -----------------------------------
+
+@njit(**_INLINE)
+def _rel_entr(x, y):
+    """``x log(x / y)`` with 0 log 0 = 0 (as scipy.special.rel_entr for x, y >= 0)."""
+    if x > 0.0 and y > 0.0:
+        return x * math.log(x / y)
+    if x == 0.0 and y >= 0.0:
+        return 0.0
+    return np.inf
+
+
+@njit(**_HELPER)
+def _circ_conv(a, kern, out, ext):
+    """Circular convolution of ``a`` (K,) with the symmetric kernel ``kern`` (D + 1,) given on
+    offsets 0 .. D (taps beyond D are below 1e-20 of the peak), D < K."""
+    n = a.size
+    d = kern.size - 1
+    for i in range(d):                 # ext = a[-d:], a, a[:d]
+        ext[i] = a[n - d + i]
+        ext[n + d + i] = a[i]
+    body = ext[d:]
+    for i in range(n):
+        body[i] = a[i]
+    k0 = kern[0]
+    for i in range(n):
+        out[i] = k0 * body[i]
+    for m in range(1, d + 1):
+        km = kern[m]
+        lo = ext[d - m:]
+        hi = ext[d + m:]
+        for i in range(n):
+            out[i] += km * (lo[i] + hi[i])
+
+
+@njit(**_HELPER)
+def _horizon_bound(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions, kind, p_miss,
+                  sigma, alt, kern, k_nodes, h_noise):
+    n_cand, t_steps = poses.shape[0], poses.shape[1]
+    n_reg = regions.shape[0]
+    sy, sx = commons.shape[1], commons.shape[2]
+    h = _TWO_PI / k_nodes
+    d = kern.size - 1
+    out = np.zeros((n_cand, t_steps))
+    hist = np.zeros(k_nodes)
+    hist_o = np.zeros(k_nodes)
+    g2 = np.zeros(k_nodes)
+    fo = np.zeros(k_nodes)
+    lg = np.zeros(k_nodes)
+    ext = np.zeros(k_nodes + 2 * d)
+    smooth = np.zeros(k_nodes)
+    fmax = max(sy, sx)
+    cap = fmax * fmax
+    c_w = np.zeros(cap)
+    c_in1 = np.zeros(cap, np.bool_)
+    c_i0 = np.zeros(cap, np.int64)
+    c_fr = np.zeros(cap)
+    r_own = np.zeros(sx, np.bool_)
+    r_reg = np.zeros(sx, np.bool_)
+    r_mu = np.zeros(sx)
+    r_nw = np.zeros(sx)
+    pd_ = 1.0 - p_miss
+    log_pd = math.log(pd_) if pd_ > 0 else -np.inf
+    for t in range(t_steps):
+        com = commons[t]
+        w1_shared = -1.0
+        for c in range(n_cand):
+            reg = regions[c if n_reg > 1 else 0, t]
+            if n_reg > 1 or w1_shared < 0.0:
+                w1 = _region_mass(com, xs_c, ys_c, x0c, y0c, cell, reg)
+                if n_reg == 1:
+                    w1_shared = w1
+            else:
+                w1 = w1_shared
+            cn = corners[c, t]
+            fx0, fy0, fx1, fy1 = np.inf, np.inf, -np.inf, -np.inf
+            for q in range(4):
+                fx0, fx1 = min(fx0, cn[q, 0]), max(fx1, cn[q, 0])
+                fy0, fy1 = min(fy0, cn[q, 1]), max(fy1, cn[q, 1])
+            f = min(math.ceil(max(fx1 - fx0, fy1 - fy0) / cell) + 2, fmax)
+            fy, fx = min(f, sy), min(f, sx)
+            oy = min(max(math.floor((fy0 - y0c) / cell), 0), sy - fy)
+            ox = min(max(math.floor((fx0 - x0c) / cell), 0), sx - fx)
+            px, py = poses[c, t, 0], poses[c, t, 1]
+            for i in range(k_nodes):
+                hist[i] = 0.0
+                hist_o[i] = 0.0
+            n = 0
+            a_sum = 0.0
+            a_out = 0.0
+            w_notin = 0.0
+            any_in = False
+            any_out = False
+            ax0, ay0, ax1, ay1 = cn[0, 0], cn[0, 1], cn[1, 0], cn[1, 1]
+            ax2, ay2, ax3, ay3 = cn[2, 0], cn[2, 1], cn[3, 0], cn[3, 1]
+            bx0, by0, bx1, by1 = reg[0, 0], reg[0, 1], reg[1, 0], reg[1, 1]
+            bx2, by2, bx3, by3 = reg[2, 0], reg[2, 1], reg[3, 0], reg[3, 1]
+            xr = xs_c[ox:ox + fx]
+            for i in range(oy, oy + fy):
+                yc = ys_c[i]
+                wr = com[i, ox:ox + fx]
+                for e in range(fx):             # vectorised: the masks and the bearings
+                    xc = xr[e]
+                    r_own[e] = _inside4(ax0, ay0, ax1, ay1, ax2, ay2, ax3, ay3, xc, yc)
+                    ir = _inside4(bx0, by0, bx1, by1, bx2, by2, bx3, by3, xc, yc)
+                    r_reg[e] = ir
+                    r_nw[e] = 0.0 if ir else wr[e]
+                    r_mu[e] = _atan2(yc - py, xc - px)
+                w_notin += _sum(r_nw, fx)
+                if pd_ <= 0.0:
+                    continue
+                for e in range(fx):             # the deposits of the footprint's cells
+                    if not r_own[e]:
+                        continue
+                    wv = wr[e]
+                    in1 = r_reg[e]
+                    a = wv * pd_
+                    u = (r_mu[e] + _PI) / h
+                    i0 = math.floor(u)
+                    fr = u - i0
+                    if i0 >= k_nodes:
+                        i0 -= k_nodes
+                    i1 = i0 + 1 if i0 + 1 < k_nodes else 0
+                    hist[i0] += a * (1.0 - fr)
+                    hist[i1] += a * fr
+                    a_sum += a
+                    if not in1:
+                        hist_o[i0] += a * (1.0 - fr)
+                        hist_o[i1] += a * fr
+                        a_out += a
+                        any_out = True
+                    else:
+                        any_in = True
+                    c_w[n] = wv
+                    c_in1[n] = in1
+                    c_i0[n] = i0
+                    c_fr[n] = fr
+                    n += 1
+            _circ_conv(hist, kern, g2, ext)
+            for i in range(k_nodes):
+                g2[i] = max(g2[i], 0.0)
+            p_null = max(1.0 - a_sum, 0.0)
+            # term A: the cells both sensors cover, by the KL form of Eq. 23
+            term_a = 0.0
+            w_a = 0.0
+            if any_in:
+                for i in range(k_nodes):
+                    lg[i] = _log(max(g2[i], 1e-300))
+                _circ_conv(lg, kern, smooth, ext)      # the noise-smoothed log density
+                for i in range(k_nodes):
+                    smooth[i] *= h
+                rel_pm = _rel_entr(p_miss, p_null)
+                for m in range(n):
+                    if c_in1[m]:
+                        i0 = c_i0[m]
+                        fr = c_fr[m]
+                        i1 = i0 + 1 if i0 + 1 < k_nodes else 0
+                        e_log = smooth[i0] * (1.0 - fr) + smooth[i1] * fr
+                        kl = rel_pm + pd_ * (log_pd - h_noise - e_log)
+                        term_a += c_w[m] * kl
+                        w_a += c_w[m]
+            w_b = max(w1 - w_a, 0.0)
+            term_b = 0.0
+            if w_b > 0.0:
+                term_b = -w_b * math.log(p_null if p_null > 0.0 else 1.0)
+            p_out = max(1.0 - w1, w_notin)
+            null_out = max(p_out - a_out, 0.0)
+            term_out = _rel_entr(null_out, p_out * p_null)
+            if any_out:
+                if any_in:
+                    _circ_conv(hist_o, kern, fo, ext)
+                else:
+                    for i in range(k_nodes):
+                        fo[i] = g2[i]
+                top = 0.0
+                for i in range(k_nodes):
+                    fo[i] = max(fo[i], 0.0)
+                    top = max(top, fo[i])
+                floor = 1e-12 * top
+                for i in range(k_nodes):   # rel_entr(fo, p_out g2) where fo is kept
+                    x = fo[i]
+                    y = p_out * g2[i]
+                    keep = x > floor and g2[i] > 0.0
+                    ratio = x / y if y > 0.0 else 1.0
+                    v = x * _log(ratio) if y > 0.0 else np.inf
+                    lg[i] = v if keep else 0.0
+                term_out += h * _sum(lg, k_nodes)
+            out[c, t] = term_a + term_b + term_out
+    return out
+
+
+@njit(**_JIT)
+def horizon_bound(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions, kind, p_miss,
+                  sigma, alt, kern, k_nodes, h_noise):
+    """Per-step most informative bounds ``Î(z^perfect_t; z^track_t)`` (Eq. 21-23) [nats] for a
+    bearing sensor (the circular case of :func:`agents.bound.horizon_bound`).
+
+    commons (T, sy, sx) the predicted prior on its crop; poses (C, T, 3) and corners
+    (C, T, 4, 2) the real sensor's views; regions (R, T, 4, 2), R = 1 or C, the perfect
+    sensor's footprints. kern (D + 1,): the noise density on the node offsets 0 .. D of a
+    uniform node set of ``k_nodes`` over the circle; h_noise the noise entropy. Each candidate's
+    windows are sized for its own footprints. Returns (C, T).
+    """
+    old = _flush_on()
+    out = _horizon_bound(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions, kind, p_miss,
+                         sigma, alt, kern, k_nodes, h_noise)
+    _flush_off(old)
+    return out
+
+
+@njit(**_HELPER)
+def _region_mass(com, xs_c, ys_c, x0c, y0c, cell, reg):
+    """Probability of ``com`` inside the quadrilateral ``reg`` (cell centres)."""
+    sy, sx = com.shape
+    fx0, fy0, fx1, fy1 = np.inf, np.inf, -np.inf, -np.inf
+    for q in range(4):
+        fx0, fx1 = min(fx0, reg[q, 0]), max(fx1, reg[q, 0])
+        fy0, fy1 = min(fy0, reg[q, 1]), max(fy1, reg[q, 1])
+    f = min(math.ceil(max(fx1 - fx0, fy1 - fy0) / cell) + 2, max(sy, sx))
+    fy, fx = min(f, sy), min(f, sx)
+    oy = min(max(math.floor((fy0 - y0c) / cell), 0), sy - fy)
+    ox = min(max(math.floor((fx0 - x0c) / cell), 0), sx - fx)
+    s = 0.0
+    for i in range(oy, oy + fy):
+        for e in range(ox, ox + fx):
+            if _inside(reg, xs_c[e], ys_c[i]):
+                s += com[i, e]
+    return s
+
+
+# --- compilation ---------------------------------------------------------------------------------
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel with the argument types the project
+    uses, on tiny inputs."""
+    p = np.full((6, 6), 1.0 / 36.0)
+    w = np.array([0.25, 0.5, 0.25])
+    predict(p, w)
+    entropy(p, 0.0)
+    multiply_normalize_entropy(p, p, 0.0)
+    xs = np.arange(6) + 0.5
+    moments(p, xs, xs)
+    nearest_max_cell(p, 1.0, 1.0, xs, xs, 1e-9)
+    sq = np.array([[4.0, 4.0], [1.0, 4.0], [1.0, 1.0], [4.0, 1.0]])
+    cell_likelihood_box(0, 0.1, 0.05, 100.0, True, 0.3, np.array([2.0, 2.0, 0.0]), sq, xs,
+                        xs, 1.0, 2)
+    poses, corners = track(np.array([3.0, 3.0, 0.0]), np.zeros((2, 2)), 1.0, 1.0, 0.2, 9.81,
+                           2.0, 0.7)
+    commons, whole, tables, mass = build_prior(p, w, 2)
+    max_box_sum(mass[0], 2, 2)
+    kinds = np.zeros(1, np.int64)
+    one = np.ones(1)
+    horizon_entropy(commons, whole, tables, xs, xs, 0.0, 0.0, 1.0, 0.0, w, 0.0, 0.0, 6.0,
+                    6.0, 0.5, kinds, one * 0.1, one * 0.05, one * 100.0, np.ones(1, np.bool_),
+                    poses[None], corners[None], np.full((2, 1), 0.5),
+                    np.full((2, 2, 1, 1), 0.5), np.zeros((2, 2, 1, 1)), np.zeros((2, 2, 1, 2)),
+                    np.full((2, 1, 2), 0.5), np.ones(2, np.int64), 1, np.ones(2, np.int64))
+    horizon_bound(commons, xs, xs, 0.0, 0.0, 1.0, poses, corners, corners[:1], 0, 0.1, 0.05,
+                  100.0, np.array([1.0, 0.5]), 16, 0.1)
