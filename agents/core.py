@@ -81,6 +81,8 @@ class AgentCore:
         self._sensors: dict[SensorSpec, object] = {spec: sensor}
         # adaptive cooperation: the freshest position held of each teammate (step, x, y),
         # and the recipients of this step's plans (decided and announced a step ahead)
+        self._context = None               # a decision opened ahead of its round (prepare)
+        self._context_step = -1
         self.last_seen: dict[int, tuple[int, float, float]] = {}
         self.coord_to: tuple[int, ...] = self.default_recipients(agent, scenario.team.agents)
         self._next_coord: tuple[int, ...] | None = None
@@ -108,6 +110,30 @@ class AgentCore:
                 self.coord_to = self._next_coord
             self._log["coordinate"] = list(self.coord_to)
 
+    def prepare(self, step: int) -> bool:
+        """Before the plan rounds of step k: if this agent will plan in a later round only
+        (greedy order) against the plans of the agents before it, open its decision now,
+        so that it evaluates its individual costs while it waits (:meth:`idle`); with
+        ``bound`` or ``individual`` coupling they do not depend on those plans. The
+        decision, and everything drawn from the agent's generator, is the same as
+        without it. Returns whether there is such work."""
+        self._context = None
+        m = self.scenario.team.agents
+        first = next((r for r in range(m) if self.strategy.plans_in_round(self.id, m, r)), None)
+        if (first is None or first == 0 or not self.strategy.optimise
+                or self.strategy.coupling == "joint"
+                or not self.planner.inside_area(self.pose)):
+            return False
+        previous = self.own_plan.controls if self.own_plan is not None else None
+        self._context = self.planner.begin(self.filter.belief, self.pose, self.rng, previous)
+        self._context_step = step
+        return True
+
+    def idle(self) -> bool:
+        """One batch of the decision opened by :meth:`prepare` (evaluated ahead of time);
+        False when there is nothing more to do."""
+        return self._context is not None and self._context.speculate()
+
     def plan_round(self, step: int, rnd: int) -> Plan | None:
         """Plan in round ``rnd`` if the strategy says so; returns the Plan to broadcast."""
         if not self.strategy.plans_in_round(self.id, self.scenario.team.agents, rnd):
@@ -115,7 +141,18 @@ class AgentCore:
         visible = self.strategy.visible(self.id, step, rnd, self.plans)
         previous = self.own_plan.controls if self.own_plan is not None else None
         same_step = self.own_plan is not None and self.own_plan.step == step
-        if self.strategy.optimise and not self.planner.inside_area(self.pose):
+        context, self._context = self._context, None
+        if context is not None and (same_step or self._context_step != step):
+            raise RuntimeError(f"agent {self.id}: a decision prepared for step "
+                               f"{self._context_step} cannot plan step {step}, round {rnd}")
+        if context is not None:
+            # opened before the earlier rounds (prepare): the same decision, its individual
+            # costs partly evaluated while this agent waited for the plans it needs
+            decision = self.planner.plan(self.filter.belief, self.pose, step,
+                                         self.strategy.coupling, visible, self.rng, previous,
+                                         context=context)
+            self._timing["ahead_evaluations"] = context.speculated
+        elif self.strategy.optimise and not self.planner.inside_area(self.pose):
             # outside the area nothing is in view over the horizon: fly back in
             back = self.planner.return_seed(self.pose, self.filter.belief)
             decision = self.planner.plan(self.filter.belief, self.pose, step, "individual", [],

@@ -83,6 +83,8 @@ class AgentRuntime:
         self.announced: dict[int, dict[int, tuple[int, ...]]] = {}
         # optional: told of every team message this agent's links admit or drop (replays)
         self.message_observer = message_observer
+        self.ahead = False                   # the core has work it can do while waiting
+        self.ahead_s = 0.0
 
     # --- messages ---------------------------------------------------------------------------
     def _send(self, dest, msg, t: float, count: bool = True) -> None:
@@ -144,11 +146,20 @@ class AgentRuntime:
         return True
 
     def _wait(self, ready: Callable[[], bool], what: str) -> None:
-        """Pump messages until ``ready()``; RunAborted after the wait limit."""
+        """Pump messages until ``ready()``; RunAborted after the wait limit. While nothing has
+        arrived, the core's work that can be done ahead (:meth:`AgentCore.idle`) is done a
+        batch at a time: it changes when the agent computes, never what."""
         deadline = time.monotonic() + self.wait_timeout
         while not ready():
             if time.monotonic() > deadline:
                 raise RunAborted(f"agent {self.id}: waited {self.wait_timeout:.0f} s for {what}")
+            if self.ahead:
+                if self._pump(0.0):
+                    continue
+                t0 = time.perf_counter()
+                self.ahead = self.core.idle()
+                self.ahead_s += time.perf_counter() - t0
+                continue
             if not self._pump(0.05) and not self.alive():
                 raise RunAborted(f"agent {self.id}: the orchestrator is gone")
 
@@ -217,6 +228,8 @@ class AgentRuntime:
         t0 = k * dt
         wall0 = time.perf_counter()
         core.begin_step(k, self.pose)
+        self.ahead = core.prepare(k)
+        self.ahead_s = 0.0
         self.pose_at[k] = self.pose
         self.announced.pop(k - 1, None)
         planners = []
@@ -250,6 +263,7 @@ class AgentRuntime:
         rec["comms"] = self._comms_stats(t0 + dt)
         timing = dict(core.timing)
         timing["step_wall_s"] = time.perf_counter() - wall0
+        timing["ahead_s"] = self.ahead_s
         timing["rejected"] = self.ep.rejected
         self._send("world", StepRecord(step=k, agent=self.id, record=rec, timing=timing),
                    t0 + dt, count=False)
