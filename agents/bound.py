@@ -101,14 +101,14 @@ def horizon_bound(prior: PredictedPrior, track: SensorTrack, regions: NDArray,
     t_steps = track.steps
     regions = np.asarray(regions, dtype=float)
     n_cand = max(track.poses.shape[0], regions.shape[0])
-    poses = np.ascontiguousarray(np.broadcast_to(track.poses, (n_cand, t_steps, 3)))
-    corners = np.ascontiguousarray(np.broadcast_to(track.corners, (n_cand, t_steps, 4, 2)))
+    c = kernels.as_input
+    poses = c(np.broadcast_to(track.poses, (n_cand, t_steps, 3)))
+    corners = c(np.broadcast_to(track.corners, (n_cand, t_steps, 4, 2)))
     if regions.shape[0] != 1:
         regions = np.broadcast_to(regions, (n_cand, t_steps, 4, 2))
     x0, y0 = prior.origin
-    return kernels.horizon_bound(prior.commons, np.ascontiguousarray(prior.xs),
-                                 np.ascontiguousarray(prior.ys), x0, y0, prior.grid.cell,
-                                 poses, corners, np.ascontiguousarray(regions), 0,
+    return kernels.horizon_bound(prior.commons, c(prior.xs), c(prior.ys), x0, y0,
+                                 prior.grid.cell, poses, corners, c(regions), 0,
                                  float(s.p_miss), float(s.sigma), 0.0, kern, k_nodes, h_noise)
 
 

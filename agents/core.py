@@ -280,8 +280,8 @@ class AgentCore:
         controls = self.own_plan.controls
         shifted = np.r_[controls[1:], controls[-1:]]
         track = p.track(next_pose, shifted[None])
-        prior = PredictedPrior.build(self.grid, kernels.predict(self.filter.belief, p.kernel),
-                                     p.kernel, p.steps)
+        ahead = kernels.predict(kernels.as_input(self.filter.belief), p.kernel)
+        prior = PredictedPrior.build(self.grid, ahead, p.kernel, p.steps)
         w = coupling_weights(p.steps, p.params.coupling_extension)
         out = []
         for i in later:

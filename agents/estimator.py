@@ -117,7 +117,7 @@ class Draws:
     def arrays(self, sensors: int) -> tuple:
         """(cell, det, noise, walk, jitter) as contiguous arrays for ``sensors`` sensors, as
         :func:`agents.kernels.horizon_entropy` takes them."""
-        c = np.ascontiguousarray
+        c = kernels.as_input
         m = self.det.shape[-1]
         det, noise = (self.det, self.noise) if sensors == m else (self.det[..., :sensors],
                                                                    self.noise[..., :sensors])
@@ -193,9 +193,8 @@ class PredictedPrior:
         prior = np.asarray(prior, dtype=float)
         rows, cols = support_box(prior, diffusion_pad(kernel, steps + 1))
         crop = prior[rows, cols]
-        crop = np.ascontiguousarray(crop / crop.sum())
-        commons, whole, tables, mass = kernels.build_prior(
-            crop, np.ascontiguousarray(kernel, dtype=float), steps)
+        crop = kernels.as_input(crop / crop.sum())
+        commons, whole, tables, mass = kernels.build_prior(crop, kernels.as_input(kernel), steps)
         return cls(grid=grid, kernel=kernel, rows=rows, cols=cols, commons=commons,
                    whole=whole, tables=tables, mass_tables=mass, belief=prior)
 
@@ -211,11 +210,11 @@ class PredictedPrior:
         """The crop's arrays and constants as :func:`agents.kernels.horizon_entropy` takes
         them (computed once)."""
         if "inputs" not in self._box_mass:
-            g, c = self.grid, np.ascontiguousarray
+            g, c = self.grid, kernels.as_input
             x0c, y0c = self.origin
             self._box_mass["inputs"] = (
                 self.commons, self.whole, self.tables, c(self.xs), c(self.ys), x0c, y0c, g.cell,
-                math.log(g.cell_area), c(self.kernel, dtype=float), g.x0, g.y0,
+                math.log(g.cell_area), c(self.kernel), g.x0, g.y0,
                 g.x0 + g.nx * g.cell, g.y0 + g.ny * g.cell, kernel_std(self.kernel) * g.cell)
         return self._box_mass["inputs"]
 
@@ -374,8 +373,9 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
         raise ValueError(f"draws for {draws.det.shape[-1]} sensors and "
                          f"{draws.cell.shape[0]} steps, tracks {m} and {t_steps}")
     n_cand = max(tr.poses.shape[0] for tr in tracks)
-    if m == 1 and tracks[0].poses.flags.c_contiguous and tracks[0].corners.flags.c_contiguous:
-        poses, corners = tracks[0].poses[None], tracks[0].corners[None]
+    if m == 1 and tracks[0].poses.shape[0] == n_cand:
+        poses = kernels.as_input(tracks[0].poses)[None]
+        corners = kernels.as_input(tracks[0].corners)[None]
     else:
         poses = np.empty((m, n_cand, t_steps, 3))
         corners = np.empty((m, n_cand, t_steps, 4, 2))

@@ -111,7 +111,7 @@ def cell_likelihood_box(sensor, z: float, pose: ArrayLike, corners: ArrayLike, g
     """:func:`cell_likelihood` on the cells the footprint touches, compiled
     (:func:`agents.kernels.cell_likelihood_box`; NumPy for other sensor models): the same
     values to round-off, without the full-grid array."""
-    corners = np.ascontiguousarray(corners, dtype=float)
+    corners = kernels.as_input(corners)
     null = math.isnan(z)
     iy0, iy1, ix0, ix1 = _footprint_box(corners, grid)
     if ix0 >= ix1 or iy0 >= iy1:
@@ -121,7 +121,7 @@ def cell_likelihood_box(sensor, z: float, pose: ArrayLike, corners: ArrayLike, g
         alt = getattr(sensor, "altitude", 0.0)
         values = kernels.cell_likelihood_box(
             kind, float(sensor.p_miss), float(sensor.sigma), float(alt), bool(sensor.circular),
-            float(z), np.asarray(pose, dtype=float), corners, grid.xs[ix0:ix1],
+            float(z), kernels.as_input(pose), corners, grid.xs[ix0:ix1],
             grid.ys[iy0:iy1], float(grid.cell), int(sub))
     else:
         values = cell_likelihood(sensor, z, pose, corners, grid, sub)[iy0:iy1, ix0:ix1]
@@ -356,7 +356,7 @@ class GridFilter:
         """Advance the belief one step (Eq. 28; compiled for a single belief, the same numbers
         as :func:`predict`)."""
         if self.belief.ndim == 2 and self.kernel.size > 1:
-            self.belief = kernels.predict(np.ascontiguousarray(self.belief), self.kernel)
+            self.belief = kernels.predict(kernels.as_input(self.belief), self.kernel)
         else:
             self.belief = predict(self.belief, self.kernel)
         return self.belief
@@ -387,7 +387,7 @@ class GridFilter:
     def entropy(self) -> NDArray[np.float64]:
         """Differential entropy [nats] (Eq. 1; compiled for a single belief)."""
         if self.belief.ndim == 2:
-            return np.float64(kernels.entropy(np.ascontiguousarray(self.belief),
+            return np.float64(kernels.entropy(kernels.as_input(self.belief),
                                               math.log(self.grid.cell_area)))
         return entropy(self.belief, self.grid.cell_area)
 

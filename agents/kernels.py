@@ -34,6 +34,7 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic
 
 __all__ = [
+    "as_input",
     "build_prior",
     "cell_likelihood_box",
     "entropy",
@@ -424,46 +425,35 @@ def _predict_box(src, dst, tmp, ext, r0, r1, c0, c1, ny, nx, w):
     return R0, R1, C0, C1
 
 
-@njit(**_HELPER)
-def _predict(p, w):
-    ny, nx = p.shape
-    r = w.size // 2
-    out = np.empty((ny, nx))
-    tmp = np.empty((ny, nx))
-    ext = np.empty(nx + 2 * r + 1)
-    _predict_box(p, out, tmp, ext, 0, ny, 0, nx, ny, nx, w)
-    return out
-
-
 @njit(**_JIT)
 def predict(p, w):
     """Chapman-Kolmogorov prediction (Eq. 28) of one belief ``p`` (ny, nx) with the separable,
     symmetric kernel ``w`` (2r + 1,): along x, then y, reflecting at the borders (as
     :func:`agents.filter.predict`). Returns a new (ny, nx) array."""
-    old = _flush_on()
-    out = _predict(p, w)
+    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
+    ny, nx = p.shape
+    r = w.size // 2
+    out = np.empty((ny, nx))
+    tmp = np.empty((ny, nx))
+    ext = np.empty(nx + 2 * r + 1)
+    zero = np.int64(0)   # not a literal: one compiled specialisation of the helper
+    _predict_box(p, out, tmp, ext, zero, ny, zero, nx, ny, nx, w)
     _flush_off(old)
     return out
 
 
-@njit(**_HELPER)
-def _plogp_sum(p):
+@njit(**_JIT)
+def plogp_sum(p):
+    """``sum p log(p + 1e-300)`` over a belief of any shape (0 log 0 = 0)."""
+    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
     flat = p.ravel()
     n = flat.size
     buf = np.empty(n)
     for i in range(n):
         x = flat[i]
         buf[i] = x * _log(x + _SHIFT)
-    return _sum(buf, n)
-
-
-@njit(**_JIT)
-def plogp_sum(p):
-    """``sum p log(p + 1e-300)`` over a belief of any shape (0 log 0 = 0)."""
-    old = _flush_on()
-    out = _plogp_sum(p)
     _flush_off(old)
-    return out
+    return _sum(buf, n)
 
 
 @njit(**_JIT)
@@ -473,8 +463,13 @@ def entropy(p, log_area):
     return -plogp_sum(p) + log_area
 
 
-@njit(**_HELPER)
-def _multiply_normalize_entropy(p, lik, log_area):
+@njit(**_JIT)
+def multiply_normalize_entropy(p, lik, log_area):
+    """Bayes update of ``p`` (ny, nx) by one likelihood ``lik`` (ny, nx) (Eq. 27) fused with
+    its entropy (Eq. 1): returns (posterior, entropy [nats], total). A total below 1e-280
+    returns the unnormalised product and NaN entropy: the caller redoes it in log space
+    (:func:`agents.filter.update`)."""
+    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
     ny, nx = p.shape
     post = np.empty((ny, nx))
     buf = np.empty(nx)
@@ -486,6 +481,7 @@ def _multiply_normalize_entropy(p, lik, log_area):
             buf[e] = v
         z += _sum(buf, nx)
     if not z > _TINY:
+        _flush_off(old)
         return post, math.nan, z
     inv = 1.0 / z
     acc = 0.0
@@ -495,23 +491,17 @@ def _multiply_normalize_entropy(p, lik, log_area):
             post[i, e] = v
             buf[e] = v * _log(v + _SHIFT)
         acc += _sum(buf, nx)
+    _flush_off(old)
     return post, -acc + log_area, z
 
 
 @njit(**_JIT)
-def multiply_normalize_entropy(p, lik, log_area):
-    """Bayes update of ``p`` (ny, nx) by one likelihood ``lik`` (ny, nx) (Eq. 27) fused with
-    its entropy (Eq. 1): returns (posterior, entropy [nats], total). A total below 1e-280
-    returns the unnormalised product and NaN entropy: the caller redoes it in log space
-    (:func:`agents.filter.update`)."""
-    old = _flush_on()
-    out = _multiply_normalize_entropy(p, lik, log_area)
-    _flush_off(old)
-    return out
-
-
-@njit(**_HELPER)
-def _moments(p, xs, ys):
+def moments(p, xs, ys):
+    """Mean (2,) [m], covariance (2, 2) [m^2] (cell centres) and the flat index of the most
+    likely cell (the first among equals) of a belief ``p`` (ny, nx), in one pass (as
+    :func:`agents.filter.mean`, :func:`~agents.filter.covariance` and
+    :func:`~agents.filter.map_cell`)."""
+    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
     ny, nx = p.shape
     px = np.zeros(nx)
     py = np.zeros(ny)
@@ -546,24 +536,20 @@ def _moments(p, xs, ys):
     cov[0, 0] = vxx - mx * mx
     cov[1, 1] = vyy - my * my
     cov[0, 1] = cov[1, 0] = sxy - mx * my
+    _flush_off(old)
     return mean, cov, arg
 
 
 @njit(**_JIT)
-def moments(p, xs, ys):
-    """Mean (2,) [m], covariance (2, 2) [m^2] (cell centres) and the flat index of the most
-    likely cell (the first among equals) of a belief ``p`` (ny, nx), in one pass (as
-    :func:`agents.filter.mean`, :func:`~agents.filter.covariance` and
-    :func:`~agents.filter.map_cell`)."""
-    old = _flush_on()
-    out = _moments(p, xs, ys)
-    _flush_off(old)
-    return out
-
-
-@njit(**_HELPER)
-def _cell_likelihood_box(kind, p_miss, sigma, alt, circular, z, pose, corners, xs, ys, cell,
+def cell_likelihood_box(kind, p_miss, sigma, alt, circular, z, pose, corners, xs, ys, cell,
                         sub):
+    """``P(z | x)`` averaged over ``sub x sub`` points of each cell of a box (Eq. 29), as
+    :func:`agents.filter.cell_likelihood` on its footprint box.
+
+    kind 0 bearing / 1 range; z NaN = ∅. pose (3,), corners (4, 2) [m]; xs (wx,), ys (wy,)
+    the box's cell centres [m]. Returns (wy, wx): probabilities for ∅, densities otherwise.
+    """
+    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
     wy, wx = ys.size, xs.size
     out = np.empty((wy, wx))
     null = math.isnan(z)
@@ -586,21 +572,6 @@ def _cell_likelihood_box(kind, p_miss, sigma, alt, circular, z, pose, corners, x
                         mu = _h(kind, alt, pose[0], pose[1], px, py)
                         acc += det * _density(z - mu, sigma, circular)
             out[i, e] = acc * inv
-    return out
-
-
-@njit(**_JIT)
-def cell_likelihood_box(kind, p_miss, sigma, alt, circular, z, pose, corners, xs, ys, cell,
-                        sub):
-    """``P(z | x)`` averaged over ``sub x sub`` points of each cell of a box (Eq. 29), as
-    :func:`agents.filter.cell_likelihood` on its footprint box.
-
-    kind 0 bearing / 1 range; z NaN = ∅. pose (3,), corners (4, 2) [m]; xs (wx,), ys (wy,)
-    the box's cell centres [m]. Returns (wy, wx): probabilities for ∅, densities otherwise.
-    """
-    old = _flush_on()
-    out = _cell_likelihood_box(kind, p_miss, sigma, alt, circular, z, pose, corners, xs, ys, cell,
-                               sub)
     _flush_off(old)
     return out
 
@@ -696,16 +667,25 @@ def nearest_max_cell(field, px, py, xs, ys, rel):
 
 # --- the predicted prior of a decision ---------------------------------------------------------
 
-@njit(**_HELPER)
-def _build_prior(crop, w, steps):
+@njit(**_JIT)
+def build_prior(crop, w, steps):
+    """The no-observation beliefs over the horizon on a crop, and their tables.
+
+    crop (sy, sx) sums to one. Returns commons (T, sy, sx) (``commons[t]`` predicted t
+    steps, Eq. 28), whole (T,) ``sum p log p``, and summed-area tables (T, sy + 1, sx + 1)
+    of ``p log p`` and of ``p`` (cumulative sums along rows, then columns, as
+    ``a.cumsum(0).cumsum(1)``).
+    """
+    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
     sy, sx = crop.shape
     r = w.size // 2
     commons = np.empty((steps, sy, sx))
     commons[0] = crop
     tmp = np.empty((sy, sx))
     ext = np.empty(sx + 2 * r + 1)
+    zero = np.int64(0)   # not a literal: one compiled specialisation of the helper
     for t in range(1, steps):
-        _predict_box(commons[t - 1], commons[t], tmp, ext, 0, sy, 0, sx, sy, sx, w)
+        _predict_box(commons[t - 1], commons[t], tmp, ext, zero, sy, zero, sx, sy, sx, w)
     whole = np.empty(steps)
     tables = np.zeros((steps, sy + 1, sx + 1))
     mass = np.zeros((steps, sy + 1, sx + 1))
@@ -727,22 +707,8 @@ def _build_prior(crop, w, steps):
             for e in range(1, sx + 1):
                 tab[i, e] += tab[i, e - 1]
                 mt[i, e] += mt[i, e - 1]
-    return commons, whole, tables, mass
-
-
-@njit(**_JIT)
-def build_prior(crop, w, steps):
-    """The no-observation beliefs over the horizon on a crop, and their tables.
-
-    crop (sy, sx) sums to one. Returns commons (T, sy, sx) (``commons[t]`` predicted t
-    steps, Eq. 28), whole (T,) ``sum p log p``, and summed-area tables (T, sy + 1, sx + 1)
-    of ``p log p`` and of ``p`` (cumulative sums along rows, then columns, as
-    ``a.cumsum(0).cumsum(1)``).
-    """
-    old = _flush_on()
-    out = _build_prior(crop, w, steps)
     _flush_off(old)
-    return out
+    return commons, whole, tables, mass
 
 
 @njit(**_JIT)
@@ -775,11 +741,32 @@ def _origin(lo, start, cell, pad, size, limit):
     return min(max(i, 0), max(limit - size, 0))
 
 
-@njit(**_HELPER)
-def _horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area, w,
+@njit(**_JIT)
+def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area, w,
                     lo_x, lo_y, hi_x, hi_y, step_std, kinds, p_miss, sigma, alt, circular,
                     poses, corners, d_cell, d_det, d_noise, d_walk, d_jitter, k_use, pad,
                     bpad):
+    """Expected filtered entropy at each step of the horizon, per candidate (Eq. 3, 14-15;
+    the fast estimator of :mod:`agents.estimator`, whose NumPy twin is
+    ``expected_entropy_numpy``).
+
+    The ∅ branch is ``common + delta`` on a window around the candidate's footprints, with
+    the rest of its entropy sum read from the summed-area tables; histories are sampled from
+    their first detection on (stratified by step and by first detecting sensor) and filtered
+    on windows around the detecting footprint. Each candidate is computed on its own
+    (windows sized for its own footprints), so its estimate does not depend on the batch.
+    Work is confined to the boxes where a belief can be non-zero (the ∅ branch's carved
+    region, a branch's support), which changes only the order of the sums.
+
+    commons (T, sy, sx), whole (T,), tables (T, sy + 1, sx + 1): the decision's predicted
+    prior on its crop (cell centres xs_c (sx,), ys_c (sy,), south-west corner x0c, y0c [m]).
+    w (2r + 1,) the walk's kernel; lo/hi the area's corners [m]; step_std the walk's std per
+    step [m]. Per sensor j (M,): kinds (0 bearing, 1 range), p_miss, sigma, alt, circular.
+    poses (M, C, T, 3), corners (M, C, T, 4, 2). Draws: d_cell (T, K), d_det and d_noise
+    (T, T, K, M), d_walk (T, T, K, 2), d_jitter (T, K, 2); k_use (T,) samples per
+    first-detection step; pad, bpad (T,) the diffusion paddings. Returns (C, T) [nats].
+    """
+    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
     n_sens = poses.shape[0]
     n_cand = poses.shape[1]
     t_steps = poses.shape[2]
@@ -923,8 +910,8 @@ def _horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_are
                                                   lo_x, hi_x)
                     bpos[b, k, 1] = _reflect_into(bpos[b, k, 1] + step_std * d_walk[t0, t, k, 1],
                                                   lo_y, hi_y)
-                    out[c, t] += _branch_step(b, k, t, t0, False, bel, bscale, pred, btmp, ext, sup,
-                                              bpos, bdet, binfo, w, pdw, muw, fbox, kinds,
+                    out[c, t] += _branch_step(b, k, t, t0, t0 == t, bel, bscale, pred, btmp,
+                                              ext, sup, bpos, bdet, binfo, w, pdw, muw, fbox, kinds,
                                               p_miss, sigma, alt, circular, poses, corners, c,
                                               d_det, d_noise, zlist, dlist, row, log_area,
                                               bweight, qm)
@@ -983,43 +970,11 @@ def _horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_are
                             bdet[b, k, j] = d_det[t, t, k, j] < pdw[t, j, jy, jx]
                         else:
                             bdet[b, k, j] = False
-                    out[c, t] += _branch_step(b, k, t, t, True, bel, bscale, pred, btmp, ext, sup,
+                    out[c, t] += _branch_step(b, k, t, t, t == t, bel, bscale, pred, btmp, ext, sup,
                                               bpos, bdet, binfo, w, pdw, muw, fbox, kinds,
                                               p_miss, sigma, alt, circular, poses, corners, c,
                                               d_det, d_noise, zlist, dlist, row, log_area,
                                               bweight, qm)
-    return out
-
-
-@njit(**_JIT)
-def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area, w,
-                    lo_x, lo_y, hi_x, hi_y, step_std, kinds, p_miss, sigma, alt, circular,
-                    poses, corners, d_cell, d_det, d_noise, d_walk, d_jitter, k_use, pad,
-                    bpad):
-    """Expected filtered entropy at each step of the horizon, per candidate (Eq. 3, 14-15;
-    the fast estimator of :mod:`agents.estimator`, whose NumPy twin is
-    ``expected_entropy_numpy``).
-
-    The ∅ branch is ``common + delta`` on a window around the candidate's footprints, with
-    the rest of its entropy sum read from the summed-area tables; histories are sampled from
-    their first detection on (stratified by step and by first detecting sensor) and filtered
-    on windows around the detecting footprint. Each candidate is computed on its own
-    (windows sized for its own footprints), so its estimate does not depend on the batch.
-    Work is confined to the boxes where a belief can be non-zero (the ∅ branch's carved
-    region, a branch's support), which changes only the order of the sums.
-
-    commons (T, sy, sx), whole (T,), tables (T, sy + 1, sx + 1): the decision's predicted
-    prior on its crop (cell centres xs_c (sx,), ys_c (sy,), south-west corner x0c, y0c [m]).
-    w (2r + 1,) the walk's kernel; lo/hi the area's corners [m]; step_std the walk's std per
-    step [m]. Per sensor j (M,): kinds (0 bearing, 1 range), p_miss, sigma, alt, circular.
-    poses (M, C, T, 3), corners (M, C, T, 4, 2). Draws: d_cell (T, K), d_det and d_noise
-    (T, T, K, M), d_walk (T, T, K, 2), d_jitter (T, K, 2); k_use (T,) samples per
-    first-detection step; pad, bpad (T,) the diffusion paddings. Returns (C, T) [nats].
-    """
-    old = _flush_on()
-    out = _horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area, w, lo_x,
-                           lo_y, hi_x, hi_y, step_std, kinds, p_miss, sigma, alt, circular, poses,
-                           corners, d_cell, d_det, d_noise, d_walk, d_jitter, k_use, pad, bpad)
     _flush_off(old)
     return out
 
@@ -1297,9 +1252,19 @@ def _circ_conv(a, kern, out, ext):
             out[i] += km * (lo[i] + hi[i])
 
 
-@njit(**_HELPER)
-def _horizon_bound(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions, kind, p_miss,
+@njit(**_JIT)
+def horizon_bound(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions, kind, p_miss,
                   sigma, alt, kern, k_nodes, h_noise):
+    """Per-step most informative bounds ``Î(z^perfect_t; z^track_t)`` (Eq. 21-23) [nats] for a
+    bearing sensor (the circular case of :func:`agents.bound.horizon_bound`).
+
+    commons (T, sy, sx) the predicted prior on its crop; poses (C, T, 3) and corners
+    (C, T, 4, 2) the real sensor's views; regions (R, T, 4, 2), R = 1 or C, the perfect
+    sensor's footprints. kern (D + 1,): the noise density on the node offsets 0 .. D of a
+    uniform node set of ``k_nodes`` over the circle; h_noise the noise entropy. Each candidate's
+    windows are sized for its own footprints. Returns (C, T).
+    """
+    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
     n_cand, t_steps = poses.shape[0], poses.shape[1]
     n_reg = regions.shape[0]
     sy, sx = commons.shape[1], commons.shape[2]
@@ -1450,24 +1415,6 @@ def _horizon_bound(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions,
                     lg[i] = v if keep else 0.0
                 term_out += h * _sum(lg, k_nodes)
             out[c, t] = term_a + term_b + term_out
-    return out
-
-
-@njit(**_JIT)
-def horizon_bound(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions, kind, p_miss,
-                  sigma, alt, kern, k_nodes, h_noise):
-    """Per-step most informative bounds ``Î(z^perfect_t; z^track_t)`` (Eq. 21-23) [nats] for a
-    bearing sensor (the circular case of :func:`agents.bound.horizon_bound`).
-
-    commons (T, sy, sx) the predicted prior on its crop; poses (C, T, 3) and corners
-    (C, T, 4, 2) the real sensor's views; regions (R, T, 4, 2), R = 1 or C, the perfect
-    sensor's footprints. kern (D + 1,): the noise density on the node offsets 0 .. D of a
-    uniform node set of ``k_nodes`` over the circle; h_noise the noise entropy. Each candidate's
-    windows are sized for its own footprints. Returns (C, T).
-    """
-    old = _flush_on()
-    out = _horizon_bound(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions, kind, p_miss,
-                         sigma, alt, kern, k_nodes, h_noise)
     _flush_off(old)
     return out
 
@@ -1492,32 +1439,84 @@ def _region_mass(com, xs_c, ys_c, x0c, y0c, cell, reg):
     return s
 
 
+# --- calling the kernels ------------------------------------------------------------------------
+
+def as_input(a) -> np.ndarray:
+    """``a`` as the kernels take arrays: float64, C-contiguous and writeable (a read-only
+    or strided array would compile, and run, a specialisation of its own)."""
+    a = np.asarray(a)
+    if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=np.float64, order="C")
+
+
 # --- compilation ---------------------------------------------------------------------------------
 
-def warm_up() -> None:
+# Compilation groups of about equal cost (10 s each on the development machine, cold):
+# processes that start together compile different groups and wait for each other's.
+_GROUPS = (("horizon_entropy",),
+           ("predict", "entropy", "multiply_normalize_entropy", "moments", "nearest_max_cell",
+            "cell_likelihood_box", "track", "build_prior", "max_box_sum", "horizon_bound"))
+
+
+def _lock_path(group: int) -> str:
+    import hashlib
+    import os
+    import tempfile
+
+    tag = hashlib.sha1(os.path.abspath(__file__).encode()).hexdigest()[:12]
+    return os.path.join(tempfile.gettempdir(), f"searchtrack-kernels-{tag}-{group}.lock")
+
+
+def warm_up(first: int = 0) -> None:
     """Compile (or load from the cache) every kernel with the argument types the project
-    uses, on tiny inputs."""
+    uses, on tiny inputs, group by group from group ``first``. Each group is compiled under a
+    file lock, so processes that start together (a team's agents) with different ``first``
+    compile different groups in parallel and load the others' from the cache instead of
+    compiling everything twice."""
+    try:
+        import fcntl
+    except ImportError:      # no POSIX locks: compile in this process
+        fcntl = None
+    n = len(_GROUPS)
+    for g in [(first + i) % n for i in range(n)]:
+        if fcntl is None:
+            _warm_group(g)
+            continue
+        with open(_lock_path(g), "a") as fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                _warm_group(g)
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _warm_group(group: int) -> None:
+    """Call the kernels of one group with the argument types of real use."""
+    names = _GROUPS[group]
     p = np.full((6, 6), 1.0 / 36.0)
     w = np.array([0.25, 0.5, 0.25])
-    predict(p, w)
-    entropy(p, 0.0)
-    multiply_normalize_entropy(p, p, 0.0)
     xs = np.arange(6) + 0.5
-    moments(p, xs, xs)
-    nearest_max_cell(p, 1.0, 1.0, xs, xs, 1e-9)
     sq = np.array([[4.0, 4.0], [1.0, 4.0], [1.0, 1.0], [4.0, 1.0]])
-    cell_likelihood_box(0, 0.1, 0.05, 100.0, True, 0.3, np.array([2.0, 2.0, 0.0]), sq, xs,
-                        xs, 1.0, 2)
     poses, corners = track(np.array([3.0, 3.0, 0.0]), np.zeros((2, 2)), 1.0, 1.0, 0.2, 9.81,
                            2.0, 0.7)
     commons, whole, tables, mass = build_prior(p, w, 2)
-    max_box_sum(mass[0], 2, 2)
-    kinds = np.zeros(1, np.int64)
-    one = np.ones(1)
-    horizon_entropy(commons, whole, tables, xs, xs, 0.0, 0.0, 1.0, 0.0, w, 0.0, 0.0, 6.0,
-                    6.0, 0.5, kinds, one * 0.1, one * 0.05, one * 100.0, np.ones(1, np.bool_),
-                    poses[None], corners[None], np.full((2, 1), 0.5),
-                    np.full((2, 2, 1, 1), 0.5), np.zeros((2, 2, 1, 1)), np.zeros((2, 2, 1, 2)),
-                    np.full((2, 1, 2), 0.5), np.ones(2, np.int64), 1, np.ones(2, np.int64))
-    horizon_bound(commons, xs, xs, 0.0, 0.0, 1.0, poses, corners, corners[:1], 0, 0.1, 0.05,
-                  100.0, np.array([1.0, 0.5]), 16, 0.1)
+    if "predict" in names:
+        predict(p, w)
+        entropy(p, 0.0)
+        multiply_normalize_entropy(p, p, 0.0)
+        moments(p, xs, xs)
+        nearest_max_cell(p, 1.0, 1.0, xs, xs, 1e-9)
+        cell_likelihood_box(0, 0.1, 0.05, 100.0, True, 0.3, np.array([2.0, 2.0, 0.0]), sq,
+                            xs, xs, 1.0, 2)
+        max_box_sum(mass[0], 2, 2)
+        horizon_bound(commons, xs, xs, 0.0, 0.0, 1.0, poses, corners, corners[:1], 0, 0.1,
+                      0.05, 100.0, np.array([1.0, 0.5]), 16, 0.1)
+    if "horizon_entropy" in names:
+        one = np.ones(1)
+        horizon_entropy(commons, whole, tables, xs, xs, 0.0, 0.0, 1.0, 0.0, w, 0.0, 0.0, 6.0,
+                        6.0, 0.5, np.zeros(1, np.int64), one * 0.1, one * 0.05, one * 100.0,
+                        np.ones(1, np.bool_), poses[None], corners[None], np.full((2, 1), 0.5),
+                        np.full((2, 2, 1, 1), 0.5), np.zeros((2, 2, 1, 1)),
+                        np.zeros((2, 2, 1, 2)), np.full((2, 1, 2), 0.5), np.ones(2, np.int64),
+                        1, np.ones(2, np.int64))

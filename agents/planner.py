@@ -178,9 +178,9 @@ class RecedingHorizonPlanner:
         Observation t is taken at the pose after ``u_0 .. u_{t-1}`` (Eq. 24) with roll from
         ``u_t`` (Eq. 25) (:func:`agents.kernels.track`).
         """
-        controls = np.ascontiguousarray(np.atleast_2d(controls), dtype=float)
+        controls = kernels.as_input(np.atleast_2d(controls))
         u = self.uav
-        poses, corners = kernels.track(np.asarray(pose, dtype=float), controls, u.speed,
+        poses, corners = kernels.track(kernels.as_input(pose), controls, u.speed,
                                        self.world.dt, u.max_turn_rate, self.world.gravity,
                                        u.altitude, u.fov)
         return SensorTrack(self.sensor, poses, corners, self.footprint_span)
@@ -251,7 +251,7 @@ class RecedingHorizonPlanner:
         """Proportional heading-rate control toward the nearest cell where ``field_``
         (ny, nx) is largest (within 1e-9 relative)."""
         pose = np.asarray(pose, dtype=float)
-        tx, ty = kernels.nearest_max_cell(np.ascontiguousarray(field_, dtype=float),
+        tx, ty = kernels.nearest_max_cell(kernels.as_input(field_),
                                           float(pose[0]), float(pose[1]), self.grid.xs,
                                           self.grid.ys, 1e-9)
         u = self.uav

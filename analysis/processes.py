@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from agents import kernels
 from agents.runtime import AgentRuntime, RunAborted
 from analysis.orchestrator import child_alive, run_key
 from analysis.run import build_agent, link_limits, summarize, write_outputs
@@ -72,6 +73,9 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
         print(f"agent: --id = {agent}: must be in [0, {scenario.team.agents - 1}] for a team "
               f"of {scenario.team.agents}", file=sys.stderr)
         return 2
+    # compiled kernels: loaded from the cache, or (first run on this machine) compiled, the
+    # team's agents splitting the work between them (agents.kernels.warm_up)
+    kernels.warm_up(first=agent)
     ep = ZenohEndpoint(agent, run_id, run_key(),
                        make_config("client", connect=[connect], config_file=zenoh_config))
     rt = AgentRuntime(build_agent(scenario, agent), ep, link_limits(scenario), scenario.seed,
