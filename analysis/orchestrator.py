@@ -29,6 +29,7 @@ __all__ = ["EXIT_CHILD", "EXIT_INTERRUPT", "EXIT_TIMEOUT", "free_port", "run_dis
 
 EXIT_CHILD, EXIT_TIMEOUT, EXIT_INTERRUPT = 3, 4, 130
 KEY_ENV, PARENT_ENV = "SEARCHTRACK_KEY", "SEARCHTRACK_PARENT_PID"
+T0_ENV = "SEARCHTRACK_T0"   # the orchestrator's start, time.monotonic() (one clock per host)
 
 
 def free_port() -> int:
@@ -95,6 +96,7 @@ def _teardown(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
 def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None = None,
                     printer=print, zenoh_config: str | None = None) -> tuple[int, dict | None]:
     """Run ``scenario`` as processes; returns (exit code, summary or None)."""
+    t_start = time.monotonic()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png"):
@@ -104,7 +106,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     run_id, key = new_run()
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    env = dict(os.environ, **{KEY_ENV: key.hex(), PARENT_ENV: str(os.getpid())})
+    env = dict(os.environ, **{KEY_ENV: key.hex(), PARENT_ENV: str(os.getpid()),
+                              T0_ENV: repr(t_start)})
     base = [sys.executable, "-m", "analysis.cli"]
     extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
     logs = out / "logs"
@@ -182,7 +185,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     summary = None
     if (out / "summary.json").exists():
         summary = json.loads((out / "summary.json").read_text())
-        summary["wall_s"] = time.monotonic() - t0
+        summary["wall_s"] = time.monotonic() - t_start
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return code, summary
 
@@ -191,6 +194,15 @@ def child_alive() -> bool:
     """In a child: is the orchestrator that started it still there?"""
     parent = os.environ.get(PARENT_ENV)
     return parent is None or os.getppid() == int(parent)
+
+
+def run_start() -> float | None:
+    """In a child: the orchestrator's start (time.monotonic()), if it gave one."""
+    value = os.environ.get(T0_ENV)
+    try:
+        return float(value) if value else None
+    except ValueError:
+        return None
 
 
 def run_key() -> bytes:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from agents import kernels
 from agents.runtime import AgentRuntime, RunAborted
-from analysis.orchestrator import child_alive, run_key
+from analysis.orchestrator import child_alive, run_key, run_start
 from analysis.run import build_agent, link_limits, summarize, write_outputs
 from comms.messages import Shutdown
 from world.core import WorldCore
@@ -39,6 +39,7 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
     _terminate_on_sigterm()
     scenario = load_scenario(config)
     t0 = time.perf_counter()
+    t_mono = time.monotonic()
     ep = ZenohEndpoint("world", run_id, run_key(),
                        make_config("router", listen=[listen], config_file=zenoh_config))
     rt = WorldRuntime(WorldCore(scenario), ep, out, wait_timeout=wait_timeout,
@@ -46,6 +47,9 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
     try:
         lines = rt.run()
         summary = summarize(scenario, lines, time.perf_counter() - t0)
+        origin = run_start()
+        summary["startup_s"] = rt.start_time - (origin if origin is not None else t_mono)
+        summary["loop_s"] = rt.loop_s
         summary.update({"transport": "zenoh",
                         "agent_pids": [rt.pids[j] for j in sorted(rt.pids)],
                         "rejected": ep.rejected, "rejected_reasons": dict(ep.reasons)})

@@ -60,6 +60,7 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     ``message_observer(record)`` with every team message a link admits or drops (its
     source, destination, kind, simulated send and delivery times, outcome, positions)."""
     t_start = time.perf_counter()
+    t_mono = time.monotonic()
     m = scenario.team.agents
     out_dir = Path(out) if out is not None else None
     if out_dir is not None:
@@ -99,6 +100,8 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     if errors:
         raise errors[0]
     summary = summarize(scenario, lines, time.perf_counter() - t_start)
+    summary["startup_s"] = world_rt.start_time - t_mono
+    summary["loop_s"] = world_rt.loop_s
     summary.update({"transport": "memory", "agent_pids": [],
                     "rejected": world_rt.ep.rejected + sum(rt.ep.rejected for rt in runtimes)})
     if out_dir is not None:

@@ -48,6 +48,8 @@ class WorldRuntime:
         self.previous = {j: 0.0 for j in range(self.m)}
         self.missing_controls = 0
         self.started: Start | None = None
+        self.start_time: float | None = None   # time.monotonic() when the run started
+        self.loop_s: float | None = None       # wall time of the steps [s]
 
     def _pump(self, timeout: float) -> bool:
         env = self.ep.recv(timeout)
@@ -93,6 +95,7 @@ class WorldRuntime:
             steps_f = (self.out / "steps.jsonl").open("w")
             timings_f = (self.out / "timings.jsonl").open("w")
         start_wall = time.perf_counter()
+        self.start_time = time.monotonic()
         try:
             self.started = Start(poses=np.stack([poses[j] for j in range(m)]))
             self.ep.send("team", self.started, 0.0)
@@ -133,6 +136,7 @@ class WorldRuntime:
                 if self.progress is not None:
                     self.progress(line | {"_timing": timing})
             self.ep.send("team", Shutdown(reason="done"), sc.run.steps * sc.world.dt)
+            self.loop_s = time.perf_counter() - start_wall
         finally:
             if steps_f is not None:
                 steps_f.close()

@@ -42,6 +42,8 @@ def test_run_team_writes_the_run_directory(tmp_path):
     summary.json and run.png."""
     sc = _scenario(**{"run.steps": 4})
     summary = run_team(sc, tmp_path)
+    assert 0 <= summary["startup_s"] < summary["wall_s"]
+    assert 0 < summary["loop_s"] < summary["wall_s"]
     assert load_scenario(tmp_path / "config.toml") == sc
     records = _records(tmp_path / "steps.jsonl")
     assert len(records) == sc.run.steps

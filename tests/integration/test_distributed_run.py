@@ -26,7 +26,7 @@ LOSSY = {"comms.latency": 1.5, "comms.loss": 0.2, "comms.jitter": 0.3,
          "comms.bandwidth": 3000.0, "comms.comm_range": 78.0, "seed": 3}
 RUN_TIMEOUT = 40.0    # wall-clock cap of one small run [s]; a healthy one takes a few seconds
 SUMMARY_KEYS = {"steps", "agents", "strategy", "coupling", "transport", "agent_pids", "wall_s",
-                "sim_s", "mean_entropy", "final_entropy", "rmse", "bytes_sent",
+                "sim_s", "startup_s", "loop_s", "mean_entropy", "final_entropy", "rmse", "bytes_sent",
                 "messages_dropped"}
 
 
@@ -122,6 +122,9 @@ def test_distributed_run_writes_a_complete_run_directory(runs, strategy):
     assert summary["strategy"] == strategy and summary["coupling"] == sc.team.coupling
     assert summary["transport"] == "zenoh"
     assert summary["sim_s"] == sc.run.steps * sc.world.dt
+    # wall time = start-up (processes, sessions, hellos) + the steps + teardown
+    assert 0 < summary["startup_s"] < summary["wall_s"]
+    assert 0 < summary["loop_s"] < summary["wall_s"] - summary["startup_s"]
     steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
     assert [r["step"] for r in steps] == list(range(sc.run.steps))
     timings = [json.loads(x) for x in (out / "timings.jsonl").read_text().splitlines()]
