@@ -309,84 +309,132 @@ def _reflect_into(v, lo, hi):
 # Hot loops index 1-D row views from 0 (``row[e]``, e in range(n)): Numba wraps negative
 # indices, and only an index LLVM can prove non-negative gives contiguous vector loads.
 
+# The hot loops index flattened arrays with unsigned offsets (``flat[base + e]``, base and e
+# uint64): Numba wraps negative signed indices, and only an index LLVM can prove
+# non-negative gives contiguous vector loads (a signed one gives gathers, 3x slower).
+_U = np.uint64
+
+
 @njit(**_HELPER)
-def _row_pass(src, r0, r1, c0, c1, nx, w, out, ext, C0, C1, scale):
+def _row_pass(src, r0, r1, c0, c1, nx, ny, w, out, ext, C0, C1, scale):
     """Correlate rows ``r0 .. r1`` of ``scale * src`` (zero outside columns [c0, c1),
-    reflected at 0 and nx) with the symmetric kernel ``w``; write columns [C0, C1) of
-    those rows into ``out``."""
+    reflected at 0 and nx) with the symmetric kernel ``w`` (radius r >= 1); write columns
+    [C0, C1) of those rows into ``out``, and zeros into the same columns of the rows within
+    2r of them (the band :func:`_col_row` reads). Summed in scipy's order."""
     r = w.size // 2
     n = C1 - C0
+    width = n + 2 * r
+    base = C0 - r                             # ext[e] holds column base + e
+    lo_c = max(c0, base)
+    hi_c = min(c1, base + width)
+    e_lo = min(max(-base, 0), width)          # ext[:e_lo] and ext[e_hi:] reflect
+    e_hi = max(min(nx - base, width), e_lo)
+    sf = src.reshape(-1)
+    of = out.reshape(-1)
+    s_stride = src.shape[1]
+    o_stride = out.shape[1]
+    un = _U(n)
     wc = w[r]
-    mid = ext[r:]
-    inner = C0 - r >= 0 and C1 + r <= nx       # no tap reaches a border: no reflection
-    lo_c = max(c0, C0 - r)
-    hi_c = min(c1, C1 + r)
-    for i in range(r0, r1):
-        if inner:
-            for e in range(n + 2 * r):
-                ext[e] = 0.0
-            if lo_c < hi_c:
-                srow = src[i, lo_c:hi_c]
-                dst = ext[lo_c - (C0 - r):]
-                for e in range(hi_c - lo_c):
-                    dst[e] = srow[e] * scale
+    w1 = w[r + 1]
+    w2 = w[r + 2] if r >= 2 else 0.0
+    w3 = w[r + 3] if r >= 3 else 0.0
+    m = ext[r:]
+    l1, h1 = ext[r - 1:], ext[r + 1:]
+    l2, h2 = (ext[r - 2:], ext[r + 2:]) if r >= 2 else (m, m)
+    l3, h3 = (ext[r - 3:], ext[r + 3:]) if r >= 3 else (m, m)
+    cnt = _U(max(hi_c - lo_c, 0))
+    dbase = _U(max(lo_c - base, 0))
+    for i in range(max(r0 - 2 * r, 0), min(r1 + 2 * r, ny)):
+        ob = _U(i * o_stride + C0)
+        if i < r0 or i >= r1:
+            for e in range(un):
+                of[ob + e] = 0.0
+            continue
+        for e in range(width):
+            ext[e] = 0.0
+        sb = _U(i * s_stride + lo_c)
+        for e in range(cnt):
+            ext[dbase + e] = sf[sb + e] * scale
+        for e in range(e_lo):
+            s = _refl(base + e, nx)
+            ext[e] = src[i, s] * scale if c0 <= s < c1 else 0.0
+        for e in range(e_hi, width):
+            s = _refl(base + e, nx)
+            ext[e] = src[i, s] * scale if c0 <= s < c1 else 0.0
+        if r == 1:
+            for e in range(un):
+                of[ob + e] = wc * m[e] + (l1[e] + h1[e]) * w1
+        elif r == 2:
+            for e in range(un):
+                of[ob + e] = (wc * m[e] + (l2[e] + h2[e]) * w2) + (l1[e] + h1[e]) * w1
+        elif r == 3:
+            for e in range(un):
+                of[ob + e] = (((wc * m[e] + (l3[e] + h3[e]) * w3) + (l2[e] + h2[e]) * w2)
+                              + (l1[e] + h1[e]) * w1)
         else:
-            for e in range(n + 2 * r):
-                s = _refl(C0 - r + e, nx)
-                ext[e] = src[i, s] * scale if c0 <= s < c1 else 0.0
-        orow = out[i, C0:C1]
-        for e in range(n):
-            orow[e] = wc * mid[e]
-        for k in range(r, 0, -1):       # scipy's order: the outermost taps first
-            wk = w[r + k]
-            lo = ext[r - k:]
-            hi = ext[r + k:]
-            for e in range(n):
-                orow[e] += (lo[e] + hi[e]) * wk
+            for e in range(un):
+                of[ob + e] = wc * m[e]
+            for k in range(r, 0, -1):       # the outermost taps first
+                wk = w[r + k]
+                lo = ext[r - k:]
+                hi = ext[r + k:]
+                for e in range(un):
+                    of[ob + e] += (lo[e] + hi[e]) * wk
 
 
 @njit(**_HELPER)
-def _col_row(tmp, r0, r1, i, C0, C1, ny, w, orow):
-    """Row i of the correlation along columns, on columns [C0, C1), into ``orow`` (C1 - C0,),
-    from ``tmp`` (zero outside rows [r0, r1), reflected at 0 and ny)."""
+def _col_row(tmp, i, C0, C1, ny, w, dst, db):
+    """Row i of the correlation along columns of ``tmp`` (reflected at 0 and ny), on columns
+    [C0, C1), into the flat ``dst`` from offset ``db``. Reads the rows within r of i, which
+    :func:`_row_pass` filled (data or zeros)."""
     r = w.size // 2
+    tf = tmp.reshape(-1)
+    stride = tmp.shape[1]
+    un = _U(C1 - C0)
+    udb = _U(db)
+    b0 = _U(_refl(i, ny) * stride + C0)
     wc = w[r]
-    n = C1 - C0
-    s0 = _refl(i, ny)
-    if r0 <= s0 < r1:
-        a = tmp[s0, C0:C1]
-        for e in range(n):
-            orow[e] = wc * a[e]
-    else:
-        for e in range(n):
-            orow[e] = 0.0
+    bl1 = _U(_refl(i - 1, ny) * stride + C0)
+    bh1 = _U(_refl(i + 1, ny) * stride + C0)
+    w1 = w[r + 1]
+    if r == 1:
+        for e in range(un):
+            dst[udb + e] = wc * tf[b0 + e] + (tf[bl1 + e] + tf[bh1 + e]) * w1
+        return
+    bl2 = _U(_refl(i - 2, ny) * stride + C0)
+    bh2 = _U(_refl(i + 2, ny) * stride + C0)
+    w2 = w[r + 2]
+    if r == 2:
+        for e in range(un):
+            dst[udb + e] = ((wc * tf[b0 + e] + (tf[bl2 + e] + tf[bh2 + e]) * w2)
+                            + (tf[bl1 + e] + tf[bh1 + e]) * w1)
+        return
+    if r == 3:
+        bl3 = _U(_refl(i - 3, ny) * stride + C0)
+        bh3 = _U(_refl(i + 3, ny) * stride + C0)
+        w3 = w[r + 3]
+        for e in range(un):
+            dst[udb + e] = (((wc * tf[b0 + e] + (tf[bl3 + e] + tf[bh3 + e]) * w3)
+                             + (tf[bl2 + e] + tf[bh2 + e]) * w2)
+                            + (tf[bl1 + e] + tf[bh1 + e]) * w1)
+        return
+    for e in range(un):
+        dst[udb + e] = wc * tf[b0 + e]
     for k in range(r, 0, -1):
-        lo = _refl(i - k, ny)
-        hi = _refl(i + k, ny)
+        bl = _U(_refl(i - k, ny) * stride + C0)
+        bh = _U(_refl(i + k, ny) * stride + C0)
         wk = w[r + k]
-        vl = r0 <= lo < r1
-        vh = r0 <= hi < r1
-        if vl and vh:
-            u = tmp[lo, C0:C1]
-            v = tmp[hi, C0:C1]
-            for e in range(n):
-                orow[e] += (u[e] + v[e]) * wk
-        elif vl:
-            u = tmp[lo, C0:C1]
-            for e in range(n):
-                orow[e] += u[e] * wk
-        elif vh:
-            v = tmp[hi, C0:C1]
-            for e in range(n):
-                orow[e] += v[e] * wk
+        for e in range(un):
+            dst[udb + e] += (tf[bl + e] + tf[bh + e]) * wk
 
 
 @njit(**_HELPER)
-def _col_pass(tmp, r0, r1, R0, R1, C0, C1, ny, w, out):
-    """Correlate along columns: ``out[R0:R1, C0:C1]`` from ``tmp`` (zero outside rows
-    [r0, r1), reflected at 0 and ny)."""
+def _col_pass(tmp, R0, R1, C0, C1, ny, w, out):
+    """Correlate along columns: ``out[R0:R1, C0:C1]`` from ``tmp`` (:func:`_col_row`)."""
+    of = out.reshape(-1)
+    stride = out.shape[1]
     for i in range(R0, R1):
-        _col_row(tmp, r0, r1, i, C0, C1, ny, w, out[i, C0:C1])
+        _col_row(tmp, i, C0, C1, ny, w, of, i * stride + C0)
 
 
 @njit(**_INLINE)
@@ -420,8 +468,8 @@ def _predict_box(src, dst, tmp, ext, r0, r1, c0, c1, ny, nx, w):
                 dst[i, e] = src[i, e] * w[0]
         return r0, r1, c0, c1
     R0, R1, C0, C1 = _dilate(r0, r1, c0, c1, r, ny, nx)
-    _row_pass(src, r0, r1, c0, c1, nx, w, tmp, ext, C0, C1, 1.0)
-    _col_pass(tmp, r0, r1, R0, R1, C0, C1, ny, w, dst)
+    _row_pass(src, r0, r1, c0, c1, nx, ny, w, tmp, ext, C0, C1, 1.0)
+    _col_pass(tmp, R0, R1, C0, C1, ny, w, dst)
     return R0, R1, C0, C1
 
 
@@ -436,8 +484,8 @@ def predict(p, w):
     out = np.empty((ny, nx))
     tmp = np.empty((ny, nx))
     ext = np.empty(nx + 2 * r + 1)
-    zero = np.int64(0)   # not a literal: one compiled specialisation of the helper
-    _predict_box(p, out, tmp, ext, zero, ny, zero, nx, ny, nx, w)
+    lo = np.int64(0)   # not a literal: one compiled specialisation of the helper
+    _predict_box(p, out, tmp, ext, lo, ny, lo, nx, ny, nx, w)
     _flush_off(old)
     return out
 
@@ -683,9 +731,9 @@ def build_prior(crop, w, steps):
     commons[0] = crop
     tmp = np.empty((sy, sx))
     ext = np.empty(sx + 2 * r + 1)
-    zero = np.int64(0)   # not a literal: one compiled specialisation of the helper
+    lo = np.int64(0)   # not a literal: one compiled specialisation of the helper
     for t in range(1, steps):
-        _predict_box(commons[t - 1], commons[t], tmp, ext, zero, sy, zero, sx, sy, sx, w)
+        _predict_box(commons[t - 1], commons[t], tmp, ext, lo, sy, lo, sx, sy, sx, w)
     whole = np.empty(steps)
     tables = np.zeros((steps, sy + 1, sx + 1))
     mass = np.zeros((steps, sy + 1, sx + 1))
@@ -814,6 +862,7 @@ def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area
     ext = np.zeros(max(wy_m, wx_m) + 2 * r + 2)
     row = np.zeros(max(wy_m, wx_m) + 2)
     row2 = np.zeros(max(wy_m, wx_m) + 2)
+    zero = np.zeros(max(wy_m, wx_m) + 2)
     cdf = np.zeros(wy_m * wx_m)
     cdf_cell = np.zeros(wy_m * wx_m, np.int64)
     # branches: beliefs (n_br, K, wy, wx) on their windows, support boxes, state
@@ -846,7 +895,8 @@ def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area
             binfo[b, 6] = 0
         for t in range(t_steps):
             if t > 0 and d0 < d1 and d2 < d3:
-                d0, d1, d2, d3 = _predict_box(delta, dnew, dtmp, ext, d0, d1, d2, d3, wy, wx, w)
+                d0, d1, d2, d3 = _predict_box(delta, dnew, dtmp, ext, d0, d1, d2, d3, wy, wx,
+                                              w)
                 for i in range(d0, d1):
                     for e in range(d2, d3):
                         delta[i, e] = dnew[i, e]
@@ -911,8 +961,9 @@ def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area
                     bpos[b, k, 1] = _reflect_into(bpos[b, k, 1] + step_std * d_walk[t0, t, k, 1],
                                                   lo_y, hi_y)
                     out[c, t] += _branch_step(b, k, t, t0, t0 == t, bel, bscale, pred, btmp,
-                                              ext, sup, bpos, bdet, binfo, w, pdw, muw, fbox, kinds,
-                                              p_miss, sigma, alt, circular, poses, corners, c,
+                                              ext, zero, sup, bpos, bdet, binfo, w, pdw, muw,
+                                              fbox, kinds, p_miss, sigma, alt, circular, poses,
+                                              corners, c,
                                               d_det, d_noise, zlist, dlist, row, log_area,
                                               bweight, qm)
             # --- first detection at t, by sensor f (the first to detect, in index order) ----
@@ -970,7 +1021,8 @@ def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area
                             bdet[b, k, j] = d_det[t, t, k, j] < pdw[t, j, jy, jx]
                         else:
                             bdet[b, k, j] = False
-                    out[c, t] += _branch_step(b, k, t, t, t == t, bel, bscale, pred, btmp, ext, sup,
+                    out[c, t] += _branch_step(b, k, t, t, t == t, bel, bscale, pred, btmp, ext,
+                                              zero, sup,
                                               bpos, bdet, binfo, w, pdw, muw, fbox, kinds,
                                               p_miss, sigma, alt, circular, poses, corners, c,
                                               d_det, d_noise, zlist, dlist, row, log_area,
@@ -1027,9 +1079,9 @@ def _footprint_field(pdw, muw, fbox, t, j, corners, poses, c, kind, alt, pd_j, x
 
 
 @njit(**_HELPER)
-def _branch_step(b, k, t, t0, first, bel, bscale, pred, btmp, ext, sup, bpos, bdet, binfo, w,
-                 pdw, muw, fbox, kinds, p_miss, sigma, alt, circular, poses, corners, c, d_det,
-                 d_noise, zlist, dlist, row, log_area, bweight, qm):
+def _branch_step(b, k, t, t0, first, bel, bscale, pred, btmp, ext, zero, sup, bpos, bdet,
+                 binfo, w, pdw, muw, fbox, kinds, p_miss, sigma, alt, circular, poses, corners,
+                 c, d_det, d_noise, zlist, dlist, row, log_area, bweight, qm):
     """One sample of branch b at step t: the predicted belief (its window copy of the ∅
     branch at the first detection), every sensor's observation of the sampled target, the
     posterior (Eq. 27-29); returns ``weight * H / K`` for ``out[c, t]``.
@@ -1082,8 +1134,11 @@ def _branch_step(b, k, t, t0, first, bel, bscale, pred, btmp, ext, sup, bpos, bd
     if c0 < c1:
         c0, c1 = _whole_vectors(c0, c1, bx_n)
     nc = c1 - c0
+    unc = _U(max(nc, 0))
     total = 0.0
     acc = 0.0
+    pf = pred.reshape(-1)
+    p_stride = pred.shape[1]
     if r0 < r1 and c0 < c1:
         if not first:   # the prediction along x of the rows the support holds
             if r == 0:
@@ -1091,52 +1146,60 @@ def _branch_step(b, k, t, t0, first, bel, bscale, pred, btmp, ext, sup, bpos, bd
                     for e in range(c0, c1):
                         btmp[i, e] = belief[i, e] * bscale[b, k] * w[0]
             else:
-                _row_pass(belief, s0, s1, s2, s3, bx_n, w, btmp, ext, c0, c1, bscale[b, k])
+                _row_pass(belief, s0, s1, s2, s3, bx_n, by_n, w, btmp, ext, c0, c1,
+                          bscale[b, k])
+        qf = qm.reshape(-1)
+        q_stride = qm.shape[1]
+        fd = pdw.reshape(-1)
+        fm = muw.reshape(-1)
+        wy_m, wx_m = pdw.shape[2], pdw.shape[3]
         for i in range(r0, r1):
             wi = by0 + i
-            prow = pred[i, c0:c1]
+            pb = _U(i * p_stride + c0)
             if first:
-                qrow = qm[wi, bx0 + c0:bx0 + c1]
-                for e in range(nc):
-                    prow[e] = qrow[e]
+                qb = _U(wi * q_stride + bx0 + c0)
+                for e in range(unc):
+                    pf[pb + e] = qf[qb + e]
             elif r == 0:
-                trow = btmp[i, c0:c1]
-                for e in range(nc):
-                    prow[e] = trow[e] if s0 <= i < s1 else 0.0
+                for e in range(c0, c1):
+                    pred[i, e] = btmp[i, e] if s0 <= i < s1 else 0.0
             else:
-                _col_row(btmp, s0, s1, i, c0, c1, by_n, w, prow)
+                _col_row(btmp, i, c0, c1, by_n, w, pf, i * p_stride + c0)
             for j in range(n_sens):
-                pdr = pdw[t, j, wi, bx0 + c0:bx0 + c1]
+                fb = _U(((t * n_sens + j) * wy_m + wi) * wx_m + bx0 + c0)
                 if dlist[j]:
-                    mur = muw[t, j, wi, bx0 + c0:bx0 + c1]
                     zj = zlist[j]
                     sg = sigma[j]
                     inv = 1.0 / sg
                     if circular[j] and sg < 0.5:   # |resid| < 3 pi: one fold suffices
                         norm = inv * _INV_SQRT_2PI
-                        for e in range(nc):
-                            res = zj - mur[e]
+                        for e in range(unc):
+                            res = zj - fm[fb + e]
                             res = res - _TWO_PI if res > _PI else res
                             res = res + _TWO_PI if res < -_PI else res
                             res = res * inv
-                            prow[e] *= _exp(-0.5 * (res * res)) * (pdr[e] * norm)
+                            pf[pb + e] *= _exp(-0.5 * (res * res)) * (fd[fb + e] * norm)
                     else:
-                        for e in range(nc):
-                            prow[e] *= pdr[e] * _density(zj - mur[e], sg, circular[j])
+                        for e in range(unc):
+                            pf[pb + e] *= fd[fb + e] * _density(zj - fm[fb + e], sg,
+                                                                  circular[j])
                 else:
-                    for e in range(nc):
-                        prow[e] *= 1.0 - pdr[e]
-            for e in range(nc):
-                v = prow[e]
+                    for e in range(unc):
+                        pf[pb + e] *= 1.0 - fd[fb + e]
+            for e in range(unc):
+                v = pf[pb + e]
+                zero[e] = v
                 row[e] = v * _log(v + _SHIFT)
-            total += _sum(prow, nc)
+            total += _sum(zero, nc)
             acc += _sum(row, nc)
     if total > _TINY:
+        bf = belief.reshape(-1)
+        b_stride = belief.shape[1]
         for i in range(r0, r1):
-            prow = pred[i, c0:c1]
-            brow = belief[i, c0:c1]
-            for e in range(nc):
-                brow[e] = prow[e]
+            pb = _U(i * p_stride + c0)
+            bb = _U(i * b_stride + c0)
+            for e in range(unc):
+                bf[bb + e] = pf[pb + e]
         h = -acc / total + math.log(total) + log_area
         bscale[b, k] = 1.0 / total
     else:
@@ -1150,8 +1213,8 @@ def _branch_step(b, k, t, t0, first, bel, bscale, pred, btmp, ext, sup, bpos, bd
                 for e in range(q2, q3):
                     pred[i, e] = belief[i, e] * bscale[b, k] * w[0]
         else:
-            _row_pass(belief, s0, s1, s2, s3, bx_n, w, btmp, ext, q2, q3, bscale[b, k])
-            _col_pass(btmp, s0, s1, q0, q1, q2, q3, by_n, w, pred)
+            _row_pass(belief, s0, s1, s2, s3, bx_n, by_n, w, btmp, ext, q2, q3, bscale[b, k])
+            _col_pass(btmp, q0, q1, q2, q3, by_n, w, pred)
         r0, r1, c0, c1, h = _branch_log_space(t, belief, pred, by0, bx0, by_n, bx_n, pdw,
                                               muw, sigma, circular, zlist, dlist, log_area,
                                               q0, q1, q2, q3)
