@@ -14,14 +14,16 @@ __all__ = ["MemoryEndpoint", "MemoryNetwork"]
 
 
 class MemoryNetwork:
-    """The queues of one run: one per node (``"world"`` and agents ``0 .. M-1``)."""
+    """The queues of one run: one unbounded FIFO per node (``"world"`` and agents
+    ``0 .. M-1``)."""
 
     def __init__(self, n_agents: int, run: str, key: bytes) -> None:
         self.n_agents = n_agents
         self.run = run
         self.key = key
-        self.queues: dict[int | str, queue.Queue] = {j: queue.Queue() for j in range(n_agents)}
-        self.queues["world"] = queue.Queue()
+        self.queues: dict[int | str, queue.SimpleQueue] = {j: queue.SimpleQueue()
+                                                           for j in range(n_agents)}
+        self.queues["world"] = queue.SimpleQueue()
 
     def endpoint(self, node: int | str) -> MemoryEndpoint:
         """The endpoint of ``node``."""

@@ -1,12 +1,19 @@
 """Measurements of the transport (used by ``searchtrack bench comms``): the comms layer
-(encode + sign + Zenoh + verify + decode) against raw zenoh-python bytes, two processes.
+(encode + sign + Zenoh + verify + decode) against raw zenoh-python bytes, two processes, and
+the in-process cost of encode and decode of each kind of message.
 
 ``echo_main`` runs in the peer process: it echoes every message back, through the comms
-layer (``mode="comms"``) or as raw bytes (``mode="raw"``).
+layer (``mode="comms"``) or as raw bytes (``mode="raw"``). Both paths are measured alike: a
+link-up, a warm-up burst, ``pings`` round trips one at a time (median RTT), then ``messages``
+sent back to back and their echoes awaited (throughput). Every wait has a generous timeout, so
+a loaded machine gives slow figures rather than none; the comms layer is reliable (a lost echo
+is an error), raw Zenoh publishes with its defaults (best effort, drop when the queue is full),
+so its lost echoes are counted (``lost``) rather than awaited.
 """
 
 from __future__ import annotations
 
+import math
 import queue
 import statistics
 import subprocess
@@ -16,29 +23,86 @@ import time
 import numpy as np
 import zenoh
 
-from comms.messages import Plan, SensorSpec, Shutdown
+from comms.codec import decode, encode
+from comms.messages import (
+    Control,
+    Hello,
+    Likelihood,
+    Observation,
+    Plan,
+    SensorSpec,
+    Shutdown,
+    Start,
+    StepRecord,
+)
 from comms.zenoh_transport import ZenohEndpoint, make_config
 
-__all__ = ["bench_transport", "echo_main"]
+__all__ = ["bench_transport", "codec_costs", "echo_main"]
 
 _PREFIX = "searchtrack"
+_WAIT = 30.0        # [s] the longest wait for one echo before the benchmark gives up
+_WARMUP = 200       # messages echoed back to back before anything is timed
+_IDLE = 2.0         # [s] of silence after which a lossy path's missing echoes count as lost
+
+_SPEC = SensorSpec("bearing", 0.1, 0.05, 100.0, 0.785)
 
 
 def _plan(horizon: int = 3) -> Plan:
     t = horizon + 1
     return Plan(step=1, agent=0, round=0, controls=np.zeros(t), poses=np.zeros((t, 3)),
-                corners=np.zeros((t, 4, 2)), individual_cost=20.0,
-                sensor=SensorSpec("bearing", 0.1, 0.05, 100.0, 0.785))
+                corners=np.zeros((t, 4, 2)), individual_cost=20.0, sensor=_SPEC)
+
+
+def _samples() -> dict:
+    """A typical message of each kind (the plan is the one the echo benchmark sends)."""
+    pose = np.array([120.0, 80.0, 0.5])
+    return {
+        "observation": Observation(step=12, agent=1, pose=pose, roll=0.1, z=0.25,
+                                   next_pose=np.array([121.0, 81.0, 0.55])),
+        "control": Control(step=12, agent=1, u=0.05),
+        "likelihood": Likelihood(step=12, agent=1, pose=pose, roll=0.1, z=math.nan,
+                                 sensor=_SPEC, coordinate=(0, 2)),
+        "plan": _plan(),
+        "start": Start(poses=np.zeros((4, 3))),
+        "step_record": StepRecord(step=12, agent=1, record={"entropy": 1.5, "fused": [0, 1, 2]},
+                                  timing={"plan_s": 0.01}),
+        "hello": Hello(agent=1, pid=4242),
+        "shutdown": Shutdown(reason="done"),
+    }
+
+
+def codec_costs(run: str, key: bytes, number: int = 2000, repeat: int = 5) -> dict:
+    """Encode and decode time [µs per call, best of ``repeat`` runs of ``number`` calls] and
+    wire size [bytes] of a typical message of each kind, in this process."""
+    out: dict = {"encode_us": {}, "decode_us": {}, "bytes": {}}
+    for kind, msg in _samples().items():
+        data = encode(msg, key, run, 1, 1000, 12.5, (120.0, 80.0))
+        decode(data, key, run)
+        best_enc = best_dec = math.inf
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            for i in range(number):
+                encode(msg, key, run, 1, i, 12.5, (120.0, 80.0))
+            t1 = time.perf_counter()
+            for _ in range(number):
+                decode(data, key, run)
+            t2 = time.perf_counter()
+            best_enc, best_dec = min(best_enc, t1 - t0), min(best_dec, t2 - t1)
+        out["encode_us"][kind] = best_enc / number * 1e6
+        out["decode_us"][kind] = best_dec / number * 1e6
+        out["bytes"][kind] = len(data)
+    return out
 
 
 def echo_main(mode: str, connect: str, run: str, key_hex: str) -> None:
-    """Peer process: echo until a Shutdown (comms) or an empty payload (raw) arrives."""
+    """Peer process: echo until a Shutdown (comms) or an empty payload (raw) arrives, or
+    nothing arrives for a while."""
     conf = make_config("client", connect=[connect])
     if mode == "comms":
         ep = ZenohEndpoint(1, run, bytes.fromhex(key_hex), conf)
         try:
             while True:
-                env = ep.recv(30.0)
+                env = ep.recv(2 * _WAIT)
                 if env is None or isinstance(env.msg, Shutdown):
                     break
                 ep.send(0, env.msg, env.time)
@@ -52,7 +116,10 @@ def echo_main(mode: str, connect: str, run: str, key_hex: str) -> None:
     pub = session.declare_publisher(f"{_PREFIX}/{run}/raw/to0")
     try:
         while True:
-            data = inbox.get(timeout=30.0)
+            try:
+                data = inbox.get(timeout=2 * _WAIT)
+            except queue.Empty:
+                break
             if not data:
                 break
             pub.put(data)
@@ -68,43 +135,79 @@ def _peer(mode: str, endpoint: str, run: str, key: bytes) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL)
 
 
+def _measure(send, recv, messages: int, pings: int, what: str, lossy: bool = False) -> dict:
+    """Link-up, warm-up, RTTs and throughput of an echo through ``send()`` and
+    ``recv(timeout)`` (None if nothing came). ``lossy``: the path may drop messages (raw Zenoh
+    publishes best effort and drops when its queue is full), so a missing echo is counted
+    after ``_IDLE`` seconds of silence instead of failing the benchmark; the throughput is then
+    that of the echoes received, up to the last one."""
+    deadline = time.monotonic() + _WAIT
+    while True:                                  # until the peer echoes (routes are up)
+        send()
+        if recv(0.2) is not None:
+            break
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"{what}: no echo within {_WAIT:.0f} s")
+    while recv(0.2) is not None:
+        pass
+    wait = _IDLE if lossy else _WAIT
+
+    def echoes(n: int) -> tuple[int, float]:
+        """How many of ``n`` echoes came, and when the last one did."""
+        got, last = 0, time.perf_counter()
+        while got < n and recv(wait) is not None:
+            got += 1
+            last = time.perf_counter()
+        if got < n and not lossy:
+            raise RuntimeError(f"{what}: {n - got} of {n} echoes lost")
+        return got, last
+
+    for _ in range(_WARMUP):
+        send()
+    echoes(_WARMUP)
+    rtts = []
+    lost = 0
+    for _ in range(pings):
+        t0 = time.perf_counter()
+        send()
+        if recv(wait) is None:
+            if not lossy:
+                raise RuntimeError(f"{what}: a ping got no echo within {wait:.0f} s")
+            lost += 1
+            continue
+        rtts.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    for _ in range(messages):
+        send()
+    got, last = echoes(messages)
+    if not rtts or not got:
+        raise RuntimeError(f"{what}: no echoes")
+    out = {"msgs_per_s": got / (last - t0), "rtt_ms": statistics.median(rtts) * 1e3,
+           "received": got}
+    if lossy:
+        out["lost"] = lost + messages - got
+    return out
+
+
 def bench_transport(port: int, run: str, key: bytes, messages: int = 2000,
                     pings: int = 300) -> dict:
     """Echo throughput [msgs/s] and round-trip time [ms] of a Plan-sized message through the
-    comms layer and through raw Zenoh, between this process and a peer process."""
+    comms layer and through raw Zenoh, between this process and a peer process; and the
+    in-process encode and decode cost of each kind of message (see :func:`codec_costs`)."""
     endpoint = f"tcp/127.0.0.1:{port}"
-    out: dict = {}
+    out: dict = codec_costs(run, key)
     # --- the comms layer -------------------------------------------------------------------
     ep = ZenohEndpoint(0, run, key, make_config("router", listen=[endpoint]))
     peer = _peer("comms", endpoint, run, key)
     try:
         msg = _plan()
-        size = 0
-        deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline:       # wait until the peer echoes
-            size = ep.send(1, msg, 0.0)
-            if ep.recv(0.2) is not None:
-                break
-        while ep.recv(0.2) is not None:
-            pass
-        rtts = []
-        for i in range(pings):
-            t0 = time.perf_counter()
-            ep.send(1, msg, float(i))
-            if ep.recv(5.0) is None:
-                raise RuntimeError("comms echo lost a ping")
-            rtts.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        for i in range(messages):
-            ep.send(1, msg, float(i))
-        got = 0
-        while got < messages and ep.recv(5.0) is not None:
-            got += 1
-        elapsed = time.perf_counter() - t0
-        out["comms"] = {"msgs_per_s": got / elapsed, "rtt_ms": statistics.median(rtts) * 1e3,
-                        "bytes": size, "received": got}
+        size = len(encode(msg, key, run, 0, 0, 0.0))
+        ticks = iter(range(1 << 62))
+        out["comms"] = _measure(lambda: ep.send(1, msg, float(next(ticks))), ep.recv,
+                                messages, pings, "comms echo")
+        out["comms"]["bytes"] = size
         ep.send(1, Shutdown("bench done"), 0.0)
-        peer.wait(timeout=30)
+        peer.wait(timeout=_WAIT)
     finally:
         if peer.poll() is None:
             peer.kill()
@@ -116,37 +219,20 @@ def bench_transport(port: int, run: str, key: bytes, messages: int = 2000,
                                      lambda s: inbox.put(s.payload.to_bytes()))
     pub = session.declare_publisher(f"{_PREFIX}/{run}/raw/to1")
     peer = _peer("raw", endpoint, run, key)
+
+    def take(timeout: float) -> bytes | None:
+        try:
+            return inbox.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
     try:
-        data = b"x" * out["comms"]["bytes"]
-        deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline:
-            pub.put(data)
-            try:
-                inbox.get(timeout=0.2)
-                break
-            except queue.Empty:
-                continue
-        while True:
-            try:
-                inbox.get(timeout=0.2)
-            except queue.Empty:
-                break
-        rtts = []
-        for _ in range(pings):
-            t0 = time.perf_counter()
-            pub.put(data)
-            inbox.get(timeout=5.0)
-            rtts.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        for _ in range(messages):
-            pub.put(data)
-        for _ in range(messages):
-            inbox.get(timeout=5.0)
-        elapsed = time.perf_counter() - t0
-        out["raw"] = {"msgs_per_s": messages / elapsed, "rtt_ms": statistics.median(rtts) * 1e3,
-                      "bytes": len(data), "received": messages}
+        data = b"x" * size
+        out["raw"] = _measure(lambda: pub.put(data), take, messages, pings, "raw echo",
+                              lossy=True)
+        out["raw"]["bytes"] = len(data)
         pub.put(b"")
-        peer.wait(timeout=30)
+        peer.wait(timeout=_WAIT)
     finally:
         if peer.poll() is None:
             peer.kill()

@@ -38,6 +38,14 @@ def make_config(mode: str, listen: list[str] | None = None, connect: list[str] |
     return conf
 
 
+def _appender(put):
+    """The subscribers' callback: append the payload's bytes to the inbox (Zenoh's thread;
+    it neither blocks nor calls Zenoh)."""
+    def on_sample(sample) -> None:
+        put(sample.payload.to_bytes())
+    return on_sample
+
+
 class ZenohEndpoint(Endpoint):
     """A node's endpoint on the run's Zenoh network (open it inside the process that uses
     it: a session does not survive fork)."""
@@ -47,24 +55,32 @@ class ZenohEndpoint(Endpoint):
         self.prefix = f"searchtrack/{run}"
         self.session = zenoh.open(conf)
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._on = _appender(self._inbox.put)
         me = "world" if node == "world" else f"a{node}"
         self._subs = [self.session.declare_subscriber(f"{self.prefix}/to/{me}", self._on)]
         if node != "world":
             self._subs.append(self.session.declare_subscriber(f"{self.prefix}/to/team",
                                                               self._on))
         self._pubs: dict[str, zenoh.Publisher] = {}
-
-    def _on(self, sample) -> None:  # Zenoh's thread: append only
-        self._inbox.put(sample.payload.to_bytes())
+        self._puts: dict = {}   # dest -> its publisher's put (ints and names only)
 
     def _put(self, dest: int | str, data: bytes) -> None:
+        put = self._puts.get(dest) if type(dest) is int or type(dest) is str else None
+        if put is None:
+            put = self._publisher(dest).put
+        put(data)
+
+    def _publisher(self, dest: int | str) -> zenoh.Publisher:
+        """The publisher of ``dest``'s key (declared on first use)."""
         name = dest if dest in ("world", "team") else f"a{dest}"
         pub = self._pubs.get(name)
         if pub is None:
             pub = self._pubs[name] = self.session.declare_publisher(
                 f"{self.prefix}/to/{name}", reliability=zenoh.Reliability.RELIABLE,
                 congestion_control=zenoh.CongestionControl.BLOCK)
-        pub.put(data)
+        if type(dest) is int or type(dest) is str:
+            self._puts[dest] = pub.put
+        return pub
 
     def _get(self, timeout: float) -> bytes | None:
         try:

@@ -4,6 +4,7 @@ and a fresh run id per test. Routing, ordering, run isolation, and rejection of 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -167,6 +168,29 @@ def test_bad_bytes_are_rejected_and_valid_ones_still_received(router, run, key_s
     finally:
         a0.close()
         w.close()
+
+
+def test_a_burst_arrives_complete_and_in_order(router, run):
+    """Plans sent back to back to a node and to the team (reliable, blocking) all arrive, each
+    key's in the order sent, with their bytes intact."""
+    w, a0, a1 = (_client(n, run, router) for n in ("world", 0, 1))
+    try:
+        _link_up(w, 0, a0)
+        _link_up(a1, "team", a0)
+        n = 1500
+        for k in range(n):
+            w.send(0, Control(step=k, agent=0, u=0.0), k + 0.5)
+            a1.send("team", dataclasses.replace(_plan(), step=k), k + 0.25)
+        got = _recv_until(a0, 2 * n, limit=60.0)
+        controls = [e.msg.step for e in got if isinstance(e.msg, Control)]
+        plans = [e.msg for e in got if isinstance(e.msg, Plan)]
+        assert controls == list(range(n))
+        assert [p.step for p in plans] == list(range(n))
+        np.testing.assert_array_equal(plans[-1].corners, _plan().corners)
+        assert a0.rejected == 0 and a0.received == 2 * n
+    finally:
+        for e in (a0, a1, w):
+            e.close()
 
 
 def test_endpoint_closes_cleanly(router, run):
