@@ -384,6 +384,23 @@ class GridFilter:
         self.belief = post / z
         return False
 
+    def step(self, likelihood: ArrayLike) -> float:
+        """Predict (Eq. 28), fuse one dense likelihood (Eq. 27) and return the posterior's
+        entropy [nats] (Eq. 1), in one compiled pass for a single belief
+        (:func:`agents.kernels.predict_update_entropy`); the same numbers as
+        :meth:`predict`, :meth:`update` and :meth:`entropy` to round-off."""
+        lik = kernels.as_input(likelihood)
+        if self.belief.ndim == 2 and lik.shape == self.belief.shape:
+            post, h, _ = kernels.predict_update_entropy(kernels.as_input(self.belief),
+                                                        self.kernel, lik,
+                                                        math.log(self.grid.cell_area))
+            if math.isfinite(h):
+                self.belief = post
+                return h
+        self.predict()
+        self.update(likelihood)
+        return float(np.mean(self.entropy()))
+
     def entropy(self) -> NDArray[np.float64]:
         """Differential entropy [nats] (Eq. 1; compiled for a single belief)."""
         if self.belief.ndim == 2:

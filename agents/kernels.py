@@ -46,6 +46,7 @@ __all__ = [
     "nearest_max_cell",
     "plogp_sum",
     "predict",
+    "predict_update_entropy",
     "track",
     "warm_up",
 ]
@@ -541,6 +542,54 @@ def multiply_normalize_entropy(p, lik, log_area):
         acc += _sum(buf, nx)
     _flush_off(old)
     return post, -acc + log_area, z
+
+
+@njit(**_JIT)
+def predict_update_entropy(p, w, lik, log_area):
+    """One filter step of a belief ``p`` (ny, nx): the prediction (Eq. 28, as
+    :func:`predict`), the Bayes update by the likelihood ``lik`` (ny, nx) (Eq. 27) and the
+    posterior's entropy (Eq. 1), fused: after the pass along x, each output row is predicted
+    along y, multiplied and summed in one pass. Returns (posterior, entropy [nats], total).
+    The entropy is ``-sum q log q / Z + log Z + log A`` of the unnormalised product q (the
+    same, to round-off, as normalising first). A total below 1e-280 returns the unnormalised
+    product and NaN: the caller redoes the update in log space (:func:`agents.filter.update`)."""
+    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
+    ny, nx = p.shape
+    r = w.size // 2
+    post = np.empty((ny, nx))
+    tmp = np.empty((ny, nx))
+    ext = np.empty(nx + 2 * r + 1)
+    buf = np.empty(nx)
+    buf2 = np.empty(nx)
+    if r > 0:
+        _row_pass(p, 0, ny, 0, nx, nx, ny, w, tmp, ext, 0, nx, 1.0)
+    pf = post.reshape(-1)
+    lf = lik.reshape(-1)
+    un = _U(nx)
+    z = 0.0
+    acc = 0.0
+    for i in range(ny):
+        b = _U(i * nx)
+        if r > 0:
+            _col_row(tmp, i, 0, nx, ny, w, pf, i * nx)
+        else:
+            for e in range(nx):
+                post[i, e] = p[i, e] * w[0]
+        for e in range(un):
+            v = pf[b + e] * lf[b + e]
+            pf[b + e] = v
+            buf[e] = v
+            buf2[e] = v * _log(v + _SHIFT)
+        z += _sum(buf, nx)
+        acc += _sum(buf2, nx)
+    if not z > _TINY:
+        _flush_off(old)
+        return post, math.nan, z
+    inv = 1.0 / z
+    for e in range(_U(ny * nx)):
+        pf[e] = pf[e] * inv
+    _flush_off(old)
+    return post, -acc / z + math.log(z) + log_area, z
 
 
 @njit(**_JIT)
@@ -1568,6 +1617,7 @@ def _warm_group(group: int) -> None:
         predict(p, w)
         entropy(p, 0.0)
         multiply_normalize_entropy(p, p, 0.0)
+        predict_update_entropy(p, w, p, 0.0)
         moments(p, xs, xs)
         nearest_max_cell(p, 1.0, 1.0, xs, xs, 1e-9)
         cell_likelihood_box(0, 0.1, 0.05, 100.0, True, 0.3, np.array([2.0, 2.0, 0.0]), sq,

@@ -43,7 +43,18 @@ def _median_time(fn: Callable[[], object], repeats: int, min_time: float = 0.2) 
 
 def bench_filter(sizes: tuple[int, ...] = (128, 200, 256), batch: int = 64,
                  repeats: int = 7, seed: int = 0) -> dict:
-    """Time the filter step; returns ``{"rows": [...], "cores": n}`` with times in µs."""
+    """Time the filter step (predict + update + entropy); returns ``{"rows": [...], "cores":
+    n}`` with times in µs.
+
+    Per grid size: the compiled step of one belief (:meth:`GridFilter.step`) and its NumPy
+    reference (:func:`predict`, :func:`update`, :func:`entropy`), with their agreement (the
+    largest difference of the posteriors and of the entropies); the NumPy step per belief
+    of a batch; what an agent does with one observation (a cell-averaged bearing detection
+    on its footprint's box, fused, the entropy, the prediction to the next step); and the
+    floor: one elementwise multiply-and-sum over the grid."""
+    from agents.filter import GridFilter, cell_likelihood_box
+    from world.target import RandomWalk
+
     rng = np.random.default_rng(seed)
     sensor = BearingSensor()
     rows = []
@@ -57,31 +68,56 @@ def bench_filter(sizes: tuple[int, ...] = (128, 200, 256), batch: int = 64,
         lik = np.maximum(lik, 1e-3)     # keep mass everywhere: time the step, not a collapse
         single = normalize(rng.random(grid.shape))
         many = normalize(rng.random((batch, *grid.shape)))
+        filt = GridFilter(grid, RandomWalk(10.0), single)
+        box = cell_likelihood_box(sensor, z, centre, corners, grid)
 
         def step(p, lik=lik, kernel=kernel, area=grid.cell_area):
             post, _ = update(predict(p, kernel), [lik])
-            return entropy(post, area)
+            return post, entropy(post, area)
 
+        def fast(f=filt, p=single, lik=lik):
+            f.belief = p
+            return f.step(lik)
+
+        def agent(f=filt, p=single, box=box):
+            f.belief = p
+            f.update_boxes([box])
+            h = f.entropy()
+            f.predict()
+            return h
+
+        ref_post, ref_h = step(single)
+        h_fast = fast()
+        t_fast = _median_time(fast, repeats)
         t_single = _median_time(lambda p=single, f=step: f(p), repeats)
         t_batch = _median_time(lambda p=many, f=step: f(p), repeats) / batch
+        t_agent = _median_time(agent, repeats)
         t_floor = _median_time(lambda p=single, lik=lik: (p * lik).sum(), repeats)
-        rows.append({"grid": f"{n}x{n}", "cells": n * n, "step_us": t_single * 1e6,
-                     "batch_step_us_per_belief": t_batch * 1e6, "floor_us": t_floor * 1e6,
-                     "step_over_floor": t_single / t_floor,
-                     "batch_over_single": t_batch / t_single})
+        rows.append({"grid": f"{n}x{n}", "cells": n * n, "step_us": t_fast * 1e6,
+                     "numpy_step_us": t_single * 1e6,
+                     "batch_step_us_per_belief": t_batch * 1e6,
+                     "agent_step_us": t_agent * 1e6, "floor_us": t_floor * 1e6,
+                     "step_over_floor": t_fast / t_floor,
+                     "numpy_over_floor": t_single / t_floor,
+                     "batch_over_single": t_batch / t_single,
+                     "agreement": {"posterior_max_abs": float(np.abs(filt.belief
+                                                                     - ref_post).max()),
+                                   "entropy_abs": abs(float(h_fast) - float(ref_h))}})
     return {"benchmark": "filter", "batch": batch, "rows": rows, "cores": os.cpu_count()}
 
 
 def format_filter_table(result: dict) -> str:
     """The filter benchmark as an aligned text table."""
-    head = (f"{'grid':>9} {'step [us]':>10} {'batch/belief [us]':>18} {'floor [us]':>11} "
-            f"{'step/floor':>11} {'batch/single':>13}")
-    lines = [f"grid filter: predict + update + entropy (batch of {result['batch']}; "
-             f"{result['cores']} cores)", head]
+    head = (f"{'grid':>9} {'step [us]':>10} {'step/floor':>11} {'numpy [us]':>11} "
+            f"{'numpy/floor':>12} {'batch/belief [us]':>18} {'agent obs [us]':>15} "
+            f"{'floor [us]':>11} {'|dH| [nats]':>12}")
+    lines = [f"grid filter: predict + update + entropy, compiled and NumPy (batch of "
+             f"{result['batch']}; {result['cores']} cores)", head]
     for r in result["rows"]:
-        lines.append(f"{r['grid']:>9} {r['step_us']:>10.1f} {r['batch_step_us_per_belief']:>18.1f} "
-                     f"{r['floor_us']:>11.1f} {r['step_over_floor']:>11.2f} "
-                     f"{r['batch_over_single']:>13.2f}")
+        lines.append(f"{r['grid']:>9} {r['step_us']:>10.1f} {r['step_over_floor']:>11.2f} "
+                     f"{r['numpy_step_us']:>11.1f} {r['numpy_over_floor']:>12.2f} "
+                     f"{r['batch_step_us_per_belief']:>18.1f} {r['agent_step_us']:>15.1f} "
+                     f"{r['floor_us']:>11.1f} {r['agreement']['entropy_abs']:>12.1e}")
     return "\n".join(lines)
 
 
@@ -147,26 +183,42 @@ def bench_planner(horizons: tuple[int, ...] = (1, 2, 3, 4, 6, 8), decisions: int
                      "evaluations": planner.params.budget})
 
     # fast vs reference, N = 3, tracking state, equal sampled histories per candidate
-    planner, states, _ = _bench_planner_setup(3)
+    planner, states, mate = _bench_planner_setup(3)
     belief, pose = states["track"]
+    from agents.bound import horizon_bound, horizon_bound_numpy
     from agents.estimator import PredictedPrior, expected_entropy
+    from agents.estimator_numpy import expected_entropy_numpy
 
     t_steps = planner.steps
     cands = np.linspace(-0.2, 0.2, planner.params.budget)[:, None] * np.ones(t_steps)
     tracks = planner.track(pose, cands)
     draws = planner.draws(rng, 0)["own"]
     k = draws.samples                      # histories per first-detection step
+    prior = PredictedPrior.build(planner.grid, belief, planner.kernel, t_steps)
 
     def fast():
-        prior = PredictedPrior.build(planner.grid, belief, planner.kernel, t_steps)
-        expected_entropy(prior, [tracks], draws)
+        expected_entropy(PredictedPrior.build(planner.grid, belief, planner.kernel, t_steps),
+                         [tracks], draws)
 
     t_fast = _median_time(fast, 3, 0.5) / len(cands)
+    t_numpy = _median_time(lambda: expected_entropy_numpy(prior, [tracks], draws), 3,
+                           0.5) / len(cands)
     one = planner.track(pose, cands[:1])
     histories = k * t_steps
     t0 = time.perf_counter()
     expected_entropy_reference(planner.grid, belief, planner.kernel, [one], rng, histories)
     t_ref = time.perf_counter() - t0
+    # agreement of the kernels with their NumPy references on these inputs, per candidate
+    # (the NumPy estimator sizes a batch's windows for the largest, so one at a time)
+    fast_j = expected_entropy(prior, [tracks], draws)
+    ref_j = np.array([expected_entropy_numpy(prior, [planner.track(pose, c[None])], draws)[0]
+                      for c in cands])
+    view = planner.teammate_views([mate], 0)[0]
+    bound_fast = horizon_bound(prior, tracks, view[1])
+    bound_ref = horizon_bound_numpy(prior, tracks, view[1])
+    agreement = {"estimator_max_rel": float(np.max(np.abs(fast_j - ref_j) / np.abs(ref_j))),
+                 "bound_max_abs_nats": float(np.max(np.abs(bound_fast - bound_ref))),
+                 "candidates": len(cands)}
 
     planner, states, mate = _bench_planner_setup(3)
     tracemalloc.start()
@@ -175,11 +227,16 @@ def bench_planner(horizons: tuple[int, ...] = (1, 2, 3, 4, 6, 8), decisions: int
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return {"benchmark": "planner", "rows": rows,
-            "plan_ms": {str(r["horizon"]): r["plan_ms"] for r in rows},
-            "fast_eval_ms": t_fast * 1e3, "reference_eval_ms": t_ref * 1e3,
-            "speedup_vs_reference": t_ref / t_fast, "histories_per_eval": histories,
-            "peak_mb": rss, "traced_peak_mb": peak / 2**20, "cores": os.cpu_count()}
+    plan_ms = {str(r["horizon"]): r["plan_ms"] for r in rows}
+    out = {"benchmark": "planner", "rows": rows, "plan_ms": plan_ms,
+           "fast_eval_ms": t_fast * 1e3, "numpy_eval_ms": t_numpy * 1e3,
+           "reference_eval_ms": t_ref * 1e3, "speedup_vs_reference": t_ref / t_fast,
+           "speedup_vs_numpy": t_numpy / t_fast, "histories_per_eval": histories,
+           "agreement": agreement, "peak_mb": rss, "traced_peak_mb": peak / 2**20,
+           "cores": os.cpu_count()}
+    if "8" in plan_ms and "3" in plan_ms:
+        out["plan_ratio_8_over_3"] = plan_ms["8"] / plan_ms["3"]
+    return out
 
 
 def format_planner_table(result: dict) -> str:
@@ -192,8 +249,15 @@ def format_planner_table(result: dict) -> str:
         lines.append(f"{r['horizon']:>3} {r['search_ms']:>12.1f} {r['track_ms']:>11.1f} "
                      f"{r['plan_ms']:>12.1f} {r['evaluations']:>6}")
     lines.append(f"cost evaluation (N = 3, {result['histories_per_eval']} sampled histories): "
-                 f"fast {result['fast_eval_ms']:.2f} ms, reference "
+                 f"fast {result['fast_eval_ms']:.2f} ms, its NumPy twin "
+                 f"{result['numpy_eval_ms']:.2f} ms, the Monte-Carlo reference "
                  f"{result['reference_eval_ms']:.1f} ms -> {result['speedup_vs_reference']:.0f}x")
+    if "plan_ratio_8_over_3" in result:
+        lines.append(f"N = 8 against N = 3: {result['plan_ratio_8_over_3']:.2f}x")
+    a = result["agreement"]
+    lines.append(f"kernels vs NumPy on {a['candidates']} candidates: estimator "
+                 f"{a['estimator_max_rel']:.1e} relative, bound {a['bound_max_abs_nats']:.1e} "
+                 f"nats")
     lines.append(f"peak memory: {result['peak_mb']:.0f} MB RSS of this process, "
                  f"{result['traced_peak_mb']:.0f} MB allocated by a decision")
     return "\n".join(lines)
@@ -238,10 +302,10 @@ def bench_run(teams: tuple[int, ...] = (2, 4, 8), steps: int = 40, seed: int = 0
         sc = with_overrides(Scenario(), {"team.agents": m, "run.steps": steps, "seed": seed})
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            run_team(sc, Path(tmp) / "memory")
+            mem = run_team(sc, Path(tmp) / "memory")
             t_mem = time.perf_counter() - t0
             t0 = time.perf_counter()
-            code, _ = run_distributed(sc, Path(tmp) / "zenoh", printer=lambda s: None)
+            code, zen = run_distributed(sc, Path(tmp) / "zenoh", printer=lambda s: None)
             t_zen = time.perf_counter() - t0
             same = ((Path(tmp) / "memory" / "steps.jsonl").read_bytes()
                     == (Path(tmp) / "zenoh" / "steps.jsonl").read_bytes())
@@ -250,19 +314,24 @@ def bench_run(teams: tuple[int, ...] = (2, 4, 8), steps: int = 40, seed: int = 0
         sim = steps * sc.world.dt
         rows.append({"agents": m, "steps": steps, "memory_s": t_mem, "zenoh_s": t_zen,
                      "overhead_pct": 100 * (t_zen / t_mem - 1), "realtime_x_zenoh": sim / t_zen,
-                     "realtime_x_memory": sim / t_mem, "identical_logs": same})
+                     "realtime_x_memory": sim / t_mem, "identical_logs": same,
+                     "startup_s_zenoh": zen["startup_s"], "loop_s_zenoh": zen["loop_s"],
+                     "loop_realtime_x_zenoh": sim / zen["loop_s"],
+                     "startup_s_memory": mem["startup_s"], "loop_s_memory": mem["loop_s"]})
     return {"benchmark": "run", "rows": rows, "cores": os.cpu_count()}
 
 
 def format_run_table(r: dict) -> str:
     """The end-to-end benchmark as text."""
-    lines = [f"default scenario end to end (greedy, bound, N = 3; {r['cores']} cores)",
-             f"{'M':>3} {'steps':>6} {'memory [s]':>11} {'zenoh [s]':>10} {'overhead':>9} "
-             f"{'x real time':>12} {'same log':>9}"]
+    lines = [f"default scenario end to end (greedy, bound, N = 3; {r['cores']} cores); "
+             f"x real time = simulated / wall time, start-up included",
+             f"{'M':>3} {'steps':>6} {'memory [s]':>11} {'zenoh [s]':>10} {'start-up [s]':>13} "
+             f"{'overhead':>9} {'x real time':>12} {'loop x':>7} {'same log':>9}"]
     for row in r["rows"]:
         lines.append(f"{row['agents']:>3} {row['steps']:>6} {row['memory_s']:>11.1f} "
-                     f"{row['zenoh_s']:>10.1f} {row['overhead_pct']:>8.0f}% "
-                     f"{row['realtime_x_zenoh']:>12.1f} {row['identical_logs']!s:>9}")
+                     f"{row['zenoh_s']:>10.1f} {row['startup_s_zenoh']:>13.1f} "
+                     f"{row['overhead_pct']:>8.0f}% {row['realtime_x_zenoh']:>12.1f} "
+                     f"{row['loop_realtime_x_zenoh']:>7.1f} {row['identical_logs']!s:>9}")
     return "\n".join(lines)
 
 

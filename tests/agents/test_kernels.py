@@ -125,6 +125,26 @@ def test_entropy_and_fused_update_match_numpy():
     assert z == pytest.approx(float((p * lik).sum()), rel=1e-13)
 
 
+@pytest.mark.parametrize("q", [10.0, 200.0, 0.0], ids=["paper", "wide", "static"])
+def test_fused_filter_step_matches_numpy(q):
+    """GridFilter.step (predict, update, entropy in one compiled pass) equals the NumPy
+    predict + update + entropy to round-off; an underflowing product falls back to them."""
+    grid = Grid(nx=45, ny=38, cell=5.0)
+    rng = np.random.default_rng(6)
+    prior = rng.random(grid.shape) ** 4
+    lik = rng.random(grid.shape)
+    a = GridFilter(grid, RandomWalk(q), prior)
+    h = a.step(lik)
+    post, _ = update(predict(prior / prior.sum(), a.kernel), [lik])
+    np.testing.assert_allclose(a.belief, post, rtol=1e-12, atol=1e-300)
+    assert h == pytest.approx(float(entropy(post, grid.cell_area)), rel=1e-12)
+    tiny = GridFilter(grid, RandomWalk(q), prior)
+    h = tiny.step(np.full(grid.shape, 1e-300) * lik)      # the product underflows
+    post, _ = update(predict(prior / prior.sum(), a.kernel), [np.full(grid.shape, 1e-300) * lik])
+    np.testing.assert_allclose(tiny.belief, post, rtol=1e-12)
+    assert h == pytest.approx(float(entropy(post, grid.cell_area)), rel=1e-12)
+
+
 def test_moments_match_numpy():
     """Mean, covariance and most likely cell in one pass equal the NumPy summaries."""
     rng = np.random.default_rng(4)
