@@ -13,7 +13,10 @@ Eq. 23 KL form of :func:`agents.coupling.most_informative_bound`, with the densi
 built on a uniform node set over the circle by depositing each cell's mass at its bearing
 (linear interpolation) and convolving with the noise density (FFT); the deposit widens each
 component's variance by ``h^2 / 6`` (h = sigma / 4: 1 %), the only approximation.
-``tests/agents/test_bound.py`` checks it against the exact function.
+``tests/agents/test_bound.py`` checks it against the exact function. For bearing sensors
+the same computation is compiled (:func:`agents.kernels.horizon_bound`, the noise convolution
+taken directly on the nodes, each candidate's windows sized for its own footprints; tested
+against :func:`horizon_bound_numpy` to round-off); other sensors take the NumPy path.
 
 Extension over the horizon (tested against the ``joint`` estimate): the coupling term of
 Eq. 5 sums, over the horizon's steps i, the redundancy of the observation *sequences* up to

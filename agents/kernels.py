@@ -1592,10 +1592,14 @@ def warm_up(first: int = 0) -> None:
         fcntl = None
     n = len(_GROUPS)
     for g in [(first + i) % n for i in range(n)]:
-        if fcntl is None:
+        try:
+            fh = open(_lock_path(g), "a") if fcntl is not None else None
+        except OSError:          # e.g. another user's lock file: compile without the lock
+            fh = None
+        if fh is None:
             _warm_group(g)
             continue
-        with open(_lock_path(g), "a") as fh:
+        with fh:
             fcntl.flock(fh, fcntl.LOCK_EX)
             try:
                 _warm_group(g)
