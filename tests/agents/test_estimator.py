@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from _grid_setup import GRID, KERNEL, blob, make_track
+from _grid_setup import GRID, KERNEL, UAV, WORLD, blob, make_track
 
 from agents.estimator import (
     Draws,
@@ -205,3 +205,47 @@ def test_steps_mismatch_is_rejected():
     track = make_track(SENSOR, (100.0, 60.0, NORTH), np.zeros((1, 4)))
     with pytest.raises(ValueError, match="steps"):
         expected_entropy(pp, [track], Draws.draw(np.random.default_rng(0), 4, 4, 1))
+
+
+# --- the estimator contract ------------------------------------------------------------------
+
+def test_estimators_are_interchangeable_behind_the_contract():
+    """The three estimators take (prior, tracks, draws) and return (C, T): the stratified one
+    equals its NumPy twin to round-off, and the Monte-Carlo definition agrees with both
+    within its sampling error."""
+    from agents.estimator import MonteCarloEstimator, StratifiedEstimator
+    from agents.estimator_numpy import StratifiedNumpyEstimator
+
+    prior = blob(100.0, 110.0, 15.0)
+    pp = PredictedPrior.build(GRID, prior, KERNEL, 3)
+    track = make_track(SENSOR, (100.0, 60.0, NORTH), CANDIDATES[:1])
+    draws = Draws.draw(np.random.default_rng(13), 3, 400, 1)
+    fast = StratifiedEstimator()(pp, [track], draws)
+    twin = StratifiedNumpyEstimator()(pp, [track], draws)
+    np.testing.assert_allclose(fast, twin, rtol=1e-10)
+    mc = np.array([MonteCarloEstimator(np.random.default_rng(s), 1)(pp, [track], draws)
+                   for s in range(300)])
+    se = mc.std(axis=0, ddof=1) / math.sqrt(len(mc))
+    assert mc.shape[1:] == fast.shape
+    np.testing.assert_array_less(np.abs(fast - mc.mean(axis=0)), 4.0 * se + 0.02)
+
+
+def test_planner_takes_its_estimator_as_a_component():
+    """A planner given the NumPy twin makes the decision the compiled one makes."""
+    from agents.estimator_numpy import StratifiedNumpyEstimator
+    from agents.planner import RecedingHorizonPlanner
+    from world.scenario import PlannerParams
+
+    params = PlannerParams(budget=12, samples=8)
+
+    def make(estimator):
+        return RecedingHorizonPlanner(GRID, KERNEL, SENSOR, None, UAV, WORLD, params,
+                                      estimator=estimator)
+
+    belief = blob(100.0, 110.0, 15.0)
+    pose = np.array([100.0, 60.0, NORTH])
+    fast = make(None).plan(belief, pose, 0, "individual", [], np.random.default_rng(4))
+    twin = make(StratifiedNumpyEstimator()).plan(belief, pose, 0, "individual", [],
+                                                 np.random.default_rng(4))
+    np.testing.assert_array_equal(fast.controls, twin.controls)
+    assert fast.objective == pytest.approx(twin.objective, rel=1e-10)

@@ -26,8 +26,8 @@ LOSSY = {"comms.latency": 1.5, "comms.loss": 0.2, "comms.jitter": 0.3,
          "comms.bandwidth": 3000.0, "comms.comm_range": 78.0, "seed": 3}
 RUN_TIMEOUT = 40.0    # wall-clock cap of one small run [s]; a healthy one takes a few seconds
 SUMMARY_KEYS = {"steps", "agents", "strategy", "coupling", "transport", "agent_pids", "wall_s",
-                "sim_s", "startup_s", "loop_s", "mean_entropy", "final_entropy", "rmse", "bytes_sent",
-                "messages_dropped"}
+                "sim_s", "startup_s", "loop_s", "mean_entropy", "final_entropy", "rmse",
+                "bytes_sent", "messages_dropped"}
 
 
 def _scenario(**kw) -> Scenario:
