@@ -41,8 +41,6 @@ __all__ = [
     "horizon_bound",
     "horizon_entropy",
     "max_box_sum",
-    "moments",
-    "multiply_normalize_entropy",
     "nearest_max_cell",
     "plogp_sum",
     "predict",
@@ -513,38 +511,6 @@ def entropy(p, log_area):
 
 
 @njit(**_JIT)
-def multiply_normalize_entropy(p, lik, log_area):
-    """Bayes update of ``p`` (ny, nx) by one likelihood ``lik`` (ny, nx) (Eq. 27) fused with
-    its entropy (Eq. 1): returns (posterior, entropy [nats], total). A total below 1e-280
-    returns the unnormalised product and NaN entropy: the caller redoes it in log space
-    (:func:`agents.filter.update`)."""
-    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
-    ny, nx = p.shape
-    post = np.empty((ny, nx))
-    buf = np.empty(nx)
-    z = 0.0
-    for i in range(ny):
-        for e in range(nx):
-            v = p[i, e] * lik[i, e]
-            post[i, e] = v
-            buf[e] = v
-        z += _sum(buf, nx)
-    if not z > _TINY:
-        _flush_off(old)
-        return post, math.nan, z
-    inv = 1.0 / z
-    acc = 0.0
-    for i in range(ny):
-        for e in range(nx):
-            v = post[i, e] * inv
-            post[i, e] = v
-            buf[e] = v * _log(v + _SHIFT)
-        acc += _sum(buf, nx)
-    _flush_off(old)
-    return post, -acc + log_area, z
-
-
-@njit(**_JIT)
 def predict_update_entropy(p, w, lik, log_area):
     """One filter step of a belief ``p`` (ny, nx): the prediction (Eq. 28, as
     :func:`predict`), the Bayes update by the likelihood ``lik`` (ny, nx) (Eq. 27) and the
@@ -590,51 +556,6 @@ def predict_update_entropy(p, w, lik, log_area):
         pf[e] = pf[e] * inv
     _flush_off(old)
     return post, -acc / z + math.log(z) + log_area, z
-
-
-@njit(**_JIT)
-def moments(p, xs, ys):
-    """Mean (2,) [m], covariance (2, 2) [m^2] (cell centres) and the flat index of the most
-    likely cell (the first among equals) of a belief ``p`` (ny, nx), in one pass (as
-    :func:`agents.filter.mean`, :func:`~agents.filter.covariance` and
-    :func:`~agents.filter.map_cell`)."""
-    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
-    ny, nx = p.shape
-    px = np.zeros(nx)
-    py = np.zeros(ny)
-    sxy = 0.0
-    best = -1.0
-    arg = 0
-    for i in range(ny):
-        row = 0.0
-        rx = 0.0
-        for e in range(nx):
-            v = p[i, e]
-            px[e] += v
-            row += v
-            rx += v * xs[e]
-            if v > best:
-                best = v
-                arg = i * nx + e
-        py[i] = row
-        sxy += rx * ys[i]
-    mx = 0.0
-    vxx = 0.0
-    for e in range(nx):
-        mx += px[e] * xs[e]
-        vxx += px[e] * xs[e] * xs[e]
-    my = 0.0
-    vyy = 0.0
-    for i in range(ny):
-        my += py[i] * ys[i]
-        vyy += py[i] * ys[i] * ys[i]
-    mean = np.array([mx, my])
-    cov = np.empty((2, 2))
-    cov[0, 0] = vxx - mx * mx
-    cov[1, 1] = vyy - my * my
-    cov[0, 1] = cov[1, 0] = sxy - mx * my
-    _flush_off(old)
-    return mean, cov, arg
 
 
 @njit(**_JIT)
@@ -1564,11 +1485,13 @@ def as_input(a) -> np.ndarray:
 
 # --- compilation ---------------------------------------------------------------------------------
 
-# Compilation groups of about equal cost (10 s each on the development machine, cold):
-# processes that start together compile different groups and wait for each other's.
+# Compilation groups of about equal cost (about 10 s each on the development machine,
+# cold), of the kernels an agent uses: processes that start together compile different
+# groups and wait for each other's. (predict_update_entropy, for GridFilter.step, compiles
+# on first use.)
 _GROUPS = (("horizon_entropy",),
-           ("predict", "entropy", "multiply_normalize_entropy", "moments", "nearest_max_cell",
-            "cell_likelihood_box", "track", "build_prior", "max_box_sum", "horizon_bound"))
+           ("predict", "entropy", "cell_likelihood_box", "track", "nearest_max_cell",
+            "build_prior", "max_box_sum", "horizon_bound"))
 
 
 def _lock_path(group: int) -> str:
@@ -1608,24 +1531,29 @@ def warm_up(first: int = 0) -> None:
 
 
 def _warm_group(group: int) -> None:
-    """Call the kernels of one group with the argument types of real use."""
+    """Call the kernels of one group with the argument types of real use (inputs built with
+    NumPy, so that a group compiles only its own kernels)."""
     names = _GROUPS[group]
     p = np.full((6, 6), 1.0 / 36.0)
     w = np.array([0.25, 0.5, 0.25])
     xs = np.arange(6) + 0.5
     sq = np.array([[4.0, 4.0], [1.0, 4.0], [1.0, 1.0], [4.0, 1.0]])
-    poses, corners = track(np.array([3.0, 3.0, 0.0]), np.zeros((2, 2)), 1.0, 1.0, 0.2, 9.81,
-                           2.0, 0.7)
-    commons, whole, tables, mass = build_prior(p, w, 2)
+    poses = np.zeros((2, 2, 3)) + 3.0
+    corners = np.broadcast_to(sq, (2, 2, 4, 2)).copy()
+    commons = np.stack([p, p])
+    whole = np.array([(p * np.log(p)).sum()] * 2)
+    tables = np.zeros((2, 7, 7))
+    tables[:, 1:, 1:] = (p * np.log(p)).cumsum(0).cumsum(1)
+    mass = np.zeros((2, 7, 7))
+    mass[:, 1:, 1:] = p.cumsum(0).cumsum(1)
     if "predict" in names:
         predict(p, w)
         entropy(p, 0.0)
-        multiply_normalize_entropy(p, p, 0.0)
-        predict_update_entropy(p, w, p, 0.0)
-        moments(p, xs, xs)
-        nearest_max_cell(p, 1.0, 1.0, xs, xs, 1e-9)
         cell_likelihood_box(0, 0.1, 0.05, 100.0, True, 0.3, np.array([2.0, 2.0, 0.0]), sq,
                             xs, xs, 1.0, 2)
+        track(np.array([3.0, 3.0, 0.0]), np.zeros((2, 2)), 1.0, 1.0, 0.2, 9.81, 2.0, 0.7)
+        nearest_max_cell(p, 1.0, 1.0, xs, xs, 1e-9)
+        build_prior(p, w, 2)
         max_box_sum(mass[0], 2, 2)
         horizon_bound(commons, xs, xs, 0.0, 0.0, 1.0, poses, corners, corners[:1], 0, 0.1,
                       0.05, 100.0, np.array([1.0, 0.5]), 16, 0.1)

@@ -27,10 +27,7 @@ from agents.filter import (
     GridFilter,
     cell_likelihood,
     cell_likelihood_box,
-    covariance,
     entropy,
-    map_cell,
-    mean,
     predict,
     random_walk_kernel,
     update,
@@ -109,20 +106,13 @@ def test_predict_box_equals_full_prediction(seed, ny, nx):
     assert np.all(full[outside] == 0.0)
 
 
-def test_entropy_and_fused_update_match_numpy():
-    """entropy (Eq. 1) and the fused update (Eq. 27) agree with the NumPy functions."""
+def test_entropy_matches_numpy():
+    """entropy (Eq. 1) agrees with the NumPy function."""
     rng = np.random.default_rng(3)
     p = rng.random((50, 60))
     p /= p.sum()
-    lik = rng.random((50, 60))
-    area = 25.0
-    assert kernels.entropy(p, math.log(area)) == pytest.approx(float(entropy(p, area)),
+    assert kernels.entropy(p, math.log(25.0)) == pytest.approx(float(entropy(p, 25.0)),
                                                                rel=1e-13)
-    post, h, z = kernels.multiply_normalize_entropy(p, lik, math.log(area))
-    ref, _ = update(p, [lik])
-    np.testing.assert_allclose(post, ref, rtol=1e-13)
-    assert h == pytest.approx(float(entropy(ref, area)), rel=1e-13)
-    assert z == pytest.approx(float((p * lik).sum()), rel=1e-13)
 
 
 @pytest.mark.parametrize("q", [10.0, 200.0, 0.0], ids=["paper", "wide", "static"])
@@ -143,19 +133,6 @@ def test_fused_filter_step_matches_numpy(q):
     post, _ = update(predict(prior / prior.sum(), a.kernel), [np.full(grid.shape, 1e-300) * lik])
     np.testing.assert_allclose(tiny.belief, post, rtol=1e-12)
     assert h == pytest.approx(float(entropy(post, grid.cell_area)), rel=1e-12)
-
-
-def test_moments_match_numpy():
-    """Mean, covariance and most likely cell in one pass equal the NumPy summaries."""
-    rng = np.random.default_rng(4)
-    grid = Grid(nx=37, ny=23, cell=5.0, x0=-40.0, y0=10.0)
-    p = rng.random(grid.shape) ** 8
-    p /= p.sum()
-    m, c, arg = kernels.moments(p, grid.xs, grid.ys)
-    np.testing.assert_allclose(m, mean(p, grid), rtol=1e-13)
-    np.testing.assert_allclose(c, covariance(p, grid), rtol=1e-9, atol=1e-9)
-    iy, ix = map_cell(p, grid)[0]
-    assert arg == iy * grid.nx + ix
 
 
 @pytest.mark.parametrize("sensor", [BEARING, RANGE], ids=["bearing", "range"])
