@@ -37,7 +37,7 @@ from comms.messages import Control, Likelihood, Observation, Plan, SensorSpec
 from world.footprint import footprint_corners
 from world.kinematics import roll_angle
 from world.scenario import Scenario
-from world.target import RandomWalk
+from world.target import RandomWalk, prior_belief
 
 __all__ = ["AgentCore"]
 
@@ -89,14 +89,14 @@ class AgentCore:
         self._coord_bounds: dict[int, float] = {}
 
     def initial_belief(self) -> NDArray:
-        """The prior P(x_0): uniform (search), or a Gaussian around the target's known start
-        (tracking; ``target.prior = "gaussian"``, needs ``target.start = "fixed"``)."""
+        """The prior P(x_0) (:func:`world.target.prior_belief`): uniform (search), a Gaussian
+        around the target's known start (tracking; ``target.prior = "gaussian"``, needs
+        ``target.start = "fixed"``), or a search prior around a last known position
+        (``lkp``, ``hypotheses``)."""
         t = self.scenario.target
         if t.prior == "uniform":
             return np.full(self.grid.shape, 1.0 / (self.grid.nx * self.grid.ny))
-        gx, gy = np.meshgrid(self.grid.xs, self.grid.ys)
-        b = np.exp(-0.5 * ((gx - t.start_x) ** 2 + (gy - t.start_y) ** 2) / t.prior_std**2)
-        return b / b.sum()
+        return prior_belief(t, self.grid.xs, self.grid.ys)
 
     # --- the step ------------------------------------------------------------------------------
     def begin_step(self, step: int, pose: NDArray) -> None:
@@ -165,8 +165,8 @@ class AgentCore:
                                          self.strategy.coupling, visible, self.rng,
                                          None if same_step else previous,
                                          keep=previous if same_step else None)
-        else:  # the baseline: the proportional seed toward the most likely cell, as it is
-            seed = self.planner.proportional_seed(self.pose, self.filter.belief)
+        else:  # a baseline: its policy's turn rates, as they are
+            seed = self.strategy.policy(self)
             decision = self.planner.plan(self.filter.belief, self.pose, step, "individual", [],
                                          self.rng, start=seed[None], refine=False)
         self._moved = self.strategy.moved(

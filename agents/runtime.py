@@ -31,11 +31,15 @@ from comms.base import Endpoint
 from comms.links import Link, LinkLimits
 from comms.messages import Hello, Likelihood, Observation, Plan, Shutdown, Start, StepRecord
 
-__all__ = ["AgentRuntime", "RunAborted", "round_cap"]
+__all__ = ["AgentRuntime", "RunAborted", "RunComplete", "round_cap"]
 
 
 class RunAborted(RuntimeError):
     """The run was shut down, or a peer stayed silent past the wait limit."""
+
+
+class RunComplete(RunAborted):
+    """The world ended the run before its last step (``run.stop_after_detection``)."""
 
 
 def round_cap(strategy_name: str, n_agents: int, max_rounds: int) -> int:
@@ -83,6 +87,7 @@ class AgentRuntime:
         self.announced: dict[int, dict[int, tuple[int, ...]]] = {}
         # optional: told of every team message this agent's links admit or drop (replays)
         self.message_observer = message_observer
+        self.complete = False                # the world ended the run (Shutdown "done")
         self.ahead = False                   # the core has work it can do while waiting
         self.ahead_s = 0.0
 
@@ -142,6 +147,8 @@ class AgentRuntime:
             if env.src == "world":
                 self.start = msg
         elif isinstance(msg, Shutdown):
+            if env.src == "world" and msg.reason == "done":
+                raise RunComplete(f"agent {self.id}: the world ended the run")
             raise RunAborted(f"agent {self.id}: shut down by the world ({msg.reason})")
         return True
 
@@ -219,8 +226,11 @@ class AgentRuntime:
                     raise RunAborted(f"agent {self.id}: the orchestrator is gone")
         self.pose = np.asarray(self.start.poses[self.id], dtype=float)
         self.core.know_start(self.start.poses)
-        for k in range(self.steps):
-            self.step(k)
+        try:
+            for k in range(self.steps):
+                self.step(k)
+        except RunComplete:
+            self.complete = True      # ended by the world after its last step: a normal end
 
     def step(self, k: int) -> None:
         """One step of the timing model."""

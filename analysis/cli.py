@@ -246,7 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
         cmd.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
         cmd.add_argument("--agents", type=int, help="number of UAVs M")
         cmd.add_argument("--strategy",
-                         choices=("independent", "greedy", "full", "adaptive", "pursuit"))
+                         choices=("independent", "greedy", "full", "adaptive", "pursuit",
+                                  "lawnmower"))
         cmd.add_argument("--coupling", choices=("individual", "bound", "joint"))
         cmd.add_argument("--horizon", type=int, help="N: plans of N + 1 turn rates")
         cmd.add_argument("--steps", type=int, help="steps K to simulate")

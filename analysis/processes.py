@@ -88,7 +88,7 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
         rt.run()
         # linger until the world says the run is over, so the last messages get out
         deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:
+        while not rt.complete and time.monotonic() < deadline:
             env = ep.recv(0.1)
             if env is not None and isinstance(env.msg, Shutdown):
                 break

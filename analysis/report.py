@@ -94,6 +94,8 @@ def write_report(study_dir: str | Path) -> Path:
             lines += ["", f"![paired differences]({fig})"]
     if meta.get("bound_check"):
         lines += _bound_section(d, ok, meta["bound_check"])
+    if meta.get("search"):
+        lines += _search_section(d, ok, factors, pair_on)
     sweeps = _sweep_figures(d, ok, factors, meta)
     if sweeps:
         lines += ["", "## Against the swept factors (means, 95 % intervals over seeds)", ""]
@@ -416,4 +418,100 @@ def _paired_figure(d: Path, ok: list[dict], factors: list[str], pair_on: str) ->
     name = "report_paired.png"
     fig.savefig(d / name)
     plt.close(fig)
+    return name
+
+
+# --- search ----------------------------------------------------------------------------------
+
+SEARCH_TIMES = (60.0, 120.0, 200.0, 300.0, 400.0)
+
+
+def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -> list[str]:
+    """Detection curves (P(detected by t), Wilson intervals) per strategy against the ideal-
+    coverage and random-search anchors, one figure per combination of the other factors;
+    a table of P(detected by t), the restricted mean and the median time to detection, time
+    outside the area and redundancy before the detection, and bytes; paired differences of
+    the restricted detection time against the first strategy (same seeds)."""
+    from analysis.search import anchors, detection_curve, restricted_mean
+
+    others = [f for f in factors if f not in (pair_on,)]
+    groups: dict[tuple, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    for r in ok:
+        groups[tuple(r[f] for f in others)][r[pair_on]].append(r)
+    lines = ["", "## Search: time to the first detection", "",
+             "P(detected by t) with 95 % Wilson intervals; the restricted mean is E[min(T, run "
+             "length)], the median is read off the curve (> run length if it stays below 1/2); "
+             "outside and redundancy are over the steps before the detection (analysis/"
+             "search.py); the anchors are for the same M, footprint width, speed and area.", ""]
+    for gi, key in enumerate(sorted(groups, key=_level_key)):
+        by = groups[key]
+        label = ", ".join(f"{f} = {v}" for f, v in zip(others, key, strict=True) if v != "")
+        horizon = max(_num(r["search_s"]) for rs in by.values() for r in rs)
+        rate = _num(next(iter(by.values()))[0]["sweep_rate"])
+        times = [t for t in SEARCH_TIMES if t <= horizon]
+        lines += [f"### {label or 'all runs'}", "",
+                  "| " + " | ".join([pair_on, "n", *[f"P(by {t:g} s)" for t in times],
+                                     "restricted mean [s]", "median [s]", "outside",
+                                     "redundancy", "bytes"]) + " |",
+                  "|" + "---|" * (len(times) + 7)]
+        curves = {}
+        for name in sorted(by, key=str):
+            rs = by[name]
+            det = [None if r["detect_time_s"] in ("", "None") else _num(r["detect_time_s"])
+                   for r in rs]
+            grid_t = np.arange(0.0, horizon + 1e-9, 1.0)
+            p, lo, hi = detection_curve(det, horizon, grid_t)
+            curves[name] = (grid_t, p, lo, hi)
+            at = [detection_curve(det, horizon, [t]) for t in times]
+            cells = [f"{a[0][0]:.2f} [{a[1][0]:.2f}, {a[2][0]:.2f}]" for a in at]
+            rm, rh, _ = mean_ci(restricted_mean(det, horizon))
+            half = np.flatnonzero(p >= 0.5)
+            median = f"{grid_t[half[0]]:.0f}" if half.size else f"> {horizon:g}"
+            out_m, out_h, _ = mean_ci(_num(r["outside_fraction"]) for r in rs)
+            red_m, red_h, _ = mean_ci(_num(r["redundancy"]) for r in rs)
+            b_m, _, _ = mean_ci(_num(r["bytes_sent"]) for r in rs)
+            lines.append("| " + " | ".join([name, str(len(rs)), *cells, f"{rm:.0f} ± {rh:.0f}",
+                                            median, f"{out_m:.3f} ± {out_h:.3f}",
+                                            f"{red_m:.3f} ± {red_h:.3f}", f"{b_m:.3g}"]) + " |")
+        base = sorted(by, key=str)[0]
+        lines += ["", f"Paired restricted detection time against `{base}` (same seeds; "
+                  f"negative = sooner) [s]: " + ", ".join(
+                      f"{name} {m:+.1f} ± {h:.1f}" for name in sorted(by, key=str)
+                      if name != base for m, h in [_paired_times(by[base], by[name], horizon)])]
+        fig = _search_figure(d, gi, label, curves, anchors(rate, np.arange(0.0, horizon + 1)))
+        lines += ["", f"![{label}]({fig})", ""]
+    return lines
+
+
+def _paired_times(a: list[dict], b: list[dict], horizon: float) -> tuple[float, float]:
+    """Mean and 95 % half-width of min(T_b, H) - min(T_a, H) over the seeds both have."""
+    def t(r):
+        v = r["detect_time_s"]
+        return horizon if v in ("", "None") else min(_num(v), horizon)
+
+    ta = {r["seed"]: t(r) for r in a}
+    diffs = [t(r) - ta[r["seed"]] for r in b if r["seed"] in ta]
+    m, h, _ = mean_ci(diffs)
+    return m, h
+
+
+def _search_figure(d: Path, index: int, label: str, curves: dict, anchor: dict) -> str:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.5, 4.8), dpi=110)
+    ax = fig.subplots()
+    for name, (t, p, lo, hi) in curves.items():
+        line, = ax.step(t, p, where="post", label=str(name))
+        ax.fill_between(t, lo, hi, step="post", alpha=0.15, color=line.get_color())
+    t_a = np.arange(len(next(iter(anchor.values()))))
+    for (name, v), style in zip(anchor.items(), ("k--", "k:"), strict=False):
+        ax.plot(t_a, v, style, label=name)
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("P(target detected by t)")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.set_title(label or "detection", fontsize=9)
+    ax.legend(fontsize=8, loc="upper left")
+    name = f"report_search_{index}.png"
+    fig.savefig(d / name, bbox_inches="tight")
     return name

@@ -55,6 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.search import search_metrics
 from world.footprint import footprint_corners, inside_footprint
 from world.kinematics import roll_angle
 from world.scenario import (
@@ -67,11 +68,14 @@ from world.scenario import (
     with_overrides,
 )
 
-__all__ = ["METRICS", "Study", "load_study", "run_metrics", "run_study"]
+__all__ = ["METRICS", "TRACK_ERROR_M", "Study", "load_study", "run_metrics", "run_study"]
+
+TRACK_ERROR_M = 30.0   # a tracked target: the agents' means within this rms error [m]
 
 METRICS = ("mean_entropy", "final_entropy", "rmse", "first_detection_step",
            "in_view_fraction", "bytes_sent", "messages_sent", "messages_dropped",
-           "plan_ms_per_step", "wall_s")
+           "plan_ms_per_step", "wall_s", "detect_time_s", "search_s", "outside_fraction",
+           "redundancy", "sweep_rate", "track_error_ok")
 
 
 @dataclass(frozen=True)
@@ -87,6 +91,7 @@ class Study:
     designs: dict[str, dict[str, list]] = field(default_factory=dict)
     bound_check: str = ""
     bound_check_every: int = 2
+    search: bool = False        # the report has a search section (detection curves, ...)
 
     @property
     def columns(self) -> list[str]:
@@ -131,7 +136,7 @@ def config_hash(scenario: Scenario) -> str:
     return hashlib.sha256(dump_scenario(scenario).encode()).hexdigest()[:12]
 
 
-_HEAD = {"name", "base", "seeds", "transport", "bound_check", "bound_check_every"}
+_HEAD = {"name", "base", "seeds", "transport", "bound_check", "bound_check_every", "search"}
 
 
 def load_study(path: str | Path) -> Study:
@@ -196,9 +201,12 @@ def load_study(path: str | Path) -> Study:
     every = head.get("bound_check_every", 2)
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ConfigError(f"study.bound_check_every = {every!r}: must be an integer >= 1")
+    search = head.get("search", False)
+    if not isinstance(search, bool):
+        raise ConfigError(f"study.search = {search!r}: must be true or false")
     study = Study(name=str(head.get("name", path.stem)), base=base, factors=factors,
                   seeds=seeds, transport=transport, variants=variants, designs=designs,
-                  bound_check=check, bound_check_every=every)
+                  bound_check=check, bound_check_every=every, search=search)
     study.runs()  # validates every combination now, before anything runs
     return study
 
@@ -261,6 +269,13 @@ def run_metrics(scenario: Scenario, run_dir: Path) -> tuple[dict, list[dict]]:
                                             "messages_sent", "messages_dropped", "wall_s")}
     metrics["in_view_fraction"] = float(np.mean(in_view)) if in_view else math.nan
     metrics["plan_ms_per_step"] = 1e3 * float(np.mean(plan_s)) if plan_s else math.nan
+    metrics.update(search_metrics(scenario, lines))
+    # tracking after the first detection: the fraction of those steps whose rms error of
+    # the agents' means is below 30 m
+    first = metrics["first_detection_step"]
+    after = [r["rms_error"] for r in rows if first is not None and r["step"] >= first]
+    metrics["track_error_ok"] = (float(np.mean(np.array(after) < TRACK_ERROR_M))
+                                 if after else math.nan)
     return metrics, rows
 
 
@@ -391,5 +406,6 @@ def _write_tables(study: Study, out: Path, jobs: dict[str, dict], entries: list,
         {"name": study.name, "factors": study.factors, "columns": factor_cols,
          "variants": study.variants, "designs": study.designs, "seeds": study.seeds,
          "transport": next(iter(jobs.values()))["transport"] if jobs else study.transport,
-         "bound_check": study.bound_check, "runs": len(jobs), "rows": len(rows),
+         "bound_check": study.bound_check, "search": study.search, "runs": len(jobs),
+         "rows": len(rows),
          "failed": sum(r["status"] != "ok" for r in rows)}, indent=2))

@@ -17,7 +17,7 @@ from world.footprint import footprint_corners
 from world.kinematics import roll_angle, step_pose
 from world.scenario import Scenario
 from world.sensors import BearingSensor, RangeSensor, Sensor
-from world.target import RandomWalk
+from world.target import RandomWalk, draw_from_prior, prior_belief
 
 __all__ = ["RunSeeds", "WorldCore", "make_sensor", "sensor_spec", "start_poses"]
 
@@ -101,6 +101,12 @@ class WorldCore:
         t = self.scenario.target
         if t.start == "fixed":
             self.target = np.array([t.start_x, t.start_y], dtype=float)
+        elif t.start == "prior":
+            g = self.scenario.grid
+            xs = g.x0 + (np.arange(g.nx) + 0.5) * g.cell
+            ys = g.y0 + (np.arange(g.ny) + 0.5) * g.cell
+            self.target = draw_from_prior(prior_belief(t, xs, ys), g.x0, g.y0, g.cell,
+                                          self._target_rng)
         else:
             self.target = self.lo + (self.hi - self.lo) * self._target_rng.random(2)
         self.poses = start_poses(self.scenario)

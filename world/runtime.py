@@ -99,6 +99,8 @@ class WorldRuntime:
         try:
             self.started = Start(poses=np.stack([poses[j] for j in range(m)]))
             self.ep.send("team", self.started, 0.0)
+            first = None          # the step of the first detection
+            k = -1
             for k in range(sc.run.steps):
                 wall0 = time.perf_counter()
                 self._wait(lambda k=k: all((k, j) in self.controls for j in range(m)),
@@ -135,7 +137,12 @@ class WorldRuntime:
                     timings_f.flush()
                 if self.progress is not None:
                     self.progress(line | {"_timing": timing})
-            self.ep.send("team", Shutdown(reason="done"), sc.run.steps * sc.world.dt)
+                if first is None and any(not np.isnan(o.z) for o in obs.values()):
+                    first = k
+                if (sc.run.stop_after_detection >= 0 and first is not None
+                        and k >= first + sc.run.stop_after_detection):
+                    break          # the run's job is done (run.stop_after_detection)
+            self.ep.send("team", Shutdown(reason="done"), (k + 1) * sc.world.dt)
             self.loop_s = time.perf_counter() - start_wall
         finally:
             if steps_f is not None:

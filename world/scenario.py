@@ -5,7 +5,7 @@ allowed range in ``dataclasses.field(metadata=...)``; :func:`load_scenario` read
 (``scenarios/default.toml``), :func:`dump_scenario` writes it back, and any bad value raises
 :class:`ConfigError` naming the field (dotted path), the value and what is allowed.
 
-The defaults are the paper's Table 1 (SPEC.md): dt = 1 s, V = 20 m/s, h = 100 m,
+The defaults are the paper's Table 1: dt = 1 s, V = 20 m/s, h = 100 m,
 |u| <= 0.2 rad/s, camera field of view pi/4 rad, P_miss = 0.1, bearing noise 0.05 rad, target
 random walk with q = 10 m^2 per step per axis.
 """
@@ -205,14 +205,22 @@ class TargetParams(_Section):
     _path: typing.ClassVar[str] = "target"
     model: str = _f("random_walk", "", "motion model", choices=("random_walk",))
     q: float = _f(10.0, "m^2", "random-walk variance per step per axis", lo=0.0)
-    start: str = _f("random", "", "initial position: drawn uniformly in the area, or fixed",
-                    choices=("random", "fixed"))
+    start: str = _f("random", "", "initial position: drawn uniformly in the area, fixed, or "
+                    "drawn from the agents' prior (cell by its probability, then uniformly in it)",
+                    choices=("random", "fixed", "prior"))
     start_x: float = _f(500.0, "m", "initial x when start = fixed")
     start_y: float = _f(500.0, "m", "initial y when start = fixed")
-    prior: str = _f("uniform", "", "the agents' initial belief: uniform over the area (search) "
-                    "or a Gaussian around the true start (tracking)",
-                    choices=("uniform", "gaussian"))
-    prior_std: float = _f(30.0, "m", "std of the Gaussian initial belief", lo=0.0, lo_open=True)
+    prior: str = _f("uniform", "", "the agents' initial belief: uniform over the area "
+                    "(search), a Gaussian around the true start (tracking), a Gaussian around a "
+                    "last known position (lkp), or three equal Gaussians around it (hypotheses)",
+                    choices=("uniform", "gaussian", "lkp", "hypotheses"))
+    prior_std: float = _f(30.0, "m", "std of each Gaussian of the initial belief", lo=0.0,
+                          lo_open=True)
+    prior_x: float = _f(500.0, "m", "x of the last known position (prior = lkp, hypotheses)")
+    prior_y: float = _f(500.0, "m", "y of the last known position (prior = lkp, hypotheses)")
+    prior_spread: float = _f(300.0, "m", "prior = hypotheses: distance of the three Gaussians' "
+                             "centres from the last known position, at 90, 210 and 330 degrees",
+                             lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -222,7 +230,8 @@ class TeamParams(_Section):
     _path: typing.ClassVar[str] = "team"
     agents: int = _f(2, "", "number of UAVs M", lo=1, hi=16)
     strategy: str = _f("greedy", "", "cooperation strategy",
-                       choices=("independent", "greedy", "full", "adaptive", "pursuit"))
+                       choices=("independent", "greedy", "full", "adaptive", "pursuit",
+                                "lawnmower"))
     coupling: str = _f("bound", "", "how an agent accounts for the others in its cost",
                        choices=("individual", "bound", "joint"))
     start_y: float = _f(100.0, "m", "UAVs start this far north of the south edge, spread "
@@ -287,6 +296,9 @@ class RunParams(_Section):
 
     _path: typing.ClassVar[str] = "run"
     steps: int = _f(200, "", "simulated steps K", lo=1, hi=1_000_000)
+    stop_after_detection: int = _f(-1, "steps", "end the run this many steps after the first "
+                                   "detection (searching studies); -1 runs all the steps",
+                                   lo=-1, hi=1_000_000)
     predictions: bool = _f(True, "", "log every agent's team-cost predictions (Fig. 6-8) "
                            "each step; they cost planning time and draw from the agent's "
                            "random stream, so turning them off changes the run")
@@ -315,6 +327,12 @@ class Scenario:
             raise ConfigError(f"target.prior = {self.target.prior!r} needs target.start = "
                               f"'fixed' (the Gaussian is centred on the known start), got "
                               f"target.start = {self.target.start!r}")
+        g, t = self.grid, self.target
+        if t.prior in ("lkp", "hypotheses") and not (
+                g.x0 <= t.prior_x <= g.x0 + g.width and g.y0 <= t.prior_y <= g.y0 + g.height):
+            raise ConfigError(f"target.prior_x, target.prior_y = ({t.prior_x!r}, {t.prior_y!r})"
+                              f" m: the last known position must lie in the area "
+                              f"[{g.x0:g}, {g.x0 + g.width:g}] x [{g.y0:g}, {g.y0 + g.height:g}]")
         max_roll = math.atan(self.uav.speed * self.uav.max_turn_rate / self.world.gravity)
         if max_roll + self.uav.fov / 2 >= math.pi / 2 - 1e-6:
             raise ConfigError(

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["MotionModel", "RandomWalk", "reflect_into"]
+__all__ = ["MotionModel", "RandomWalk", "draw_from_prior", "prior_belief", "reflect_into"]
 
 
 def reflect_into(xy: NDArray[np.float64], lo: ArrayLike, hi: ArrayLike) -> NDArray[np.float64]:
@@ -59,3 +59,52 @@ class RandomWalk(MotionModel):
         if lo is not None and hi is not None:
             out = reflect_into(out, lo, hi)
         return out
+
+
+def prior_belief(target, xs: ArrayLike, ys: ArrayLike, true_start=None) -> NDArray[np.float64]:
+    """The agents' initial belief P(x_0) (ny, nx) on cells with centres ``xs`` (nx,), ``ys``
+    (ny,) [m], normalised, for a scenario's ``[target]`` section:
+
+    - ``uniform``: every cell alike (a search with nothing known);
+    - ``gaussian``: N(true start, prior_std^2 I) (tracking a just-detected target; needs
+      ``true_start`` (2,));
+    - ``lkp``: N(last known position, prior_std^2 I), a last known position the target has
+      drifted from;
+    - ``hypotheses``: three equal Gaussians of std prior_std whose centres lie prior_spread
+      from the last known position at 90, 210 and 330 degrees.
+    """
+    gx, gy = np.meshgrid(np.asarray(xs, dtype=float), np.asarray(ys, dtype=float))
+    if target.prior == "uniform":
+        b = np.ones(gx.shape)
+    elif target.prior == "gaussian":
+        cx, cy = (target.start_x, target.start_y) if true_start is None else true_start
+        b = np.exp(-0.5 * ((gx - cx) ** 2 + (gy - cy) ** 2) / target.prior_std**2)
+    elif target.prior == "lkp":
+        b = np.exp(-0.5 * ((gx - target.prior_x) ** 2 + (gy - target.prior_y) ** 2)
+                   / target.prior_std**2)
+    elif target.prior == "hypotheses":
+        b = np.zeros(gx.shape)
+        for deg in (90.0, 210.0, 330.0):
+            a = math.radians(deg)
+            cx = target.prior_x + target.prior_spread * math.cos(a)
+            cy = target.prior_y + target.prior_spread * math.sin(a)
+            b += np.exp(-0.5 * ((gx - cx) ** 2 + (gy - cy) ** 2) / target.prior_std**2)
+    else:
+        raise ValueError(f"unknown target.prior {target.prior!r}")
+    total = b.sum()
+    if not total > 0:
+        raise ValueError(f"target.prior = {target.prior!r} puts no probability in the area")
+    return b / total
+
+
+def draw_from_prior(belief: ArrayLike, x0: float, y0: float, cell: float,
+                    rng: np.random.Generator) -> NDArray[np.float64]:
+    """A position (2,) [m] distributed as the gridded belief (ny, nx) on cells of side
+    ``cell`` [m] from (x0, y0): a cell by its probability, then uniformly inside it — so the
+    truth is drawn from exactly the prior the agents hold."""
+    p = np.asarray(belief, dtype=float)
+    flat = p.ravel() / p.sum()
+    idx = int(np.searchsorted(np.cumsum(flat), rng.random(), side="right"))
+    iy, ix = divmod(min(idx, flat.size - 1), p.shape[1])
+    u = rng.random(2)
+    return np.array([x0 + (ix + u[0]) * cell, y0 + (iy + u[1]) * cell])

@@ -5,6 +5,7 @@ from agents.strategies.base import CooperationStrategy, make_strategy
 from agents.strategies.full import FullCooperation
 from agents.strategies.greedy import GreedySequential
 from agents.strategies.independent import Independent, Pursuit
+from agents.strategies.lawnmower import Lawnmower
 
 __all__ = ["AdaptiveCooperation", "CooperationStrategy", "FullCooperation", "GreedySequential",
-           "Independent", "Pursuit", "make_strategy"]
+           "Independent", "Lawnmower", "Pursuit", "make_strategy"]

@@ -42,6 +42,11 @@ class CooperationStrategy(ABC):
     def done(self, n_agents: int, rnd: int, changed: bool) -> bool:
         """Is planning over after round ``rnd``? ``changed``: did any plan move this round."""
 
+    def policy(self, core) -> np.ndarray:
+        """A baseline's turn rates (T,) for the agent ``core`` (an AgentCore) at its pose,
+        flown as they are (only strategies with ``optimise = False`` have one)."""
+        raise NotImplementedError(f"strategy {self.name!r} optimises; it has no fixed policy")
+
     def moved(self, old: np.ndarray | None, new: np.ndarray) -> bool:
         """Did a plan move by more than the tolerance (or appear)?"""
         return old is None or bool(np.max(np.abs(np.asarray(old) - new)) > self.change_tol)
@@ -50,14 +55,15 @@ class CooperationStrategy(ABC):
 def make_strategy(name: str, coupling: str, max_rounds: int = 4,
                   change_tol: float = 1e-3) -> CooperationStrategy:
     """Build a strategy by name: ``independent``, ``greedy``, ``full``, ``adaptive`` or the
-    baseline ``pursuit``."""
+    baselines ``pursuit`` and ``lawnmower``."""
     from agents.strategies.adaptive import AdaptiveCooperation
     from agents.strategies.full import FullCooperation
     from agents.strategies.greedy import GreedySequential
     from agents.strategies.independent import Independent, Pursuit
+    from agents.strategies.lawnmower import Lawnmower
 
     table = {"independent": Independent, "greedy": GreedySequential, "full": FullCooperation,
-             "adaptive": AdaptiveCooperation, "pursuit": Pursuit}
+             "adaptive": AdaptiveCooperation, "pursuit": Pursuit, "lawnmower": Lawnmower}
     if name not in table:
         raise ValueError(f"strategy must be one of {sorted(table)}, got {name!r}")
     return table[name](coupling=coupling, max_rounds=max_rounds, change_tol=change_tol)

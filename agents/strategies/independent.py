@@ -32,3 +32,7 @@ class Pursuit(Independent):
 
     name = "pursuit"
     optimise = False
+
+    def policy(self, core):
+        """The proportional seed toward the most likely cell (T,)."""
+        return core.planner.proportional_seed(core.pose, core.filter.belief)

@@ -143,3 +143,22 @@ def test_distributed_run_uses_separate_processes_and_leaves_none(runs, strategy)
     assert os.getpid() not in pids
     assert not any(exists(p) for p in pids)
     assert procs_mentioning(str(run["out"])) == {}
+
+
+@pytest.mark.parametrize("strategy", ["greedy", "lawnmower"])
+def test_zenoh_run_ended_after_the_detection_equals_memory(tmp_path, strategy):
+    """run.stop_after_detection over Zenoh: the world ends the run two steps after the first
+    detection, every process exits 0 and none is left, and the log is the in-memory run's."""
+    import psutil
+
+    sc = _scenario(**{"team.strategy": strategy, "run.steps": 60,
+                      "run.stop_after_detection": 2, "target.start_y": 140.0})
+    code, summary, printed = _distributed(sc, tmp_path / "zenoh")
+    assert code == 0, "\n".join(printed) + "\n" + _logs(tmp_path / "zenoh")
+    memory = run_team(sc, tmp_path / "memory")
+    assert summary["first_detection_step"] is not None
+    assert summary["steps"] == summary["first_detection_step"] + 3 == memory["steps"]
+    assert ((tmp_path / "zenoh" / "steps.jsonl").read_bytes()
+            == (tmp_path / "memory" / "steps.jsonl").read_bytes())
+    assert not [p for p in summary["agent_pids"] if psutil.pid_exists(p)
+                and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]

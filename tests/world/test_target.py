@@ -117,3 +117,91 @@ def test_reflect_into_is_mirror_at_the_wall():
     pts = np.column_stack([HI[0] + d, LO[1] - d])
     want = np.column_stack([HI[0] - d, LO[1] + d])
     assert_allclose(reflect_into(pts, LO, HI), want, atol=1e-9)
+
+
+# --- search priors and the truth drawn from them -------------------------------------------------
+
+def _target(**kw):
+    from world.scenario import TargetParams
+
+    return TargetParams(**kw)
+
+
+def test_prior_beliefs_are_normalised_and_centred():
+    """Every prior sums to one; lkp peaks at the last known position; the three hypotheses
+    hold a third of the mass each around their centres."""
+    from world.target import prior_belief
+
+    xs = (np.arange(200) + 0.5) * 5.0
+    ys = (np.arange(200) + 0.5) * 5.0
+    for name in ("uniform", "lkp", "hypotheses"):
+        b = prior_belief(_target(prior=name, prior_std=60.0, prior_x=400.0, prior_y=550.0),
+                         xs, ys)
+        assert b.shape == (200, 200) and np.isclose(b.sum(), 1.0) and np.all(b >= 0)
+    lkp = prior_belief(_target(prior="lkp", prior_std=60.0, prior_x=400.0, prior_y=550.0),
+                       xs, ys)
+    iy, ix = np.unravel_index(np.argmax(lkp), lkp.shape)
+    assert abs(xs[ix] - 400.0) <= 5.0 and abs(ys[iy] - 550.0) <= 5.0
+    hyp = prior_belief(_target(prior="hypotheses", prior_std=50.0, prior_x=500.0,
+                               prior_y=500.0, prior_spread=300.0), xs, ys)
+    gx, gy = np.meshgrid(xs, ys)
+    for deg in (90.0, 210.0, 330.0):
+        cx = 500.0 + 300.0 * np.cos(np.radians(deg))
+        cy = 500.0 + 300.0 * np.sin(np.radians(deg))
+        near = (gx - cx) ** 2 + (gy - cy) ** 2 < 200.0**2     # 4 std
+        assert hyp[near].sum() == pytest.approx(1 / 3, abs=1e-3)
+
+
+def test_truth_drawn_from_the_prior_is_distributed_as_the_prior():
+    """draw_from_prior: the cells of 20 000 draws match the belief (chi-square on 8 x 8
+    blocks, p > 0.001), and every draw lies in its cell."""
+    from scipy import stats
+
+    from world.target import draw_from_prior, prior_belief
+
+    xs = ys = (np.arange(40) + 0.5) * 25.0
+    b = prior_belief(_target(prior="hypotheses", prior_std=80.0, prior_x=500.0,
+                             prior_y=500.0, prior_spread=300.0), xs, ys)
+    rng = np.random.default_rng(0)
+    pts = np.array([draw_from_prior(b, 0.0, 0.0, 25.0, rng) for _ in range(20000)])
+    assert np.all((pts >= 0) & (pts <= 1000))
+    counts, _, _ = np.histogram2d(pts[:, 1], pts[:, 0], bins=8, range=[[0, 1000], [0, 1000]])
+    expected = b.reshape(8, 5, 8, 5).sum(axis=(1, 3)) * len(pts)
+    keep = expected > 5
+    chi2 = ((counts[keep] - expected[keep]) ** 2 / expected[keep]).sum()
+    assert stats.chi2.sf(chi2, keep.sum() - 1) > 1e-3
+
+
+def test_world_starts_the_target_from_the_prior_and_the_agents_hold_it():
+    """target.start = prior: the world's start is drawn (reproducibly) from the prior that
+    the agents' initial belief is."""
+    from analysis.run import build_agent
+    from world.core import WorldCore
+    from world.scenario import Scenario, with_overrides
+
+    sc = with_overrides(Scenario(), {"target.start": "prior", "target.prior": "lkp",
+                                     "target.prior_x": 300.0, "target.prior_y": 700.0,
+                                     "target.prior_std": 40.0})
+    starts = []
+    for seed in range(40):
+        w = WorldCore(sc)
+        w.reset(seed)
+        starts.append(w.target.copy())
+    starts = np.array(starts)
+    assert np.linalg.norm(starts.mean(axis=0) - [300.0, 700.0]) < 25.0
+    assert 25.0 < starts.std(axis=0).mean() < 55.0
+    w = WorldCore(sc)
+    w.reset(3)
+    again = WorldCore(sc)
+    again.reset(3)
+    np.testing.assert_array_equal(w.target, again.target)
+    core = build_agent(sc, 0)
+    assert core.filter.belief.max() == pytest.approx(core.filter.belief[140, 60], rel=1e-6)
+
+
+def test_last_known_position_outside_the_area_is_rejected():
+    """A last known position outside the area names the fields and the area."""
+    from world.scenario import ConfigError, Scenario, with_overrides
+
+    with pytest.raises(ConfigError, match=r"target\.prior_x"):
+        with_overrides(Scenario(), {"target.prior": "lkp", "target.prior_x": 1500.0})

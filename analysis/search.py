@@ -1,0 +1,144 @@
+"""How well a team searches: detection times, their curve against the classic anchors, time
+spent outside the area, and redundancy, from a run's log.
+
+A run's *detection time* is ``(k + 1) dt`` for the first step k at which any agent detected
+the target (its observation is taken during step k), or none: a run of K steps that never
+detects is *censored* at ``K dt``. All runs of a study are censored at the same time, so the
+Kaplan-Meier estimate of ``P(detected by t)`` is the fraction of runs detected by t (t up to
+the censoring time), with a Wilson interval, and the mean time to detection is reported as
+the restricted mean ``E[min(T, K dt)] = integral of P(not detected by t) over [0, K dt]``.
+
+Anchors, for M UAVs sweeping a footprint of width W at speed V over an area A
+(``rate = M W V / A``, the fraction of the area an ideal sweep covers per second):
+the ideal-coverage limit ``min(1, rate t)`` (every point seen once, no overlap, no turns;
+a point stays in the footprint for several steps, so a pass's P_miss hardly matters) and
+random search, Koopman's ``1 - exp(-rate t)``.
+
+*Outside*: the fraction of UAV-steps, before the first detection, with the UAV's ground
+position outside the area. *Redundancy*: of the ground each UAV sweeps for the first time in
+its pass (its footprint at step k minus its own footprint at k - 1), inside the area and
+before the first detection, the fraction that any UAV's footprint had covered in the last
+60 s (steps k - 60 .. k - 1), or a teammate's covers at the same step; on the cells of the
+belief grid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from world.footprint import footprint_corners, inside_footprint
+from world.kinematics import roll_angle
+
+__all__ = ["REDUNDANCY_WINDOW", "anchors", "detection_curve", "restricted_mean",
+           "search_metrics", "wilson"]
+
+REDUNDANCY_WINDOW = 60.0   # [s]
+
+
+def sweep_rate(scenario) -> float:
+    """``M W V / A`` [1/s]: the fraction of the area an ideal sweep covers per second."""
+    u, g = scenario.uav, scenario.grid
+    width = 2.0 * u.altitude * math.tan(0.5 * u.fov)
+    return scenario.team.agents * width * u.speed / (g.width * g.height)
+
+
+def anchors(rate: float, t: NDArray) -> dict[str, NDArray]:
+    """The ideal-coverage limit and random search (Koopman) at times ``t`` [s]."""
+    t = np.asarray(t, dtype=float)
+    return {"ideal coverage": np.minimum(1.0, rate * t),
+            "random search": 1.0 - np.exp(-rate * t)}
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval (lower, upper) of a proportion k / n (95 % by default)."""
+    if n == 0:
+        return math.nan, math.nan
+    p = k / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def detection_curve(times: list[float | None], horizon: float,
+                    t: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """P(detected by t) at times ``t`` (<= the censoring time ``horizon``), with its Wilson
+    interval, from detection times (None = censored at ``horizon``)."""
+    n = len(times)
+    det = np.array([x for x in times if x is not None], dtype=float)
+    p, lo, hi = [], [], []
+    for tt in np.asarray(t, dtype=float):
+        k = int(np.sum(det <= tt + 1e-9))
+        p.append(k / n if n else math.nan)
+        a, b = wilson(k, n)
+        lo.append(a)
+        hi.append(b)
+    return np.array(p), np.array(lo), np.array(hi)
+
+
+def restricted_mean(times: list[float | None], horizon: float) -> list[float]:
+    """``min(T, horizon)`` of each run [s] (its mean is the restricted mean detection time)."""
+    return [min(x, horizon) if x is not None else horizon for x in times]
+
+
+def search_metrics(scenario, lines: list[dict]) -> dict:
+    """The search figures of one run from its per-step log lines (module docstring):
+    ``detect_time_s`` (None if never), ``search_s`` (the censoring time), ``outside_fraction``,
+    ``redundancy`` and ``sweep_rate``."""
+    g, u = scenario.grid, scenario.uav
+    dt = scenario.world.dt
+    first = next((line["step"] for line in lines if any(a["detected"] for a in line["agents"])),
+                 None)
+    searching = [line for line in lines if first is None or line["step"] < first]
+    xs = g.x0 + (np.arange(g.nx) + 0.5) * g.cell
+    ys = g.y0 + (np.arange(g.ny) + 0.5) * g.cell
+    last = np.full((g.ny, g.nx), -np.inf)          # last step each cell was in a footprint
+    window = REDUNDANCY_WINDOW / dt
+    outside = total = 0
+    swept = redundant = 0
+    previous = None
+    for line in searching:
+        k = line["step"]
+        poses = np.array(line["poses"], dtype=float)
+        m = poses.shape[0]
+        roll = roll_angle(np.array(line["controls"], dtype=float), u.speed,
+                          scenario.world.gravity)
+        corners = footprint_corners(poses, roll, u.altitude, u.fov)
+        inside = ((poses[:, 0] >= g.x0) & (poses[:, 0] <= g.x0 + g.width)
+                  & (poses[:, 1] >= g.y0) & (poses[:, 1] <= g.y0 + g.height))
+        outside += int(np.sum(~inside))
+        total += m
+        masks = [_cells(corners[j], xs, ys, g) for j in range(m)]
+        for j in range(m):
+            new = masks[j] if previous is None else masks[j] & ~previous[j]
+            others = np.zeros_like(new)
+            for i in range(m):
+                if i != j:
+                    others |= masks[i]
+            seen = (last >= k - window) | others
+            swept += int(new.sum())
+            redundant += int((new & seen).sum())
+        for j in range(m):
+            last[masks[j]] = k
+        previous = masks
+    return {"detect_time_s": None if first is None else (first + 1) * dt,
+            "search_s": len(lines) * dt,
+            "outside_fraction": outside / total if total else math.nan,
+            "redundancy": redundant / swept if swept else math.nan,
+            "sweep_rate": sweep_rate(scenario)}
+
+
+def _cells(corners: NDArray, xs: NDArray, ys: NDArray, g) -> NDArray[np.bool_]:
+    """Cells (ny, nx) whose centre lies in a footprint (4, 2)."""
+    out = np.zeros((ys.size, xs.size), dtype=bool)
+    ix0 = max(int(np.floor((corners[:, 0].min() - g.x0) / g.cell)), 0)
+    ix1 = min(int(np.ceil((corners[:, 0].max() - g.x0) / g.cell)) + 1, xs.size)
+    iy0 = max(int(np.floor((corners[:, 1].min() - g.y0) / g.cell)), 0)
+    iy1 = min(int(np.ceil((corners[:, 1].max() - g.y0) / g.cell)) + 1, ys.size)
+    if ix0 < ix1 and iy0 < iy1:
+        out[iy0:iy1, ix0:ix1] = inside_footprint(corners, xs[None, ix0:ix1],
+                                                 ys[iy0:iy1, None])
+    return out

@@ -1,0 +1,139 @@
+"""The search measures (analysis/search.py) and the run end after a detection
+(run.stop_after_detection)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from analysis.run import run_team
+from analysis.search import (
+    anchors,
+    detection_curve,
+    restricted_mean,
+    search_metrics,
+    sweep_rate,
+    wilson,
+)
+from world.scenario import Scenario, with_overrides
+
+NORTH = math.pi / 2
+
+
+def _lines(poses_by_step, detect_at=None, controls=None):
+    """Synthetic log lines: poses (K, M, 3), no roll, a detection at ``detect_at``."""
+    out = []
+    for k, poses in enumerate(poses_by_step):
+        m = len(poses)
+        out.append({"step": k, "poses": np.asarray(poses).tolist(),
+                    "controls": [0.0] * m if controls is None else controls,
+                    "agents": [{"detected": [0] if detect_at is not None and k >= detect_at
+                                else []} for _ in range(m)]})
+    return out
+
+
+def test_anchors_wilson_and_curve():
+    """The anchors at the issue's numbers (2 UAVs, 1 km², 82.8 m, 20 m/s: 0.66 and 0.49 at
+    200 s); Wilson brackets the proportion; the curve counts detections by t."""
+    sc = Scenario()
+    rate = sweep_rate(sc)
+    a = anchors(rate, np.array([200.0]))
+    assert a["ideal coverage"][0] == pytest.approx(0.663, abs=1e-3)
+    assert a["random search"][0] == pytest.approx(0.485, abs=1e-3)
+    lo, hi = wilson(30, 100)
+    assert lo < 0.3 < hi and 0.2 < lo and hi < 0.41
+    p, lo, hi = detection_curve([10.0, 50.0, None, 120.0], 200.0, np.array([0, 10, 60, 200]))
+    np.testing.assert_allclose(p, [0.0, 0.25, 0.5, 0.75])
+    assert np.all(lo <= p) and np.all(p <= hi)
+    assert restricted_mean([10.0, None], 200.0) == [10.0, 200.0]
+
+
+def test_straight_flights_have_no_redundancy_and_doubled_tracks_have_all():
+    """Two UAVs flying straight north 300 m apart sweep new ground only; two on the same
+    line sweep nothing new for each other; time outside counts the UAV-steps beyond the edge;
+    the detection time is (first step + 1) dt."""
+    sc = Scenario()
+    apart = [[(300.0, 100.0 + 20 * k, NORTH), (600.0, 100.0 + 20 * k, NORTH)]
+             for k in range(30)]
+    m = search_metrics(sc, _lines(apart))
+    assert m["redundancy"] == pytest.approx(0.0, abs=1e-9)
+    assert m["outside_fraction"] == 0.0 and m["detect_time_s"] is None
+    assert m["search_s"] == 30 * sc.world.dt
+    same = [[(300.0, 100.0 + 20 * k, NORTH), (300.0, 100.0 + 20 * k, NORTH)]
+            for k in range(30)]
+    assert search_metrics(sc, _lines(same))["redundancy"] == pytest.approx(1.0)
+    out = [[(300.0, -200.0 + 20 * k, NORTH)] for k in range(20)]    # 10 of 20 steps outside
+    m = search_metrics(sc, _lines(out, detect_at=15))
+    assert m["detect_time_s"] == 16.0
+    assert m["outside_fraction"] == pytest.approx(10 / 15)
+
+
+def test_circling_is_redundant():
+    """A UAV circling in place re-sweeps its own recent ground."""
+    sc = Scenario()
+    circle = [[(500.0 + 100 * math.cos(0.2 * k), 500.0 + 100 * math.sin(0.2 * k),
+                0.2 * k + NORTH)] for k in range(90)]
+    assert search_metrics(sc, _lines(circle))["redundancy"] > 0.5
+
+
+@pytest.mark.parametrize("after", [0, 4])
+def test_run_ends_after_the_first_detection(tmp_path, after):
+    """run.stop_after_detection = n: the log ends n steps after the first detection, the
+    summary's steps say so, and the run is otherwise the full run's beginning."""
+    base = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 40, "planner.budget": 6,
+            "planner.samples": 2, "team.agents": 2, "target.start": "fixed",
+            "target.start_x": 150.0, "target.start_y": 140.0, "team.start_y": 60.0,
+            "team.spacing": 60.0, "run.predictions": False}
+    full = run_team(with_overrides(Scenario(), base), tmp_path / "full")
+    short = run_team(with_overrides(Scenario(), {**base, "run.stop_after_detection": after}),
+                     tmp_path / "short")
+    first = full["first_detection_step"]
+    assert first is not None and first + after + 1 < 40
+    assert short["steps"] == first + after + 1
+    a = (tmp_path / "full" / "steps.jsonl").read_text().splitlines()
+    b = (tmp_path / "short" / "steps.jsonl").read_text().splitlines()
+    assert b == a[:len(b)]
+    assert json.loads(b[-1])["step"] == first + after
+
+
+def test_search_study_report(tmp_path):
+    """A study with study.search = true: runs.csv carries the search columns and REPORT.md a
+    search section with the curve table, the paired detection times and a figure."""
+    import csv
+
+    from analysis.report import write_report
+    from analysis.study import load_study, run_study
+
+    f = tmp_path / "s.toml"
+    f.write_text('''
+[study]
+name = "tiny_search"
+seeds = 3
+transport = "memory"
+search = true
+
+[base]
+"grid.width" = 300.0
+"grid.height" = 300.0
+"run.steps" = 25
+"run.predictions" = false
+"planner.budget" = 4
+"planner.samples" = 2
+"target.start" = "prior"
+"run.stop_after_detection" = 2
+
+[factors]
+"team.strategy" = ["lawnmower", "independent"]
+''')
+    rows = run_study(load_study(f), tmp_path / "out", workers=1)
+    assert all(r["status"] == "ok" for r in rows)
+    with (tmp_path / "out" / "runs.csv").open() as fh:
+        table = list(csv.DictReader(fh))
+    assert {"detect_time_s", "outside_fraction", "redundancy", "sweep_rate"} <= set(table[0])
+    text = write_report(tmp_path / "out").read_text()
+    assert "## Search: time to the first detection" in text
+    assert "Paired restricted detection time against `independent`" in text
+    assert (tmp_path / "out" / "report_search_0.png").is_file()
