@@ -227,6 +227,25 @@ class PredictedPrior:
                 [diffusion_pad(self.kernel, t - 1 - s) for s in range(t)], dtype=np.int64))
         return self._box_mass["pads"]
 
+    def coarse_last(self, factor: int) -> tuple[NDArray, NDArray, NDArray, float]:
+        """The belief at the horizon's last step summed over blocks of ``factor`` x
+        ``factor`` crop cells (ny, nx), the blocks' centres xs (nx,), ys (ny,) [m] and their
+        side [m] (computed once)."""
+        key = ("coarse", factor)
+        if key not in self._box_mass:
+            last = self.commons[-1]
+            sy, sx = last.shape
+            ny, nx = -(-sy // factor), -(-sx // factor)
+            pad = np.zeros((ny * factor, nx * factor))
+            pad[:sy, :sx] = last
+            blocks = pad.reshape(ny, factor, nx, factor).sum(axis=(1, 3))
+            x0, y0 = self.origin
+            side = factor * self.grid.cell
+            self._box_mass[key] = (np.ascontiguousarray(blocks),
+                                   x0 + side * (np.arange(nx) + 0.5),
+                                   y0 + side * (np.arange(ny) + 0.5), side)
+        return self._box_mass[key]
+
     def samples_per_step(self, draws: Draws, span: float | None) -> NDArray[np.int64]:
         """Samples K_t (T,) of the first-detection branches of each step: all K, but fewer
         for a step where no footprint-sized box (side ``span`` [m]) holds 5 % of the mass

@@ -40,11 +40,13 @@ __all__ = [
     "entropy",
     "horizon_bound",
     "horizon_entropy",
+    "horizon_reach",
     "max_box_sum",
     "nearest_max_cell",
     "plogp_sum",
     "predict",
     "predict_update_entropy",
+    "reach_weights",
     "track",
     "warm_up",
 ]
@@ -1248,6 +1250,134 @@ def _branch_log_space(t, belief, pred, by0, bx0, by_n, bx_n, pdw, muw, sigma, ci
             belief[i, e] = v
             acc += v * math.log(v + _SHIFT)
     return 0, by_n, 0, bx_n, -acc + log_area
+
+
+# --- the value beyond the horizon -------------------------------------------------------------
+
+@njit(**_INLINE)
+def _bilinear(field, x0, y0, side, x, y):
+    """``field`` (ny, nx) of coarse cells of ``side`` from (x0, y0), interpolated bilinearly
+    between cell centres at (x, y) (held constant beyond the outer centres); 0 outside."""
+    ny, nx = field.shape
+    u = (x - x0) / side - 0.5
+    v = (y - y0) / side - 0.5
+    if u < -0.5 or v < -0.5 or u > nx - 0.5 or v > ny - 0.5:
+        return 0.0
+    u = min(max(u, 0.0), nx - 1.0)
+    v = min(max(v, 0.0), ny - 1.0)
+    i0 = min(int(v), ny - 1)
+    j0 = min(int(u), nx - 1)
+    i1 = min(i0 + 1, ny - 1)
+    j1 = min(j0 + 1, nx - 1)
+    fv = v - i0
+    fu = u - j0
+    return ((field[i0, j0] * (1.0 - fu) + field[i0, j1] * fu) * (1.0 - fv)
+            + (field[i1, j0] * (1.0 - fu) + field[i1, j1] * fu) * fv)
+
+
+@njit(**_INLINE)
+def _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, p_miss, speed,
+         tau, step, x, y, ch, sh, t0, t_end):
+    """A straight leg from (x, y) along (ch, sh), from time t0 [s]: the discounted density it
+    sweeps (per metre of width), and where and when it leaves the area (or the time runs
+    out): (value, x, y, t)."""
+    acc = 0.0
+    t = t0
+    entered = False
+    t_steps = corners.shape[1]
+    while t < t_end:
+        x += step * ch
+        y += step * sh
+        t += step / speed
+        if x < lo_x or x > hi_x or y < lo_y or y > hi_y:
+            if entered:
+                break
+            continue
+        entered = True
+        v = _bilinear(density, x0, y0, side, x, y) * _bilinear(claim, x0, y0, side, x, y)
+        if v > 0.0:
+            for q in range(t_steps):       # what this plan's own footprints leave
+                if _inside(corners[c, q], x, y):
+                    v *= p_miss
+            acc += v * _exp(-t / tau)
+    return acc, x, y, t
+
+
+@njit(**_JIT)
+def horizon_reach(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, poses, corners,
+                  p_miss, speed, turn_rate, width, tau, step, aims):
+    """The probability each candidate can sweep after the horizon (C,): from its last pose,
+    the best of its departures — straight on, turned by 45, 90, 135 or 180 degrees, or
+    turned toward one of the points ``aims`` (A, 2) [m] (where the most probability lies),
+    the turn at the turn-rate bound — each a straight leg to the area's edge and, after a
+    U-turn (pi R / V), a leg back one footprint width to the left or the right (a sweep from
+    where the plan ends), over ``3 tau`` of flight, sampled every ``step`` [m], collecting
+    ``density * claim * width * step`` a sample, discounted by ``exp(-time / tau)``.
+
+    density (ny, nx): the belief at the horizon's last step [probability per m^2] on coarse
+    cells of ``side`` from (x0, y0), interpolated between cell centres; claim (ny, nx): the
+    share no teammate sweeps sooner; the area [lo, hi]; poses (C, T, 3), corners (C, T, 4, 2)
+    of the candidates' views: ground that the candidate's own footprints cover over the
+    horizon keeps ``P_miss^n`` of its density (n footprints). [m], [m/s], [rad/s], [s].
+    """
+    old = _flush_on()
+    n_cand, t_steps = poses.shape[0], poses.shape[1]
+    out = np.zeros(n_cand)
+    t_end = 3.0 * tau
+    u_turn = _PI / turn_rate
+    for c in range(n_cand):
+        px, py, psi = poses[c, t_steps - 1, 0], poses[c, t_steps - 1, 1], poses[c, t_steps - 1, 2]
+        best = 0.0
+        for d in range(8 + aims.shape[0]):
+            if d < 8:
+                turn = (d + 1) // 2 * (0.25 * _PI)
+                head = psi + (turn if d % 2 == 1 else -turn)
+            else:
+                head = _atan2(aims[d - 8, 1] - py, aims[d - 8, 0] - px)
+                turn = abs(_wrap(head - psi))
+            ch = math.cos(head)
+            sh = math.sin(head)
+            v1, x, y, t = _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners,
+                               c, p_miss, speed, tau, step, px, py, ch, sh, turn / turn_rate,
+                               t_end)
+            v2 = 0.0
+            if t + u_turn < t_end:
+                for lr in (-1.0, 1.0):   # back along the next strip, left or right
+                    bx = x - step * ch + lr * width * (-sh)
+                    by = y - step * sh + lr * width * ch
+                    v, _, _, _ = _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y,
+                                      corners, c, p_miss, speed, tau, step, bx, by, -ch, -sh,
+                                      t + u_turn, t_end)
+                    v2 = max(v2, v)
+            best = max(best, v1 + v2)
+        out[c] = best * width * step
+    _flush_off(old)
+    return out
+
+
+@njit(**_JIT)
+def reach_weights(poses, cxs, cys, speed, width, tau):
+    """``e_k`` (P, K) of coarse cells (K = len(cys) * len(cxs)) for UAVs at poses (P, 3): how
+    much of each cell the UAV sweeps if it flies straight on, ``exp(-time / tau)`` on the
+    strip ahead of it (a Gaussian profile across it of std width / 2), 0 behind it."""
+    n = poses.shape[0]
+    ny, nx = cys.size, cxs.size
+    out = np.zeros((n, ny * nx))
+    for p in range(n):
+        ch = math.cos(poses[p, 2])
+        sh = math.sin(poses[p, 2])
+        for i in range(ny):
+            for e in range(nx):
+                dx = cxs[e] - poses[p, 0]
+                dy = cys[i] - poses[p, 1]
+                along = dx * ch + dy * sh
+                across = -dx * sh + dy * ch
+                if along < -0.5 * width:
+                    continue
+                lat = across / (0.5 * width)
+                out[p, i * nx + e] = (_exp(-0.5 * lat * lat)
+                                      * _exp(-max(along, 0.0) / speed / tau))
+    return out
 
 
 # --- the most informative bound over the horizon (Eq. 21-23) -----------------------------------

@@ -136,13 +136,27 @@ class DecisionContext:
                 self._memo[keys[i]] = v
         return np.array([self._memo[key] for key in keys])
 
+    def reach(self, controls: NDArray, claim: NDArray) -> NDArray[np.float64]:
+        """The probability each candidate (C,) can sweep after the horizon, less what
+        teammates claim (:meth:`RecedingHorizonPlanner.horizon_reach`)."""
+        return self.planner.horizon_reach(self.prior, self.planner.track(self.pose, controls),
+                                          claim)
+
     def speculate(self) -> bool:
         """Evaluate one more batch of the individual-only search (the candidate set first,
         then the coordinate refinement ``plan`` would make with no coupling), for later
         lookups; False when that search is over."""
         if self._spec is None:
-            self._spec = self.planner._search(self, lambda c: self.individual(c).sum(axis=1),
-                                              True)
+            p = self.planner
+            kappa = p.terminal_weight(self.prior)
+
+            claim = p.claims(self.prior, []) if kappa > 0 else None
+
+            def value(c):   # what plan() would minimise with nobody's plan known
+                v = self.individual(c).sum(axis=1)
+                return v - kappa * self.reach(c, claim) if kappa > 0 else v
+
+            self._spec = p._search(self, value, True)
         before = len(self._memo)
         try:
             next(self._spec)
@@ -299,6 +313,63 @@ class RecedingHorizonPlanner:
         w = coupling_weights(self.steps, self.params.coupling_extension)
         return sum(horizon_bound(prior, own, corners) @ w for _, corners in others)
 
+    # --- the value beyond the horizon (planner.terminal = "reach") -----------------------------
+    def terminal_weight(self, prior: PredictedPrior) -> float:
+        """kappa [nats per unit probability]: what finding the target is worth, the entropy
+        at the horizon's end above that of a belief just after a detection
+        (``planner.terminal_entropy``); 0 with ``planner.terminal = "none"``, and it fades to
+        0 once the target is found (the belief's entropy falls to that level)."""
+        if self.params.terminal != "reach":
+            return 0.0
+        return max(float(prior.entropies()[-1]) - self.params.terminal_entropy, 0.0)
+
+    def _coarse(self, prior: PredictedPrior) -> tuple:
+        factor = max(1, round(self.params.terminal_cell / self.grid.cell))
+        return prior.coarse_last(factor)
+
+    def horizon_reach(self, prior: PredictedPrior, track: SensorTrack,
+                      claim: NDArray) -> NDArray[np.float64]:
+        """The probability each candidate (C,) can sweep after the horizon
+        (:func:`agents.kernels.horizon_reach`): the best straight run from its last pose over
+        what its own plan leaves and no teammate claims (``claim`` (ny, nx)), discounted by
+        ``exp(-time / planner.terminal_tau)``."""
+        coarse, cxs, cys, side = self._coarse(prior)
+        g, u = self.grid, self.uav
+        x0, y0 = cxs[0] - side / 2, cys[0] - side / 2
+        return kernels.horizon_reach(coarse / (side * side), claim, x0, y0, side, g.x0, g.y0,
+                                     g.x0 + g.nx * g.cell, g.y0 + g.ny * g.cell,
+                                     kernels.as_input(track.poses),
+                                     kernels.as_input(track.corners), float(self.sensor.p_miss),
+                                     u.speed, u.max_turn_rate, self._width(),
+                                     self.params.terminal_tau, 20.0, self._aims(prior, claim))
+
+    def _aims(self, prior: PredictedPrior, claim: NDArray) -> NDArray[np.float64]:
+        """(A, 2) the centres of the four coarse cells holding the most unclaimed probability
+        (departures toward them are tried, so that a small distant blob is not missed
+        between the fixed headings)."""
+        coarse, cxs, cys, _ = self._coarse(prior)
+        score = (coarse * claim).ravel()
+        top = np.argsort(-score, kind="stable")[:4]
+        iy, ix = np.divmod(top, coarse.shape[1])
+        return np.ascontiguousarray(np.stack([cxs[ix], cys[iy]], axis=-1))
+
+    def _width(self) -> float:
+        return 2.0 * self.uav.altitude * math.tan(0.5 * self.uav.fov)
+
+    def claims(self, prior: PredictedPrior,
+               others: list[tuple[SensorTrack, NDArray]]) -> NDArray[np.float64]:
+        """(ny, nx) the share of each coarse cell no teammate sweeps sooner,
+        ``prod_m (1 - e_m)``, e_m from teammate m's last planned pose: the strip ahead of it,
+        discounted by the time to get there (each teammate's reach claims the mass it is
+        heading for)."""
+        coarse, cxs, cys, _ = self._coarse(prior)
+        if not others:
+            return np.ones(coarse.shape)
+        last = np.array([tr.poses[0, -1] for tr, _ in others], dtype=float)
+        e = kernels.reach_weights(last, cxs, cys, self.uav.speed, self._width(),
+                                  self.params.terminal_tau)
+        return np.ascontiguousarray(np.prod(1.0 - e, axis=0).reshape(coarse.shape))
+
     def draws(self, rng: np.random.Generator, n_others: int, samples: int | None = None) -> dict:
         """Common random numbers of one decision, for the own sensor and for the team;
         ``samples`` histories per sensor (default: the planner's) spread over the steps."""
@@ -400,18 +471,25 @@ class RecedingHorizonPlanner:
         others = self.teammate_views(plans, step) if coupling != "individual" else []
         team_draws = Draws.draw(rng, self.steps, ctx.k, 1 + len(others))
         prior = ctx.prior
+        kappa = self.terminal_weight(prior)
+        claim = self.claims(prior, others) if kappa > 0 else None
         if coupling == "joint" and others:
-            def value(controls):
+            def entropies(controls):
                 own = self.track(ctx.pose, controls)
                 return self.estimator(prior, [own] + [o[0] for o in others],
                                       team_draws).sum(axis=1)
         elif coupling == "bound" and others:
-            def value(controls):
+            def entropies(controls):
                 return (ctx.individual(controls).sum(axis=1)
                         + self.coupling(prior, self.track(ctx.pose, controls), others))
         else:
-            def value(controls):
+            def entropies(controls):
                 return ctx.individual(controls).sum(axis=1)
+
+        def value(controls):   # the terminal value beyond the horizon is subtracted
+            if kappa > 0:
+                return entropies(controls) - kappa * ctx.reach(controls, claim)
+            return entropies(controls)
         *_, (best, best_v, _, _, used) = self._search(ctx, value, refine)
         track = self.track(ctx.pose, best[None])
         best_ind = float(ctx.individual(best[None])[0].sum())

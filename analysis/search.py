@@ -15,11 +15,13 @@ a point stays in the footprint for several steps, so a pass's P_miss hardly matt
 random search, Koopman's ``1 - exp(-rate t)``.
 
 *Outside*: the fraction of UAV-steps, before the first detection, with the UAV's ground
-position outside the area. *Redundancy*: of the ground each UAV sweeps for the first time in
-its pass (its footprint at step k minus its own footprint at k - 1), inside the area and
-before the first detection, the fraction that any UAV's footprint had covered in the last
-60 s (steps k - 60 .. k - 1), or a teammate's covers at the same step; on the cells of the
-belief grid.
+position outside the area. *Redundancy*: of the ground each UAV sweeps anew in its pass
+(its footprint at step k minus what its own footprints covered in the last 10 s: a
+footprint 83 m long advancing 20 m a step, or swinging with the roll, overlaps its own
+recent ones by construction), inside the area and before the first detection, the fraction
+that a teammate had covered in the last 60 s (or covers at the same step) or the UAV itself
+had covered 10 to 60 s before (circling back over its own track); on the cells of the belief
+grid.
 """
 
 from __future__ import annotations
@@ -32,10 +34,11 @@ from numpy.typing import NDArray
 from world.footprint import footprint_corners, inside_footprint
 from world.kinematics import roll_angle
 
-__all__ = ["REDUNDANCY_WINDOW", "anchors", "detection_curve", "restricted_mean",
-           "search_metrics", "wilson"]
+__all__ = ["PASS_WINDOW", "REDUNDANCY_WINDOW", "anchors", "detection_curve",
+           "restricted_mean", "search_metrics", "wilson"]
 
-REDUNDANCY_WINDOW = 60.0   # [s]
+REDUNDANCY_WINDOW = 60.0   # ground covered this recently is searched again [s]
+PASS_WINDOW = 10.0         # a UAV's own footprints this recent are its current pass [s]
 
 
 def sweep_rate(scenario) -> float:
@@ -95,11 +98,13 @@ def search_metrics(scenario, lines: list[dict]) -> dict:
     searching = [line for line in lines if first is None or line["step"] < first]
     xs = g.x0 + (np.arange(g.nx) + 0.5) * g.cell
     ys = g.y0 + (np.arange(g.ny) + 0.5) * g.cell
-    last = np.full((g.ny, g.nx), -np.inf)          # last step each cell was in a footprint
+    m_agents = scenario.team.agents
+    # per UAV, the last step each cell was in its footprint
+    last = np.full((m_agents, g.ny, g.nx), -np.inf)
     window = REDUNDANCY_WINDOW / dt
+    own = PASS_WINDOW / dt
     outside = total = 0
     swept = redundant = 0
-    previous = None
     for line in searching:
         k = line["step"]
         poses = np.array(line["poses"], dtype=float)
@@ -113,17 +118,15 @@ def search_metrics(scenario, lines: list[dict]) -> dict:
         total += m
         masks = [_cells(corners[j], xs, ys, g) for j in range(m)]
         for j in range(m):
-            new = masks[j] if previous is None else masks[j] & ~previous[j]
-            others = np.zeros_like(new)
+            new = masks[j] & ~(last[j] >= k - own)          # beyond its own current pass
+            seen = last[j] >= k - window                     # itself, 10 to 60 s ago
             for i in range(m):
                 if i != j:
-                    others |= masks[i]
-            seen = (last >= k - window) | others
+                    seen |= masks[i] | (last[i] >= k - window)   # a teammate, now or lately
             swept += int(new.sum())
             redundant += int((new & seen).sum())
         for j in range(m):
-            last[masks[j]] = k
-        previous = masks
+            last[j][masks[j]] = k
     return {"detect_time_s": None if first is None else (first + 1) * dt,
             "search_s": len(lines) * dt,
             "outside_fraction": outside / total if total else math.nan,

@@ -21,10 +21,12 @@ A study file (TOML)::
     [[designs]]                          # optional: several sweeps in one study, column
     name = "latency"                     # "design"; each is crossed with [factors]
     factors = {"comms.latency" = [0.0, 1.0, 2.5]}
+    variants = ["surfing"]               # optional: only these variants in this design
 
 With variants, every variant is crossed with the factors (a variant's overrides win over the
-factors'); with designs, the study is the union of the designs, and a run that two designs
-share (the same resolved config) is run once. ``study.bound_check = "<variant or strategy>"``
+factors'), in every design unless the design names its own subset; with designs, the study
+is the union of the designs, and a run that two designs share (the same resolved config) is
+run once. ``study.bound_check = "<variant or strategy>"``
 checks the coupling bound (:mod:`analysis.boundcheck`) on that variant's two-agent runs,
 every ``study.bound_check_every`` steps.
 
@@ -92,6 +94,7 @@ class Study:
     bound_check: str = ""
     bound_check_every: int = 2
     search: bool = False        # the report has a search section (detection curves, ...)
+    design_variants: dict[str, list[str]] = field(default_factory=dict)  # design -> subset
 
     @property
     def columns(self) -> list[str]:
@@ -110,6 +113,8 @@ class Study:
             factors = {**self.factors, **dfactors}
             keys = list(factors)
             for vname, voverrides in variants.items():
+                if dname in self.design_variants and vname not in self.design_variants[dname]:
+                    continue
                 for values in itertools.product(*(factors[k] for k in keys)):
                     combo = dict(zip(keys, values, strict=True))
                     label = ({"design": dname} if self.designs else {}) | (
@@ -178,18 +183,26 @@ def load_study(path: str | Path) -> Study:
             raise ConfigError(f"variants.{vname} = {vover!r}: must be a non-empty table of "
                               f"dotted overrides")
         variants[vname] = _flatten(vover)
-    designs = {}
+    designs, design_variants = {}, {}
     dlist = data.get("designs", [])
     if not isinstance(dlist, list) or not all(isinstance(d, dict) for d in dlist):
         raise ConfigError("designs must be an array of tables ([[designs]])")
     for i, d in enumerate(dlist):
-        extra = sorted(set(d) - {"name", "factors"})
+        extra = sorted(set(d) - {"name", "factors", "variants"})
         if extra or not isinstance(d.get("name"), str) or not d.get("name"):
-            raise ConfigError(f"designs[{i}]: needs a name (a string) and factors, and nothing "
-                              f"else" + (f"; got {extra[0]}" if extra else ""))
+            raise ConfigError(f"designs[{i}]: needs a name (a string) and factors, optionally "
+                              f"variants, and nothing else"
+                              + (f"; got {extra[0]}" if extra else ""))
         if d["name"] in designs:
             raise ConfigError(f"designs[{i}].name = {d['name']!r}: used twice")
         designs[d["name"]] = _levels(d.get("factors", {}), f"designs.{d['name']}.factors")
+        if "variants" in d:
+            subset = d["variants"]
+            if (not isinstance(subset, list) or not subset
+                    or not all(isinstance(v, str) and v in variants for v in subset)):
+                raise ConfigError(f"designs.{d['name']}.variants = {subset!r}: must be a "
+                                  f"non-empty list of the study's variants: {sorted(variants)}")
+            design_variants[d["name"]] = list(subset)
     check = head.get("bound_check", "")
     if not isinstance(check, str):
         raise ConfigError(f"study.bound_check = {check!r}: must be a variant or strategy name")
@@ -206,7 +219,8 @@ def load_study(path: str | Path) -> Study:
         raise ConfigError(f"study.search = {search!r}: must be true or false")
     study = Study(name=str(head.get("name", path.stem)), base=base, factors=factors,
                   seeds=seeds, transport=transport, variants=variants, designs=designs,
-                  bound_check=check, bound_check_every=every, search=search)
+                  bound_check=check, bound_check_every=every, search=search,
+                  design_variants=design_variants)
     study.runs()  # validates every combination now, before anything runs
     return study
 

@@ -265,6 +265,18 @@ class PlannerParams(_Section):
     coordination_threshold: float = _f(
         1.0, "nats", "adaptive strategy: an agent sends its plans to a teammate only while the "
         "bound on their coupling over the horizon reaches this", lo=0.0)
+    terminal: str = _f("none", "", "the value beyond the horizon: none (the paper's cost) or "
+                       "reach (the probability left where the UAV can sweep next, discounted "
+                       "by the time to get there, less what teammates can reach sooner)",
+                       choices=("none", "reach"))
+    terminal_tau: float = _f(30.0, "s", "reach: time scale of the discount of what the UAV can "
+                             "sweep after the horizon", lo=0.0, lo_open=True)
+    terminal_entropy: float = _f(6.5, "nats", "reach: the entropy of a belief just after a "
+                                 "detection; the reach is worth the entropy above it per unit "
+                                 "of probability, so it fades once the target is found",
+                                 lo=-100.0, hi=100.0)
+    terminal_cell: float = _f(40.0, "m", "reach: side of the coarse cells it is computed on "
+                              "(a whole number of grid cells)", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -87,6 +87,19 @@ def test_designs_and_variants_expand_and_share_runs(study_dir):
     assert len(steps) == 24 * 4
 
 
+def test_a_design_can_run_a_subset_of_the_variants(tmp_path):
+    """designs.<name>.variants restricts that design to the named variants; the others run
+    every variant."""
+    f = tmp_path / "subset.toml"
+    f.write_text(STUDY.format(base=(ROOT / "scenarios" / "default.toml").as_posix())
+                 + 'variants = ["surfing"]\n')
+    runs = load_study(f).runs()
+    assert {c["variant"] for c, _, _ in runs if c["design"] == "map"} == {"surfing"}
+    assert {c["variant"] for c, _, _ in runs if c["design"] == "latency"} == {
+        "independent", "surfing"}
+    assert len(runs) == 2 * 2 * 2 + 1 * 4 * 2
+
+
 def test_bound_check_runs_on_the_named_variant_only(study_dir):
     """Every independent (horizon 3) run has its bound check; surfing runs have none."""
     _, rows, out = study_dir
@@ -114,10 +127,13 @@ def test_report_has_the_bound_check_and_a_figure_per_design(study_dir):
     ("[[designs]]\nfactors = {}\n", "designs[0]: needs a name"),
     ("[[designs]]\nname = 'a'\nfactors = { 'comms.loss' = 0.1 }\n", "designs.a.factors"),
     ("[[designs]]\nname = 'a'\n[[designs]]\nname = 'a'\n", "used twice"),
+    ("[variants]\nv = { 'team.agents' = 2 }\n[[designs]]\nname = 'a'\nvariants = ['w']\n",
+     "designs.a.variants = ['w']"),
     ("[study]\nbound_check = 'telepathy'\n", "study.bound_check = 'telepathy'"),
     ("[study]\nbound_check_every = 0\n", "study.bound_check_every = 0"),
 ], ids=["variant-not-table", "variant-empty", "variant-bad-value", "design-no-name",
-        "design-bad-levels", "design-twice", "bound-check-name", "bound-check-every"])
+        "design-bad-levels", "design-twice", "design-variants",
+        "bound-check-name", "bound-check-every"])
 def test_bad_variants_and_designs_are_named(tmp_path, text, needle):
     """A bad variant, design or bound-check field raises ConfigError naming it."""
     f = tmp_path / "bad.toml"
