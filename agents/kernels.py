@@ -1276,15 +1276,32 @@ def _bilinear(field, x0, y0, side, x, y):
 
 
 @njit(**_INLINE)
-def _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, p_miss, speed,
-         tau, step, x, y, ch, sh, t0, t_end):
-    """A straight leg from (x, y) along (ch, sh), from time t0 [s]: the discounted density it
-    sweeps (per metre of width), and where and when it leaves the area (or the time runs
-    out): (value, x, y, t)."""
+def _swept(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, p_miss, x, y,
+           box):
+    """What a sweep at (x, y) finds [probability per m^2]: the density no teammate claims,
+    less what candidate c's own footprints over the horizon take (P_miss a footprint; they
+    lie inside ``box`` (4,), their bounding box); 0 outside the area."""
+    if x < lo_x or x > hi_x or y < lo_y or y > hi_y:
+        return 0.0
+    v = _bilinear(density, x0, y0, side, x, y) * _bilinear(claim, x0, y0, side, x, y)
+    if v > 0.0 and box[0] <= x <= box[2] and box[1] <= y <= box[3]:
+        for q in range(corners.shape[1]):
+            if _inside(corners[c, q], x, y):
+                v *= p_miss
+    return v
+
+
+@njit(**_INLINE)
+def _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, box, p_miss,
+         speed, tau, step, x, y, ch, sh, t0, t_end, radius):
+    """A straight leg from (x, y) along (ch, sh), from time t0 [s], to where it leaves the
+    area (or the time runs out): the discounted density it sweeps (per metre of width) and
+    where and when it ends, (value, x, y, t); and the same at its last point from which a
+    turn of ``radius`` stays inside the area (value, x, y, t; t = -1 if there is none)."""
     acc = 0.0
     t = t0
     entered = False
-    t_steps = corners.shape[1]
+    acc_in, x_in, y_in, t_in = 0.0, x, y, -1.0
     while t < t_end:
         x += step * ch
         y += step * sh
@@ -1294,13 +1311,45 @@ def _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, p_mis
                 break
             continue
         entered = True
-        v = _bilinear(density, x0, y0, side, x, y) * _bilinear(claim, x0, y0, side, x, y)
-        if v > 0.0:
-            for q in range(t_steps):       # what this plan's own footprints leave
-                if _inside(corners[c, q], x, y):
-                    v *= p_miss
-            acc += v * _exp(-t / tau)
-    return acc, x, y, t
+        acc += _swept(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c,
+                      p_miss, x, y, box) * _exp(-t / tau)
+        fx, fy = x + radius * ch, y + radius * sh
+        if lo_x <= fx <= hi_x and lo_y <= fy <= hi_y:
+            acc_in, x_in, y_in, t_in = acc, x, y, t
+    return acc, x, y, t, acc_in, x_in, y_in, t_in
+
+
+@njit(**_INLINE)
+def _arc(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, box, p_miss,
+         speed, tau, step, cx, cy, a0, sign, radius, sweep, t0):
+    """An arc about (cx, cy) of ``radius`` from the angle a0, turning ``sweep`` [rad] left
+    (sign = 1) or right (-1), from time t0: the discounted density it sweeps."""
+    acc = 0.0
+    n = int(sweep * radius / step)
+    for i in range(1, n + 1):
+        a = a0 + sign * i * step / radius
+        acc += _swept(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c,
+                      p_miss, cx + radius * math.cos(a), cy + radius * math.sin(a),
+                      box) * _exp(-(t0 + i * step / speed) / tau)
+    return acc
+
+
+@njit(**_INLINE)
+def _aim_turn(px, py, psi, ax, ay, radius, sign):
+    """The signed turn [rad] that brings a UAV at (px, py) heading psi, turning left
+    (sign = 1) or right (-1) on its circle of ``radius``, onto the straight line through
+    (ax, ay): in (0, 2 pi) to the left, (-2 pi, 0) to the right; NaN if the point lies inside
+    that circle."""
+    cx = px - sign * radius * math.sin(psi)
+    cy = py + sign * radius * math.cos(psi)
+    dist = math.hypot(ax - cx, ay - cy)
+    if dist <= radius:
+        return math.nan
+    phi = _atan2(ay - cy, ax - cx)
+    a = phi - sign * math.acos(radius / dist)   # the tangent point's angle about the centre
+    head = a + sign * 0.5 * _PI
+    turn = (sign * (head - psi)) % (2.0 * _PI)
+    return sign * turn
 
 
 @njit(**_JIT)
@@ -1308,11 +1357,15 @@ def horizon_reach(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, poses, c
                   p_miss, speed, turn_rate, width, tau, step, aims):
     """The probability each candidate can sweep after the horizon (C,): from its last pose,
     the best of its departures — straight on, turned by 45, 90, 135 or 180 degrees, or
-    turned toward one of the points ``aims`` (A, 2) [m] (where the most probability lies),
-    the turn at the turn-rate bound — each a straight leg to the area's edge and, after a
-    U-turn (pi R / V), a leg back one footprint width to the left or the right (a sweep from
-    where the plan ends), over ``3 tau`` of flight, sampled every ``step`` [m], collecting
-    ``density * claim * width * step`` a sample, discounted by ``exp(-time / tau)``.
+    turned toward one of the points ``aims`` (A, 2) [m] (where the most probability lies) —
+    each flown as the UAV flies it: an arc of radius R = V / turn_rate (toward an aim, turning
+    left or right onto the tangent from the turn circle to it), a straight leg to the area's
+    edge (from outside, the time to come back in passes first), then a U-turn (a half
+    circle, pi R / V) onto a leg back max(2R, width) to the left or the right (the next strip
+    of a sweep), the U-turn either at the edge or where its half circle stays inside the
+    area; over ``3 tau`` of flight, sampled every ``step`` [m] along legs and arcs, each
+    sample collecting ``density * claim * width * step`` (nothing outside the area),
+    discounted by ``exp(-time / tau)``.
 
     density (ny, nx): the belief at the horizon's last step [probability per m^2] on coarse
     cells of ``side`` from (x0, y0), interpolated between cell centres; claim (ny, nx): the
@@ -1325,31 +1378,61 @@ def horizon_reach(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, poses, c
     out = np.zeros(n_cand)
     t_end = 3.0 * tau
     u_turn = _PI / turn_rate
+    radius = speed / turn_rate
+    aside = max(2.0 * radius, width)
+    box = np.empty(4)
     for c in range(n_cand):
         px, py, psi = poses[c, t_steps - 1, 0], poses[c, t_steps - 1, 1], poses[c, t_steps - 1, 2]
+        box[0], box[1] = corners[c, 0, 0, 0], corners[c, 0, 0, 1]
+        box[2], box[3] = box[0], box[1]
+        for q in range(corners.shape[1]):
+            for v in range(corners.shape[2]):
+                box[0] = min(box[0], corners[c, q, v, 0])
+                box[1] = min(box[1], corners[c, q, v, 1])
+                box[2] = max(box[2], corners[c, q, v, 0])
+                box[3] = max(box[3], corners[c, q, v, 1])
         best = 0.0
-        for d in range(8 + aims.shape[0]):
+        for d in range(8 + 2 * aims.shape[0]):
             if d < 8:
                 turn = (d + 1) // 2 * (0.25 * _PI)
-                head = psi + (turn if d % 2 == 1 else -turn)
-            else:
-                head = _atan2(aims[d - 8, 1] - py, aims[d - 8, 0] - px)
-                turn = abs(_wrap(head - psi))
+                delta = turn if d % 2 == 1 else -turn
+            else:    # turning left (right) onto the tangent from the turn circle to the aim
+                delta = _aim_turn(px, py, psi, aims[(d - 8) // 2, 0], aims[(d - 8) // 2, 1],
+                                  radius, 1.0 if d % 2 == 0 else -1.0)
+                if math.isnan(delta):
+                    continue
+                turn = abs(delta)
+            head = psi + delta
+            sign = 1.0 if delta >= 0.0 else -1.0      # left (counter-clockwise) or right
+            cx = px - sign * radius * math.sin(psi)    # the turn's centre
+            cy = py + sign * radius * math.cos(psi)
+            v0 = _arc(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, box,
+                      p_miss, speed, tau, step, cx, cy, psi - sign * 0.5 * _PI, sign, radius,
+                      turn, 0.0)
             ch = math.cos(head)
             sh = math.sin(head)
-            v1, x, y, t = _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners,
-                               c, p_miss, speed, tau, step, px, py, ch, sh, turn / turn_rate,
-                               t_end)
-            v2 = 0.0
-            if t + u_turn < t_end:
+            v1, x, y, t, v1_in, x_in, y_in, t_in = _leg(
+                density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, box, p_miss,
+                speed, tau, step, cx + sign * radius * math.sin(head),
+                cy - sign * radius * math.cos(head), ch, sh, turn / turn_rate, t_end, radius)
+            v2 = v1
+            for inside in (0, 1):       # the U-turn at the edge, or where it stays inside
+                if inside == 1 and t_in < 0.0:
+                    continue
+                ux, uy, ut, uv = (x_in, y_in, t_in, v1_in) if inside == 1 else (
+                    x - step * ch, y - step * sh, t, v1)
+                if ut + u_turn >= t_end:
+                    continue
                 for lr in (-1.0, 1.0):   # back along the next strip, left or right
-                    bx = x - step * ch + lr * width * (-sh)
-                    by = y - step * sh + lr * width * ch
-                    v, _, _, _ = _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y,
-                                      corners, c, p_miss, speed, tau, step, bx, by, -ch, -sh,
-                                      t + u_turn, t_end)
-                    v2 = max(v2, v)
-            best = max(best, v1 + v2)
+                    va = _arc(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners,
+                              c, box, p_miss, speed, tau, step, ux - lr * radius * sh,
+                              uy + lr * radius * ch, head - lr * 0.5 * _PI, lr, radius, _PI,
+                              ut)
+                    vb = _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners,
+                              c, box, p_miss, speed, tau, step, ux - lr * aside * sh,
+                              uy + lr * aside * ch, -ch, -sh, ut + u_turn, t_end, radius)[0]
+                    v2 = max(v2, uv + va + vb)
+            best = max(best, v0 + v2)
         out[c] = best * width * step
     _flush_off(old)
     return out
@@ -1621,7 +1704,7 @@ def as_input(a) -> np.ndarray:
 # on first use.)
 _GROUPS = (("horizon_entropy",),
            ("predict", "entropy", "cell_likelihood_box", "track", "nearest_max_cell",
-            "build_prior", "max_box_sum", "horizon_bound"))
+            "build_prior", "max_box_sum", "horizon_bound", "horizon_reach", "reach_weights"))
 
 
 def _lock_path(group: int) -> str:
@@ -1687,6 +1770,9 @@ def _warm_group(group: int) -> None:
         max_box_sum(mass[0], 2, 2)
         horizon_bound(commons, xs, xs, 0.0, 0.0, 1.0, poses, corners, corners[:1], 0, 0.1,
                       0.05, 100.0, np.array([1.0, 0.5]), 16, 0.1)
+        horizon_reach(p, p, 0.0, 0.0, 1.0, 0.0, 0.0, 6.0, 6.0, poses, corners, 0.1, 20.0, 0.2,
+                      2.0, 30.0, 1.0, np.zeros((1, 2)))
+        reach_weights(np.ascontiguousarray(poses[:, -1]), xs, xs, 20.0, 2.0, 30.0)
     if "horizon_entropy" in names:
         one = np.ones(1)
         horizon_entropy(commons, whole, tables, xs, xs, 0.0, 0.0, 1.0, 0.0, w, 0.0, 0.0, 6.0,

@@ -37,6 +37,7 @@ the same proportional control toward the centre of the most probable footprint-s
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -118,6 +119,7 @@ class DecisionContext:
             cands = np.concatenate([keep, cands[~np.all(cands == keep, axis=1)]])
         self.cands = np.ascontiguousarray(cands[:planner.params.budget])
         self._memo: dict[bytes, NDArray] = {}
+        self._reach: dict[bytes, float] = {}
         self._spec: Iterator | None = None
         self.speculated = 0          # evaluations made ahead of time
 
@@ -138,9 +140,18 @@ class DecisionContext:
 
     def reach(self, controls: NDArray, claim: NDArray) -> NDArray[np.float64]:
         """The probability each candidate (C,) can sweep after the horizon, less what
-        teammates claim (:meth:`RecedingHorizonPlanner.horizon_reach`)."""
-        return self.planner.horizon_reach(self.prior, self.planner.track(self.pose, controls),
-                                          claim)
+        teammates claim (:meth:`RecedingHorizonPlanner.horizon_reach`), memoised per
+        candidate and claim field."""
+        controls = np.ascontiguousarray(controls, dtype=float)
+        tag = hashlib.sha1(np.ascontiguousarray(claim).tobytes()).digest()
+        keys = [tag + row.tobytes() for row in controls]
+        todo = [i for i, key in enumerate(keys) if key not in self._reach]
+        if todo:
+            values = self.planner.horizon_reach(
+                self.prior, self.planner.track(self.pose, controls[todo]), claim)
+            for i, v in zip(todo, values, strict=True):
+                self._reach[keys[i]] = float(v)
+        return np.array([self._reach[key] for key in keys])
 
     def speculate(self) -> bool:
         """Evaluate one more batch of the individual-only search (the candidate set first,
@@ -315,13 +326,17 @@ class RecedingHorizonPlanner:
 
     # --- the value beyond the horizon (planner.terminal = "reach") -----------------------------
     def terminal_weight(self, prior: PredictedPrior) -> float:
-        """kappa [nats per unit probability]: what finding the target is worth, the entropy
-        at the horizon's end above that of a belief just after a detection
-        (``planner.terminal_entropy``); 0 with ``planner.terminal = "none"``, and it fades to
-        0 once the target is found (the belief's entropy falls to that level)."""
+        """The weight [nats per unit of discounted probability] of the reach in the plan's
+        value, ``kappa / (1 - gamma)``: finding the target is worth kappa, the entropy at the
+        horizon's end above ``planner.terminal_entropy`` (that of a tracked target's belief),
+        and a detection s steps after the horizon lowers every later entropy of the
+        discounted sum ``sum_s gamma^s E[H_{N+s}]`` (gamma = exp(-dt / tau)), whence
+        ``1 / (1 - gamma)``. 0 with ``planner.terminal = "none"``; it fades to 0 once the
+        target is found (the belief's entropy falls to that level)."""
         if self.params.terminal != "reach":
             return 0.0
-        return max(float(prior.entropies()[-1]) - self.params.terminal_entropy, 0.0)
+        kappa = max(float(prior.entropies()[-1]) - self.params.terminal_entropy, 0.0)
+        return kappa / (1.0 - math.exp(-self.world.dt / self.params.terminal_tau))
 
     def _coarse(self, prior: PredictedPrior) -> tuple:
         factor = max(1, round(self.params.terminal_cell / self.grid.cell))
@@ -341,7 +356,7 @@ class RecedingHorizonPlanner:
                                      kernels.as_input(track.poses),
                                      kernels.as_input(track.corners), float(self.sensor.p_miss),
                                      u.speed, u.max_turn_rate, self._width(),
-                                     self.params.terminal_tau, 20.0, self._aims(prior, claim))
+                                     self.params.terminal_tau, side, self._aims(prior, claim))
 
     def _aims(self, prior: PredictedPrior, claim: NDArray) -> NDArray[np.float64]:
         """(A, 2) the centres of the four coarse cells holding the most unclaimed probability

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -44,6 +43,25 @@ def _cmd_figures_coupling(args: argparse.Namespace) -> int:
     return 0
 
 
+def _set_pairs(items: list[str]) -> dict:
+    """``--set section.field=value`` items as overrides; the value is read as TOML (a number,
+    true/false, a quoted or bare string)."""
+    import tomllib
+
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: must be section.field=value, e.g. "
+                              f"--set planner.terminal=reach")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()          # a bare word: a string
+        out[key.strip()] = value
+    return out
+
+
 def _scenario_from_args(args: argparse.Namespace) -> Scenario:
     """The scenario file (or the defaults) with the command-line overrides applied."""
     from world.scenario import with_overrides
@@ -56,6 +74,7 @@ def _scenario_from_args(args: argparse.Namespace) -> Scenario:
              "comms.jitter": args.jitter, "comms.bandwidth": args.bandwidth,
              "comms.loss": args.loss, "comms.comm_range": args.comm_range}
     overrides = {k: v for k, v in pairs.items() if v is not None}
+    overrides.update(_set_pairs(getattr(args, "set", None) or []))
     names = {"team.agents": "--agents", "team.strategy": "--strategy",
              "team.coupling": "--coupling", "planner.horizon": "--horizon",
              "run.steps": "--steps", "seed": "--seed", "planner.budget": "--budget",
@@ -76,22 +95,13 @@ def _scenario_from_args(args: argparse.Namespace) -> Scenario:
 def _cmd_run(args: argparse.Namespace) -> int:
     """``run`` and its alias ``sim`` (= ``run --transport memory``): one code path."""
     from analysis.orchestrator import run_distributed
+    from analysis.progress import Progress, final_line
     from analysis.run import run_team
 
     scenario = _scenario_from_args(args)
     transport = "memory" if args.command == "sim" else (args.transport
                                                          or scenario.comms.transport)
-    total = scenario.run.steps
-    t0 = time.monotonic()
-
-    def progress(rec: dict) -> None:
-        k = rec["step"] + 1
-        if k % max(1, total // 20) == 0 or k == total:
-            ent = ", ".join(f"{a['entropy']:.2f}" for a in rec["agents"])
-            msgs = sum(a.get("comms", {}).get("sent_msgs", 0) for a in rec["agents"])
-            el = time.monotonic() - t0
-            print(f"step {k:>5}/{total}  entropy [nats] {ent}  messages {msgs}  {el:6.1f} s, "
-                  f"{el / k * (total - k):6.1f} s left", flush=True)
+    progress = Progress(scenario.run.steps, scenario.world.dt)
 
     if transport == "memory":
         summary = run_team(scenario, args.out, progress=progress)
@@ -101,10 +111,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                         printer=lambda s: print(s, flush=True),
                                         zenoh_config=args.zenoh_config)
     if summary is not None:
-        print(f"wrote {args.out}: {summary['steps']} steps over {transport}, mean entropy "
-              f"{summary['mean_entropy']:.2f} nats, rms error {summary['rmse']:.1f} m, "
-              f"first detection at step {summary['first_detection_step']}, "
-              f"{summary['wall_s']:.1f} s")
+        print(final_line(summary, args.out, transport))
     return code
 
 
@@ -259,6 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
         cmd.add_argument("--bandwidth", type=float, help="link bandwidth [bytes/s], 0 = no cap")
         cmd.add_argument("--loss", type=float, help="message loss probability")
         cmd.add_argument("--comm-range", type=float, help="communication range [m], 0 = any")
+        cmd.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
+                         help="any scenario field, e.g. --set target.prior=lkp (repeatable; "
+                              "`searchtrack config` lists them)")
         if name == "run":
             cmd.add_argument("--transport", choices=("zenoh", "memory"),
                              help="default: the scenario's comms.transport (zenoh)")

@@ -22,6 +22,7 @@ import sys
 import time
 from pathlib import Path
 
+from analysis.progress import Progress
 from comms.codec import new_run
 from world.scenario import Scenario, dump_scenario
 
@@ -138,18 +139,12 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         printer(f"run {run_id}: world pid {world.pid} on {endpoint}, agents "
                 f"{[a.pid for a in agents]}; logs in {logs}")
         offset, done = 0, 0
-        total = scenario.run.steps
+        progress = Progress(scenario.run.steps, scenario.world.dt, printer, t0)
         while True:
             lines, offset = _tail(out / "steps.jsonl", offset)
             for line in lines:
                 done = line["step"] + 1
-                if done % max(1, total // 20) == 0 or done == total:
-                    ent = ", ".join(f"{a['entropy']:.2f}" for a in line["agents"])
-                    msgs = sum(a.get("comms", {}).get("sent_msgs", 0) for a in line["agents"])
-                    el = time.monotonic() - t0
-                    eta = el / done * (total - done)
-                    printer(f"step {done:>5}/{total}  entropy [nats] {ent}  messages {msgs}  "
-                            f"{el:6.1f} s, {eta:6.1f} s left")
+                progress(line)
             rc = world.poll()
             if rc is not None:
                 if rc != 0:
@@ -165,7 +160,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                 code = EXIT_CHILD
                 break
             if timeout is not None and time.monotonic() - t0 > timeout:
-                printer(f"error: timeout after {timeout:.0f} s at step {done}/{total}")
+                printer(f"error: timeout after {timeout:.0f} s at step {done}/{scenario.run.steps}")
                 code = EXIT_TIMEOUT
                 break
             time.sleep(0.1)

@@ -15,7 +15,8 @@ __all__ = ["plot_run"]
 
 def plot_run(scenario: Scenario, records: list[dict], path: str | Path,
              belief: np.ndarray | None = None) -> None:
-    """Trajectories, last footprints, the target's track and the entropy over time."""
+    """Trajectories, last footprints, the target's track and the entropy over time, with the
+    first detection marked (or a plain note that the target was not found)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -37,6 +38,17 @@ def plot_run(scenario: Scenario, records: list[dict], path: str | Path,
             ax.plot(est[:, 0], est[:, 1], ":", color="0.4", lw=0.8, label="estimate (UAV 0)")
     ax.plot(target[:, 0], target[:, 1], "k-", lw=2, label="target")
     ax.plot(target[-1, 0], target[-1, 1], "k*", ms=12)
+    first = next((i for i, r in enumerate(records) if any(a["detected"] for a in r["agents"])),
+                 None)
+    found_at = None if first is None else (records[first]["step"] + 1) * scenario.world.dt
+    if first is not None:
+        ax.plot(target[first, 0], target[first, 1], "o", mfc="none", mec="red", ms=14, mew=2,
+                label=f"first detection, t = {found_at:.0f} s")
+        who = sorted({j for a in records[first]["agents"] for j in a["detected"]})
+        ax.plot(poses[first, who, 0], poses[first, who, 1], "x", color="red", ms=8)
+    else:
+        ax.text(0.02, 0.02, f"target NOT found in {len(records) * scenario.world.dt:.0f} s",
+                transform=ax.transAxes, color="red", fontsize=10, weight="bold")
     ax.set_xlim(g.x0, g.x0 + g.width)
     ax.set_ylim(g.y0, g.y0 + g.height)
     ax.set_aspect("equal")
@@ -49,6 +61,9 @@ def plot_run(scenario: Scenario, records: list[dict], path: str | Path,
     for j in range(poses.shape[1]):
         ax2.plot(steps, [r["agents"][j]["entropy"] for r in records], lw=1,
                  label=f"UAV {j} belief")
+    if found_at is not None:
+        ax2.axvline(records[first]["step"], color="red", lw=1, ls="--",
+                    label=f"first detection ({found_at:.0f} s)")
     ax2.set_xlabel("step k [s]")
     ax2.set_ylabel("entropy of the belief [nats]")
     ax2.grid(alpha=0.3)

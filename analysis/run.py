@@ -123,6 +123,8 @@ def summarize(scenario: Scenario, records: list[dict], wall_s: float) -> dict:
     err = np.array([[math.dist(a["mean"], r["target"]) for a in r["agents"]]
                     for r in records])
     detected = [r["step"] for r in records if any(a["detected"] for a in r["agents"])]
+    first = detected[0] if detected else None
+    after = err[first:] if first is not None else err[:0]
     last = [a.get("comms", {}) for a in records[-1]["agents"]] if records else []
     sent = sum(c.get("sent_bytes", 0) for c in last)
     dropped = sum(c.get("lost", 0) + c.get("out_of_range", 0) for c in last) + sum(
@@ -136,7 +138,11 @@ def summarize(scenario: Scenario, records: list[dict], wall_s: float) -> dict:
         "mean_entropy": float(ent.mean()) if ent.size else math.nan,
         "final_entropy": float(ent[-1].mean()) if ent.size else math.nan,
         "rmse": float(np.sqrt((err**2).mean())) if err.size else math.nan,
-        "first_detection_step": detected[0] if detected else None,
+        "first_detection_step": first,
+        "detect_time_s": None if first is None else (first + 1) * scenario.world.dt,
+        "detected_by": (None if first is None else
+                        sorted({j for a in records[first]["agents"] for j in a["detected"]})),
+        "rmse_after_detection": float(np.sqrt((after**2).mean())) if after.size else None,
         "detections": len(detected),
         "bytes_sent": int(sent),
         "messages_sent": int(sum(c.get("sent_msgs", 0) for c in last)),
@@ -144,3 +150,4 @@ def summarize(scenario: Scenario, records: list[dict], wall_s: float) -> dict:
         "messages_dropped": int(dropped),
         "missing_controls": int(sum(len(r.get("missing_controls", [])) for r in records)),
     }
+

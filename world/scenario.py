@@ -271,10 +271,10 @@ class PlannerParams(_Section):
                        choices=("none", "reach"))
     terminal_tau: float = _f(30.0, "s", "reach: time scale of the discount of what the UAV can "
                              "sweep after the horizon", lo=0.0, lo_open=True)
-    terminal_entropy: float = _f(6.5, "nats", "reach: the entropy of a belief just after a "
-                                 "detection; the reach is worth the entropy above it per unit "
-                                 "of probability, so it fades once the target is found",
-                                 lo=-100.0, hi=100.0)
+    terminal_entropy: float = _f(9.0, "nats", "reach: the entropy, at the horizon's end, of the "
+                                 "belief about a tracked target; the reach is worth the entropy "
+                                 "above it per unit of probability, so it fades once the target "
+                                 "is found", lo=-100.0, hi=100.0)
     terminal_cell: float = _f(40.0, "m", "reach: side of the coarse cells it is computed on "
                               "(a whole number of grid cells)", lo=0.0, lo_open=True)
 

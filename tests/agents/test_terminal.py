@@ -3,6 +3,7 @@ agents.kernels.horizon_reach)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import tempfile
@@ -35,46 +36,111 @@ def _bilinear(f, x0, y0, side, x, y):
 
 def _reach_oracle(density, claim, x0, y0, side, area, poses, corners, p_miss, speed,
                   turn_rate, width, tau, step, aims):
-    """The kernel's definition in plain Python: the best of eight departures, a leg to the
-    edge and one back a footprint to either side."""
+    """The kernel's definition in plain Python: the best of eight departures and the aimed
+    ones, each an arc, a leg to the edge and, after a half circle at the edge or where it
+    stays inside, one back 2R aside."""
     lo_x, lo_y, hi_x, hi_y = area
+    r = speed / turn_rate
+    t_end = 3 * tau
 
-    def leg(x, y, ch, sh, t, t_end, c):
-        acc, entered = 0.0, False
+    def inside(x, y):
+        return lo_x <= x <= hi_x and lo_y <= y <= hi_y
+
+    def swept(c, x, y):
+        if not inside(x, y):
+            return 0.0
+        v = _bilinear(density, x0, y0, side, x, y) * _bilinear(claim, x0, y0, side, x, y)
+        for q in range(corners.shape[1]):
+            if inside_footprint(corners[c, q], x, y):
+                v *= p_miss
+        return v
+
+    def leg(c, x, y, head, t):
+        """Samples [(value, x, y, t)] of a straight leg until it leaves the area."""
+        out, entered = [], False
         while t < t_end:
-            x, y, t = x + step * ch, y + step * sh, t + step / speed
-            if not (lo_x <= x <= hi_x and lo_y <= y <= hi_y):
+            x, y, t = x + step * math.cos(head), y + step * math.sin(head), t + step / speed
+            if not inside(x, y):
                 if entered:
                     break
                 continue
             entered = True
-            v = _bilinear(density, x0, y0, side, x, y) * _bilinear(claim, x0, y0, side, x, y)
-            for q in range(corners.shape[1]):
-                if inside_footprint(corners[c, q], x, y):
-                    v *= p_miss
-            acc += v * math.exp(-t / tau)
-        return acc, x, y, t
+            out.append((swept(c, x, y) * math.exp(-t / tau), x, y, t))
+        return out, (x, y, t)
+
+    def arc(c, x, y, head, sgn, sweep, t):
+        """Value of flying ``sweep`` rad on the turn circle from (x, y, head)."""
+        cx, cy = x - sgn * r * math.sin(head), y + sgn * r * math.cos(head)
+        a0 = math.atan2(y - cy, x - cx)
+        return sum(swept(c, cx + r * math.cos(a0 + sgn * i * step / r),
+                         cy + r * math.sin(a0 + sgn * i * step / r))
+                   * math.exp(-(t + i * step / speed) / tau)
+                   for i in range(1, int(sweep * r / step) + 1))
+
+    def aim_turn(px, py, psi, ax, ay, sgn):
+        """Search the turn (left sgn = 1, right -1) after which the line ahead passes
+        through the aim: the first root of the cross product, by bisection on a fine scan."""
+        def miss(turn):
+            head = psi + sgn * turn
+            cx, cy = px - sgn * r * math.sin(psi), py + sgn * r * math.cos(psi)
+            qx, qy = cx + sgn * r * math.sin(head), cy - sgn * r * math.cos(head)
+            return math.cos(head) * (ay - qy) - math.sin(head) * (ax - qx), \
+                math.cos(head) * (ax - qx) + math.sin(head) * (ay - qy)
+        grid = np.linspace(0.0, 2 * math.pi, 4001)
+        for a, b in itertools.pairwise(grid):
+            fa, ahead = miss(a)
+            fb, _ = miss(b)
+            if fa == 0.0 and ahead > 0:
+                return sgn * a
+            if fa * fb < 0:
+                for _ in range(60):
+                    m = 0.5 * (a + b)
+                    if miss(a)[0] * miss(m)[0] <= 0:
+                        b = m
+                    else:
+                        a = m
+                if miss(a)[1] > 0:
+                    return sgn * 0.5 * (a + b)
+        return None
 
     out = []
     for c in range(poses.shape[0]):
         px, py, psi = poses[c, -1]
         best = 0.0
-        for d in range(8 + len(aims)):
+        for d in range(8 + 2 * len(aims)):
             if d < 8:
                 turn = (d + 1) // 2 * (math.pi / 4)
-                head = psi + (turn if d % 2 else -turn)
+                delta = turn if d % 2 else -turn
             else:
-                head = math.atan2(aims[d - 8][1] - py, aims[d - 8][0] - px)
-                turn = abs((head - psi + math.pi) % (2 * math.pi) - math.pi)
-            ch, sh = math.cos(head), math.sin(head)
-            v1, x, y, t = leg(px, py, ch, sh, turn / turn_rate, 3 * tau, c)
-            v2 = 0.0
-            if t + math.pi / turn_rate < 3 * tau:
-                for lr in (-1, 1):
-                    v2 = max(v2, leg(x - step * ch - lr * width * sh, y - step * sh
-                                     + lr * width * ch, -ch, -sh, t + math.pi / turn_rate,
-                                     3 * tau, c)[0])
-            best = max(best, v1 + v2)
+                aim = aims[(d - 8) // 2]
+                delta = aim_turn(px, py, psi, aim[0], aim[1], 1.0 if d % 2 == 0 else -1.0)
+                if delta is None:
+                    continue
+            sgn = 1.0 if delta >= 0 else -1.0
+            head = psi + delta
+            cx, cy = px - sgn * r * math.sin(psi), py + sgn * r * math.cos(psi)
+            ax, ay = cx + sgn * r * math.sin(head), cy - sgn * r * math.cos(head)
+            v0 = arc(c, px, py, psi, sgn, abs(delta), 0.0)
+            samples, (ex, ey, et) = leg(c, ax, ay, head, abs(delta) / turn_rate)
+            v1 = sum(v for v, *_ in samples)
+            turns = [(v1, ex - step * math.cos(head), ey - step * math.sin(head), et)]
+            ok = [k for k, (_, x, y, _) in enumerate(samples)
+                  if inside(x + r * math.cos(head), y + r * math.sin(head))]
+            if ok:
+                k = ok[-1]
+                turns.append((sum(v for v, *_ in samples[:k + 1]), *samples[k][1:]))
+            v2 = v1
+            for uv, ux, uy, ut in turns:
+                if ut + math.pi / turn_rate >= t_end:
+                    continue
+                for lr in (-1.0, 1.0):
+                    va = arc(c, ux, uy, head, lr, math.pi, ut)
+                    aside = max(2 * r, width)
+                    back, _ = leg(c, ux - lr * aside * math.sin(head),
+                                  uy + lr * aside * math.cos(head), head + math.pi,
+                                  ut + math.pi / turn_rate)
+                    v2 = max(v2, uv + va + sum(v for v, *_ in back))
+            best = max(best, v0 + v2)
         out.append(best * width * step)
     return np.array(out)
 

@@ -59,7 +59,11 @@ def test_coupling_curves_are_the_papers(coupling_dir: Path, stem: str) -> None:
     (["figures", "coupling", "--p-miss", "1.5"], "--p-miss = 1.5"),
     (["figures", "coupling", "--sigma", "-1"], "--sigma = -1.0"),
     (["config", "--scenario", "does-not-exist.toml"], "does-not-exist.toml"),
-], ids=["p-miss", "sigma", "missing-scenario"])
+    (["sim", "--steps", "1", "--set", "planner.terminal=fast"],
+     "planner.terminal = 'fast': must be one of 'none', 'reach'"),
+    (["sim", "--steps", "1", "--set", "planner.terminl=reach"], "unknown field 'planner.terminl'"),
+    (["sim", "--steps", "1", "--set", "reach"], "--set 'reach': must be section.field=value"),
+], ids=["p-miss", "sigma", "missing-scenario", "set-bad-value", "set-unknown", "set-no-equals"])
 def test_bad_values_are_named(argv: list[str], needle: str, capsys) -> None:
     """A bad CLI value exits 2 with a message naming the option and the value."""
     assert main(argv) == 2
