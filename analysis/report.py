@@ -430,9 +430,12 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
     """Detection curves (P(detected by t), Wilson intervals) per strategy against the ideal-
     coverage and random-search anchors, one figure per combination of the other factors;
     a table of P(detected by t), the restricted mean and the median time to detection, time
-    outside the area and redundancy before the detection, and bytes; paired differences of
-    the restricted detection time against the first strategy (same seeds)."""
+    outside the area and redundancy before the detection, tracking after it and bytes; the
+    strategies against the parallel sweep (``lawnmower``: ratios of P(detected by the run's
+    length) and of the restricted mean, bootstrap intervals over seeds) and cooperation
+    against ``independent`` (paired differences of the restricted detection time)."""
     from analysis.search import anchors, detection_curve, restricted_mean
+    from analysis.study import TRACK_ERROR_M
 
     others = [f for f in factors if f not in (pair_on,)]
     groups: dict[tuple, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
@@ -440,11 +443,15 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
         groups[tuple(r[f] for f in others)][r[pair_on]].append(r)
     lines = ["", "## Search: time to the first detection", "",
              "P(detected by t) with 95 % Wilson intervals; the restricted mean is E[min(T, run "
-             "length)], the median is read off the curve (> run length if it stays below 1/2); "
-             "outside and redundancy are over the steps before the detection (analysis/"
-             "search.py); the anchors are for the same M, footprint width, speed and area.", ""]
-    for gi, key in enumerate(sorted(groups, key=_level_key)):
+             "length)] with its 95 % interval, the median is read off the curve (> run length "
+             "if it stays below 1/2); outside (the fraction of UAV-steps with the UAV outside "
+             "the area) and redundancy are over the steps before the detection, tracked the "
+             f"fraction of the steps after it with the rms error below {TRACK_ERROR_M:g} m "
+             "(analysis/search.py); the anchors are for the same M, footprint width, speed and "
+             "area.", ""]
+    for gi, key in enumerate(groups):        # the study's order
         by = groups[key]
+        names = list(by)
         label = ", ".join(f"{f} = {v}" for f, v in zip(others, key, strict=True) if v != "")
         horizon = max(_num(r["search_s"]) for rs in by.values() for r in rs)
         rate = _num(next(iter(by.values()))[0]["sweep_rate"])
@@ -452,13 +459,12 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
         lines += [f"### {label or 'all runs'}", "",
                   "| " + " | ".join([pair_on, "n", *[f"P(by {t:g} s)" for t in times],
                                      "restricted mean [s]", "median [s]", "outside",
-                                     "redundancy", "bytes"]) + " |",
-                  "|" + "---|" * (len(times) + 7)]
+                                     "redundancy", "tracked", "bytes"]) + " |",
+                  "|" + "---|" * (len(times) + 8)]
         curves = {}
-        for name in sorted(by, key=str):
+        for name in names:
             rs = by[name]
-            det = [None if r["detect_time_s"] in ("", "None") else _num(r["detect_time_s"])
-                   for r in rs]
+            det = _det_times(rs)
             grid_t = np.arange(0.0, horizon + 1e-9, 1.0)
             p, lo, hi = detection_curve(det, horizon, grid_t)
             curves[name] = (grid_t, p, lo, hi)
@@ -469,14 +475,28 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
             median = f"{grid_t[half[0]]:.0f}" if half.size else f"> {horizon:g}"
             out_m, out_h, _ = mean_ci(_num(r["outside_fraction"]) for r in rs)
             red_m, red_h, _ = mean_ci(_num(r["redundancy"]) for r in rs)
+            trk_m, trk_h, _ = mean_ci(_num(r.get("track_error_ok", "")) for r in rs)
             b_m, _, _ = mean_ci(_num(r["bytes_sent"]) for r in rs)
             lines.append("| " + " | ".join([name, str(len(rs)), *cells, f"{rm:.0f} ± {rh:.0f}",
                                             median, f"{out_m:.3f} ± {out_h:.3f}",
-                                            f"{red_m:.3f} ± {red_h:.3f}", f"{b_m:.3g}"]) + " |")
-        base = sorted(by, key=str)[0]
+                                            f"{red_m:.3f} ± {red_h:.3f}",
+                                            f"{trk_m:.2f} ± {trk_h:.2f}", f"{b_m:.3g}"]) + " |")
+        if "lawnmower" in by:
+            lines += ["", f"Against the parallel sweep (`lawnmower`, same seeds; 95 % bootstrap "
+                      f"intervals): P(detected by {horizon:g} s) as a multiple of its, and the "
+                      f"restricted mean time as a fraction of its:", "",
+                      "| " + pair_on + f" | P(by {horizon:g} s) ratio | mean time ratio |",
+                      "|---|---|---|"]
+            for name in names:
+                if name == "lawnmower":
+                    continue
+                (pr, plo, phi), (tr, tlo, thi) = _ratios(by["lawnmower"], by[name], horizon)
+                lines.append(f"| {name} | {pr:.2f} [{plo:.2f}, {phi:.2f}] | "
+                             f"{tr:.2f} [{tlo:.2f}, {thi:.2f}] |")
+        base = "independent" if "independent" in by else names[0]
         lines += ["", f"Paired restricted detection time against `{base}` (same seeds; "
                   f"negative = sooner) [s]: " + ", ".join(
-                      f"{name} {m:+.1f} ± {h:.1f}" for name in sorted(by, key=str)
+                      f"{name} {m:+.1f} ± {h:.1f}" for name in names
                       if name != base for m, h in [_paired_times(by[base], by[name], horizon)])]
         fig = _search_figure(d, gi, label, curves, anchors(rate, np.arange(0.0, horizon + 1)))
         lines += ["", f"![{label}]({fig})", ""]
@@ -493,6 +513,44 @@ def _paired_times(a: list[dict], b: list[dict], horizon: float) -> tuple[float, 
     diffs = [t(r) - ta[r["seed"]] for r in b if r["seed"] in ta]
     m, h, _ = mean_ci(diffs)
     return m, h
+
+
+def _det_times(rows: list[dict]) -> list[float | None]:
+    return [None if r["detect_time_s"] in ("", "None") else _num(r["detect_time_s"])
+            for r in rows]
+
+
+def _ratios(base: list[dict], other: list[dict], horizon: float, draws: int = 2000):
+    """(ratio, low, high) of P(detected by ``horizon``) and of the restricted mean time,
+    ``other`` over ``base``, on the seeds both have, with a 95 % paired bootstrap interval
+    (resampling seeds; a fixed generator, so the report is reproducible)."""
+    from analysis.search import restricted_mean
+
+    tb = {r["seed"]: r for r in base}
+    pairs = [(tb[r["seed"]], r) for r in other if r["seed"] in tb]
+    a = np.array(restricted_mean(_det_times([p[0] for p in pairs]), horizon))
+    b = np.array(restricted_mean(_det_times([p[1] for p in pairs]), horizon))
+    fa, fb = _detected_by(pairs, 0, horizon), _detected_by(pairs, 1, horizon)
+
+    def both(idx):
+        pa, pb = fa[idx].mean(), fb[idx].mean()
+        return (pb / pa if pa > 0 else math.nan), b[idx].mean() / a[idx].mean()
+
+    point = both(np.arange(len(pairs)))
+    rng = np.random.default_rng(0)
+    boot = np.array([both(rng.integers(0, len(pairs), len(pairs))) for _ in range(draws)])
+    out = []
+    for k in range(2):
+        col = boot[:, k][np.isfinite(boot[:, k])]
+        lo, hi = (np.percentile(col, [2.5, 97.5]) if col.size else (math.nan, math.nan))
+        out.append((point[k], float(lo), float(hi)))
+    return out
+
+
+def _detected_by(pairs: list[tuple[dict, dict]], side: int, horizon: float) -> np.ndarray:
+    """(n,) bool: was run ``side`` of each pair detected by ``horizon``?"""
+    return np.array([p[side]["detect_time_s"] not in ("", "None")
+                     and _num(p[side]["detect_time_s"]) <= horizon + 1e-9 for p in pairs])
 
 
 def _search_figure(d: Path, index: int, label: str, curves: dict, anchor: dict) -> str:

@@ -136,4 +136,18 @@ search = true
     text = write_report(tmp_path / "out").read_text()
     assert "## Search: time to the first detection" in text
     assert "Paired restricted detection time against `independent`" in text
+    assert "Against the parallel sweep (`lawnmower`" in text
     assert (tmp_path / "out" / "report_search_0.png").is_file()
+
+
+def test_ratios_to_the_sweep():
+    """P(detected by H) and restricted mean ratios on paired seeds: 2 of 4 sweeps found by
+    H = 100 (at 50 and 100 s) against 4 of 4 (at 10, 20, 30, 40 s); censored runs count H."""
+    from analysis.report import _ratios
+
+    sweep = [{"seed": i, "detect_time_s": t} for i, t in enumerate(["50.0", "100.0", "", ""])]
+    other = [{"seed": i, "detect_time_s": f"{10.0 * (i + 1)}"} for i in range(4)]
+    (p, plo, phi), (t, tlo, thi) = _ratios(sweep, other, 100.0)
+    assert p == pytest.approx(2.0)
+    assert t == pytest.approx(25.0 / 87.5)
+    assert plo <= p <= phi and tlo <= t <= thi
