@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 OUT    ?= results
 
-.PHONY: run test lint bench figures studies clean
+.PHONY: run test lint bench figures studies search clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,12 @@ studies: $(VENV)/.installed  ## the studies and their reports (about 25 min on 2
 	$(VENV)/bin/searchtrack report $(OUT)/studies/adaptive
 	$(VENV)/bin/searchtrack study studies/comms.toml --out $(OUT)/studies/comms
 	$(VENV)/bin/searchtrack report $(OUT)/studies/comms
+
+search: $(VENV)/.installed  ## the search benchmark: 3 priors x 7 strategies, then teams of 2-4, 100 seeds each
+	$(VENV)/bin/searchtrack study studies/search.toml --out $(OUT)/studies/search
+	$(VENV)/bin/searchtrack report $(OUT)/studies/search
+	$(VENV)/bin/searchtrack study studies/search_team.toml --out $(OUT)/studies/search_team
+	$(VENV)/bin/searchtrack report $(OUT)/studies/search_team
 
 test: $(VENV)/.installed  ## the test suite
 	$(PY) -m pytest -q

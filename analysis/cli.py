@@ -153,6 +153,28 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_plot(args: argparse.Namespace) -> int:
+    import json
+
+    from analysis.plots import plot_run
+
+    for name in ("config.toml", "steps.jsonl"):
+        if not (args.run / name).exists():
+            raise ConfigError(f"{str(args.run)!r} is not a run directory (no {name})")
+    scenario = load_scenario(args.run / "config.toml")
+    lines = []
+    with (args.run / "steps.jsonl").open() as fh:
+        for line in fh:
+            try:
+                lines.append(json.loads(line))
+            except json.JSONDecodeError:
+                break           # a killed run's last line, cut short: draw the steps before
+    out = args.out or args.run / "run.png"
+    plot_run(scenario, lines, out)
+    print(f"wrote {out}")
+    return 0
+
+
 def _cmd_bound_check(args: argparse.Namespace) -> int:
     from analysis.boundcheck import bound_check
 
@@ -171,7 +193,8 @@ def _cmd_bound_check(args: argparse.Namespace) -> int:
 def _cmd_world(args: argparse.Namespace) -> int:
     from analysis.processes import world_main
 
-    return world_main(args.config, args.run_id, args.listen, args.out, args.zenoh_config)
+    return world_main(args.config, args.run_id, args.listen, args.out, args.zenoh_config,
+                      plot=not args.no_plot)
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
@@ -296,6 +319,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--every", type=int, default=1, help="draw every n-th step")
     rep.set_defaults(func=_cmd_replay)
 
+    pl = sub.add_parser("plot", help="draw a run's run.png from its log (study runs skip it "
+                        "unless the study sets run_plots = true)")
+    pl.add_argument("run", type=Path, help="a run directory")
+    pl.add_argument("--out", type=Path, help="the PNG to write (default: RUN/run.png)")
+    pl.set_defaults(func=_cmd_plot)
+
     bc = sub.add_parser("bound-check", help="two agents: at every step, the gap between the "
                         "independent and the fully cooperative plans against the bound")
     bc.add_argument("run", type=Path, help="a two-agent run directory")
@@ -308,6 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     world.add_argument("--listen", required=True, help="e.g. tcp/127.0.0.1:7447")
     world.add_argument("--out", type=Path, required=True)
     world.add_argument("--zenoh-config")
+    world.add_argument("--no-plot", action="store_true", help="do not draw run.png")
     world.set_defaults(func=_cmd_world)
 
     agent = sub.add_parser("agent", help="an agent process (also on another host: export "

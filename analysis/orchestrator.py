@@ -95,8 +95,10 @@ def _teardown(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
 
 
 def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None = None,
-                    printer=print, zenoh_config: str | None = None) -> tuple[int, dict | None]:
-    """Run ``scenario`` as processes; returns (exit code, summary or None)."""
+                    printer=print, zenoh_config: str | None = None,
+                    plot: bool = True) -> tuple[int, dict | None]:
+    """Run ``scenario`` as processes; returns (exit code, summary or None). ``plot``: the
+    world process draws ``run.png``."""
     t_start = time.monotonic()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -111,6 +113,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                               T0_ENV: repr(t_start)})
     base = [sys.executable, "-m", "analysis.cli"]
     extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
+    no_plot = [] if plot else ["--no-plot"]
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     procs: list[subprocess.Popen] = []
@@ -128,7 +131,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     code = 0
     try:
         world = spawn("world", ["world", "--config", str(config), "--run-id", run_id,
-                                "--listen", endpoint, "--out", str(out), *extra])
+                                "--listen", endpoint, "--out", str(out), *extra, *no_plot])
         if not _wait_listening(port, world):
             printer(f"error: the world process did not start listening on {endpoint} "
                     f"(see {logs / 'world.log'})")

@@ -32,8 +32,10 @@ def _terminate_on_sigterm() -> None:
 
 
 def world_main(config: Path, run_id: str, listen: str, out: Path,
-               zenoh_config: str | None = None, wait_timeout: float = 120.0) -> int:
-    """The world process: a Zenoh router, the world core, the run's log and summary."""
+               zenoh_config: str | None = None, wait_timeout: float = 120.0,
+               plot: bool = True) -> int:
+    """The world process: a Zenoh router, the world core, the run's log and summary (and
+    ``run.png`` if ``plot``)."""
     from comms.zenoh_transport import ZenohEndpoint, make_config
 
     _terminate_on_sigterm()
@@ -53,7 +55,7 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
         summary.update({"transport": "zenoh",
                         "agent_pids": [rt.pids[j] for j in sorted(rt.pids)],
                         "rejected": ep.rejected, "rejected_reasons": dict(ep.reasons)})
-        write_outputs(scenario, lines, summary, Path(out))
+        write_outputs(scenario, lines, summary, Path(out), plot)
         time.sleep(0.2)  # let the shutdown reach the agents before the router closes
         return 0
     except BaseException as exc:

@@ -53,10 +53,12 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
              progress: Callable[[dict], None] | None = None, predictions: bool = True,
              wait_timeout: float = 120.0,
              belief_observer: Callable[[int, int, np.ndarray], None] | None = None,
-             message_observer: Callable[[dict], None] | None = None) -> dict:
+             message_observer: Callable[[dict], None] | None = None,
+             plot: bool = True) -> dict:
     """Run ``scenario`` in this process over the in-memory transport; returns the summary
-    (and writes the run directory ``out`` if given). ``belief_observer(agent, step,
-    posterior)`` is called with every agent's fused belief of every step;
+    (and writes the run directory ``out`` if given, with ``run.png`` if ``plot``).
+    ``belief_observer(agent, step, posterior)`` is called with every agent's fused belief of
+    every step;
     ``message_observer(record)`` with every team message a link admits or drops (its
     source, destination, kind, simulated send and delivery times, outcome, positions)."""
     t_start = time.perf_counter()
@@ -105,16 +107,19 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     summary.update({"transport": "memory", "agent_pids": [],
                     "rejected": world_rt.ep.rejected + sum(rt.ep.rejected for rt in runtimes)})
     if out_dir is not None:
-        write_outputs(scenario, lines, summary, out_dir)
+        write_outputs(scenario, lines, summary, out_dir, plot)
     return summary
 
 
-def write_outputs(scenario: Scenario, lines: list[dict], summary: dict, out_dir: Path) -> None:
-    """``summary.json`` and ``run.png``."""
+def write_outputs(scenario: Scenario, lines: list[dict], summary: dict, out_dir: Path,
+                  plot: bool = True) -> None:
+    """``summary.json`` and, if ``plot``, ``run.png`` (about half a second: studies skip it
+    unless asked, and ``searchtrack plot RUN`` draws it later from the log)."""
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    from analysis.plots import plot_run
+    if plot:
+        from analysis.plots import plot_run
 
-    plot_run(scenario, lines, out_dir / "run.png")
+        plot_run(scenario, lines, out_dir / "run.png")
 
 
 def summarize(scenario: Scenario, records: list[dict], wall_s: float) -> dict:

@@ -95,6 +95,7 @@ class Study:
     bound_check_every: int = 2
     search: bool = False        # the report has a search section (detection curves, ...)
     design_variants: dict[str, list[str]] = field(default_factory=dict)  # design -> subset
+    run_plots: bool = False     # each run draws its run.png (about 0.5 s a run)
 
     @property
     def columns(self) -> list[str]:
@@ -141,7 +142,8 @@ def config_hash(scenario: Scenario) -> str:
     return hashlib.sha256(dump_scenario(scenario).encode()).hexdigest()[:12]
 
 
-_HEAD = {"name", "base", "seeds", "transport", "bound_check", "bound_check_every", "search"}
+_HEAD = {"name", "base", "seeds", "transport", "bound_check", "bound_check_every", "search",
+         "run_plots"}
 
 
 def load_study(path: str | Path) -> Study:
@@ -217,10 +219,13 @@ def load_study(path: str | Path) -> Study:
     search = head.get("search", False)
     if not isinstance(search, bool):
         raise ConfigError(f"study.search = {search!r}: must be true or false")
+    run_plots = head.get("run_plots", False)
+    if not isinstance(run_plots, bool):
+        raise ConfigError(f"study.run_plots = {run_plots!r}: must be true or false")
     study = Study(name=str(head.get("name", path.stem)), base=base, factors=factors,
                   seeds=seeds, transport=transport, variants=variants, designs=designs,
                   bound_check=check, bound_check_every=every, search=search,
-                  design_variants=design_variants)
+                  design_variants=design_variants, run_plots=run_plots)
     study.runs()  # validates every combination now, before anything runs
     return study
 
@@ -304,13 +309,14 @@ def _run_one(job: dict) -> dict:
             if job["transport"] == "zenoh":
                 from analysis.orchestrator import run_distributed
 
-                code, _ = run_distributed(scenario, run_dir, printer=lambda s: None)
+                code, _ = run_distributed(scenario, run_dir, printer=lambda s: None,
+                                          plot=job["plot"])
                 if code != 0:
                     raise RuntimeError(f"searchtrack run exited with code {code}")
             else:
                 from analysis.run import run_team
 
-                run_team(scenario, run_dir)
+                run_team(scenario, run_dir, plot=job["plot"])
             row["resumed"] = 0
         else:
             row["resumed"] = 1
@@ -359,7 +365,8 @@ def run_study(study: Study, out: str | Path, workers: int | None = None,
             run_dir = out / "runs" / h
             run_dir.mkdir(parents=True, exist_ok=True)
             job = jobs[h] = {"hash": h, "dir": str(run_dir), "scenario": dataclasses.asdict(sc),
-                             "transport": transport, "bound_check_every": 0}
+                             "transport": transport, "bound_check_every": 0,
+                             "plot": study.run_plots}
         if study.checks_bound(combo, sc):
             job["bound_check_every"] = study.bound_check_every
     done: dict[str, dict] = {}

@@ -13,6 +13,7 @@ random walk with q = 10 m^2 per step per axis.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import typing
@@ -103,13 +104,20 @@ def _check_value(path: str, value: Any, typ: Any, meta: Mapping[str, Any]) -> An
     return out
 
 
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    """The resolved annotations of a config class (evaluating them costs 0.6 ms a class, and
+    a study builds thousands of scenarios)."""
+    return typing.get_type_hints(cls)
+
+
 class _Section:
     """Mixin: validate every field of a frozen dataclass section after construction."""
 
     _path: typing.ClassVar[str] = ""
 
     def __post_init__(self) -> None:
-        hints = typing.get_type_hints(type(self))
+        hints = _type_hints(type(self))
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
             typ = hints[f.name]
             if dataclasses.is_dataclass(typ):
@@ -265,9 +273,10 @@ class PlannerParams(_Section):
     coordination_threshold: float = _f(
         1.0, "nats", "adaptive strategy: an agent sends its plans to a teammate only while the "
         "bound on their coupling over the horizon reaches this", lo=0.0)
-    terminal: str = _f("none", "", "the value beyond the horizon: none (the paper's cost) or "
-                       "reach (the probability left where the UAV can sweep next, discounted "
-                       "by the time to get there, less what teammates can reach sooner)",
+    terminal: str = _f("reach", "", "the value beyond the horizon: reach (the probability "
+                       "left where the UAV can sweep next, discounted by the time to get "
+                       "there, less what teammates can reach sooner; 0 once the target is "
+                       "tracked) or none (the paper's cost alone)",
                        choices=("none", "reach"))
     terminal_tau: float = _f(30.0, "s", "reach: time scale of the discount of what the UAV can "
                              "sweep after the horizon", lo=0.0, lo_open=True)
@@ -357,7 +366,7 @@ class Scenario:
 # --- TOML load / dump -------------------------------------------------------------------------
 
 def _field_type(cls: type, name: str) -> Any:
-    return typing.get_type_hints(cls)[name]
+    return _type_hints(cls)[name]
 
 
 def _build(cls: type, data: Mapping[str, Any], path: str) -> Any:

@@ -40,6 +40,28 @@ def test_smoke_study_writes_tidy_tables_and_resumes(tmp_path):
     assert _rows(tmp_path / "runs.csv")[0]["mean_entropy"] == runs[0]["mean_entropy"]
 
 
+def test_study_runs_draw_run_png_only_when_asked(tmp_path):
+    """A study's runs skip run.png (half a second each) unless the study sets run_plots =
+    true; `searchtrack plot RUN` draws it afterwards from the log, up to a cut last line."""
+    from analysis.cli import main
+
+    study = load_study(SMOKE)
+    run_study(study, tmp_path / "plain", workers=2)
+    dirs = sorted((tmp_path / "plain" / "runs").iterdir())
+    assert dirs and all((d / "summary.json").exists() for d in dirs)
+    assert not any((d / "run.png").exists() for d in dirs)
+    text = SMOKE.read_text().replace("[study]", "[study]\nrun_plots = true", 1)
+    (tmp_path / "plots.toml").write_text(text.replace('"../', f'"{SMOKE.parent}/../'))
+    run_study(load_study(tmp_path / "plots.toml"), tmp_path / "plots", workers=2)
+    assert all((d / "run.png").exists() for d in (tmp_path / "plots" / "runs").iterdir())
+    run = dirs[0]
+    log = run / "steps.jsonl"
+    log.write_text(log.read_text()[:-20])            # a killed run: its last line cut short
+    assert main(["plot", str(run)]) == 0
+    assert (run / "run.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["plot", str(tmp_path)]) == 2        # not a run directory
+
+
 def test_failed_run_is_recorded_and_does_not_stop_the_study(tmp_path):
     """A run that cannot write its log fails alone: its row says failed with the error, its
     directory holds error.txt, and the other runs complete."""
@@ -78,7 +100,8 @@ def test_mean_ci_matches_student_t():
     ("[factors]\n'team.strategy' = []\n", "factors.team.strategy"),
     ("[factors]\n'team.strategy' = ['telepathy']\n", "team.strategy = 'telepathy'"),
     ("[extra]\n", "unknown table [extra]"),
-], ids=["seeds", "transport", "empty-factor", "bad-level", "unknown-table"])
+    ("[study]\nrun_plots = 'yes'\n", "study.run_plots = 'yes'"),
+], ids=["seeds", "transport", "empty-factor", "bad-level", "unknown-table", "run-plots"])
 def test_bad_study_files_are_named(tmp_path, text, needle):
     """A bad study file raises ConfigError naming the field and the value."""
     f = tmp_path / "bad.toml"
