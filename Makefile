@@ -27,11 +27,13 @@ studies: $(VENV)/.installed  ## the studies and their reports (about 25 min on 2
 	$(VENV)/bin/searchtrack study studies/comms.toml --out $(OUT)/studies/comms
 	$(VENV)/bin/searchtrack report $(OUT)/studies/comms
 
-search: $(VENV)/.installed  ## the search benchmark: 3 priors x 7 strategies, then teams of 2-4, 100 seeds each
+search: $(VENV)/.installed  ## the search benchmark (3 priors x 7 strategies), teams of 3 and 4, the main job's length; 100 seeds each (about 2 h on 2 cores)
 	$(VENV)/bin/searchtrack study studies/search.toml --out $(OUT)/studies/search
 	$(VENV)/bin/searchtrack report $(OUT)/studies/search
 	$(VENV)/bin/searchtrack study studies/search_team.toml --out $(OUT)/studies/search_team
 	$(VENV)/bin/searchtrack report $(OUT)/studies/search_team
+	$(VENV)/bin/searchtrack study studies/run_length.toml --out $(OUT)/studies/run_length
+	$(VENV)/bin/searchtrack report $(OUT)/studies/run_length
 
 test: $(VENV)/.installed  ## the test suite
 	$(PY) -m pytest -q

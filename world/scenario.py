@@ -316,7 +316,8 @@ class RunParams(_Section):
     """Length of a run."""
 
     _path: typing.ClassVar[str] = "run"
-    steps: int = _f(200, "", "simulated steps K", lo=1, hi=1_000_000)
+    steps: int = _f(300, "", "simulated steps K (300: by then the default team has found the "
+                    "target in 95 % of seeds, studies/run_length.toml)", lo=1, hi=1_000_000)
     stop_after_detection: int = _f(-1, "steps", "end the run this many steps after the first "
                                    "detection (searching studies); -1 runs all the steps",
                                    lo=-1, hi=1_000_000)
