@@ -18,7 +18,7 @@ from _procs import exists, procs_mentioning
 from world.scenario import Scenario, dump_scenario, with_overrides
 
 REPO = Path(__file__).resolve().parents[2]
-LONG = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 200, "planner.budget": 6,
+LONG = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 100_000, "planner.budget": 6,
         "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
         "team.start_y": 60.0, "team.spacing": 80.0}
@@ -34,7 +34,8 @@ def _report(out: Path, console: Path) -> str:
 
 @pytest.fixture
 def started_run(tmp_path):
-    """`searchtrack run` over Zenoh of a 200-step scenario, started as a subprocess and
+    """`searchtrack run` over Zenoh of a scenario too long to end by itself (once the target
+    is found, its steps take a few milliseconds), started as a subprocess and
     waited on until steps.jsonl holds two steps; yields (process, out dir, children, console
     path) and kills whatever is left at the end."""
     scenario = tmp_path / "scenario.toml"
@@ -146,7 +147,7 @@ def test_timeout_stops_the_run_with_code_4(tmp_path):
     writes no summary, ends every process, and leaves a readable log."""
     from analysis.orchestrator import EXIT_TIMEOUT, run_distributed
 
-    sc = with_overrides(Scenario(), {**LONG, "run.steps": 100_000})
+    sc = with_overrides(Scenario(), LONG)
     out = tmp_path / "run"
     printed: list[str] = []
     code, summary = run_distributed(sc, out, timeout=4.0, printer=printed.append)
