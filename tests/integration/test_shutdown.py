@@ -32,6 +32,13 @@ def _report(out: Path, console: Path) -> str:
     return "\n".join(parts)
 
 
+def _default_sigint() -> None:
+    """In the child before exec: SIGINT back to its default. A shell starts background jobs
+    with SIGINT ignored, and Python then leaves it ignored, so a test suite launched with `&`
+    could not interrupt the run it starts."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture
 def started_run(tmp_path):
     """`searchtrack run` over Zenoh of a scenario too long to end by itself (once the target
@@ -46,7 +53,8 @@ def started_run(tmp_path):
         proc = subprocess.Popen(
             [sys.executable, "-m", "analysis.cli", "run", "--transport", "zenoh",
              "--scenario", str(scenario), "--out", str(out)],
-            cwd=REPO, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            cwd=REPO, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            preexec_fn=_default_sigint)
     try:
         steps = out / "steps.jsonl"
         deadline = time.monotonic() + START_LIMIT
