@@ -154,21 +154,14 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    import json
-
+    from analysis.orchestrator import tail_jsonl
     from analysis.plots import plot_run
 
     for name in ("config.toml", "steps.jsonl"):
         if not (args.run / name).exists():
             raise ConfigError(f"{str(args.run)!r} is not a run directory (no {name})")
     scenario = load_scenario(args.run / "config.toml")
-    lines = []
-    with (args.run / "steps.jsonl").open() as fh:
-        for line in fh:
-            try:
-                lines.append(json.loads(line))
-            except json.JSONDecodeError:
-                break           # a killed run's last line, cut short: draw the steps before
+    lines, _ = tail_jsonl(args.run / "steps.jsonl")    # a killed run's cut last line: left out
     out = args.out or args.run / "run.png"
     plot_run(scenario, lines, out)
     print(f"wrote {out}")

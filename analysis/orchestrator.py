@@ -62,8 +62,9 @@ def _wait_listening(port: int, proc: subprocess.Popen, limit: float = 30.0) -> b
     return False
 
 
-def _tail(path: Path, offset: int) -> tuple[list[dict], int]:
-    """Complete new lines of a JSONL file from ``offset``."""
+def tail_jsonl(path: Path, offset: int = 0) -> tuple[list[dict], int]:
+    """Complete new lines of a JSONL file from ``offset`` (a cut last line, as a killed run
+    leaves it, is not yet complete), and the offset after them."""
     if not path.exists():
         return [], offset
     with path.open("rb") as fh:
@@ -144,7 +145,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         offset, done = 0, 0
         progress = Progress(scenario.run.steps, scenario.world.dt, printer, t0)
         while True:
-            lines, offset = _tail(out / "steps.jsonl", offset)
+            lines, offset = tail_jsonl(out / "steps.jsonl", offset)
             for line in lines:
                 done = line["step"] + 1
                 progress(line)

@@ -505,12 +505,11 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
 
 def _paired_times(a: list[dict], b: list[dict], horizon: float) -> tuple[float, float]:
     """Mean and 95 % half-width of min(T_b, H) - min(T_a, H) over the seeds both have."""
-    def t(r):
-        v = r["detect_time_s"]
-        return horizon if v in ("", "None") else min(_num(v), horizon)
+    from analysis.search import restricted_mean
 
-    ta = {r["seed"]: t(r) for r in a}
-    diffs = [t(r) - ta[r["seed"]] for r in b if r["seed"] in ta]
+    ta = dict(zip([r["seed"] for r in a], restricted_mean(_det_times(a), horizon), strict=True))
+    tb = restricted_mean(_det_times(b), horizon)
+    diffs = [t - ta[r["seed"]] for r, t in zip(b, tb, strict=True) if r["seed"] in ta]
     m, h, _ = mean_ci(diffs)
     return m, h
 

@@ -106,8 +106,8 @@ def _check_value(path: str, value: Any, typ: Any, meta: Mapping[str, Any]) -> An
 
 @functools.cache
 def _type_hints(cls: type) -> dict[str, Any]:
-    """The resolved annotations of a config class (evaluating them costs 0.6 ms a class, and
-    a study builds thousands of scenarios)."""
+    """The resolved annotations of a config class, evaluated once: evaluating them at every
+    construction dominated building a study's thousands of scenarios."""
     return typing.get_type_hints(cls)
 
 
