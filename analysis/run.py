@@ -113,7 +113,7 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
 
 def write_outputs(scenario: Scenario, lines: list[dict], summary: dict, out_dir: Path,
                   plot: bool = True) -> None:
-    """``summary.json`` and, if ``plot``, ``run.png`` (about half a second: studies skip it
+    """``summary.json`` and, if ``plot``, ``run.png`` (about 0.7 s: studies skip it
     unless asked, and ``searchtrack plot RUN`` draws it later from the log)."""
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if plot:

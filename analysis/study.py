@@ -95,7 +95,7 @@ class Study:
     bound_check_every: int = 2
     search: bool = False        # the report has a search section (detection curves, ...)
     design_variants: dict[str, list[str]] = field(default_factory=dict)  # design -> subset
-    run_plots: bool = False     # each run draws its run.png (about 0.5 s a run)
+    run_plots: bool = False     # each run draws its run.png (about 0.7 s a run)
 
     @property
     def columns(self) -> list[str]:
