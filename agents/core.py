@@ -15,6 +15,8 @@ around a transport) calls, for each step k:
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from functools import cached_property
 
@@ -83,6 +85,7 @@ class AgentCore:
         # and the recipients of this step's plans (decided and announced a step ahead)
         self._context = None               # a decision opened ahead of its round (prepare)
         self._context_step = -1
+        self._round_context = None         # this step's decision context, for a later round
         self.last_seen: dict[int, tuple[int, float, float]] = {}
         self.coord_to: tuple[int, ...] = self.default_recipients(agent, scenario.team.agents)
         self._next_coord: tuple[int, ...] | None = None
@@ -152,23 +155,30 @@ class AgentCore:
                                          self.strategy.coupling, visible, self.rng, previous,
                                          context=context)
             self._timing["ahead_evaluations"] = context.speculated
+            self._round_context = context
         elif self.strategy.optimise and not self.planner.inside_area(self.pose):
             # outside the area nothing is in view over the horizon: fly back in
             back = self.planner.return_seed(self.pose, self.filter.belief)
             decision = self.planner.plan(self.filter.belief, self.pose, step, "individual", [],
                                          self.rng, start=back[None], refine=False)
+            self._round_context = None
             self._log["returning"] = True
         elif self.strategy.optimise:
-            # a later round of this step re-plans from this step's plan, as it is; the first
-            # round starts from the last step's plan (shifted by the candidate set)
+            # a later round of this step re-plans from this step's plan, as it is, with the
+            # earlier round's common random numbers and individual costs; the first round
+            # starts from the last step's plan (shifted by the candidate set)
+            reuse = self._round_context if same_step else None
+            t0 = time.perf_counter()
+            context = self.planner.begin(self.filter.belief, self.pose, self.rng,
+                                         None if same_step else previous,
+                                         keep=previous if same_step else None, reuse=reuse)
             decision = self.planner.plan(self.filter.belief, self.pose, step,
                                          self.strategy.coupling, visible, self.rng,
-                                         None if same_step else previous,
-                                         keep=previous if same_step else None)
-        else:  # a baseline: its policy's turn rates, as they are
-            seed = self.strategy.policy(self)
-            decision = self.planner.plan(self.filter.belief, self.pose, step, "individual", [],
-                                         self.rng, start=seed[None], refine=False)
+                                         context=context)
+            self._round_context = context
+            decision = dataclasses.replace(decision, seconds=time.perf_counter() - t0)
+        else:  # a baseline: its policy's turn rates, as they are, with no cost evaluated
+            decision = self.planner.follow(self.pose, self.strategy.policy(self))
         self._moved = self.strategy.moved(
             self.own_plan.controls if self.own_plan is not None and self.own_plan.step == step
             else None, decision.controls)
@@ -179,7 +189,8 @@ class AgentCore:
         self._log["rounds"] += 1
         self._timing["plan_s"] += decision.seconds
         self._log["evaluations"] += decision.evaluations
-        self._log["objective"] = decision.objective
+        self._log["objective"] = (decision.objective if math.isfinite(decision.objective)
+                                  else None)
         self.own_plan = plan
         return plan if self.strategy.shares_plans else None
 

@@ -102,24 +102,38 @@ class DecisionContext:
 
     def __init__(self, planner: RecedingHorizonPlanner, belief: NDArray, pose: NDArray,
                  rng: np.random.Generator, previous: NDArray | None = None,
-                 start: NDArray | None = None, keep: NDArray | None = None) -> None:
+                 start: NDArray | None = None, keep: NDArray | None = None,
+                 reuse: DecisionContext | None = None) -> None:
         self.planner = planner
         self.belief = belief
         self.pose = np.asarray(pose, dtype=float)
         self.rng = rng
         self.prior = planner.prior(belief)
         t = planner.steps
-        self.k = max(1, round(planner.params.samples / t))
-        self.own_draws = Draws.draw(rng, t, self.k, 1)
+        if reuse is not None and (reuse.planner is not planner or reuse.belief is not belief
+                                  or not np.array_equal(reuse.pose, self.pose)):
+            raise ValueError("a decision context is reused only for the same planner, belief "
+                             "and pose (a later plan round of the same step)")
         umax = planner.uav.max_turn_rate
-        cands = (planner.candidates(self.pose, belief, previous) if start is None
-                 else np.atleast_2d(np.asarray(start, dtype=float)))
+        if reuse is not None:
+            # a later plan round of the same step: the same common random numbers, so the
+            # individual costs evaluated in the earlier round are the same numbers, shared
+            self.k, self.own_draws = reuse.k, reuse.own_draws
+            self._memo: dict[bytes, NDArray] = reuse._memo
+            self._reach: dict[bytes, float] = reuse._reach
+            cands = reuse.base_cands
+        else:
+            self.k = max(1, round(planner.params.samples / t))
+            self.own_draws = Draws.draw(rng, t, self.k, 1)
+            self._memo = {}
+            self._reach = {}
+            cands = (planner.candidates(self.pose, belief, previous) if start is None
+                     else np.atleast_2d(np.asarray(start, dtype=float)))
+        self.base_cands = cands        # (C, T) before ``keep``
         if keep is not None:
             keep = np.clip(np.asarray(keep, float)[None], -umax, umax)
             cands = np.concatenate([keep, cands[~np.all(cands == keep, axis=1)]])
         self.cands = np.ascontiguousarray(cands[:planner.params.budget])
-        self._memo: dict[bytes, NDArray] = {}
-        self._reach: dict[bytes, float] = {}
         self._spec: Iterator | None = None
         self.speculated = 0          # evaluations made ahead of time
 
@@ -455,10 +469,13 @@ class RecedingHorizonPlanner:
 
     def begin(self, belief: NDArray, pose: NDArray, rng: np.random.Generator,
               previous: NDArray | None = None, start: NDArray | None = None,
-              keep: NDArray | None = None) -> DecisionContext:
+              keep: NDArray | None = None,
+              reuse: DecisionContext | None = None) -> DecisionContext:
         """The context of a decision (draws the own sensor's common random numbers from
-        ``rng`` now); :meth:`plan` with ``context=`` completes it."""
-        return DecisionContext(self, belief, pose, rng, previous, start, keep)
+        ``rng`` now, or takes them, its candidates and its memo of individual costs from
+        ``reuse``, an earlier plan round's context of the same step); :meth:`plan` with
+        ``context=`` completes it."""
+        return DecisionContext(self, belief, pose, rng, previous, start, keep, reuse)
 
     def plan(self, belief: NDArray, pose: NDArray, step: int, coupling: str,
              plans: list[Plan], rng: np.random.Generator,
@@ -511,6 +528,16 @@ class RecedingHorizonPlanner:
         return Decision(controls=best, poses=track.poses[0], corners=track.corners[0],
                         objective=best_v, individual_cost=best_ind,
                         evaluations=used, seconds=time.perf_counter() - t0)
+
+    def follow(self, pose: NDArray, controls: NDArray) -> Decision:
+        """The decision of a baseline that flies ``controls`` (T,) from ``pose`` (3,) as they
+        are: their track and footprints, no cost evaluated (objective and J_q are NaN)."""
+        t0 = time.perf_counter()
+        controls = np.asarray(controls, dtype=float)
+        track = self.track(pose, controls[None])
+        return Decision(controls=controls, poses=track.poses[0], corners=track.corners[0],
+                        objective=math.nan, individual_cost=math.nan, evaluations=0,
+                        seconds=time.perf_counter() - t0)
 
     def predictions(self, belief: NDArray, pose: NDArray, step: int, controls: NDArray,
                     plans: list[Plan], rng: np.random.Generator) -> dict:

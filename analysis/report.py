@@ -431,9 +431,11 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
     coverage and random-search anchors, one figure per combination of the other factors;
     a table of P(detected by t), the restricted mean and the median time to detection, time
     outside the area and redundancy before the detection, tracking after it and bytes; the
-    strategies against the parallel sweep (``lawnmower``: ratios of P(detected by the run's
-    length) and of the restricted mean, bootstrap intervals over seeds) and cooperation
-    against ``independent`` (paired differences of the restricted detection time)."""
+    same detection figures Rao-Blackwellised (from the per-step hazards given each run's
+    path, :func:`analysis.search.hazard_curve`, with paired bootstrap intervals over seeds);
+    the strategies against the parallel sweep (``lawnmower``: ratios of P(detected by the
+    run's length) and of the restricted mean) and cooperation against ``independent``
+    (paired differences of the restricted detection time)."""
     from analysis.search import anchors, detection_curve, restricted_mean
     from analysis.study import TRACK_ERROR_M
 
@@ -441,14 +443,24 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
     groups: dict[tuple, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
     for r in ok:
         groups[tuple(r[f] for f in others)][r[pair_on]].append(r)
+    hazards = _hazards(d)
     lines = ["", "## Search: time to the first detection", "",
              "P(detected by t) with 95 % Wilson intervals; the restricted mean is E[min(T, run "
              "length)] with its 95 % interval, the median is read off the curve (> run length "
-             "if it stays below 1/2); outside (the fraction of UAV-steps with the UAV outside "
-             "the area) and redundancy are over the steps before the detection, tracked the "
-             f"fraction of the steps after it with the rms error below {TRACK_ERROR_M:g} m "
+             "if it stays below 1/2); outside is the fraction of the UAVs' flight time before "
+             "the detection spent outside the area, pooled over the runs (and, in brackets, "
+             "its mean over runs), redundancy is over the same steps, tracked the fraction of "
+             f"the steps after the detection with the rms error below {TRACK_ERROR_M:g} m "
              "(analysis/search.py); the anchors are for the same M, footprint width, speed and "
-             "area.", ""]
+             "area.", "",
+             "**RB** (Rao-Blackwellised): before its first detection a team has only seen "
+             "nothing, so its path does not depend on where the target is; each run's "
+             "per-step probability of a first detection given its path (the prior propagated "
+             "with the motion model through the footprints flown) replaces its 0/1 outcome "
+             "in the Kaplan-Meier estimate. The same expectation, with the target's "
+             "randomness integrated out exactly: what is left in the intervals (paired "
+             "bootstrap over seeds) is the planners' own randomness. A deterministic baseline "
+             "has none, hence no interval.", ""]
     for gi, key in enumerate(groups):        # the study's order
         by = groups[key]
         names = list(by)
@@ -456,6 +468,7 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
         horizon = max(_num(r["search_s"]) for rs in by.values() for r in rs)
         rate = _num(next(iter(by.values()))[0]["sweep_rate"])
         times = [t for t in SEARCH_TIMES if t <= horizon]
+        rb = _rb_stats(d, by, hazards, horizon, times)
         lines += [f"### {label or 'all runs'}", "",
                   "| " + " | ".join([pair_on, "n", *[f"P(by {t:g} s)" for t in times],
                                      "restricted mean [s]", "median [s]", "outside",
@@ -467,40 +480,153 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
             det = _det_times(rs)
             grid_t = np.arange(0.0, horizon + 1e-9, 1.0)
             p, lo, hi = detection_curve(det, horizon, grid_t)
-            curves[name] = (grid_t, p, lo, hi)
+            curves[name] = (grid_t, p, lo, hi, rb[name]["curve"] if rb else None)
             at = [detection_curve(det, horizon, [t]) for t in times]
             cells = [f"{a[0][0]:.2f} [{a[1][0]:.2f}, {a[2][0]:.2f}]" for a in at]
             rm, rh, _ = mean_ci(restricted_mean(det, horizon))
             half = np.flatnonzero(p >= 0.5)
             median = f"{grid_t[half[0]]:.0f}" if half.size else f"> {horizon:g}"
-            out_m, out_h, _ = mean_ci(_num(r["outside_fraction"]) for r in rs)
+            out_m, _, _ = mean_ci(_num(r["outside_fraction"]) for r in rs)
             red_m, red_h, _ = mean_ci(_num(r["redundancy"]) for r in rs)
             trk_m, trk_h, _ = mean_ci(_num(r.get("track_error_ok", "")) for r in rs)
             b_m, _, _ = mean_ci(_num(r["bytes_sent"]) for r in rs)
-            lines.append("| " + " | ".join([name, str(len(rs)), *cells, f"{rm:.0f} ± {rh:.0f}",
-                                            median, f"{out_m:.3f} ± {out_h:.3f}",
-                                            f"{red_m:.3f} ± {red_h:.3f}",
-                                            f"{trk_m:.2f} ± {trk_h:.2f}", f"{b_m:.3g}"]) + " |")
+            lines.append("| " + " | ".join([
+                name, str(len(rs)), *cells, f"{rm:.0f} ± {rh:.0f}", median,
+                f"{_pooled_outside(rs):.3f} ({out_m:.3f})", f"{red_m:.3f} ± {red_h:.3f}",
+                f"{trk_m:.2f} ± {trk_h:.2f}", f"{b_m:.3g}"]) + " |")
+        if rb:
+            lines += ["", f"Rao-Blackwellised, on the {rb['n']} seeds every strategy has "
+                      f"(95 % paired bootstrap intervals):", "",
+                      "| " + " | ".join([pair_on, *[f"P(by {t:g} s)" for t in times],
+                                         "restricted mean [s]"]) + " |",
+                      "|" + "---|" * (len(times) + 2)]
+            for name in names:
+                x = rb[name]
+                cells = [_interval(x["p"][i], x["p_boot"][:, i], ".3f")
+                         for i in range(len(times))]
+                lines.append("| " + " | ".join([name, *cells,
+                                                _interval(x["mean"], x["mean_boot"], ".1f")])
+                             + " |")
         if "lawnmower" in by:
-            lines += ["", f"Against the parallel sweep (`lawnmower`, same seeds; 95 % bootstrap "
-                      f"intervals): P(detected by {horizon:g} s) as a multiple of its, and the "
-                      f"restricted mean time as a fraction of its:", "",
+            src = "Rao-Blackwellised, " if rb else ""
+            lines += ["", f"Against the parallel sweep (`lawnmower`, same seeds; {src}95 % "
+                      f"bootstrap intervals): P(detected by {horizon:g} s) as a multiple of "
+                      f"its, and the restricted mean time as a fraction of its:", "",
                       "| " + pair_on + f" | P(by {horizon:g} s) ratio | mean time ratio |",
                       "|---|---|---|"]
             for name in names:
                 if name == "lawnmower":
                     continue
-                (pr, plo, phi), (tr, tlo, thi) = _ratios(by["lawnmower"], by[name], horizon)
-                lines.append(f"| {name} | {pr:.2f} [{plo:.2f}, {phi:.2f}] | "
-                             f"{tr:.2f} [{tlo:.2f}, {thi:.2f}] |")
+                if rb:
+                    a, b = rb["lawnmower"], rb[name]
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        pr = _interval(b["p_h"] / a["p_h"], b["p_h_boot"] / a["p_h_boot"],
+                                       ".2f")
+                        tr = _interval(b["mean"] / a["mean"], b["mean_boot"] / a["mean_boot"],
+                                       ".2f")
+                    lines.append(f"| {name} | {pr} | {tr} |")
+                else:
+                    (pr, plo, phi), (tr, tlo, thi) = _ratios(by["lawnmower"], by[name],
+                                                             horizon)
+                    lines.append(f"| {name} | {pr:.2f} [{plo:.2f}, {phi:.2f}] | "
+                                 f"{tr:.2f} [{tlo:.2f}, {thi:.2f}] |")
         base = "independent" if "independent" in by else names[0]
         lines += ["", f"Paired restricted detection time against `{base}` (same seeds; "
                   f"negative = sooner) [s]: " + ", ".join(
                       f"{name} {m:+.1f} ± {h:.1f}" for name in names
                       if name != base for m, h in [_paired_times(by[base], by[name], horizon)])]
+        if rb:
+            lines += ["", "Rao-Blackwellised: " + ", ".join(
+                f"{name} " + _interval(rb[name]["mean"] - rb[base]["mean"],
+                                       rb[name]["mean_boot"] - rb[base]["mean_boot"], "+.1f")
+                for name in names if name != base)]
         fig = _search_figure(d, gi, label, curves, anchors(rate, np.arange(0.0, horizon + 1)))
         lines += ["", f"![{label}]({fig})", ""]
     return lines
+
+
+def _interval(point: float, boot: np.ndarray, fmt: str) -> str:
+    """``point [lo, hi]`` with the 2.5 and 97.5 percentiles of its bootstrap replicates;
+    the point alone when they do not vary (a deterministic strategy)."""
+    boot = np.asarray(boot, dtype=float)
+    boot = boot[np.isfinite(boot)]
+    if not math.isfinite(point) or boot.size == 0:
+        return "–"
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    if hi - lo < 1e-9 * max(1.0, abs(point)):
+        return format(point, fmt)
+    return f"{format(point, fmt)} [{format(lo, fmt)}, {format(hi, fmt)}]"
+
+
+def _hazards(d: Path) -> dict[str, list[float]]:
+    """Run -> its per-step detection hazards from ``steps.csv`` (in step order; absent for
+    studies written before the column existed)."""
+    out: dict[str, list[float]] = defaultdict(list)
+    path = d / "steps.csv"
+    if not path.exists():
+        return out
+    with path.open() as fh:
+        for r in csv.DictReader(fh):
+            h = r.get("hazard", "")
+            if h not in ("", None):
+                out[r["run"]].append(float(h))
+    return out
+
+
+def _step_seconds(d: Path, run: str) -> float:
+    """The time step dt [s] of a study's run (its ``config.toml``)."""
+    from world.scenario import load_scenario
+
+    return float(load_scenario(d / "runs" / run / "config.toml").world.dt)
+
+
+def _rb_stats(d: Path, by: dict[str, list[dict]], hazards: dict[str, list[float]], horizon: float,
+              times: list[float], draws: int = 2000) -> dict | None:
+    """Per strategy, the Rao-Blackwellised restricted mean and P(detected by t) for ``times``
+    with bootstrap replicates on the seeds every strategy has (the same resampled seeds for
+    all, so differences and ratios are paired; a fixed generator, so the report is
+    reproducible); also the curve P(detected by t), t = 1 .. horizon. None when a run has no
+    hazards."""
+    from analysis.search import hazard_curve
+
+    seeds = set.intersection(*({r["seed"] for r in rs} for rs in by.values()))
+    seeds = sorted(seeds, key=lambda s: _num(s) if _num(s) is not None else 0.0)
+    if not seeds or any(not hazards.get(r["run"]) for rs in by.values() for r in rs
+                        if r["seed"] in seeds):
+        return None
+    dt = _step_seconds(d, next(iter(by.values()))[0]["run"])
+    steps = round(horizon / dt)
+    n = len(seeds)
+    rng = np.random.default_rng(0)
+    weights = np.stack([np.bincount(rng.integers(0, n, n), minlength=n)
+                        for _ in range(draws)]).astype(float)
+    idx = [min(max(round(t / dt) - 1, 0), steps - 1) for t in times]
+    out: dict = {"n": n}
+    for name, rs in by.items():
+        of = {r["seed"]: np.array(hazards[r["run"]]) for r in rs}
+        hz = [of[s] for s in seeds]
+        surv = hazard_curve(hz, steps)
+        boot = hazard_curve(hz, steps, weights)
+        out[name] = {
+            "mean": dt * (1.0 + surv[:-1].sum()),
+            "mean_boot": dt * (1.0 + boot[:, :-1].sum(axis=1)),
+            "p": 1.0 - surv[idx], "p_boot": 1.0 - boot[:, idx],
+            "p_h": 1.0 - surv[-1], "p_h_boot": 1.0 - boot[:, -1],
+            "curve": (dt * (1 + np.arange(steps)), 1.0 - surv)}
+    return out
+
+
+def _pooled_outside(rs: list[dict]) -> float:
+    """The fraction of all the UAV-steps before the detections, over the runs, spent outside
+    the area (each run's fraction weighted by its search steps)."""
+    num = den = 0.0
+    for r in rs:
+        f, n = _num(r["outside_fraction"]), _num(r.get("search_steps", ""))
+        if f is None or n is None or not math.isfinite(f):
+            continue
+        num += f * n
+        den += n
+    return num / den if den else math.nan
 
 
 def _paired_times(a: list[dict], b: list[dict], horizon: float) -> tuple[float, float]:
@@ -557,9 +683,12 @@ def _search_figure(d: Path, index: int, label: str, curves: dict, anchor: dict) 
 
     fig = Figure(figsize=(7.5, 4.8), dpi=110)
     ax = fig.subplots()
-    for name, (t, p, lo, hi) in curves.items():
+    for name, (t, p, lo, hi, rb) in curves.items():
         line, = ax.step(t, p, where="post", label=str(name))
         ax.fill_between(t, lo, hi, step="post", alpha=0.15, color=line.get_color())
+        if rb is not None:     # the Rao-Blackwellised curve, the same colour, dashed
+            ax.plot(np.concatenate([[0.0], rb[0]]), np.concatenate([[0.0], rb[1]]), "--",
+                    lw=1.0, color=line.get_color())
     t_a = np.arange(len(next(iter(anchor.values()))))
     for (name, v), style in zip(anchor.items(), ("k--", "k:"), strict=False):
         ax.plot(t_a, v, style, label=name)

@@ -35,7 +35,7 @@ from world.footprint import footprint_corners, inside_footprint
 from world.kinematics import roll_angle
 
 __all__ = ["PASS_WINDOW", "REDUNDANCY_WINDOW", "anchors", "detection_curve",
-           "restricted_mean", "search_metrics", "wilson"]
+           "detection_hazards", "hazard_curve", "restricted_mean", "search_metrics", "wilson"]
 
 REDUNDANCY_WINDOW = 60.0   # ground covered this recently is searched again [s]
 PASS_WINDOW = 10.0         # a UAV's own footprints this recent are its current pass [s]
@@ -87,9 +87,79 @@ def restricted_mean(times: list[float | None], horizon: float) -> list[float]:
     return [min(x, horizon) if x is not None else horizon for x in times]
 
 
+def detection_hazards(scenario, lines: list[dict]) -> NDArray[np.float64]:
+    """The team's probability of detecting the target at each step given that it has not
+    been detected before, for the footprints this run flew: ``h_k = 1 - Σ_x P(x_k | ∅_{0:k-1})
+    Π_j P(∅ | x, s_k^j)`` (Eq. 27-29 with the null observation), on the agents' grid, from
+    their prior and with their motion model. (K',): one value per logged step up to and
+    including the first detection (the search steps).
+
+    Before its first detection a team has only ever observed ∅, so the path it flies then
+    is a function of its planners' random draws alone, not of where the target is; ``h_k``
+    is the exact conditional probability of a first detection at step k given that path
+    (the truth drawn from the same prior and moving by the same random walk, up to the
+    grid's discretisation). Averaged over the runs still searching at step k it estimates
+    the hazard of the detection time with far less variance than the 0/1 outcomes
+    (:func:`hazard_curve`). Costs one prediction and M footprint boxes a step.
+    """
+    from agents.filter import GridFilter, cell_likelihood_box
+    from agents.grid import Grid
+    from world.core import make_sensor
+    from world.target import RandomWalk, prior_belief
+
+    g, u, t = scenario.grid, scenario.uav, scenario.target
+    grid = Grid.from_params(g)
+    prior = (np.full(grid.shape, 1.0 / (grid.nx * grid.ny)) if t.prior == "uniform"
+             else prior_belief(t, grid.xs, grid.ys))
+    filt = GridFilter(grid, RandomWalk(t.q), prior)
+    sensor = make_sensor(scenario)
+    out = []
+    for line in lines:
+        poses = np.array(line["poses"], dtype=float)
+        roll = roll_angle(np.array(line["controls"], dtype=float), u.speed,
+                          scenario.world.gravity)
+        corners = footprint_corners(poses, roll, u.altitude, u.fov)
+        post = filt.belief.copy()
+        for j in range(poses.shape[0]):
+            lik = cell_likelihood_box(sensor, math.nan, poses[j], corners[j], grid)
+            post[lik.rows, lik.cols] *= lik.values
+        z = float(post.sum())
+        out.append(min(max(1.0 - z, 0.0), 1.0))     # (1 + 1e-16 with nothing in view)
+        if any(a["detected"] for a in line["agents"]) or z <= 0.0:
+            break
+        filt.belief = post / z
+        filt.predict()
+    return np.array(out)
+
+
+def hazard_curve(hazards: list[NDArray], steps: int, weights: NDArray | None = None
+                 ) -> NDArray[np.float64]:
+    """P(not detected by the end of step k), k = 0 .. steps - 1, from the runs' per-step
+    hazards (:func:`detection_hazards`; run i is searching at the steps its array covers):
+    ``S_k = Π_{j<=k} (1 - λ_j)`` with ``λ_j`` the mean hazard of the runs still searching at
+    step j, a Kaplan-Meier estimate whose event indicators are replaced by their conditional
+    expectations given each run's path (so it needs no more than the same runs, and a run
+    censored at ``steps`` contributes every step). ``weights`` (B, n): B weightings of the
+    n runs at once (bootstrap counts), giving (B, steps). The restricted mean detection time
+    is ``dt (1 + Σ_{k < steps-1} S_k)``."""
+    n = len(hazards)
+    h = np.zeros((n, steps))
+    risk = np.zeros((n, steps))
+    for i, hz in enumerate(hazards):
+        k = min(len(hz), steps)
+        h[i, :k] = hz[:k]
+        risk[i, :k] = 1.0
+    w = np.ones((1, n)) if weights is None else np.atleast_2d(np.asarray(weights, float))
+    at_risk = w @ risk
+    lam = np.divide(w @ h, at_risk, out=np.zeros_like(at_risk), where=at_risk > 0)
+    surv = np.cumprod(1.0 - lam, axis=1)
+    return surv[0] if weights is None else surv
+
+
 def search_metrics(scenario, lines: list[dict]) -> dict:
     """The search figures of one run from its per-step log lines (module docstring):
-    ``detect_time_s`` (None if never), ``search_s`` (the censoring time), ``outside_fraction``,
+    ``detect_time_s`` (None if never), ``search_s`` (the censoring time), ``search_steps``
+    (the steps before the first detection, over which the next two are taken), ``outside_fraction``,
     ``redundancy`` and ``sweep_rate``."""
     g, u = scenario.grid, scenario.uav
     dt = scenario.world.dt
@@ -128,7 +198,7 @@ def search_metrics(scenario, lines: list[dict]) -> dict:
         for j in range(m):
             last[j][masks[j]] = k
     return {"detect_time_s": None if first is None else (first + 1) * dt,
-            "search_s": len(lines) * dt,
+            "search_s": len(lines) * dt, "search_steps": len(searching),
             "outside_fraction": outside / total if total else math.nan,
             "redundancy": redundant / swept if swept else math.nan,
             "sweep_rate": sweep_rate(scenario)}

@@ -57,16 +57,16 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.search import search_metrics
+from analysis.search import detection_hazards, search_metrics
 from world.footprint import footprint_corners, inside_footprint
 from world.kinematics import roll_angle
 from world.scenario import (
     ConfigError,
     Scenario,
-    dump_scenario,
     load_scenario,
     read_toml,
     scenario_from_dict,
+    scenario_to_dict,
     with_overrides,
 )
 
@@ -76,8 +76,8 @@ TRACK_ERROR_M = 30.0   # a tracked target: the agents' means within this rms err
 
 METRICS = ("mean_entropy", "final_entropy", "rmse", "first_detection_step",
            "in_view_fraction", "bytes_sent", "messages_sent", "messages_dropped",
-           "plan_ms_per_step", "wall_s", "detect_time_s", "search_s", "outside_fraction",
-           "redundancy", "sweep_rate", "track_error_ok")
+           "plan_ms_per_step", "wall_s", "detect_time_s", "search_s", "search_steps",
+           "outside_fraction", "redundancy", "sweep_rate", "track_error_ok")
 
 
 @dataclass(frozen=True)
@@ -138,8 +138,10 @@ class Study:
 
 
 def config_hash(scenario: Scenario) -> str:
-    """12 hex digits identifying a fully resolved scenario."""
-    return hashlib.sha256(dump_scenario(scenario).encode()).hexdigest()[:12]
+    """12 hex digits identifying a fully resolved scenario: of its values alone (canonical
+    JSON), so that a study resumes across edits of the fields' documentation."""
+    text = json.dumps(scenario_to_dict(scenario), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 _HEAD = {"name", "base", "seeds", "transport", "bound_check", "bound_check_every", "search",
@@ -289,6 +291,11 @@ def run_metrics(scenario: Scenario, run_dir: Path) -> tuple[dict, list[dict]]:
     metrics["in_view_fraction"] = float(np.mean(in_view)) if in_view else math.nan
     metrics["plan_ms_per_step"] = 1e3 * float(np.mean(plan_s)) if plan_s else math.nan
     metrics.update(search_metrics(scenario, lines))
+    # the team's conditional probability of a first detection at each search step, given
+    # the footprints it flew (analysis.search.detection_hazards): the low-variance estimate
+    # of the detection curve
+    for row, h in zip(rows, detection_hazards(scenario, lines), strict=False):
+        row["hazard"] = float(h)
     # tracking after the first detection: the fraction of those steps whose rms error of
     # the agents' means is below 30 m
     first = metrics["first_detection_step"]
@@ -414,7 +421,7 @@ def _write_tables(study: Study, out: Path, jobs: dict[str, dict], entries: list,
         for row in rows:
             w.writerow({c: row.get(c, "") for c in cols})
     step_cols = ["run", *factor_cols, "seed", "step", "mean_entropy", "rms_error", "in_view",
-                 "detections"]
+                 "detections", "hazard"]
     with (out / "steps.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, step_cols, restval="")
         w.writeheader()

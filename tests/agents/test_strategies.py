@@ -234,7 +234,7 @@ def test_independent_team_shares_no_plans(monkeypatch):
 
 def test_pursuit_baseline_flies_the_proportional_seed(tmp_path):
     """Pursuit: every applied control is the first turn rate of the proportional seed toward
-    the most likely cell, one cost evaluation per decision, no plans sent."""
+    the most likely cell, no cost evaluated (a baseline follows its policy), no plans sent."""
     import json
 
     from analysis.run import build_agent
@@ -246,7 +246,8 @@ def test_pursuit_baseline_flies_the_proportional_seed(tmp_path):
     planner = build_agent(sc, 0).planner
     for line in lines:
         for agent in line["agents"]:
-            assert agent["evaluations"] == 1 and agent["rounds"] == 1
+            assert agent["evaluations"] == 0 and agent["rounds"] == 1
+            assert agent["objective"] is None
     # the first decision is reproducible from the prior alone
     core = build_agent(sc, 0)
     seed = planner.proportional_seed(np.array(lines[0]["poses"][0]), core.filter.belief)

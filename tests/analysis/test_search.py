@@ -13,6 +13,8 @@ from analysis.run import run_team
 from analysis.search import (
     anchors,
     detection_curve,
+    detection_hazards,
+    hazard_curve,
     restricted_mean,
     search_metrics,
     sweep_rate,
@@ -99,6 +101,66 @@ def test_run_ends_after_the_first_detection(tmp_path, after):
     assert json.loads(b[-1])["step"] == first + after
 
 
+def test_hazards_follow_the_agents_own_belief(tmp_path):
+    """Before the first detection the replayed belief is the agents' own (ideal links: every
+    likelihood fused at its step): its entropy after each step's update equals the logged one,
+    and each hazard is 1 minus that update's normaliser, within [0, 1]."""
+    from agents.filter import entropy
+
+    sc = with_overrides(Scenario(), {
+        "grid.width": 400.0, "grid.height": 400.0, "run.steps": 30, "planner.budget": 4,
+        "planner.samples": 2, "target.start": "prior", "run.predictions": False,
+        "team.strategy": "independent", "seed": 2})
+    run_team(sc, tmp_path / "run", plot=False)
+    lines = [json.loads(x) for x in (tmp_path / "run" / "steps.jsonl").read_text().splitlines()]
+    hz = detection_hazards(sc, lines)
+    first = next((ln["step"] for ln in lines if any(a["detected"] for a in ln["agents"])),
+                 None)
+    assert len(hz) == (len(lines) if first is None else first + 1)
+    assert np.all((hz >= 0.0) & (hz <= 1.0)) and hz[0] > 0.0
+    # the oracle: the same recursion written out with dense likelihoods
+    from agents.filter import GridFilter, cell_likelihood
+    from agents.grid import Grid
+    from world.core import make_sensor
+    from world.footprint import footprint_corners
+    from world.kinematics import roll_angle
+    from world.target import RandomWalk
+
+    grid = Grid.from_params(sc.grid)
+    filt = GridFilter(grid, RandomWalk(sc.target.q))
+    sensor = make_sensor(sc)
+    for k, line in enumerate(lines[:len(hz) - 1]):
+        poses = np.array(line["poses"])
+        roll = roll_angle(np.array(line["controls"]), sc.uav.speed, sc.world.gravity)
+        corners = footprint_corners(poses, roll, sc.uav.altitude, sc.uav.fov)
+        lik = np.prod([cell_likelihood(sensor, math.nan, poses[j], corners[j], grid)
+                       for j in range(len(poses))], axis=0)
+        post = filt.belief * lik
+        assert 1.0 - post.sum() == pytest.approx(hz[k], abs=1e-12)
+        filt.belief = post / post.sum()
+        h = float(entropy(filt.belief, grid.cell_area))
+        assert all(a["entropy"] == pytest.approx(h, abs=1e-9) for a in line["agents"])
+        filt.predict()
+
+
+def test_hazard_curve_is_kaplan_meier_for_outcomes():
+    """With 0/1 hazards (1 at a run's detection step, 0 before) the curve is the Kaplan-Meier
+    estimate, here the fraction not yet detected; unit bootstrap weights give the same, and
+    a run's weight counts it that many times."""
+    runs = [np.array([0, 0, 1.0]), np.array([1.0]), np.zeros(5), np.array([0, 0, 0, 1.0])]
+    s = hazard_curve(runs, 5)
+    np.testing.assert_allclose(s, [0.75, 0.75, 0.5, 0.25, 0.25])
+    times = [3.0, 1.0, None, 4.0]
+    p, _, _ = detection_curve(times, 5.0, np.arange(1.0, 6.0))
+    np.testing.assert_allclose(1.0 - s, p)
+    np.testing.assert_allclose(hazard_curve(runs, 5, np.ones((2, 4))), [s, s])
+    np.testing.assert_allclose(hazard_curve(runs, 5, [[2.0, 1, 1, 1]])[0],
+                               hazard_curve([*runs, runs[0]], 5))
+    # a constant hazard h: S_k = (1 - h)^(k + 1), whatever the runs' lengths
+    s = hazard_curve([np.full(6, 0.1), np.full(6, 0.1)], 6)
+    np.testing.assert_allclose(s, 0.9 ** np.arange(1, 7))
+
+
 def test_search_study_report(tmp_path):
     """A study with study.search = true: runs.csv carries the search columns and REPORT.md a
     search section with the curve table, the paired detection times and a figure."""
@@ -137,7 +199,11 @@ search = true
     assert "## Search: time to the first detection" in text
     assert "Paired restricted detection time against `independent`" in text
     assert "Against the parallel sweep (`lawnmower`" in text
+    assert "Rao-Blackwellised, on the 3 seeds every strategy has" in text
     assert (tmp_path / "out" / "report_search_0.png").is_file()
+    with (tmp_path / "out" / "steps.csv").open() as fh:
+        hz = [float(r["hazard"]) for r in csv.DictReader(fh) if r["hazard"] != ""]
+    assert hz and all(0.0 <= h <= 1.0 for h in hz)
 
 
 def test_ratios_to_the_sweep():
