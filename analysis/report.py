@@ -449,7 +449,9 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
              "length)] with its 95 % interval, the median is read off the curve (> run length "
              "if it stays below 1/2); outside is the fraction of the UAVs' flight time before "
              "the detection spent outside the area, pooled over the runs (and, in brackets, "
-             "its mean over runs), redundancy is over the same steps, tracked the fraction of "
+             "its mean over runs), blind the fraction of the same time whose footprint saw "
+             "none of the area "
+             "(pooled), redundancy is over the same steps, tracked the fraction of "
              f"the steps after the detection with the rms error below {TRACK_ERROR_M:g} m "
              "(analysis/search.py); the anchors are for the same M, footprint width, speed and "
              "area.", "",
@@ -472,8 +474,8 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
         lines += [f"### {label or 'all runs'}", "",
                   "| " + " | ".join([pair_on, "n", *[f"P(by {t:g} s)" for t in times],
                                      "restricted mean [s]", "median [s]", "outside",
-                                     "redundancy", "tracked", "bytes"]) + " |",
-                  "|" + "---|" * (len(times) + 8)]
+                                     "blind", "redundancy", "tracked", "bytes"]) + " |",
+                  "|" + "---|" * (len(times) + 9)]
         curves = {}
         for name in names:
             rs = by[name]
@@ -492,7 +494,8 @@ def _search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -
             b_m, _, _ = mean_ci(_num(r["bytes_sent"]) for r in rs)
             lines.append("| " + " | ".join([
                 name, str(len(rs)), *cells, f"{rm:.0f} ± {rh:.0f}", median,
-                f"{_pooled_outside(rs):.3f} ({out_m:.3f})", f"{red_m:.3f} ± {red_h:.3f}",
+                f"{_pooled(rs, 'outside_fraction'):.3f} ({out_m:.3f})",
+                f"{_pooled(rs, 'blind_fraction'):.3f}", f"{red_m:.3f} ± {red_h:.3f}",
                 f"{trk_m:.2f} ± {trk_h:.2f}", f"{b_m:.3g}"]) + " |")
         if rb:
             lines += ["", f"Rao-Blackwellised, on the {rb['n']} seeds every strategy has "
@@ -616,12 +619,12 @@ def _rb_stats(d: Path, by: dict[str, list[dict]], hazards: dict[str, list[float]
     return out
 
 
-def _pooled_outside(rs: list[dict]) -> float:
-    """The fraction of all the UAV-steps before the detections, over the runs, spent outside
-    the area (each run's fraction weighted by its search steps)."""
+def _pooled(rs: list[dict], column: str) -> float:
+    """A fraction of the UAV-steps before the detection (``outside_fraction``,
+    ``blind_fraction``) pooled over the runs: each run's weighted by its search steps."""
     num = den = 0.0
     for r in rs:
-        f, n = _num(r["outside_fraction"]), _num(r.get("search_steps", ""))
+        f, n = _num(r.get(column, "")), _num(r.get("search_steps", ""))
         if f is None or n is None or not math.isfinite(f):
             continue
         num += f * n

@@ -15,13 +15,14 @@ a point stays in the footprint for several steps, so a pass's P_miss hardly matt
 random search, Koopman's ``1 - exp(-rate t)``.
 
 *Outside*: the fraction of UAV-steps, before the first detection, with the UAV's ground
-position outside the area. *Redundancy*: of the ground each UAV sweeps anew in its pass
-(its footprint at step k minus what its own footprints covered in the last 10 s: a
-footprint 83 m long advancing 20 m a step, or swinging with the roll, overlaps its own
-recent ones by construction), inside the area and before the first detection, the fraction
-that a teammate had covered in the last 60 s (or covers at the same step) or the UAV itself
-had covered 10 to 60 s before (circling back over its own track); on the cells of the belief
-grid.
+position outside the area; *blind*: those whose footprint holds no cell centre of the area
+(a UAV a few metres beyond the edge still sees a strip of it). *Redundancy*: of the ground
+each UAV sweeps anew in its pass (its footprint at step k minus what its own footprints
+covered in the last 10 s: a footprint 83 m long advancing 20 m a step, or swinging with the
+roll, overlaps its own recent ones by construction), inside the area and before the first
+detection, the fraction that a teammate had covered in the last 60 s (or covers at the same
+step) or the UAV itself had covered 10 to 60 s before (circling back over its own track); on
+the cells of the belief grid.
 """
 
 from __future__ import annotations
@@ -159,8 +160,8 @@ def hazard_curve(hazards: list[NDArray], steps: int, weights: NDArray | None = N
 def search_metrics(scenario, lines: list[dict]) -> dict:
     """The search figures of one run from its per-step log lines (module docstring):
     ``detect_time_s`` (None if never), ``search_s`` (the censoring time), ``search_steps``
-    (the steps before the first detection, over which the next two are taken), ``outside_fraction``,
-    ``redundancy`` and ``sweep_rate``."""
+    (the steps before the first detection, over which the next three are taken),
+    ``outside_fraction``, ``blind_fraction``, ``redundancy`` and ``sweep_rate``."""
     g, u = scenario.grid, scenario.uav
     dt = scenario.world.dt
     first = next((line["step"] for line in lines if any(a["detected"] for a in line["agents"])),
@@ -173,7 +174,7 @@ def search_metrics(scenario, lines: list[dict]) -> dict:
     last = np.full((m_agents, g.ny, g.nx), -np.inf)
     window = REDUNDANCY_WINDOW / dt
     own = PASS_WINDOW / dt
-    outside = total = 0
+    outside = blind = total = 0
     swept = redundant = 0
     for line in searching:
         k = line["step"]
@@ -187,6 +188,7 @@ def search_metrics(scenario, lines: list[dict]) -> dict:
         outside += int(np.sum(~inside))
         total += m
         masks = [_cells(corners[j], xs, ys, g) for j in range(m)]
+        blind += sum(not mask.any() for mask in masks)
         for j in range(m):
             new = masks[j] & ~(last[j] >= k - own)          # beyond its own current pass
             seen = last[j] >= k - window                     # itself, 10 to 60 s ago
@@ -200,6 +202,7 @@ def search_metrics(scenario, lines: list[dict]) -> dict:
     return {"detect_time_s": None if first is None else (first + 1) * dt,
             "search_s": len(lines) * dt, "search_steps": len(searching),
             "outside_fraction": outside / total if total else math.nan,
+            "blind_fraction": blind / total if total else math.nan,
             "redundancy": redundant / swept if swept else math.nan,
             "sweep_rate": sweep_rate(scenario)}
 

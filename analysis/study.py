@@ -77,7 +77,7 @@ TRACK_ERROR_M = 30.0   # a tracked target: the agents' means within this rms err
 METRICS = ("mean_entropy", "final_entropy", "rmse", "first_detection_step",
            "in_view_fraction", "bytes_sent", "messages_sent", "messages_dropped",
            "plan_ms_per_step", "wall_s", "detect_time_s", "search_s", "search_steps",
-           "outside_fraction", "redundancy", "sweep_rate", "track_error_ok")
+           "outside_fraction", "blind_fraction", "redundancy", "sweep_rate", "track_error_ok")
 
 
 @dataclass(frozen=True)

@@ -71,6 +71,8 @@ def test_straight_flights_have_no_redundancy_and_doubled_tracks_have_all():
     m = search_metrics(sc, _lines(out, detect_at=15))
     assert m["detect_time_s"] == 16.0
     assert m["outside_fraction"] == pytest.approx(10 / 15)
+    # blind while the footprint (41.4 m either side) reaches no cell centre (y = 5 m): k < 9
+    assert m["blind_fraction"] == pytest.approx(9 / 15)
 
 
 def test_circling_is_redundant():
