@@ -253,6 +253,15 @@ class AgentCore:
         later agent (the ones that plan after it)."""
         return tuple(range(agent + 1, n_agents))
 
+    def restore(self, belief: NDArray) -> None:
+        """A restarted agent takes its donor's belief, predicted to the rejoin step (ny, nx)
+        (world/faults.py): it goes on from what the team knew, not from its prior."""
+        belief = np.asarray(belief, dtype=float)
+        if belief.shape != self.filter.belief.shape:
+            raise ValueError(f"agent {self.id}: a belief of shape {belief.shape} for a grid of "
+                             f"{self.filter.belief.shape}")
+        self.filter.belief = belief / belief.sum()
+
     def know_start(self, poses: NDArray) -> None:
         """The world's Start gives every UAV's start pose (M, 3): where teammates are at
         step 0, before any of their likelihoods arrive."""

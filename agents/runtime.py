@@ -29,9 +29,21 @@ import numpy as np
 from agents.core import AgentCore
 from comms.base import Endpoint
 from comms.links import Link, LinkLimits
-from comms.messages import Hello, Likelihood, Observation, Plan, Shutdown, Start, StepRecord
+from comms.messages import (
+    BeliefRequest,
+    BeliefState,
+    Hello,
+    Likelihood,
+    Observation,
+    Plan,
+    Rejoin,
+    Shutdown,
+    Start,
+    StepRecord,
+)
+from world.faults import Outages
 
-__all__ = ["AgentRuntime", "RunAborted", "RunComplete", "round_cap"]
+__all__ = ["AgentDown", "AgentRuntime", "RunAborted", "RunComplete", "round_cap"]
 
 
 class RunAborted(RuntimeError):
@@ -40,6 +52,11 @@ class RunAborted(RuntimeError):
 
 class RunComplete(RunAborted):
     """The world ended the run before its last step (``run.stop_after_detection``)."""
+
+
+class AgentDown(RuntimeError):
+    """This agent is down from this step by the scenario's ``[faults]`` (in one process: the
+    thread ends here, as a killed process would, and a new runtime rejoins later)."""
 
 
 def round_cap(strategy_name: str, n_agents: int, max_rounds: int) -> int:
@@ -57,7 +74,8 @@ class AgentRuntime:
     def __init__(self, core: AgentCore, endpoint: Endpoint, limits: LinkLimits, seed: int,
                  wait_timeout: float = 120.0,
                  alive: Callable[[], bool] | None = None,
-                 message_observer: Callable[[dict], None] | None = None) -> None:
+                 message_observer: Callable[[dict], None] | None = None,
+                 start_step: int = 0, stop_when_down: bool = True) -> None:
         sc = core.scenario
         self.core = core
         self.ep = endpoint
@@ -90,6 +108,16 @@ class AgentRuntime:
         self.complete = False                # the world ended the run (Shutdown "done")
         self.ahead = False                   # the core has work it can do while waiting
         self.ahead_s = 0.0
+        # faults (world/faults.py): who is down when; a restarted agent starts at
+        # ``start_step`` and drops every team message of an earlier step
+        self.outages = Outages.of(sc)
+        self.start_step = start_step
+        self.stop_when_down = stop_when_down  # False over Zenoh: the orchestrator kills it
+        self.rejoined: dict[int, int] = {}   # agent -> the step it rejoined at (Rejoin)
+        self.rejoin: Rejoin | None = None    # this agent's own, when it is the restarted one
+        self.belief_state: BeliefState | None = None
+        self.snapshots: dict[int, np.ndarray] = {}    # rejoin step -> belief for the donee
+        self.requests: set[tuple[int, int]] = set()   # (agent, step) waiting for a snapshot
 
     # --- messages ---------------------------------------------------------------------------
     def _send(self, dest, msg, t: float, count: bool = True) -> None:
@@ -112,6 +140,11 @@ class AgentRuntime:
             if not isinstance(src, int) or src not in self.links or msg.agent != src:
                 self.ep.rejected += 1
                 self.ep.reasons["team message from a non-agent or a forged agent id"] += 1
+                return True
+            if self.outages.down(src, msg.step) or msg.step < self.start_step:
+                # sent by a process about to be killed, or before this agent's restart
+                self.ep.reasons["team message of a down agent's step or before the restart"] \
+                    += 1
                 return True
             if isinstance(msg, Plan):
                 self.plans_sent[(msg.step, msg.round, src)] = msg.moved
@@ -146,11 +179,36 @@ class AgentRuntime:
         elif isinstance(msg, Start):
             if env.src == "world":
                 self.start = msg
+        elif isinstance(msg, Rejoin):
+            if env.src == "world":
+                self.rejoined[msg.agent] = msg.step
+                if msg.agent == self.id and msg.step == self.start_step:
+                    self.rejoin = msg
+        elif isinstance(msg, BeliefRequest):
+            if (isinstance(env.src, int) and env.src == msg.agent
+                    and (msg.agent, msg.step) in self.outages.donates_to(self.id)):
+                self.requests.add((msg.agent, msg.step))
+                self._serve_requests()
+        elif isinstance(msg, BeliefState):
+            if (env.src == self.outages.donor(self.id) == msg.agent
+                    and msg.step == self.start_step and self.start_step > 0
+                    and msg.belief.shape == self.core.filter.belief.shape):
+                self.belief_state = msg
         elif isinstance(msg, Shutdown):
             if env.src == "world" and msg.reason == "done":
                 raise RunComplete(f"agent {self.id}: the world ended the run")
             raise RunAborted(f"agent {self.id}: shut down by the world ({msg.reason})")
         return True
+
+    def _serve_requests(self) -> None:
+        """Send each restarted teammate that asked for it the belief kept for its rejoin
+        (bookkeeping, not counted: how often it asks is a wall-clock matter)."""
+        for agent, step in sorted(self.requests):
+            if step in self.snapshots:
+                self._send(agent, BeliefState(step=step, agent=self.id,
+                                              belief=self.snapshots[step]),
+                           step * self.dt, count=False)
+                self.requests.discard((agent, step))
 
     def _wait(self, ready: Callable[[], bool], what: str) -> None:
         """Pump messages until ``ready()``; RunAborted after the wait limit. While nothing has
@@ -179,12 +237,24 @@ class AgentRuntime:
                 "out_of_range": sum(a[2] == "out_of_range" for a in sent),
                 "delay_mean": round(sum(a[3] for a in ok) / len(ok), 9) if ok else 0.0}
 
-    def _deliver_until(self, t: float) -> None:
-        """Hand the core every held message due by simulated time ``t``."""
+    def _deliver_until(self, t: float, before: tuple[int, int] | None = None) -> None:
+        """Hand the core every held message due by simulated time ``t``; with ``before`` =
+        (step, round), not the plans of that round or a later one: a plan sent in round r
+        is due at the round's own time over an ideal link, but cannot have been seen by
+        anyone planning in round r (whether it has physically arrived yet is a wall-clock
+        matter, so delivering it would make the run depend on the wall clock)."""
+        later = []
         while self.held and self.held[0][0] <= t + 1e-9:
-            _, _, _, msg = heapq.heappop(self.held)
+            item = heapq.heappop(self.held)
+            msg = item[3]
+            if (before is not None and isinstance(msg, Plan)
+                    and (msg.step, msg.round) >= before):
+                later.append(item)
+                continue
             self.stats["delivered"] += 1
             self.core.receive(msg)
+        for item in later:
+            heapq.heappush(self.held, item)
 
     def _send_plan(self, plan: Plan, t: float) -> None:
         """Broadcast a plan, or, in adaptive cooperation, send it to this step's recipients
@@ -205,38 +275,73 @@ class AgentRuntime:
             return True
         to = self.announced.get(k, {}).get(src)
         if to is None:
-            to = AgentCore.default_recipients(src, self.m) if k == 0 else ()
+            to = (AgentCore.default_recipients(src, self.m)
+                  if k == 0 or self.outages.rejoins(src) == k else ())
         return self.id in to
 
     # --- the run ----------------------------------------------------------------------------
     def run(self) -> None:
-        """Hello, wait for Start, then every step; raises RunAborted on a shutdown."""
-        # say hello until the world starts the run: a hello sent before the world's
-        # subscription was up is lost, so it is repeated (the world ignores repeats)
-        deadline = time.monotonic() + self.wait_timeout
-        while self.start is None:
-            if time.monotonic() > deadline:
-                raise RunAborted(f"agent {self.id}: no start from the world within "
-                                 f"{self.wait_timeout:.0f} s")
-            # bookkeeping, not counted: how many hellos it takes is a wall-clock matter
-            self.ep.send("world", Hello(agent=self.id, pid=os.getpid()), 0.0)
-            until = time.monotonic() + 0.5
-            while self.start is None and time.monotonic() < until:
-                if not self._pump(0.05) and not self.alive():
-                    raise RunAborted(f"agent {self.id}: the orchestrator is gone")
-        self.pose = np.asarray(self.start.poses[self.id], dtype=float)
-        self.core.know_start(self.start.poses)
+        """Hello, wait for Start (or, restarted, for the Rejoin and the donor's belief), then
+        every step; raises RunAborted on a shutdown, AgentDown where the faults say so."""
+        if self.start_step > 0:
+            self._rejoin_start()
+        else:
+            self._hello_until(lambda: self.start is not None, "no start from the world")
+            self.pose = np.asarray(self.start.poses[self.id], dtype=float)
+            self.core.know_start(self.start.poses)
         try:
-            for k in range(self.steps):
+            for k in range(self.start_step, self.steps):
+                if self.outages.down(self.id, k):
+                    if self.stop_when_down:
+                        raise AgentDown(f"agent {self.id}: down from step {k} ([faults])")
+                    # over Zenoh the orchestrator kills this process now: wait for it
+                    self._wait(lambda: False, "the orchestrator's kill ([faults])")
                 self.step(k)
         except RunComplete:
             self.complete = True      # ended by the world after its last step: a normal end
+
+    def _hello_until(self, ready: Callable[[], bool], what: str,
+                     also: Callable[[], None] | None = None) -> None:
+        """Say hello to the world (and do ``also``) every half second until ``ready()``: a
+        hello sent before the world's subscription was up is lost, so it is repeated (the
+        world ignores repeats)."""
+        deadline = time.monotonic() + self.wait_timeout
+        while not ready():
+            if time.monotonic() > deadline:
+                raise RunAborted(f"agent {self.id}: {what} within {self.wait_timeout:.0f} s")
+            # bookkeeping, not counted: how many hellos it takes is a wall-clock matter
+            self.ep.send("world", Hello(agent=self.id, pid=os.getpid()), 0.0)
+            if also is not None:
+                also()
+            until = time.monotonic() + 0.5
+            while not ready() and time.monotonic() < until:
+                if not self._pump(0.05) and not self.alive():
+                    raise RunAborted(f"agent {self.id}: the orchestrator is gone")
+
+    def _rejoin_start(self) -> None:
+        """A restarted agent: wait for the world's Rejoin (its pose), ask the donor for its
+        belief predicted to the rejoin step, and go on from there (world/faults.py)."""
+        k = self.start_step
+        self._hello_until(lambda: self.rejoin is not None,
+                          f"no rejoin from the world for step {k}")
+        self.pose = np.asarray(self.rejoin.pose, dtype=float)
+        donor = self.outages.donor(self.id)
+        if donor is not None:
+            def ask() -> None:
+                self.ep.send(donor, BeliefRequest(step=k, agent=self.id), k * self.dt)
+            self._hello_until(lambda: self.belief_state is not None,
+                              f"no belief from agent {donor} for step {k}", also=ask)
+            self.core.restore(self.belief_state.belief)
 
     def step(self, k: int) -> None:
         """One step of the timing model."""
         core, dt, m = self.core, self.dt, self.m
         t0 = k * dt
         wall0 = time.perf_counter()
+        live = set(self.outages.live(k))
+        for j in self.links:
+            if self.outages.rejoins(j) == k and j in live:   # nobody plans before it is back
+                self._wait(lambda j=j: self.rejoined.get(j) == k, f"agent {j}'s rejoin")
         core.begin_step(k, self.pose)
         self.ahead = core.prepare(k)
         self.ahead_s = 0.0
@@ -246,8 +351,9 @@ class AgentRuntime:
         rnd = 0
         while True:
             t_r = t0 + 0.5 * dt * rnd / self.rounds
-            self._deliver_until(t_r)
-            planners = [a for a in range(m) if self.strategy.plans_in_round(a, m, rnd)]
+            self._deliver_until(t_r, before=(k, rnd))
+            planners = [a for a in range(m)
+                        if a in live and self.strategy.plans_in_round(a, m, rnd)]
             plan = core.plan_round(k, rnd)
             if plan is not None:
                 self._send_plan(plan, t_r)
@@ -266,11 +372,17 @@ class AgentRuntime:
         self._wait(lambda: k in self.observations, f"the observation of step {k}")
         obs = self.observations.pop(k)
         self._send("team", core.observe(obs), t_obs)
-        self._wait(lambda: all((k, a) in self.liks_sent for a in self.links),
+        self._wait(lambda: all((k, a) in self.liks_sent for a in self.links if a in live),
                    f"the likelihoods of step {k}")
-        self._deliver_until(t0 + dt)
+        self._deliver_until(t0 + dt, before=(k + 1, 0))
         rec = core.finish_step(k)
         rec["comms"] = self._comms_stats(t0 + dt)
+        if k == self.start_step and k > 0:
+            rec["rejoined"] = True            # this agent's first step after its restart
+        for _, back in self.outages.donates_to(self.id):
+            if back == k + 1:                 # the belief predicted to its rejoin step
+                self.snapshots[back] = core.filter.belief.copy()
+                self._serve_requests()
         timing = dict(core.timing)
         timing["step_wall_s"] = time.perf_counter() - wall0
         timing["ahead_s"] = self.ahead_s

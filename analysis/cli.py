@@ -193,7 +193,8 @@ def _cmd_world(args: argparse.Namespace) -> int:
 def _cmd_agent(args: argparse.Namespace) -> int:
     from analysis.processes import agent_main
 
-    return agent_main(args.id, args.config, args.run_id, args.connect, args.zenoh_config)
+    return agent_main(args.id, args.config, args.run_id, args.connect, args.zenoh_config,
+                      rejoin=args.rejoin)
 
 
 def _cmd_figures_planner(args: argparse.Namespace) -> int:
@@ -340,6 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
     agent.add_argument("--run-id", required=True)
     agent.add_argument("--connect", required=True, help="the world's endpoint, tcp/HOST:PORT")
     agent.add_argument("--zenoh-config")
+    agent.add_argument("--rejoin", type=int, default=0, metavar="K",
+                       help="(the orchestrator's) restarted after the outage of the "
+                       "scenario's [faults]: plan again from step K")
     agent.set_defaults(func=_cmd_agent)
 
     bench = sub.add_parser("bench", help="benchmarks (print a table, optionally write JSON)")

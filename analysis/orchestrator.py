@@ -24,6 +24,7 @@ from pathlib import Path
 
 from analysis.progress import Progress
 from comms.codec import new_run
+from world.faults import Outages
 from world.scenario import Scenario, dump_scenario
 
 __all__ = ["EXIT_CHILD", "EXIT_INTERRUPT", "EXIT_TIMEOUT", "free_port", "run_distributed"]
@@ -103,7 +104,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     t_start = time.monotonic()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png"):
+    restarts: list[dict] = []
+    for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png", "processes.json"):
         (out / stale).unlink(missing_ok=True)
     config = out / "config.toml"
     config.write_text(dump_scenario(scenario))
@@ -137,18 +139,39 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
             printer(f"error: the world process did not start listening on {endpoint} "
                     f"(see {logs / 'world.log'})")
             return EXIT_CHILD, None
-        agents = [spawn(f"agent{j}", ["agent", "--id", str(j), "--config", str(config),
-                                      "--run-id", run_id, "--connect", endpoint, *extra])
-                  for j in range(scenario.team.agents)]
+        def agent_args(j: int, rejoin: int = 0) -> list[str]:
+            return ["agent", "--id", str(j), "--config", str(config), "--run-id", run_id,
+                    "--connect", endpoint, *extra, *(["--rejoin", str(rejoin)] if rejoin else [])]
+
+        agents = [spawn(f"agent{j}", agent_args(j)) for j in range(scenario.team.agents)]
+        _write_processes(out, world, agents, restarts)
         printer(f"run {run_id}: world pid {world.pid} on {endpoint}, agents "
                 f"{[a.pid for a in agents]}; logs in {logs}")
         offset, done = 0, 0
         progress = Progress(scenario.run.steps, scenario.world.dt, printer, t0)
+        outages = Outages.of(scenario)
         while True:
             lines, offset = tail_jsonl(out / "steps.jsonl", offset)
             for line in lines:
                 done = line["step"] + 1
                 progress(line)
+                j = outages.agent
+                if j >= 0 and line["step"] == outages.kill_at - 1:
+                    # the fault: kill the agent's process (it must not see step kill_at),
+                    # and start the one that rejoins at step ``back``
+                    old = agents[j]
+                    old.kill()
+                    old.wait()
+                    printer(f"fault: killed agent {j} (pid {old.pid}) at step "
+                            f"{outages.kill_at}")
+                    if outages.back < scenario.run.steps:
+                        agents[j] = spawn(f"agent{j}.restart{len(restarts) + 1}",
+                                          agent_args(j, outages.back))
+                        restarts.append({"agent": j, "step": outages.back,
+                                         "killed_pid": old.pid, "pid": agents[j].pid})
+                        printer(f"fault: agent {j} restarted (pid {agents[j].pid}), back at "
+                                f"step {outages.back}")
+                    _write_processes(out, world, agents, restarts)
             rc = world.poll()
             if rc is not None:
                 if rc != 0:
@@ -157,7 +180,9 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                     code = EXIT_CHILD
                 break
             failed = [(j, a.returncode) for j, a in enumerate(agents)
-                      if a.poll() is not None and a.returncode != 0]
+                      if a.poll() is not None and a.returncode != 0
+                      and not (j == outages.agent and a.returncode == -signal.SIGKILL
+                               and outages.back >= scenario.run.steps)]
             if failed:
                 j, rc = failed[0]
                 printer(f"error: agent {j} exited with {rc} (see {logs / f'agent{j}.log'})")
@@ -185,8 +210,20 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     if (out / "summary.json").exists():
         summary = json.loads((out / "summary.json").read_text())
         summary["wall_s"] = time.monotonic() - t_start
+        summary["restarts"] = [{"agent": r["agent"], "step": r["step"]} for r in restarts]
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return code, summary
+
+
+def _write_processes(out: Path, world: subprocess.Popen, agents: list[subprocess.Popen],
+                     restarts: list[dict]) -> None:
+    """``processes.json``: role -> pid of the run's processes now, and the restarts so far
+    (rewritten whole, atomically, on every change)."""
+    doc = {"world": world.pid, **{f"agent{j}": a.pid for j, a in enumerate(agents)},
+           "restarts": restarts}
+    tmp = out / "processes.json.tmp"
+    tmp.write_text(json.dumps(doc, indent=2) + "\n")
+    tmp.replace(out / "processes.json")
 
 
 def child_alive() -> bool:

@@ -27,13 +27,17 @@ def plot_run(scenario: Scenario, records: list[dict], path: str | Path,
                                   gridspec_kw={"width_ratios": [1.1, 1]})
     poses = np.array([r["poses"] for r in records])                 # (K, M, 3)
     target = np.array([r["target"] for r in records])
+
+    def of(r: dict, j: int) -> dict | None:     # agent j's record (None while it is down)
+        return next((a for a in r["agents"] if a.get("agent", j) == j), None)
+
     for j in range(poses.shape[1]):
         ax.plot(poses[:, j, 0], poses[:, j, 1], lw=1.2, label=f"UAV {j}")
-        u = records[-1]["agents"][j]["control"] or 0.0
-        roll = roll_angle(u, scenario.uav.speed, scenario.world.gravity)
+        u = records[-1]["controls"][j] if "controls" in records[-1] else 0.0
+        roll = roll_angle(u or 0.0, scenario.uav.speed, scenario.world.gravity)
         c = footprint_corners(poses[-1, j], roll, scenario.uav.altitude, scenario.uav.fov)
         ax.fill(c[:, 0], c[:, 1], alpha=0.25)
-        est = np.array([r["agents"][j]["mean"] for r in records])
+        est = np.array([of(r, j)["mean"] if of(r, j) else [np.nan, np.nan] for r in records])
         if j == 0:
             ax.plot(est[:, 0], est[:, 1], ":", color="0.4", lw=0.8, label="estimate (UAV 0)")
     ax.plot(target[:, 0], target[:, 1], "k-", lw=2, label="target")
@@ -59,7 +63,7 @@ def plot_run(scenario: Scenario, records: list[dict], path: str | Path,
                  f"{scenario.team.coupling}, N = {scenario.planner.horizon}", fontsize=9)
     steps = [r["step"] for r in records]
     for j in range(poses.shape[1]):
-        ax2.plot(steps, [r["agents"][j]["entropy"] for r in records], lw=1,
+        ax2.plot(steps, [of(r, j)["entropy"] if of(r, j) else np.nan for r in records], lw=1,
                  label=f"UAV {j} belief")
     if found_at is not None:
         ax2.axvline(records[first]["step"], color="red", lw=1, ls="--",

@@ -69,8 +69,10 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
 
 
 def agent_main(agent: int, config: Path, run_id: str, connect: str,
-               zenoh_config: str | None = None, wait_timeout: float = 120.0) -> int:
-    """An agent process: a Zenoh client, the agent core and its runtime."""
+               zenoh_config: str | None = None, wait_timeout: float = 120.0,
+               rejoin: int = 0) -> int:
+    """An agent process: a Zenoh client, the agent core and its runtime (``rejoin`` k > 0:
+    the agent restarted after its outage of ``[faults]``, back at step k)."""
     from comms.zenoh_transport import ZenohEndpoint, make_config
 
     _terminate_on_sigterm()
@@ -84,8 +86,9 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     kernels.warm_up(first=agent)
     ep = ZenohEndpoint(agent, run_id, run_key(),
                        make_config("client", connect=[connect], config_file=zenoh_config))
-    rt = AgentRuntime(build_agent(scenario, agent), ep, link_limits(scenario), scenario.seed,
-                      wait_timeout, alive=child_alive)
+    rt = AgentRuntime(build_agent(scenario, agent, restart=rejoin), ep, link_limits(scenario),
+                      scenario.seed, wait_timeout, alive=child_alive, start_step=rejoin,
+                      stop_when_down=False)
     try:
         rt.run()
         # linger until the world says the run is over, so the last messages get out

@@ -20,13 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from agents.core import AgentCore
-from agents.runtime import AgentRuntime
+from agents.runtime import AgentDown, AgentRuntime, RunAborted
 from agents.strategies import make_strategy
 from comms.codec import new_run
 from comms.links import LinkLimits
 from comms.memory import MemoryNetwork
 from world.core import RunSeeds, WorldCore, make_sensor, sensor_spec
-from world.runtime import WorldRuntime
+from world.faults import Outages
+from world.runtime import WorldAborted, WorldRuntime
 from world.scenario import Scenario, dump_scenario
 
 __all__ = ["build_agent", "link_limits", "run_team", "summarize", "write_outputs"]
@@ -39,14 +40,17 @@ def link_limits(scenario: Scenario) -> LinkLimits:
                       comm_range=c.comm_range)
 
 
-def build_agent(scenario: Scenario, agent: int, predictions: bool = True) -> AgentCore:
-    """Agent ``agent``'s core, with its own random stream of the run."""
+def build_agent(scenario: Scenario, agent: int, predictions: bool = True,
+                restart: int = 0) -> AgentCore:
+    """Agent ``agent``'s core, with its own random stream of the run (``restart`` k: the
+    agent restarted at step k after an outage, :meth:`world.core.RunSeeds.agent`)."""
     p = scenario.planner
     strategy = make_strategy(scenario.team.strategy, scenario.team.coupling, p.max_rounds,
                              p.change_tol)
     seeds = RunSeeds(scenario.seed, scenario.team.agents)
     return AgentCore(agent, scenario, strategy, sensor_spec(scenario), make_sensor(scenario),
-                     seeds.agent(agent), predictions=predictions and scenario.run.predictions)
+                     seeds.agent(agent, restart),
+                     predictions=predictions and scenario.run.predictions)
 
 
 def run_team(scenario: Scenario, out: str | Path | None = None,
@@ -76,10 +80,23 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     runtimes = [AgentRuntime(core, net.endpoint(core.id), limits, scenario.seed, wait_timeout,
                              message_observer=message_observer) for core in cores]
     errors: list[BaseException] = []
+    outages = Outages.of(scenario)
+    restarts: list[dict] = []
 
     def agent_main(rt: AgentRuntime) -> None:
         try:
             rt.run()
+        except AgentDown:
+            # the fault kills this agent here: a fresh one rejoins later (its own core,
+            # random stream and links, the same endpoint), as a restarted process would
+            back = outages.rejoins(rt.id)
+            if back is None or back >= scenario.run.steps:
+                return
+            core = build_agent(scenario, rt.id, predictions, restart=back)
+            core.belief_observer = belief_observer
+            restarts.append({"agent": rt.id, "step": back})
+            agent_main(AgentRuntime(core, rt.ep, limits, scenario.seed, wait_timeout,
+                                    message_observer=message_observer, start_step=back))
         except BaseException as exc:
             errors.append(exc)
 
@@ -91,10 +108,13 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
                             wait_timeout, alive=lambda: not errors)
     try:
         lines = world_rt.run()
-    except BaseException:
+    except BaseException as exc:
         world_rt.abort("the world stopped")
-        if errors:
-            raise errors[0] from None
+        # the root cause: an agent's own failure when the world stopped because a peer was
+        # gone; the world's own failure otherwise (its agents then stop on its Shutdown)
+        if isinstance(exc, WorldAborted) and errors:
+            own = [e for e in errors if not isinstance(e, RunAborted)]
+            raise (own or errors)[0] from None
         raise
     finally:
         for t in threads:
@@ -104,6 +124,7 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     summary = summarize(scenario, lines, time.perf_counter() - t_start)
     summary["startup_s"] = world_rt.start_time - t_mono
     summary["loop_s"] = world_rt.loop_s
+    summary["restarts"] = restarts
     summary.update({"transport": "memory", "agent_pids": [],
                     "rejected": world_rt.ep.rejected + sum(rt.ep.rejected for rt in runtimes)})
     if out_dir is not None:
@@ -122,37 +143,71 @@ def write_outputs(scenario: Scenario, lines: list[dict], summary: dict, out_dir:
         plot_run(scenario, lines, out_dir / "run.png")
 
 
+def _totals(records: list[dict]) -> dict[str, float]:
+    """Each agent's cumulative message figures summed over the team at the run's end; an
+    agent restarted after an outage counts from zero again, so its earlier life's last
+    figures are added (the record before its ``rejoined`` one)."""
+    keys = ("sent_bytes", "sent_msgs", "delivered", "lost", "out_of_range", "too_old")
+    out = dict.fromkeys(keys, 0.0)
+    last: dict[int, dict] = {}
+    for r in records:
+        for a in r["agents"]:
+            j = a.get("agent")
+            if a.get("rejoined") and j in last:
+                for key in keys:
+                    out[key] += last[j].get(key, 0)
+            last[j] = {**a.get("comms", {}), "too_old": a.get("too_old", 0)}
+    for fig in last.values():
+        for key in keys:
+            out[key] += fig.get(key, 0)
+    return out
+
+
+def outages(records: list[dict]) -> list[dict]:
+    """The outages a run's log shows: per agent and stretch of steps it was down,
+    ``{"agent", "from", "to"}`` (``to`` the first step it was back, or the run's end)."""
+    out: list[dict] = []
+    open_: dict[int, dict] = {}
+    for r in records:
+        down = set(r.get("down", []))
+        for j in sorted(down - set(open_)):
+            open_[j] = {"agent": j, "from": r["step"], "to": None}
+            out.append(open_[j])
+        for j in sorted(set(open_) - down):
+            open_.pop(j)["to"] = r["step"]
+    for o in open_.values():
+        o["to"] = records[-1]["step"] + 1
+    return out
+
+
 def summarize(scenario: Scenario, records: list[dict], wall_s: float) -> dict:
-    """Headline figures of a run from its per-step lines."""
-    ent = np.array([[a["entropy"] for a in r["agents"]] for r in records])      # (K, M)
-    err = np.array([[math.dist(a["mean"], r["target"]) for a in r["agents"]]
-                    for r in records])
+    """Headline figures of a run from its per-step lines (the agents up at each step)."""
+    ent = [np.mean([a["entropy"] for a in r["agents"]]) for r in records if r["agents"]]
+    err = [[math.dist(a["mean"], r["target"]) for a in r["agents"]] for r in records]
     detected = [r["step"] for r in records if any(a["detected"] for a in r["agents"])]
     first = detected[0] if detected else None
-    after = err[first:] if first is not None else err[:0]
-    last = [a.get("comms", {}) for a in records[-1]["agents"]] if records else []
-    sent = sum(c.get("sent_bytes", 0) for c in last)
-    dropped = sum(c.get("lost", 0) + c.get("out_of_range", 0) for c in last) + sum(
-        a.get("too_old", 0) for a in (records[-1]["agents"] if records else []))
-    delivered = sum(c.get("delivered", 0) for c in last)
+    sq = [x * x for e in err for x in e]
+    after = [x * x for e in (err[first:] if first is not None else []) for x in e]
+    tot = _totals(records)
     return {
         "steps": len(records), "agents": scenario.team.agents,
         "strategy": scenario.team.strategy, "coupling": scenario.team.coupling,
         "horizon": scenario.planner.horizon, "seed": scenario.seed,
         "wall_s": wall_s, "sim_s": len(records) * scenario.world.dt,
-        "mean_entropy": float(ent.mean()) if ent.size else math.nan,
-        "final_entropy": float(ent[-1].mean()) if ent.size else math.nan,
-        "rmse": float(np.sqrt((err**2).mean())) if err.size else math.nan,
+        "mean_entropy": float(np.mean(ent)) if ent else math.nan,
+        "final_entropy": float(ent[-1]) if ent else math.nan,
+        "rmse": float(np.sqrt(np.mean(sq))) if sq else math.nan,
         "first_detection_step": first,
         "detect_time_s": None if first is None else (first + 1) * scenario.world.dt,
         "detected_by": (None if first is None else
                         sorted({j for a in records[first]["agents"] for j in a["detected"]})),
-        "rmse_after_detection": float(np.sqrt((after**2).mean())) if after.size else None,
+        "rmse_after_detection": float(np.sqrt(np.mean(after))) if after else None,
         "detections": len(detected),
-        "bytes_sent": int(sent),
-        "messages_sent": int(sum(c.get("sent_msgs", 0) for c in last)),
-        "messages_delivered": int(delivered),
-        "messages_dropped": int(dropped),
+        "bytes_sent": int(tot["sent_bytes"]),
+        "messages_sent": int(tot["sent_msgs"]),
+        "messages_delivered": int(tot["delivered"]),
+        "messages_dropped": int(tot["lost"] + tot["out_of_range"] + tot["too_old"]),
+        "outages": outages(records),
         "missing_controls": int(sum(len(r.get("missing_controls", [])) for r in records)),
     }
 

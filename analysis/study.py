@@ -140,7 +140,10 @@ class Study:
 def config_hash(scenario: Scenario) -> str:
     """12 hex digits identifying a fully resolved scenario: of its values alone (canonical
     JSON), so that a study resumes across edits of the fields' documentation."""
-    text = json.dumps(scenario_to_dict(scenario), sort_keys=True, separators=(",", ":"))
+    values = scenario_to_dict(scenario)
+    if values["faults"]["agent"] < 0:     # no fault: the hash of a run before faults existed
+        del values["faults"]
+    text = json.dumps(values, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 

@@ -41,11 +41,14 @@ import numpy as np
 
 from comms.messages import (
     SCHEMA_VERSION,
+    BeliefRequest,
+    BeliefState,
     Control,
     Hello,
     Likelihood,
     Observation,
     Plan,
+    Rejoin,
     SensorSpec,
     Shutdown,
     Start,
@@ -260,8 +263,14 @@ def _shutdown(m, pk, lead: bytes, head: tuple) -> bytes:
     return b"".join((lead, pk(head)[1:], b"\x81", pk(("reason", m.reason))[1:]))
 
 
+def _by_body(m, pk, lead: bytes, head: tuple) -> bytes:
+    """The rare kinds (a rejoin's): their body map as msgpack packs it."""
+    return b"".join((lead, pk(head)[1:], pk(_body(m))))
+
+
 _WRITERS = {Observation: _observation, Control: _control, Likelihood: _likelihood, Plan: _plan,
-            Start: _start, StepRecord: _step_record, Hello: _hello, Shutdown: _shutdown}
+            Start: _start, StepRecord: _step_record, Hello: _hello, Shutdown: _shutdown,
+            Rejoin: _by_body, BeliefRequest: _by_body, BeliefState: _by_body}
 
 
 def _writer(msg):
@@ -299,6 +308,12 @@ def _body(msg) -> dict:
         return {"agent": msg.agent, "pid": msg.pid}
     if isinstance(msg, Shutdown):
         return {"reason": msg.reason}
+    if isinstance(msg, Rejoin):
+        return {"step": msg.step, "agent": msg.agent, "pose": _arr(msg.pose)}
+    if isinstance(msg, BeliefRequest):
+        return {"step": msg.step, "agent": msg.agent}
+    if isinstance(msg, BeliefState):
+        return {"step": msg.step, "agent": msg.agent, "belief": _arr(msg.belief)}
     raise TypeError(f"cannot encode {type(msg).__name__}")
 
 
@@ -446,6 +461,17 @@ def _decode_body(kind: str, b: dict):
     if kind == Shutdown.KIND:
         _need(isinstance(b.get("reason"), str), "reason: must be a string")
         return Shutdown(reason=b["reason"])
+    if kind == Rejoin.KIND:
+        return Rejoin(step=_int(b, "step"), agent=_int(b, "agent", 0, 4095),
+                      pose=_array(b, "pose", (3,)))
+    if kind == BeliefRequest.KIND:
+        return BeliefRequest(step=_int(b, "step"), agent=_int(b, "agent", 0, 4095))
+    if kind == BeliefState.KIND:
+        belief = _array(b, "belief", (None, None))
+        _need(bool(np.all(belief >= 0.0)) and belief.size > 0, "belief: must be a non-empty "
+              "array of probabilities")
+        return BeliefState(step=_int(b, "step"), agent=_int(b, "agent", 0, 4095),
+                           belief=belief)
     raise MessageError(f"unknown kind {kind!r}")
 
 

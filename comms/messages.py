@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["SCHEMA_VERSION", "Control", "Hello", "Likelihood", "Observation", "Plan",
-           "SensorSpec", "Shutdown", "Start", "StepRecord"]
+__all__ = ["SCHEMA_VERSION", "BeliefRequest", "BeliefState", "Control", "Hello", "Likelihood",
+           "Observation", "Plan", "Rejoin", "SensorSpec", "Shutdown", "Start", "StepRecord"]
 
 SCHEMA_VERSION = 1
 
@@ -148,3 +148,38 @@ class Shutdown:
     reason: str
 
     KIND = "shutdown"
+
+
+@dataclass(frozen=True, eq=False)
+class Rejoin:
+    """World -> team: agent ``agent``, restarted after an outage (``[faults]``), plans again
+    from step ``step``, its UAV at ``pose`` (3,). The restarted agent starts from it; its
+    teammates wait for it before they plan that step (world/faults.py)."""
+
+    step: int
+    agent: int
+    pose: NDArray
+
+    KIND = "rejoin"
+
+
+@dataclass(frozen=True)
+class BeliefRequest:
+    """A restarted agent -> its donor: send me your belief predicted to ``step``."""
+
+    step: int
+    agent: int
+
+    KIND = "belief_request"
+
+
+@dataclass(frozen=True, eq=False)
+class BeliefState:
+    """Donor -> restarted agent: the donor ``agent``'s fused belief P(x_step | z_{1:step-1})
+    (ny, nx), from which the restarted agent goes on."""
+
+    step: int
+    agent: int
+    belief: NDArray
+
+    KIND = "belief_state"

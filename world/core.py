@@ -44,9 +44,16 @@ class RunSeeds:
         """Generator of agent j's observation noise (world side)."""
         return np.random.default_rng(self._sensors[j])
 
-    def agent(self, j: int) -> np.random.Generator:
-        """Generator of agent j's planner."""
-        return np.random.default_rng(self._agents[j])
+    def agent(self, j: int, restart: int = 0) -> np.random.Generator:
+        """Generator of agent j's planner; ``restart`` k > 0: that of agent j restarted at
+        step k after an outage (``[faults]``), a stream of its own (a restarted process
+        cannot continue its predecessor's, and need not: the run stays a function of its
+        scenario)."""
+        if restart <= 0:
+            return np.random.default_rng(self._agents[j])
+        kid = self._agents[j]
+        return np.random.default_rng(np.random.SeedSequence(
+            kid.entropy, spawn_key=(*kid.spawn_key, 1 << 32, restart)))
 
 
 def sensor_spec(scenario: Scenario) -> SensorSpec:

@@ -4,7 +4,9 @@ Each step: wait for every agent's control (a wall-clock deadline; a missing cont
 that agent's previous one and is logged), step the world, send each agent its observation,
 collect every agent's step record, and append one line to ``steps.jsonl`` (deterministic
 content) and one to ``timings.jsonl`` (wall-clock figures), flushed at once: a run killed
-at any moment leaves its log readable up to its last completed step.
+at any moment leaves its log readable up to its last completed step. An agent down by the
+scenario's ``[faults]`` (world/faults.py) is neither waited for nor sent anything: its UAV
+flies its last plan, then a loiter turn, and the step's line lists it under ``down``.
 """
 
 from __future__ import annotations
@@ -17,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from comms.base import Endpoint
-from comms.messages import Control, Hello, Shutdown, Start, StepRecord
+from comms.messages import Control, Hello, Rejoin, Shutdown, Start, StepRecord
 from world.core import WorldCore
+from world.faults import Outages, loiter_control
 
 __all__ = ["WorldRuntime"]
 
@@ -48,6 +51,11 @@ class WorldRuntime:
         self.previous = {j: 0.0 for j in range(self.m)}
         self.missing_controls = 0
         self.started: Start | None = None
+        self.outages = Outages.of(self.sc)
+        self.last_plan: dict[int, tuple[int, list | None]] = {j: (0, None) for j in range(self.m)}
+        self.rejoin_hello: set[int] = set()    # restarted agents that said hello
+        self.step_now = -1
+        self.ignored = 0                       # messages of a down agent's steps
         self.start_time: float | None = None   # time.monotonic() when the run started
         self.loop_s: float | None = None       # wall time of the steps [s]
 
@@ -61,9 +69,18 @@ class WorldRuntime:
             self.ep.reasons["message to the world from a non-agent"] += 1
             return True
         if isinstance(msg, Hello) and msg.agent == src:
+            restarted = self.pids.get(src, msg.pid) != msg.pid
             self.pids[src] = msg.pid
-            if self.started is not None:     # a repeated hello: the start may be lost
+            back = self.outages.rejoins(src)
+            if (back is not None and self.started is not None
+                    and (restarted or self.step_now >= self.outages.kill_at)):
+                # the restarted process (a new pid; in one process, a hello once the outage
+                # has begun: the first agent's hellos stop at the start): it rejoins at back
+                self.rejoin_hello.add(src)
+            elif self.started is not None:   # a repeated hello: the start may be lost
                 self.ep.send(src, self.started, 0.0)
+        elif isinstance(msg, Control | StepRecord) and self.outages.down(src, msg.step):
+            self.ignored += 1                # sent by a process about to be killed
         elif isinstance(msg, Control) and msg.agent == src:
             self.controls[(msg.step, src)] = msg.u
         elif isinstance(msg, StepRecord) and msg.agent == src:
@@ -103,28 +120,42 @@ class WorldRuntime:
             k = -1
             for k in range(sc.run.steps):
                 wall0 = time.perf_counter()
-                self._wait(lambda k=k: all((k, j) in self.controls for j in range(m)),
+                self.step_now = k
+                live = self.outages.live(k)
+                down = [j for j in range(m) if j not in live]
+                for j in live:
+                    if self.outages.rejoins(j) == k:
+                        self._rejoin(j, k)
+                self._wait(lambda k=k, live=live: all((k, j) in self.controls for j in live),
                            "controls", sc.comms.control_deadline)
-                missing = [j for j in range(m) if (k, j) not in self.controls]
+                missing = [j for j in live if (k, j) not in self.controls]
                 self.missing_controls += len(missing)
-                u = {j: self.controls.pop((k, j), self.previous[j]) for j in range(m)}
+                u = {j: self.controls.pop((k, j), self.previous[j]) for j in live}
+                for j in down:       # its UAV flies its last plan, then a loiter turn
+                    u[j] = loiter_control(self.last_plan[j][1], self.last_plan[j][0], k,
+                                          sc.uav.max_turn_rate)
                 self.previous = dict(u)
                 truth = self.world.truth()
                 obs = self.world.step(u)
                 t_obs = (k + 0.5) * sc.world.dt
-                for j in range(m):
+                for j in live:
                     self.ep.send(j, obs[j], t_obs)
-                if not self._wait(lambda k=k: all((k, j) in self.records for j in range(m)),
+                if not self._wait(lambda k=k, live=live: all((k, j) in self.records
+                                                             for j in live),
                                   "step records", self.wait_timeout):
-                    late = [j for j in range(m) if (k, j) not in self.records]
+                    late = [j for j in live if (k, j) not in self.records]
                     raise WorldAborted(f"no step record of step {k} from agents {late} within "
                                        f"{self.wait_timeout:.0f} s")
-                recs = [self.records.pop((k, j)) for j in range(m)]
+                recs = [self.records.pop((k, j)) for j in live]
+                for r in recs:
+                    self.last_plan[r.agent] = (k, r.record.get("plan"))
                 line = {"step": k, "target": truth["target"].tolist(),
                         "poses": truth["poses"].tolist(), "controls": [u[j] for j in range(m)],
                         "missing_controls": missing,
-                        "rounds": max(r.record.get("rounds", 0) for r in recs),
+                        "rounds": max((r.record.get("rounds", 0) for r in recs), default=0),
                         "agents": [r.record for r in recs]}
+                if down:
+                    line["down"] = down
                 timing = {"step": k, "wall_s": time.perf_counter() - wall0,
                           "elapsed_s": time.perf_counter() - start_wall,
                           "world_rejected": self.ep.rejected,
@@ -137,7 +168,7 @@ class WorldRuntime:
                     timings_f.flush()
                 if self.progress is not None:
                     self.progress(line | {"_timing": timing})
-                if first is None and any(not np.isnan(o.z) for o in obs.values()):
+                if first is None and any(not np.isnan(obs[j].z) for j in live):
                     first = k
                 if (sc.run.stop_after_detection >= 0 and first is not None
                         and k >= first + sc.run.stop_after_detection):
@@ -149,6 +180,16 @@ class WorldRuntime:
                 steps_f.close()
                 timings_f.close()
         return self.records_out
+
+    def _rejoin(self, j: int, k: int) -> None:
+        """Agent j is back at step k: wait for its restarted process's hello, then tell the
+        team (the restarted agent's start, its teammates' barrier)."""
+        if not self._wait(lambda: j in self.rejoin_hello, f"agent {j}'s restart",
+                          self.wait_timeout):
+            raise WorldAborted(f"agent {j} was not back for step {k} within "
+                               f"{self.wait_timeout:.0f} s of its restart")
+        self.ep.send("team", Rejoin(step=k, agent=j, pose=self.world.poses[j].copy()),
+                     k * self.sc.world.dt)
 
     def abort(self, reason: str) -> None:
         """Tell every agent to stop."""

@@ -25,6 +25,7 @@ from typing import Any
 __all__ = [
     "CommsParams",
     "ConfigError",
+    "FaultParams",
     "GridParams",
     "PlannerParams",
     "RunParams",
@@ -327,6 +328,21 @@ class RunParams(_Section):
 
 
 @dataclass(frozen=True)
+class FaultParams(_Section):
+    """A fault injected into the run, in simulated steps (docs/ARCHITECTURE.md, "Faults"):
+    agent ``agent`` is killed at the start of step ``kill_at`` (over Zenoh the orchestrator
+    kills its process with SIGKILL) and is back, restarted and resynchronised, at step
+    ``kill_at + down``. Meanwhile its UAV flies the rest of its last plan, then a loiter turn,
+    and the team plans without it."""
+
+    _path: typing.ClassVar[str] = "faults"
+    agent: int = _f(-1, "", "the agent killed; -1 = no fault", lo=-1, hi=15)
+    kill_at: int = _f(1, "step", "the first step it misses", lo=1, hi=1_000_000)
+    down: int = _f(10, "steps", "it is back this many steps later (beyond the run's end: "
+                   "never)", lo=1, hi=1_000_000)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Everything a run depends on besides code: a run is a function of its scenario."""
 
@@ -340,6 +356,7 @@ class Scenario:
     planner: PlannerParams = field(default_factory=PlannerParams)
     comms: CommsParams = field(default_factory=CommsParams)
     run: RunParams = field(default_factory=RunParams)
+    faults: FaultParams = field(default_factory=FaultParams)
 
     def __post_init__(self) -> None:
         _check_value("seed", self.seed, int, {"lo": 0, "hi": 2**63 - 1})
@@ -355,6 +372,9 @@ class Scenario:
             raise ConfigError(f"target.prior_x, target.prior_y = ({t.prior_x!r}, {t.prior_y!r})"
                               f" m: the last known position must lie in the area "
                               f"[{g.x0:g}, {g.x0 + g.width:g}] x [{g.y0:g}, {g.y0 + g.height:g}]")
+        if self.faults.agent >= self.team.agents:
+            raise ConfigError(f"faults.agent = {self.faults.agent!r}: must be -1 (no fault) or "
+                              f"an agent of the team, 0 .. {self.team.agents - 1}")
         max_roll = math.atan(self.uav.speed * self.uav.max_turn_rate / self.world.gravity)
         if max_roll + self.uav.fov / 2 >= math.pi / 2 - 1e-6:
             raise ConfigError(

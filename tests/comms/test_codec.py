@@ -27,11 +27,14 @@ from hypothesis.extra import numpy as hnp
 from comms.codec import Envelope, MessageError, decode, encode, new_run
 from comms.messages import (
     SCHEMA_VERSION,
+    BeliefRequest,
+    BeliefState,
     Control,
     Hello,
     Likelihood,
     Observation,
     Plan,
+    Rejoin,
     SensorSpec,
     Shutdown,
     Start,
@@ -1120,3 +1123,31 @@ def _reference_decode(data: bytes, key: bytes, run: str) -> Envelope:
     _ref_need(isinstance(body, dict), "body: must be a map")
     msg = _ref_decode_body(env.get("k"), body)
     return Envelope(msg=msg, src=src, seq=seq, time=t, pos=pos, size=len(data))
+
+
+REJOIN_MESSAGES = {
+    "rejoin": Rejoin(step=9, agent=1, pose=np.array([120.0, 80.0, 0.3])),
+    "belief_request": BeliefRequest(step=9, agent=1),
+    "belief_state": BeliefState(step=9, agent=0, belief=np.full((3, 4), 1.0 / 12)),
+}
+
+
+@pytest.mark.parametrize("name", list(REJOIN_MESSAGES), ids=list(REJOIN_MESSAGES))
+def test_rejoin_kinds_round_trip(name):
+    """The rare kinds of a restart ([faults]) decode to equal messages."""
+    msg = REJOIN_MESSAGES[name]
+    _same(msg, decode(encode(msg, KEY, RUN, 0, 3, 9.0), KEY, RUN).msg)
+
+
+@pytest.mark.parametrize(("change", "reason"), [
+    (lambda b: b.update(belief={"d": "<f8", "s": [2], "b": b"\0" * 16}), "shape"),
+    (lambda b: b.update(belief={"d": "<f8", "s": [1, 2],
+                                "b": np.array([0.5, -0.5]).tobytes()}), "probabilities"),
+    (lambda b: b.update(step=-1), "step"),
+])
+def test_a_bad_belief_state_is_a_message_error(change, reason):
+    """A belief state of the wrong shape, with negative mass or a negative step is refused."""
+    def edit(env):
+        change(env["body"])
+    with pytest.raises(MessageError, match=reason):
+        decode(_resigned(REJOIN_MESSAGES["belief_state"], edit), KEY, RUN)
