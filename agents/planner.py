@@ -271,6 +271,15 @@ class RecedingHorizonPlanner:
         equally likely cells (a uniform search prior) the nearest one."""
         return self._steer(pose, belief)
 
+    def steps_outside(self, pose: NDArray, controls: NDArray) -> NDArray[np.float64]:
+        """(C,) how many of the T poses of each candidate (C, T) from ``pose`` lie outside
+        the area (the UAV's ground position)."""
+        poses = self.track(pose, controls).poses                       # (C, T, 3)
+        lo, hi = self.grid.lo, self.grid.hi
+        out = ((poses[..., 0] < lo[0]) | (poses[..., 0] > hi[0])
+               | (poses[..., 1] < lo[1]) | (poses[..., 1] > hi[1]))
+        return out.sum(axis=1).astype(float)
+
     def inside_area(self, pose: NDArray) -> bool:
         """Is the UAV's ground position (pose (3,) [m]) over the area?"""
         lo, hi = self.grid.lo, self.grid.hi
@@ -518,10 +527,15 @@ class RecedingHorizonPlanner:
             def entropies(controls):
                 return ctx.individual(controls).sum(axis=1)
 
+        outside = self.params.outside_cost
+
         def value(controls):   # the terminal value beyond the horizon is subtracted
+            v = entropies(controls)
             if kappa > 0:
-                return entropies(controls) - kappa * ctx.reach(controls, claim)
-            return entropies(controls)
+                v = v - kappa * ctx.reach(controls, claim)
+            if outside > 0 and kappa > 0:   # while searching (tracking may cross the edge)
+                v = v + outside * self.steps_outside(ctx.pose, controls)
+            return v
         *_, (best, best_v, _, _, used) = self._search(ctx, value, refine)
         track = self.track(ctx.pose, best[None])
         best_ind = float(ctx.individual(best[None])[0].sum())

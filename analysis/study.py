@@ -137,12 +137,20 @@ class Study:
         return combo.get("variant", scenario.team.strategy) == self.bound_check
 
 
+# fields added after studies had been run, with the value that behaves as before they existed:
+# at that value they are left out of the hash, so those studies' runs still resume
+_ADDED_FIELDS = {("planner", "outside_cost"): 0.0}
+
+
 def config_hash(scenario: Scenario) -> str:
     """12 hex digits identifying a fully resolved scenario: of its values alone (canonical
     JSON), so that a study resumes across edits of the fields' documentation."""
     values = scenario_to_dict(scenario)
     if values["faults"]["agent"] < 0:     # no fault: the hash of a run before faults existed
         del values["faults"]
+    for (section, name), neutral in _ADDED_FIELDS.items():
+        if values[section][name] == neutral:
+            del values[section][name]
     text = json.dumps(values, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 

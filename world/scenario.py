@@ -287,6 +287,11 @@ class PlannerParams(_Section):
                                  "is found", lo=-100.0, hi=100.0)
     terminal_cell: float = _f(40.0, "m", "reach: side of the coarse cells it is computed on "
                               "(a whole number of grid cells)", lo=0.0, lo_open=True)
+    outside_cost: float = _f(0.2, "nats", "reach: added to a plan's cost per step of the "
+                             "horizon with the UAV's ground position outside the area, while "
+                             "searching (the reach term on): among plans that see about as "
+                             "much, stay over the area (studies/search.toml); 0 = none",
+                             lo=0.0, hi=100.0)
 
 
 @dataclass(frozen=True)

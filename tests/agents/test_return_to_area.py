@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from analysis.run import build_agent
 from world.scenario import Scenario, with_overrides
@@ -43,3 +44,31 @@ def test_agent_outside_the_area_flies_back_and_logs_it():
     core.begin_step(1, np.array([150.0, 150.0, math.pi / 2]))
     core.plan_round(1, 0)
     assert "returning" not in core._log and core._log["evaluations"] > 1
+
+
+def test_steps_outside_and_the_preference_for_staying_over_the_area():
+    """steps_outside counts a candidate's poses beyond the edge; planner.outside_cost adds
+    that many times itself to a plan's cost while searching (the reach term on; the default
+    scenario searches), and a UAV at the north edge heading out then plans no more steps
+    outside than without it."""
+    core = build_agent(SC, 0)
+    p = core.planner
+    pose = np.array([150.0, 290.0, math.pi / 2])        # 10 m inside, heading north
+    straight = np.zeros(p.steps)
+    assert p.steps_outside(pose, straight[None])[0] == p.steps - 1
+    assert Scenario().planner.outside_cost == 0.2
+
+    def cost(c):
+        planner = build_agent(with_overrides(SC, {"planner.outside_cost": c}), 0).planner
+        return planner.plan(core.filter.belief, pose, 0, "individual", [],
+                            np.random.default_rng(0), start=straight[None],
+                            refine=False).objective
+
+    assert cost(0.5) - cost(0.0) == pytest.approx(0.5 * (p.steps - 1), rel=1e-9)
+
+    def outside_of_plan(c):
+        a = build_agent(with_overrides(SC, {"planner.outside_cost": c}), 0)
+        a.begin_step(0, pose)
+        return a.planner.steps_outside(pose, a.plan_round(0, 0).controls[None])[0]
+
+    assert outside_of_plan(1.0) <= outside_of_plan(0.0)
