@@ -699,7 +699,8 @@ def _search_figure(d: Path, index: int, label: str, curves: dict, anchor: dict) 
     ax.set_ylabel("P(target detected by t)")
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
-    ax.set_title(label or "detection", fontsize=9)
+    ax.set_title((label or "detection") + "\nsteps: the 0/1 outcomes (Wilson bands); dashed: "
+                 "Rao-Blackwellised", fontsize=9)
     ax.legend(fontsize=8, loc="upper left")
     name = f"report_search_{index}.png"
     fig.savefig(d / name, bbox_inches="tight")
