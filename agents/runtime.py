@@ -283,13 +283,14 @@ class AgentRuntime:
     def run(self) -> None:
         """Hello, wait for Start (or, restarted, for the Rejoin and the donor's belief), then
         every step; raises RunAborted on a shutdown, AgentDown where the faults say so."""
-        if self.start_step > 0:
-            self._rejoin_start()
-        else:
+        if self.start_step == 0:
             self._hello_until(lambda: self.start is not None, "no start from the world")
             self.pose = np.asarray(self.start.poses[self.id], dtype=float)
             self.core.know_start(self.start.poses)
         try:
+            if self.start_step > 0:
+                # the run may end (run.stop_after_detection) before this agent is back
+                self._rejoin_start()
             for k in range(self.start_step, self.steps):
                 if self.outages.down(self.id, k):
                     if self.stop_when_down:

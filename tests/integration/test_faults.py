@@ -104,3 +104,18 @@ def test_fault_schedule_and_its_validation():
     assert loiter_control([0.1, -0.2], 4, 5, 0.2) == pytest.approx(-0.2)
     assert loiter_control([0.1, -0.2], 4, 9, 0.2) == pytest.approx(-0.2)   # the last turn's way
     assert loiter_control([0.0, 0.0], 4, 9, 0.2) == pytest.approx(0.2)
+
+
+def test_a_run_that_ends_while_an_agent_is_down(tmp_path):
+    """run.stop_after_detection ends the run before the killed agent is back: its restarted
+    runtime, still waiting for its rejoin, ends with the run instead of failing it."""
+    sc = with_overrides(Scenario(), {
+        "grid.width": 300.0, "grid.height": 300.0, "run.steps": 40, "planner.budget": 4,
+        "planner.samples": 2, "run.predictions": False, "team.agents": 2,
+        "target.start": "fixed", "target.start_x": 120.0, "target.start_y": 140.0,
+        "team.start_y": 60.0, "team.spacing": 60.0, "run.stop_after_detection": 2,
+        "faults.agent": 1, "faults.kill_at": 1, "faults.down": 20})
+    summary = run_team(sc, tmp_path, plot=False, wait_timeout=30.0)
+    assert summary["first_detection_step"] is not None
+    assert summary["steps"] == summary["first_detection_step"] + 3 < 40
+    assert summary["outages"][0]["agent"] == 1
