@@ -99,7 +99,8 @@ def detection_hazards(scenario, lines: list[dict]) -> NDArray[np.float64]:
     is a function of its planners' random draws alone, not of where the target is; ``h_k``
     is the exact conditional probability of a first detection at step k given that path
     (the truth drawn from the same prior and moving by the same random walk, up to the
-    grid's discretisation). Averaged over the runs still searching at step k it estimates
+    grid's discretisation). A UAV whose agent is down (``[faults]``) sees nothing.
+    Averaged over the runs still searching at step k it estimates
     the hazard of the detection time with far less variance than the 0/1 outcomes
     (:func:`hazard_curve`). Costs one prediction and M footprint boxes a step.
     """
@@ -121,7 +122,10 @@ def detection_hazards(scenario, lines: list[dict]) -> NDArray[np.float64]:
                           scenario.world.gravity)
         corners = footprint_corners(poses, roll, u.altitude, u.fov)
         post = filt.belief.copy()
+        down = set(line.get("down", ()))       # a down agent's observations are lost
         for j in range(poses.shape[0]):
+            if j in down:
+                continue
             lik = cell_likelihood_box(sensor, math.nan, poses[j], corners[j], grid)
             post[lik.rows, lik.cols] *= lik.values
         z = float(post.sum())
@@ -185,11 +189,13 @@ def search_metrics(scenario, lines: list[dict]) -> dict:
         corners = footprint_corners(poses, roll, u.altitude, u.fov)
         inside = ((poses[:, 0] >= g.x0) & (poses[:, 0] <= g.x0 + g.width)
                   & (poses[:, 1] >= g.y0) & (poses[:, 1] <= g.y0 + g.height))
-        outside += int(np.sum(~inside))
-        total += m
-        masks = [_cells(corners[j], xs, ys, g) for j in range(m)]
-        blind += sum(not mask.any() for mask in masks)
-        for j in range(m):
+        up = [j for j in range(m) if j not in set(line.get("down", ()))]   # searching UAVs
+        outside += int(np.sum(~inside[up]))
+        total += len(up)
+        masks = [_cells(corners[j], xs, ys, g) if j in up else np.zeros((g.ny, g.nx), bool)
+                 for j in range(m)]
+        blind += sum(not masks[j].any() for j in up)
+        for j in up:
             new = masks[j] & ~(last[j] >= k - own)          # beyond its own current pass
             seen = last[j] >= k - window                     # itself, 10 to 60 s ago
             for i in range(m):

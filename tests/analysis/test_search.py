@@ -219,3 +219,21 @@ def test_ratios_to_the_sweep():
     assert p == pytest.approx(2.0)
     assert t == pytest.approx(25.0 / 87.5)
     assert plo <= p <= phi and tlo <= t <= thi
+
+
+def test_a_down_agent_neither_detects_nor_searches():
+    """Steps with agent 1 down ([faults]): the hazards are those of agent 0 alone, and its
+    footprints count neither as searched ground nor as time outside."""
+    sc = with_overrides(Scenario(), {"team.agents": 2})
+    solo = [[(300.0, 100.0 + 20 * k, NORTH)] for k in range(10)]
+    pair = [[(300.0, 100.0 + 20 * k, NORTH), (-300.0, 100.0 + 20 * k, NORTH)]
+            for k in range(10)]
+    lines = _lines(pair)
+    for line in lines:
+        line["down"] = [1]
+        line["agents"] = line["agents"][:1]
+    one = with_overrides(Scenario(), {"team.agents": 1})
+    np.testing.assert_allclose(detection_hazards(sc, lines), detection_hazards(one, _lines(solo)),
+                               atol=1e-15)
+    m = search_metrics(sc, lines)
+    assert m["outside_fraction"] == 0.0 and m["blind_fraction"] == 0.0
