@@ -36,7 +36,8 @@ from world.footprint import footprint_corners, inside_footprint
 from world.kinematics import roll_angle
 
 __all__ = ["PASS_WINDOW", "REDUNDANCY_WINDOW", "anchors", "detection_curve",
-           "detection_hazards", "hazard_curve", "restricted_mean", "search_metrics", "wilson"]
+           "detection_hazards", "footprints", "hazard_curve", "restricted_mean",
+           "search_metrics", "wilson"]
 
 REDUNDANCY_WINDOW = 60.0   # ground covered this recently is searched again [s]
 PASS_WINDOW = 10.0         # a UAV's own footprints this recent are its current pass [s]
@@ -88,7 +89,18 @@ def restricted_mean(times: list[float | None], horizon: float) -> list[float]:
     return [min(x, horizon) if x is not None else horizon for x in times]
 
 
-def detection_hazards(scenario, lines: list[dict]) -> NDArray[np.float64]:
+def footprints(scenario, lines: list[dict]) -> list[NDArray[np.float64]]:
+    """Each logged step's footprints (M, 4, 2) [m]: the rolled camera's (Eq. 25) at the
+    logged poses with the turn rates the world applied."""
+    u = scenario.uav
+    return [footprint_corners(np.array(line["poses"], dtype=float),
+                              roll_angle(np.array(line["controls"], dtype=float), u.speed,
+                                         scenario.world.gravity), u.altitude, u.fov)
+            for line in lines]
+
+
+def detection_hazards(scenario, lines: list[dict],
+                      corners: list[NDArray] | None = None) -> NDArray[np.float64]:
     """The team's probability of detecting the target at each step given that it has not
     been detected before, for the footprints this run flew: ``h_k = 1 - Σ_x P(x_k | ∅_{0:k-1})
     Π_j P(∅ | x, s_k^j)`` (Eq. 27-29 with the null observation), on the agents' grid, from
@@ -103,30 +115,27 @@ def detection_hazards(scenario, lines: list[dict]) -> NDArray[np.float64]:
     Averaged over the runs still searching at step k it estimates
     the hazard of the detection time with far less variance than the 0/1 outcomes
     (:func:`hazard_curve`). Costs one prediction and M footprint boxes a step.
+    ``corners``: :func:`footprints` of ``lines``, if already computed.
     """
     from agents.filter import GridFilter, cell_likelihood_box
     from agents.grid import Grid
     from world.core import make_sensor
     from world.target import RandomWalk, prior_belief
 
-    g, u, t = scenario.grid, scenario.uav, scenario.target
-    grid = Grid.from_params(g)
-    prior = (np.full(grid.shape, 1.0 / (grid.nx * grid.ny)) if t.prior == "uniform"
-             else prior_belief(t, grid.xs, grid.ys))
-    filt = GridFilter(grid, RandomWalk(t.q), prior)
+    t = scenario.target
+    grid = Grid.from_params(scenario.grid)
+    filt = GridFilter(grid, RandomWalk(t.q), prior_belief(t, grid.xs, grid.ys))
     sensor = make_sensor(scenario)
+    corners = footprints(scenario, lines) if corners is None else corners
     out = []
-    for line in lines:
-        poses = np.array(line["poses"], dtype=float)
-        roll = roll_angle(np.array(line["controls"], dtype=float), u.speed,
-                          scenario.world.gravity)
-        corners = footprint_corners(poses, roll, u.altitude, u.fov)
+    for line, fp in zip(lines, corners, strict=True):
+        poses = line["poses"]
         post = filt.belief.copy()
         down = set(line.get("down", ()))       # a down agent's observations are lost
-        for j in range(poses.shape[0]):
+        for j in range(len(poses)):
             if j in down:
                 continue
-            lik = cell_likelihood_box(sensor, math.nan, poses[j], corners[j], grid)
+            lik = cell_likelihood_box(sensor, math.nan, poses[j], fp[j], grid)
             post[lik.rows, lik.cols] *= lik.values
         z = float(post.sum())
         out.append(min(max(1.0 - z, 0.0), 1.0))     # (1 + 1e-16 with nothing in view)
@@ -161,12 +170,13 @@ def hazard_curve(hazards: list[NDArray], steps: int, weights: NDArray | None = N
     return surv[0] if weights is None else surv
 
 
-def search_metrics(scenario, lines: list[dict]) -> dict:
+def search_metrics(scenario, lines: list[dict], corners: list[NDArray] | None = None) -> dict:
     """The search figures of one run from its per-step log lines (module docstring):
     ``detect_time_s`` (None if never), ``search_s`` (the censoring time), ``search_steps``
     (the steps before the first detection, over which the next three are taken),
-    ``outside_fraction``, ``blind_fraction``, ``redundancy`` and ``sweep_rate``."""
-    g, u = scenario.grid, scenario.uav
+    ``outside_fraction``, ``blind_fraction``, ``redundancy`` and ``sweep_rate``.
+    ``corners``: :func:`footprints` of ``lines``, if already computed."""
+    g = scenario.grid
     dt = scenario.world.dt
     first = next((line["step"] for line in lines if any(a["detected"] for a in line["agents"])),
                  None)
@@ -180,19 +190,18 @@ def search_metrics(scenario, lines: list[dict]) -> dict:
     own = PASS_WINDOW / dt
     outside = blind = total = 0
     swept = redundant = 0
-    for line in searching:
+    corners = footprints(scenario, searching) if corners is None else corners
+    for line, fp in zip(searching, corners, strict=False):   # searching: the log's first lines
         k = line["step"]
         poses = np.array(line["poses"], dtype=float)
         m = poses.shape[0]
-        roll = roll_angle(np.array(line["controls"], dtype=float), u.speed,
-                          scenario.world.gravity)
-        corners = footprint_corners(poses, roll, u.altitude, u.fov)
         inside = ((poses[:, 0] >= g.x0) & (poses[:, 0] <= g.x0 + g.width)
                   & (poses[:, 1] >= g.y0) & (poses[:, 1] <= g.y0 + g.height))
-        up = [j for j in range(m) if j not in set(line.get("down", ()))]   # searching UAVs
+        down = set(line.get("down", ()))
+        up = [j for j in range(m) if j not in down]                        # searching UAVs
         outside += int(np.sum(~inside[up]))
         total += len(up)
-        masks = [_cells(corners[j], xs, ys, g) if j in up else np.zeros((g.ny, g.nx), bool)
+        masks = [_cells(fp[j], xs, ys, g) if j in up else np.zeros((g.ny, g.nx), bool)
                  for j in range(m)]
         blind += sum(not masks[j].any() for j in up)
         for j in up:

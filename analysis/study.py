@@ -57,9 +57,8 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.search import detection_hazards, search_metrics
-from world.footprint import footprint_corners, inside_footprint
-from world.kinematics import roll_angle
+from analysis.search import detection_hazards, footprints, search_metrics
+from world.footprint import inside_footprint
 from world.scenario import (
     ConfigError,
     Scenario,
@@ -137,19 +136,21 @@ class Study:
         return combo.get("variant", scenario.team.strategy) == self.bound_check
 
 
-# fields added after studies had been run, with the value that behaves as before they existed:
-# at that value they are left out of the hash, so those studies' runs still resume
-_ADDED_FIELDS = {("planner", "outside_cost"): 0.0}
+# what was added after studies had been run, with the values that behave as before it
+# existed: there it is left out of the hash, so those studies' runs still resume
+# ((section, field) -> is it neutral; field None: the whole section)
+_ADDED = {("planner", "outside_cost"): lambda v: v == 0.0,
+          ("faults", None): lambda v: v["agent"] < 0}
 
 
 def config_hash(scenario: Scenario) -> str:
     """12 hex digits identifying a fully resolved scenario: of its values alone (canonical
     JSON), so that a study resumes across edits of the fields' documentation."""
     values = scenario_to_dict(scenario)
-    if values["faults"]["agent"] < 0:     # no fault: the hash of a run before faults existed
-        del values["faults"]
-    for (section, name), neutral in _ADDED_FIELDS.items():
-        if values[section][name] == neutral:
+    for (section, name), neutral in _ADDED.items():
+        if name is None and neutral(values[section]):
+            del values[section]
+        elif name is not None and neutral(values[section][name]):
             del values[section][name]
     text = json.dumps(values, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:12]
@@ -279,15 +280,12 @@ def run_metrics(scenario: Scenario, run_dir: Path) -> tuple[dict, list[dict]]:
     lines = [json.loads(x) for x in (run_dir / "steps.jsonl").read_text().splitlines() if x]
     timings = [json.loads(x) for x in (run_dir / "timings.jsonl").read_text().splitlines()
                if x]
-    u = scenario.uav
+    corners = footprints(scenario, lines)        # (M, 4, 2) a step, shared by the measures
     in_view = []
     rows = []
-    for line in lines:
-        poses = np.array(line["poses"])
-        roll = roll_angle(np.array(line["controls"]), u.speed, scenario.world.gravity)
-        corners = footprint_corners(poses, roll, u.altitude, u.fov)
+    for line, fp in zip(lines, corners, strict=True):
         tx, ty = line["target"]
-        seen = bool(np.any(inside_footprint(corners, tx, ty)))
+        seen = bool(np.any(inside_footprint(fp, tx, ty)))
         in_view.append(seen)
         ent = [a["entropy"] for a in line["agents"]]
         err = [math.dist(a["mean"], line["target"]) for a in line["agents"]]
@@ -301,11 +299,11 @@ def run_metrics(scenario: Scenario, run_dir: Path) -> tuple[dict, list[dict]]:
                                             "messages_sent", "messages_dropped", "wall_s")}
     metrics["in_view_fraction"] = float(np.mean(in_view)) if in_view else math.nan
     metrics["plan_ms_per_step"] = 1e3 * float(np.mean(plan_s)) if plan_s else math.nan
-    metrics.update(search_metrics(scenario, lines))
+    metrics.update(search_metrics(scenario, lines, corners))
     # the team's conditional probability of a first detection at each search step, given
     # the footprints it flew (analysis.search.detection_hazards): the low-variance estimate
     # of the detection curve
-    for row, h in zip(rows, detection_hazards(scenario, lines), strict=False):
+    for row, h in zip(rows, detection_hazards(scenario, lines, corners), strict=False):
         row["hazard"] = float(h)
     # tracking after the first detection: the fraction of those steps whose rms error of
     # the agents' means is below 30 m

@@ -55,7 +55,6 @@ class WorldRuntime:
         self.last_plan: dict[int, tuple[int, list | None]] = {j: (0, None) for j in range(self.m)}
         self.rejoin_hello: set[int] = set()    # restarted agents that said hello
         self.step_now = -1
-        self.ignored = 0                       # messages of a down agent's steps
         self.start_time: float | None = None   # time.monotonic() when the run started
         self.loop_s: float | None = None       # wall time of the steps [s]
 
@@ -80,7 +79,8 @@ class WorldRuntime:
             elif self.started is not None:   # a repeated hello: the start may be lost
                 self.ep.send(src, self.started, 0.0)
         elif isinstance(msg, Control | StepRecord) and self.outages.down(src, msg.step):
-            self.ignored += 1                # sent by a process about to be killed
+            # sent by a process about to be killed
+            self.ep.reasons["control or record of a down agent's step"] += 1
         elif isinstance(msg, Control) and msg.agent == src:
             self.controls[(msg.step, src)] = msg.u
         elif isinstance(msg, StepRecord) and msg.agent == src:
