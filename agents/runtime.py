@@ -27,11 +27,12 @@ from collections.abc import Callable
 import numpy as np
 
 from agents.core import AgentCore
-from comms.base import Endpoint
+from comms.base import Endpoint, host_id, process_dead
 from comms.links import Link, LinkLimits
 from comms.messages import (
     BeliefRequest,
     BeliefState,
+    Down,
     Hello,
     Likelihood,
     Observation,
@@ -41,7 +42,7 @@ from comms.messages import (
     Start,
     StepRecord,
 )
-from world.faults import Outages
+from world.faults import Outages, cut_window
 
 __all__ = ["AgentDown", "AgentRuntime", "RunAborted", "RunComplete", "round_cap"]
 
@@ -75,7 +76,8 @@ class AgentRuntime:
                  wait_timeout: float = 120.0,
                  alive: Callable[[], bool] | None = None,
                  message_observer: Callable[[dict], None] | None = None,
-                 start_step: int = 0, stop_when_down: bool = True) -> None:
+                 start_step: int = 0, stop_when_down: bool = True,
+                 rebuild: Callable[[int], AgentCore] | None = None) -> None:
         sc = core.scenario
         self.core = core
         self.ep = endpoint
@@ -85,7 +87,9 @@ class AgentRuntime:
         self.steps = sc.run.steps
         self.strategy = core.strategy
         self.rounds = round_cap(self.strategy.name, self.m, sc.planner.max_rounds)
-        self.links = {a: Link(limits, seed, a, self.id) for a in range(self.m) if a != self.id}
+        self.links = {a: Link(limits, seed, a, self.id, cut=cut_window(sc, a, self.id))
+                      for a in range(self.m) if a != self.id}
+        self.has_cut = any(link.cut is not None for link in self.links.values())
         self.wait_timeout = wait_timeout
         self.alive = alive or (lambda: True)
         self.held: list = []                 # heap of (deliver_at, src, seq, msg)
@@ -116,8 +120,16 @@ class AgentRuntime:
         self.rejoined: dict[int, int] = {}   # agent -> the step it rejoined at (Rejoin)
         self.rejoin: Rejoin | None = None    # this agent's own, when it is the restarted one
         self.belief_state: BeliefState | None = None
-        self.snapshots: dict[int, np.ndarray] = {}    # rejoin step -> belief for the donee
+        self.snapshots: dict[int, np.ndarray] = {}    # step -> belief predicted to it
         self.requests: set[tuple[int, int]] = set()   # (agent, step) waiting for a snapshot
+        # restarted after a crash (``rebuild``: its core for a rejoin step): the world names
+        # the rejoin step; meanwhile it waits for its Rejoin
+        self.rebuild = rebuild
+        self.resync = rebuild is not None
+        # the world's liveliness: (since, host, pid) when its token went (None: it is there)
+        self.world_gone: tuple[float, str, int] | None = None
+        self.host = host_id()
+        self.partition_wait = sc.comms.partition_wait
 
     # --- messages ---------------------------------------------------------------------------
     def _send(self, dest, msg, t: float, count: bool = True) -> None:
@@ -129,8 +141,23 @@ class AgentRuntime:
             self.stats["sent_msgs"] += 1
             self.stats["sent_bytes"] += size
 
+    def _watch(self) -> None:
+        """Liveliness: the world's process dead on this host (or gone from the network for
+        ``comms.partition_wait`` seconds) ends this agent at once with a clear message."""
+        for p in self.ep.presence():
+            if p.node == "world":
+                self.world_gone = None if p.alive else (time.monotonic(), p.host, p.pid)
+        if self.world_gone is not None:
+            since, host, pid = self.world_gone
+            if host == self.host and process_dead(pid):
+                raise RunAborted(f"agent {self.id}: the world process ({pid}) died")
+            if time.monotonic() - since > self.partition_wait:
+                raise RunAborted(f"agent {self.id}: the world has been unreachable for "
+                                 f"{self.partition_wait:.0f} s")
+
     def _pump(self, timeout: float) -> bool:
         """Receive and file one message; False if none came within ``timeout``."""
+        self._watch()
         env = self.ep.recv(timeout)
         if env is None:
             return False
@@ -159,15 +186,16 @@ class AgentRuntime:
             here = self.pose_at.get(int(env.time // self.dt), self.pose)
             mine = None if here is None else (float(here[0]), float(here[1]))
             link = self.links[src]
-            lost, far = link.lost, link.out_of_range
+            lost, far, cut = link.lost, link.out_of_range, link.cut_count
             at = link.admit(env.time, env.size, env.pos, mine)
             if at is not None:
                 heapq.heappush(self.held, (at, src, env.seq, msg))
                 self.admissions.append((env.time, env.size, "ok", at - env.time))
                 kind = "ok"
             else:
-                kind = "lost" if link.lost > lost else "out_of_range" if link.out_of_range > far \
-                    else "dropped"
+                kind = ("lost" if link.lost > lost else "out_of_range"
+                        if link.out_of_range > far else "cut" if link.cut_count > cut
+                        else "dropped")
                 self.admissions.append((env.time, env.size, kind, 0.0))
             if self.message_observer is not None:
                 self.message_observer({"src": src, "dst": self.id, "msg": msg.KIND,
@@ -182,16 +210,27 @@ class AgentRuntime:
         elif isinstance(msg, Rejoin):
             if env.src == "world":
                 self.rejoined[msg.agent] = msg.step
-                if msg.agent == self.id and msg.step == self.start_step:
+                self.outages.back_at(msg.agent, msg.step)
+                if msg.agent != self.id and self.outages.rejoins(msg.agent) != msg.step:
+                    self.outages.donors[(msg.agent, msg.step)] = msg.donor
+                self.last_seq.pop(msg.agent, None)     # a new process counts from 0
+                if msg.agent == self.id and (msg.step == self.start_step
+                                             or (self.resync and self.rejoin is None)):
                     self.rejoin = msg
+        elif isinstance(msg, Down):
+            if env.src == "world":
+                if msg.agent == self.id:
+                    raise RunAborted(f"agent {self.id}: declared down by the world from step "
+                                     f"{msg.step}")
+                self.outages.crash(msg.agent, msg.step)
         elif isinstance(msg, BeliefRequest):
             if (isinstance(env.src, int) and env.src == msg.agent
                     and (msg.agent, msg.step) in self.outages.donates_to(self.id)):
                 self.requests.add((msg.agent, msg.step))
                 self._serve_requests()
         elif isinstance(msg, BeliefState):
-            if (env.src == self.outages.donor(self.id) == msg.agent
-                    and msg.step == self.start_step and self.start_step > 0
+            if (msg.step == self.start_step and self.start_step > 0
+                    and env.src == self.outages.donor(self.id, msg.step) == msg.agent
                     and msg.belief.shape == self.core.filter.belief.shape):
                 self.belief_state = msg
         elif isinstance(msg, Shutdown):
@@ -232,10 +271,13 @@ class AgentRuntime:
         """Cumulative message figures of everything sent before simulated time ``until``."""
         sent = [a for a in self.admissions if a[0] < until - 1e-9]
         ok = [a for a in sent if a[2] == "ok"]
-        return {**self.stats, "team_msgs": len(sent), "team_bytes": sum(a[1] for a in sent),
-                "lost": sum(a[2] == "lost" for a in sent),
-                "out_of_range": sum(a[2] == "out_of_range" for a in sent),
-                "delay_mean": round(sum(a[3] for a in ok) / len(ok), 9) if ok else 0.0}
+        stats = {**self.stats, "team_msgs": len(sent), "team_bytes": sum(a[1] for a in sent),
+                 "lost": sum(a[2] == "lost" for a in sent),
+                 "out_of_range": sum(a[2] == "out_of_range" for a in sent),
+                 "delay_mean": round(sum(a[3] for a in ok) / len(ok), 9) if ok else 0.0}
+        if self.has_cut:       # only where the scenario cuts a link: other logs stay as they were
+            stats["cut"] = sum(a[2] == "cut" for a in sent)
+        return stats
 
     def _deliver_until(self, t: float, before: tuple[int, int] | None = None) -> None:
         """Hand the core every held message due by simulated time ``t``; with ``before`` =
@@ -276,18 +318,28 @@ class AgentRuntime:
         to = self.announced.get(k, {}).get(src)
         if to is None:
             to = (AgentCore.default_recipients(src, self.m)
-                  if k == 0 or self.outages.rejoins(src) == k else ())
+                  if k == 0 or self.outages.rejoins_at(src, k) else ())
         return self.id in to
 
     # --- the run ----------------------------------------------------------------------------
     def run(self) -> None:
         """Hello, wait for Start (or, restarted, for the Rejoin and the donor's belief), then
         every step; raises RunAborted on a shutdown, AgentDown where the faults say so."""
-        if self.start_step == 0:
-            self._hello_until(lambda: self.start is not None, "no start from the world")
-            self.pose = np.asarray(self.start.poses[self.id], dtype=float)
-            self.core.know_start(self.start.poses)
         try:
+            if self.resync:
+                # restarted after a crash: a Start (the run had not begun) or its Rejoin
+                self._hello_until(lambda: self.start is not None or self.rejoin is not None,
+                                  "no start or rejoin from the world")
+                if self.rejoin is not None:
+                    self.start_step = self.rejoin.step
+                    self.core = self.rebuild(self.start_step)
+                    self.strategy = self.core.strategy
+                    for a in self.rejoin.down:
+                        self.outages.crash(a, self.start_step)
+            if self.start_step == 0:
+                self._hello_until(lambda: self.start is not None, "no start from the world")
+                self.pose = np.asarray(self.start.poses[self.id], dtype=float)
+                self.core.know_start(self.start.poses)
             if self.start_step > 0:
                 # the run may end (run.stop_after_detection) before this agent is back
                 self._rejoin_start()
@@ -326,7 +378,7 @@ class AgentRuntime:
         self._hello_until(lambda: self.rejoin is not None,
                           f"no rejoin from the world for step {k}")
         self.pose = np.asarray(self.rejoin.pose, dtype=float)
-        donor = self.outages.donor(self.id)
+        donor = self.outages.donor(self.id, k)
         if donor is not None:
             def ask() -> None:
                 self.ep.send(donor, BeliefRequest(step=k, agent=self.id), k * self.dt)
@@ -339,10 +391,11 @@ class AgentRuntime:
         core, dt, m = self.core, self.dt, self.m
         t0 = k * dt
         wall0 = time.perf_counter()
-        live = set(self.outages.live(k))
+        down = self.outages.down      # re-read in every wait: a teammate may crash
         for j in self.links:
-            if self.outages.rejoins(j) == k and j in live:   # nobody plans before it is back
-                self._wait(lambda j=j: self.rejoined.get(j) == k, f"agent {j}'s rejoin")
+            if self.outages.rejoins_at(j, k) and not down(j, k):   # nobody plans before it
+                self._wait(lambda j=j: self.rejoined.get(j) == k or down(j, k),
+                           f"agent {j}'s rejoin")
         core.begin_step(k, self.pose)
         self.ahead = core.prepare(k)
         self.ahead_s = 0.0
@@ -354,16 +407,17 @@ class AgentRuntime:
             t_r = t0 + 0.5 * dt * rnd / self.rounds
             self._deliver_until(t_r, before=(k, rnd))
             planners = [a for a in range(m)
-                        if a in live and self.strategy.plans_in_round(a, m, rnd)]
+                        if not down(a, k) and self.strategy.plans_in_round(a, m, rnd)]
             plan = core.plan_round(k, rnd)
             if plan is not None:
                 self._send_plan(plan, t_r)
             changed = self.id in planners and core.moved_last_round()
             if self.strategy.shares_plans:
                 others = [a for a in planners if a != self.id and self._sends_to_me(k, a)]
-                self._wait(lambda r=rnd, o=others: all((k, r, a) in self.plans_sent for a in o),
+                self._wait(lambda r=rnd, o=others: all((k, r, a) in self.plans_sent
+                                                       or down(a, k) for a in o),
                            f"the plans of round {rnd} of step {k}")
-                changed |= any(self.plans_sent[(k, rnd, a)] for a in others)
+                changed |= any(self.plans_sent.get((k, rnd, a), False) for a in others)
             if self.strategy.done(m, rnd, changed):
                 break
             rnd += 1
@@ -373,17 +427,18 @@ class AgentRuntime:
         self._wait(lambda: k in self.observations, f"the observation of step {k}")
         obs = self.observations.pop(k)
         self._send("team", core.observe(obs), t_obs)
-        self._wait(lambda: all((k, a) in self.liks_sent for a in self.links if a in live),
+        self._wait(lambda: all((k, a) in self.liks_sent or down(a, k) for a in self.links),
                    f"the likelihoods of step {k}")
         self._deliver_until(t0 + dt, before=(k + 1, 0))
         rec = core.finish_step(k)
         rec["comms"] = self._comms_stats(t0 + dt)
         if k == self.start_step and k > 0:
             rec["rejoined"] = True            # this agent's first step after its restart
-        for _, back in self.outages.donates_to(self.id):
-            if back == k + 1:                 # the belief predicted to its rejoin step
-                self.snapshots[back] = core.filter.belief.copy()
-                self._serve_requests()
+        # the belief predicted to k + 1, kept a few steps for a teammate that rejoins then
+        self.snapshots[k + 1] = core.filter.belief.copy()
+        self.snapshots.pop(k - 2, None)
+        if self.requests:
+            self._serve_requests()
         timing = dict(core.timing)
         timing["step_wall_s"] = time.perf_counter() - wall0
         timing["ahead_s"] = self.ahead_s

@@ -288,6 +288,28 @@ def format_comms_table(r: dict) -> str:
     return "\n".join(lines)
 
 
+def bench_liveliness(kills: int = 20) -> dict:
+    """How fast a crash is noticed: SIGKILL to the token's DELETE (comms/zenoh_bench.py)."""
+    from analysis.orchestrator import free_port
+    from comms.codec import new_run
+    from comms.zenoh_bench import bench_liveliness as measure
+
+    return {"benchmark": "liveliness", "cores": os.cpu_count(),
+            "directions": measure(free_port, new_run()[0], kills)}
+
+
+def format_liveliness_table(r: dict) -> str:
+    """The liveliness benchmark as text."""
+    lines = [f"crash detection by Zenoh liveliness on loopback: SIGKILL to the token's DELETE "
+             f"({r['cores']} cores)",
+             f"{'direction':>34} {'kills':>6} {'median [ms]':>12} {'p95 [ms]':>9} "
+             f"{'max [ms]':>9}"]
+    for name, d in r["directions"].items():
+        lines.append(f"{name:>34} {d['kills']:>6} {d['median_ms']:>12.1f} {d['p95_ms']:>9.1f} "
+                     f"{d['max_ms']:>9.1f}")
+    return "\n".join(lines)
+
+
 def bench_run(teams: tuple[int, ...] = (2, 4, 8), steps: int = 40, seed: int = 0) -> dict:
     """The default scenario end to end, over Zenoh (processes) and in memory (one process),
     for each team size; wall time, overhead and sim-time / wall-time."""

@@ -92,24 +92,45 @@ def _scenario_from_args(args: argparse.Namespace) -> Scenario:
         raise ConfigError(text) from None
 
 
+_SCENARIO_OPTIONS = ("scenario", "agents", "strategy", "coupling", "horizon", "steps", "seed",
+                     "budget", "samples", "latency", "jitter", "bandwidth", "loss",
+                     "comm_range", "set")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     """``run`` and its alias ``sim`` (= ``run --transport memory``): one code path."""
-    from analysis.orchestrator import run_distributed
+    from analysis.orchestrator import prepare_resume, run_distributed
     from analysis.progress import Progress, final_line
     from analysis.run import run_team
 
-    scenario = _scenario_from_args(args)
+    resume = getattr(args, "resume", None)
+    if resume is not None:
+        given = [f"--{k.replace('_', '-')}" for k in _SCENARIO_OPTIONS
+                 if getattr(args, k, None) is not None]
+        if given or args.out != Path(f"results/{args.command}"):
+            raise ConfigError(f"--resume {resume}: the run goes on with its own config.toml "
+                              f"and directory; drop {', '.join(given) or '--out'}")
+        scenario, done = prepare_resume(resume)
+        args.out = resume
+        if done is None:
+            print(f"{resume}: the run is already complete; nothing to resume")
+            return 0
+        print(f"resume: re-running steps 0 .. {done - 1} of {resume} (each must equal the "
+              f"interrupted log byte for byte), then going on from step {done}", flush=True)
+    else:
+        scenario = _scenario_from_args(args)
     transport = "memory" if args.command == "sim" else (args.transport
                                                          or scenario.comms.transport)
     progress = Progress(scenario.run.steps, scenario.world.dt)
 
     if transport == "memory":
-        summary = run_team(scenario, args.out, progress=progress)
+        summary = run_team(scenario, args.out, progress=progress, resume=resume is not None)
         code = 0
     else:
         code, summary = run_distributed(scenario, args.out, timeout=args.timeout,
                                         printer=lambda s: print(s, flush=True),
-                                        zenoh_config=args.zenoh_config)
+                                        zenoh_config=args.zenoh_config,
+                                        restart=args.restart, resume=resume is not None)
     if summary is not None:
         print(final_line(summary, args.out, transport))
     return code
@@ -187,14 +208,14 @@ def _cmd_world(args: argparse.Namespace) -> int:
     from analysis.processes import world_main
 
     return world_main(args.config, args.run_id, args.listen, args.out, args.zenoh_config,
-                      plot=not args.no_plot)
+                      plot=not args.no_plot, expect=args.expect)
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
     from analysis.processes import agent_main
 
     return agent_main(args.id, args.config, args.run_id, args.connect, args.zenoh_config,
-                      rejoin=args.rejoin)
+                      rejoin=args.rejoin, resync=args.resync)
 
 
 def _cmd_figures_planner(args: argparse.Namespace) -> int:
@@ -215,6 +236,8 @@ _BENCHES = {
                 lambda a: {"horizons": tuple(a.horizons), "decisions": a.decisions}),
     "comms": ("bench_comms", "format_comms_table",
               lambda a: {"messages": a.messages, "pings": a.pings}),
+    "liveliness": ("bench_liveliness", "format_liveliness_table",
+                   lambda a: {"kills": a.kills}),
     "run": ("bench_run", "format_run_table",
             lambda a: {"teams": tuple(a.agents), "steps": a.steps}),
     "study": ("bench_study", "format_study_table",
@@ -283,6 +306,10 @@ def build_parser() -> argparse.ArgumentParser:
         cmd.add_argument("--bandwidth", type=float, help="link bandwidth [bytes/s], 0 = no cap")
         cmd.add_argument("--loss", type=float, help="message loss probability")
         cmd.add_argument("--comm-range", type=float, help="communication range [m], 0 = any")
+        cmd.add_argument("--resume", type=Path, metavar="DIR",
+                         help="continue an interrupted run (its world died, or it was killed) "
+                         "from its own config.toml: the completed steps are re-run and checked "
+                         "against its log, then the run goes on")
         cmd.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
                          help="any scenario field, e.g. --set target.prior=lkp (repeatable; "
                               "`searchtrack config` lists them)")
@@ -291,6 +318,9 @@ def build_parser() -> argparse.ArgumentParser:
                              help="default: the scenario's comms.transport (zenoh)")
             cmd.add_argument("--timeout", type=float, help="wall-clock limit [s]")
             cmd.add_argument("--zenoh-config", help="a Zenoh JSON5 config for every session")
+            cmd.add_argument("--restart", type=int, default=3, metavar="N",
+                             help="start an agent that dies again, at most N times per agent "
+                             "(default 3; 0: a dead agent fails the run)")
         cmd.add_argument("--out", type=Path, default=Path(f"results/{name}"),
                          help=f"run directory (default: results/{name})")
         cmd.set_defaults(func=_cmd_run)
@@ -332,6 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
     world.add_argument("--out", type=Path, required=True)
     world.add_argument("--zenoh-config")
     world.add_argument("--no-plot", action="store_true", help="do not draw run.png")
+    world.add_argument("--expect", type=Path, metavar="LOG",
+                       help="a resumed run: the interrupted steps.jsonl each re-run step must "
+                       "equal byte for byte")
     world.set_defaults(func=_cmd_world)
 
     agent = sub.add_parser("agent", help="an agent process (also on another host: export "
@@ -344,6 +377,9 @@ def build_parser() -> argparse.ArgumentParser:
     agent.add_argument("--rejoin", type=int, default=0, metavar="K",
                        help="(the orchestrator's) restarted after the outage of the "
                        "scenario's [faults]: plan again from step K")
+    agent.add_argument("--resync", action="store_true",
+                       help="restarted after a crash: ask the world for the step to rejoin at, "
+                       "and a teammate for the belief to go on from")
     agent.set_defaults(func=_cmd_agent)
 
     bench = sub.add_parser("bench", help="benchmarks (print a table, optionally write JSON)")
@@ -372,6 +408,12 @@ def build_parser() -> argparse.ArgumentParser:
     bcomms.add_argument("--pings", type=_positive_int, default=300)
     bcomms.add_argument("--json", type=Path, help="also write the result as JSON here")
     bcomms.set_defaults(func=_cmd_bench)
+    blive = bsub.add_parser("liveliness", help="crash detection: SIGKILL to the liveliness "
+                            "token's DELETE, both ways between world and agent")
+    blive.add_argument("--kills", type=_positive_int, default=20)
+    blive.add_argument("--json", type=Path, help="also write the result as JSON here")
+    blive.set_defaults(func=_cmd_bench)
+
     brun = bsub.add_parser("run", help="the default run over Zenoh vs in memory, by team size")
     brun.add_argument("--agents", type=_positive_int, nargs="+", default=[2, 4, 8])
     brun.add_argument("--steps", type=_positive_int, default=40)
@@ -412,6 +454,9 @@ def _check_ranges(args: argparse.Namespace) -> None:
             raise ConfigError(f"--sigma = {args.sigma!r}: must be in (0, 1000)")
         if not 0.0 <= args.p_miss < 1.0:
             raise ConfigError(f"--p-miss = {args.p_miss!r}: must be in [0, 1)")
+    restart = getattr(args, "restart", None)
+    if restart is not None and not 0 <= restart <= 100:
+        raise ConfigError(f"--restart = {restart!r}: must be an integer in [0, 100]")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

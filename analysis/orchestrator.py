@@ -8,6 +8,12 @@ fresh interpreters (never forked with a session), get the run's HMAC key through
 environment (not their command line), die with the orchestrator (``PR_SET_PDEATHSIG`` and a
 parent check in their loops), and leave the log readable up to the last completed step.
 
+The orchestrator supervises the agents: one that dies (any signal, any exit code) is started
+again with ``--resync`` (at most ``restart`` times per agent); the world hears of the death
+by liveliness, flies its UAV meanwhile, and names the step it rejoins at. The scenario's
+``[faults]`` are the planned version: the orchestrator SIGKILLs the agent after the line of
+the step before ``kill_at`` and starts the one that rejoins at ``kill_at + down``.
+
 Exit codes: 0 done; 2 bad input; 3 a child failed; 4 timeout; 130 interrupted.
 """
 
@@ -25,9 +31,11 @@ from pathlib import Path
 from analysis.progress import Progress
 from comms.codec import new_run
 from world.faults import Outages
+from world.runtime import RESUME_LOG, read_complete_lines
 from world.scenario import Scenario, dump_scenario
 
-__all__ = ["EXIT_CHILD", "EXIT_INTERRUPT", "EXIT_TIMEOUT", "free_port", "run_distributed"]
+__all__ = ["EXIT_CHILD", "EXIT_INTERRUPT", "EXIT_TIMEOUT", "free_port", "prepare_resume",
+           "run_distributed"]
 
 EXIT_CHILD, EXIT_TIMEOUT, EXIT_INTERRUPT = 3, 4, 130
 KEY_ENV, PARENT_ENV = "SEARCHTRACK_KEY", "SEARCHTRACK_PARENT_PID"
@@ -98,13 +106,17 @@ def _teardown(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
 
 def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None = None,
                     printer=print, zenoh_config: str | None = None,
-                    plot: bool = True) -> tuple[int, dict | None]:
+                    plot: bool = True, restart: int = 3,
+                    resume: bool = False) -> tuple[int, dict | None]:
     """Run ``scenario`` as processes; returns (exit code, summary or None). ``plot``: the
-    world process draws ``run.png``."""
+    world process draws ``run.png``; ``restart``: how many times an agent that dies is
+    started again before its death fails the run; ``resume``: ``out`` holds an interrupted
+    run (:func:`prepare_resume`): the re-run must equal its log."""
     t_start = time.monotonic()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     restarts: list[dict] = []
+    expect = ["--expect", str(out / RESUME_LOG)] if resume else []
     for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png", "processes.json"):
         (out / stale).unlink(missing_ok=True)
     config = out / "config.toml"
@@ -121,6 +133,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     logs.mkdir(exist_ok=True)
     procs: list[subprocess.Popen] = []
     files = []
+    log_of: dict[int, Path] = {}
 
     def spawn(name: str, args: list[str]) -> subprocess.Popen:
         fh = (logs / f"{name}.log").open("w")
@@ -128,20 +141,23 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         p = subprocess.Popen(base + args, env=env, stdout=fh, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         procs.append(p)
+        log_of[p.pid] = logs / f"{name}.log"
         return p
 
     t0 = time.monotonic()
     code = 0
     try:
         world = spawn("world", ["world", "--config", str(config), "--run-id", run_id,
-                                "--listen", endpoint, "--out", str(out), *extra, *no_plot])
+                                "--listen", endpoint, "--out", str(out), *extra, *no_plot,
+                                *expect])
         if not _wait_listening(port, world):
             printer(f"error: the world process did not start listening on {endpoint} "
                     f"(see {logs / 'world.log'})")
             return EXIT_CHILD, None
-        def agent_args(j: int, rejoin: int = 0) -> list[str]:
+        def agent_args(j: int, rejoin: int = 0, resync: bool = False) -> list[str]:
             return ["agent", "--id", str(j), "--config", str(config), "--run-id", run_id,
-                    "--connect", endpoint, *extra, *(["--rejoin", str(rejoin)] if rejoin else [])]
+                    "--connect", endpoint, *extra, *(["--rejoin", str(rejoin)] if rejoin else []),
+                    *(["--resync"] if resync else [])]
 
         agents = [spawn(f"agent{j}", agent_args(j)) for j in range(scenario.team.agents)]
         _write_processes(out, world, agents, restarts)
@@ -150,6 +166,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         offset, done = 0, 0
         progress = Progress(scenario.run.steps, scenario.world.dt, printer, t0)
         outages = Outages.of(scenario)
+        planned: set[int] = set()         # pids the orchestrator killed by the schedule
+        crashes = {j: 0 for j in range(scenario.team.agents)}
         while True:
             lines, offset = tail_jsonl(out / "steps.jsonl", offset)
             for line in lines:
@@ -160,6 +178,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                     # the fault: kill the agent's process (it must not see step kill_at),
                     # and start the one that rejoins at step ``back``
                     old = agents[j]
+                    planned.add(old.pid)
                     old.kill()
                     old.wait()
                     printer(f"fault: killed agent {j} (pid {old.pid}) at step "
@@ -175,18 +194,32 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
             rc = world.poll()
             if rc is not None:
                 if rc != 0:
-                    printer(f"error: the world process exited with {rc} "
-                            f"(see {logs / 'world.log'})")
+                    lines, offset = tail_jsonl(out / "steps.jsonl", offset)
+                    done = lines[-1]["step"] + 1 if lines else done
+                    printer(f"error: the world process exited with {_exit_text(rc)} after "
+                            f"{done} of {scenario.run.steps} steps (see {logs / 'world.log'}); "
+                            f"the log is complete up to step {done - 1}. Continue the run "
+                            f"with: searchtrack run --resume {out}")
                     code = EXIT_CHILD
                 break
-            failed = [(j, a.returncode) for j, a in enumerate(agents)
-                      if a.poll() is not None and a.returncode != 0
-                      and not (j == outages.agent and a.returncode == -signal.SIGKILL
-                               and outages.back >= scenario.run.steps)]
-            if failed:
-                j, rc = failed[0]
-                printer(f"error: agent {j} exited with {rc} (see {logs / f'agent{j}.log'})")
-                code = EXIT_CHILD
+            failed = [(j, a) for j, a in enumerate(agents)
+                      if a.poll() is not None and a.returncode != 0 and a.pid not in planned]
+            for j, a in failed:
+                name = log_of[a.pid]
+                if crashes[j] >= restart:
+                    printer(f"error: agent {j} exited with {_exit_text(a.returncode)} "
+                            f"(see {name}); it was restarted {restart} times already")
+                    code = EXIT_CHILD
+                    break
+                crashes[j] += 1
+                agents[j] = spawn(f"agent{j}.crash{crashes[j]}", agent_args(j, resync=True))
+                restarts.append({"agent": j, "step": None, "exit": a.returncode,
+                                 "killed_pid": a.pid, "pid": agents[j].pid})
+                printer(f"agent {j} (pid {a.pid}) exited with {_exit_text(a.returncode)}: "
+                        f"restarted (pid {agents[j].pid}, restart {crashes[j]} of {restart}); "
+                        f"see {name}")
+                _write_processes(out, world, agents, restarts)
+            if code:
                 break
             if timeout is not None and time.monotonic() - t0 > timeout:
                 printer(f"error: timeout after {timeout:.0f} s at step {done}/{scenario.run.steps}")
@@ -207,12 +240,69 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         for fh in files:
             fh.close()
     summary = None
+    if code == 0 and resume:
+        (out / RESUME_LOG).unlink(missing_ok=True)   # the new log holds all of it now
     if (out / "summary.json").exists():
         summary = json.loads((out / "summary.json").read_text())
         summary["wall_s"] = time.monotonic() - t_start
-        summary["restarts"] = [{"agent": r["agent"], "step": r["step"]} for r in restarts]
+        _rejoin_steps(out / "steps.jsonl", restarts)
+        summary["restarts"] = [{"agent": r["agent"], "step": r["step"],
+                                **({"exit": r["exit"]} if "exit" in r else {})}
+                               for r in restarts]
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return code, summary
+
+
+def prepare_resume(run_dir: str | Path) -> tuple[Scenario, int | None]:
+    """Make an interrupted run directory ready to go on: its scenario (its own config.toml)
+    and how many steps its log completed (None: it is complete, nothing to do). The longest
+    log written so far (a resume may itself be interrupted) is kept as ``steps.interrupted.
+    jsonl``, which the re-run must equal line for line; ``steps.jsonl`` starts afresh."""
+    from world.scenario import ConfigError, load_scenario
+
+    run_dir = Path(run_dir)
+    config = run_dir / "config.toml"
+    if not config.exists():
+        raise ConfigError(f"--resume {run_dir}: no config.toml there, so it is not a run "
+                          f"directory")
+    scenario = load_scenario(config)
+    log, kept = run_dir / "steps.jsonl", run_dir / RESUME_LOG
+    lines, old = read_complete_lines(log), read_complete_lines(kept)
+    done = max(len(lines), len(old))
+    if done >= scenario.run.steps or (not kept.exists() and (run_dir / "summary.json").exists()
+                                      and lines):
+        return scenario, None
+    if len(lines) >= len(old):
+        kept.write_bytes(b"".join(x + b"\n" for x in lines))
+    log.unlink(missing_ok=True)
+    for stale in ("timings.jsonl", "summary.json"):
+        (run_dir / stale).unlink(missing_ok=True)
+    return scenario, done
+
+
+def _exit_text(rc: int) -> str:
+    if rc < 0:
+        try:
+            return f"signal {signal.Signals(-rc).name}"
+        except ValueError:
+            return f"signal {-rc}"
+    return f"code {rc}"
+
+
+def _rejoin_steps(steps: Path, restarts: list[dict]) -> None:
+    """Fill in the step each crash restart rejoined at (the world chose it; the log's records
+    say ``rejoined``), in order per agent; None if the run ended first."""
+    lines, _ = tail_jsonl(steps)
+    seen: dict[int, list[int]] = {}
+    for line in lines:
+        for rec in line["agents"]:
+            if rec.get("rejoined"):
+                seen.setdefault(rec["agent"], []).append(line["step"])
+    for r in restarts:
+        got = seen.get(r["agent"], [])
+        step = got.pop(0) if got else None
+        if r["step"] is None:
+            r["step"] = step
 
 
 def _write_processes(out: Path, world: subprocess.Popen, agents: list[subprocess.Popen],

@@ -18,7 +18,7 @@ from analysis.orchestrator import child_alive, run_key, run_start
 from analysis.run import build_agent, link_limits, summarize, write_outputs
 from comms.messages import Shutdown
 from world.core import WorldCore
-from world.runtime import WorldRuntime
+from world.runtime import WorldRuntime, read_complete_lines
 from world.scenario import load_scenario
 
 __all__ = ["agent_main", "world_main"]
@@ -33,9 +33,9 @@ def _terminate_on_sigterm() -> None:
 
 def world_main(config: Path, run_id: str, listen: str, out: Path,
                zenoh_config: str | None = None, wait_timeout: float = 120.0,
-               plot: bool = True) -> int:
+               plot: bool = True, expect: Path | None = None) -> int:
     """The world process: a Zenoh router, the world core, the run's log and summary (and
-    ``run.png`` if ``plot``)."""
+    ``run.png`` if ``plot``); ``expect``: the interrupted log a resumed run must equal."""
     from comms.zenoh_transport import ZenohEndpoint, make_config
 
     _terminate_on_sigterm()
@@ -45,13 +45,15 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
     ep = ZenohEndpoint("world", run_id, run_key(),
                        make_config("router", listen=[listen], config_file=zenoh_config))
     rt = WorldRuntime(WorldCore(scenario), ep, out, wait_timeout=wait_timeout,
-                      alive=child_alive)
+                      alive=child_alive,
+                      expected=read_complete_lines(expect) if expect else None)
     try:
         lines = rt.run()
         summary = summarize(scenario, lines, time.perf_counter() - t0)
         origin = run_start()
         summary["startup_s"] = rt.start_time - (origin if origin is not None else t_mono)
         summary["loop_s"] = rt.loop_s
+        summary["crashes"] = rt.crashes
         summary.update({"transport": "zenoh",
                         "agent_pids": [rt.pids[j] for j in sorted(rt.pids)],
                         "rejected": ep.rejected, "rejected_reasons": dict(ep.reasons)})
@@ -70,9 +72,10 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
 
 def agent_main(agent: int, config: Path, run_id: str, connect: str,
                zenoh_config: str | None = None, wait_timeout: float = 120.0,
-               rejoin: int = 0) -> int:
+               rejoin: int = 0, resync: bool = False) -> int:
     """An agent process: a Zenoh client, the agent core and its runtime (``rejoin`` k > 0:
-    the agent restarted after its outage of ``[faults]``, back at step k)."""
+    the agent restarted after its outage of ``[faults]``, back at step k; ``resync``:
+    restarted after a crash, back at the step the world names)."""
     from comms.zenoh_transport import ZenohEndpoint, make_config
 
     _terminate_on_sigterm()
@@ -88,7 +91,9 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
                        make_config("client", connect=[connect], config_file=zenoh_config))
     rt = AgentRuntime(build_agent(scenario, agent, restart=rejoin), ep, link_limits(scenario),
                       scenario.seed, wait_timeout, alive=child_alive, start_step=rejoin,
-                      stop_when_down=False)
+                      stop_when_down=False,
+                      rebuild=(lambda k: build_agent(scenario, agent, restart=k)) if resync
+                      else None)
     try:
         rt.run()
         # linger until the world says the run is over, so the last messages get out

@@ -27,7 +27,7 @@ from comms.links import LinkLimits
 from comms.memory import MemoryNetwork
 from world.core import RunSeeds, WorldCore, make_sensor, sensor_spec
 from world.faults import Outages
-from world.runtime import WorldAborted, WorldRuntime
+from world.runtime import RESUME_LOG, WorldAborted, WorldRuntime, read_complete_lines
 from world.scenario import Scenario, dump_scenario
 
 __all__ = ["build_agent", "link_limits", "run_team", "summarize", "write_outputs"]
@@ -58,9 +58,10 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
              wait_timeout: float = 120.0,
              belief_observer: Callable[[int, int, np.ndarray], None] | None = None,
              message_observer: Callable[[dict], None] | None = None,
-             plot: bool = True) -> dict:
+             plot: bool = True, resume: bool = False) -> dict:
     """Run ``scenario`` in this process over the in-memory transport; returns the summary
-    (and writes the run directory ``out`` if given, with ``run.png`` if ``plot``).
+    (and writes the run directory ``out`` if given, with ``run.png`` if ``plot``; ``resume``:
+    ``out`` holds an interrupted run the re-run must equal, ``prepare_resume``).
     ``belief_observer(agent, step, posterior)`` is called with every agent's fused belief of
     every step;
     ``message_observer(record)`` with every team message a link admits or drops (its
@@ -104,8 +105,9 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
                                 name=f"agent-{rt.id}") for rt in runtimes]
     for t in threads:
         t.start()
+    expected = read_complete_lines(out_dir / RESUME_LOG) if resume and out_dir else None
     world_rt = WorldRuntime(WorldCore(scenario), net.endpoint("world"), out_dir, progress,
-                            wait_timeout, alive=lambda: not errors)
+                            wait_timeout, alive=lambda: not errors, expected=expected)
     try:
         lines = world_rt.run()
     except BaseException as exc:
@@ -121,6 +123,8 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
             t.join(timeout=10.0)
     if errors:
         raise errors[0]
+    if expected is not None:
+        (out_dir / RESUME_LOG).unlink(missing_ok=True)   # the new log holds all of it now
     summary = summarize(scenario, lines, time.perf_counter() - t_start)
     summary["startup_s"] = world_rt.start_time - t_mono
     summary["loop_s"] = world_rt.loop_s

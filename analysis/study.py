@@ -139,8 +139,12 @@ class Study:
 # what was added after studies had been run, with the values that behave as before it
 # existed: there it is left out of the hash, so those studies' runs still resume
 # ((section, field) -> is it neutral; field None: the whole section)
+# (fields first, then whole sections)
 _ADDED = {("planner", "outside_cost"): lambda v: v == 0.0,
-          ("faults", None): lambda v: v["agent"] < 0}
+          ("comms", "partition_wait"): lambda v: v == 60.0,
+          ("faults", "cut_a"): lambda v: v == -1, ("faults", "cut_b"): lambda v: v == -1,
+          ("faults", "cut_at"): lambda v: v == 1, ("faults", "cut_steps"): lambda v: v == 10,
+          ("faults", None): lambda v: v["agent"] < 0 and "cut_a" not in v}
 
 
 def config_hash(scenario: Scenario) -> str:

@@ -10,14 +10,54 @@ never raised into the caller's loop.
 from __future__ import annotations
 
 import logging
+import os
 from abc import ABC, abstractmethod
 from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
 
 from comms.codec import Envelope, MessageError, decode, encode
 
-__all__ = ["Endpoint"]
+__all__ = ["Endpoint", "Presence", "host_id", "process_dead"]
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Presence:
+    """A member of the run came (``alive``) or left: its node, host and process id, as its
+    liveliness token names them (``<prefix>/alive/<node>/<host>/<pid>``)."""
+
+    node: int | str
+    host: str
+    pid: int
+    alive: bool
+
+
+def host_id() -> str:
+    """This machine's identity as processes on it share it: the kernel's boot id (network
+    namespaces share it, so a process in another namespace here counts as here)."""
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip().replace("-", "")
+    except OSError:
+        import socket
+
+        return "".join(c for c in socket.gethostname() if c.isalnum()) or "host"
+
+
+def process_dead(pid: int) -> bool:
+    """Is process ``pid`` of this host gone (or a zombie nobody has reaped yet)?"""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[-1].split()[0] in ("Z", "X")
 
 
 class Endpoint(ABC):
@@ -60,6 +100,11 @@ class Endpoint(ABC):
                 continue  # own broadcast echoed back
             self.received += 1
             return env
+
+    def presence(self) -> list[Presence]:
+        """The members that came or left since the last call (liveliness; none in one
+        process, where a member cannot die alone)."""
+        return []
 
     @abstractmethod
     def _put(self, dest: int | str, data: bytes) -> None:

@@ -44,6 +44,7 @@ from comms.messages import (
     BeliefRequest,
     BeliefState,
     Control,
+    Down,
     Hello,
     Likelihood,
     Observation,
@@ -270,7 +271,8 @@ def _by_body(m, pk, lead: bytes, head: tuple) -> bytes:
 
 _WRITERS = {Observation: _observation, Control: _control, Likelihood: _likelihood, Plan: _plan,
             Start: _start, StepRecord: _step_record, Hello: _hello, Shutdown: _shutdown,
-            Rejoin: _by_body, BeliefRequest: _by_body, BeliefState: _by_body}
+            Rejoin: _by_body, BeliefRequest: _by_body, BeliefState: _by_body,
+            Down: _by_body}
 
 
 def _writer(msg):
@@ -309,8 +311,9 @@ def _body(msg) -> dict:
     if isinstance(msg, Shutdown):
         return {"reason": msg.reason}
     if isinstance(msg, Rejoin):
-        return {"step": msg.step, "agent": msg.agent, "pose": _arr(msg.pose)}
-    if isinstance(msg, BeliefRequest):
+        return {"step": msg.step, "agent": msg.agent, "pose": _arr(msg.pose),
+                "donor": int(msg.donor), "down": [int(a) for a in msg.down]}
+    if isinstance(msg, BeliefRequest | Down):
         return {"step": msg.step, "agent": msg.agent}
     if isinstance(msg, BeliefState):
         return {"step": msg.step, "agent": msg.agent, "belief": _arr(msg.belief)}
@@ -462,10 +465,17 @@ def _decode_body(kind: str, b: dict):
         _need(isinstance(b.get("reason"), str), "reason: must be a string")
         return Shutdown(reason=b["reason"])
     if kind == Rejoin.KIND:
+        down = b.get("down", [])
+        _need(isinstance(down, list) and len(down) <= 4096
+              and all(type(a) is int and 0 <= a <= 4095 for a in down),
+              f"down = {down!r}: must be a list of agent ids")
         return Rejoin(step=_int(b, "step"), agent=_int(b, "agent", 0, 4095),
-                      pose=_array(b, "pose", (3,)))
+                      pose=_array(b, "pose", (3,)), donor=_int(b, "donor", -1, 4095),
+                      down=tuple(down))
     if kind == BeliefRequest.KIND:
         return BeliefRequest(step=_int(b, "step"), agent=_int(b, "agent", 0, 4095))
+    if kind == Down.KIND:
+        return Down(step=_int(b, "step"), agent=_int(b, "agent", 0, 4095))
     if kind == BeliefState.KIND:
         belief = _array(b, "belief", (None, None))
         _need(bool(np.all(belief >= 0.0)) and belief.size > 0, "belief: must be a non-empty "

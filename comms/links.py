@@ -11,7 +11,9 @@ message is either dropped (out of range, or lost) or gets a delivery time
 and the link is busy until ``max(send, link free) + size / bandwidth``. Each link draws from
 its own stream, seeded from the run's seed and the link's ends, two uniforms per message in
 send order, so delivery is a function of the run's seed and config alone, whatever the
-transport and the wall clock do. The world <-> agent channel is not limited.
+transport and the wall clock do. The world <-> agent channel is not limited. A link cut by
+the scenario's ``[faults]`` drops every message sent while it is cut (after its draws, so
+the streams stay aligned with the uncut run's).
 """
 
 from __future__ import annotations
@@ -44,8 +46,11 @@ class LinkLimits:
 class Link:
     """One directed link's state: its queue and its random stream."""
 
-    def __init__(self, limits: LinkLimits, seed: int, src: int, dst: int) -> None:
+    def __init__(self, limits: LinkLimits, seed: int, src: int, dst: int,
+                 cut: tuple[float, float] | None = None) -> None:
         self.limits = limits
+        self.cut = cut          # [from, to) simulated send times the link is cut ([faults])
+        self.cut_count = 0
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EA7, src, dst]))
         self.free_at = 0.0
         self.lost = 0
@@ -55,6 +60,9 @@ class Link:
         """The simulated delivery time of a message, or None if it is dropped."""
         lim = self.limits
         u_loss, u_jitter = self.rng.random(2)          # always two draws: streams stay aligned
+        if self.cut is not None and self.cut[0] <= send_time < self.cut[1]:
+            self.cut_count += 1
+            return None
         if lim.comm_range > 0 and src_pos is not None and dst_pos is not None:
             if math.dist(src_pos, dst_pos) > lim.comm_range:
                 self.out_of_range += 1

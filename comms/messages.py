@@ -16,8 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["SCHEMA_VERSION", "BeliefRequest", "BeliefState", "Control", "Hello", "Likelihood",
-           "Observation", "Plan", "Rejoin", "SensorSpec", "Shutdown", "Start", "StepRecord"]
+__all__ = ["SCHEMA_VERSION", "BeliefRequest", "BeliefState", "Control", "Down", "Hello",
+           "Likelihood", "Observation", "Plan", "Rejoin", "SensorSpec", "Shutdown", "Start",
+           "StepRecord"]
 
 SCHEMA_VERSION = 1
 
@@ -150,15 +151,30 @@ class Shutdown:
     KIND = "shutdown"
 
 
+@dataclass(frozen=True)
+class Down:
+    """World -> each agent: agent ``agent`` crashed (its liveliness token is gone and its
+    process is dead or silent); it is down from step ``step``: nobody waits for it, and what
+    it sent for that step or later is dropped unless already used (world/faults.py)."""
+
+    step: int
+    agent: int
+
+    KIND = "down"
+
+
 @dataclass(frozen=True, eq=False)
 class Rejoin:
-    """World -> team: agent ``agent``, restarted after an outage (``[faults]``), plans again
-    from step ``step``, its UAV at ``pose`` (3,). The restarted agent starts from it; its
-    teammates wait for it before they plan that step (world/faults.py)."""
+    """World -> team: agent ``agent``, restarted after an outage (``[faults]`` or a crash),
+    plans again from step ``step``, its UAV at ``pose`` (3,); ``donor`` (-1: none) hands it
+    its belief, and ``down`` lists the teammates still down then. The restarted agent starts
+    from it; its teammates wait for it before they plan that step (world/faults.py)."""
 
     step: int
     agent: int
     pose: NDArray
+    donor: int = -1
+    down: tuple = ()
 
     KIND = "rejoin"
 

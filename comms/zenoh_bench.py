@@ -37,7 +37,7 @@ from comms.messages import (
 )
 from comms.zenoh_transport import ZenohEndpoint, make_config
 
-__all__ = ["bench_transport", "codec_costs", "echo_main"]
+__all__ = ["bench_liveliness", "bench_transport", "codec_costs", "echo_main"]
 
 _PREFIX = "searchtrack"
 _WAIT = 30.0        # [s] the longest wait for one echo before the benchmark gives up
@@ -241,4 +241,67 @@ def bench_transport(port: int, run: str, key: bytes, messages: int = 2000,
         session.close()
     out["throughput_ratio"] = out["comms"]["msgs_per_s"] / out["raw"]["msgs_per_s"]
     out["rtt_ratio"] = out["comms"]["rtt_ms"] / out["raw"]["rtt_ms"]
+    return out
+
+
+_TOKEN_CHILD = """
+import sys, time
+from comms.zenoh_transport import ZenohEndpoint, make_config
+node, mode, endpoint = sys.argv[1], sys.argv[2], sys.argv[3]
+conf = make_config(mode, listen=[endpoint] if mode == "router" else None,
+                   connect=[endpoint] if mode == "client" else None)
+ep = ZenohEndpoint(int(node) if node.isdigit() else node, sys.argv[4], b"k" * 32, conf)
+print("up", flush=True)
+time.sleep(120)
+"""
+
+
+def bench_liveliness(port_of, run: str, kills: int = 20) -> dict:
+    """Crash detection by liveliness: ``kills`` times, a child process holding a token is
+    killed with SIGKILL, and the time from the kill to this process's DELETE of its token is
+    measured [ms]. Two directions: an agent (a Zenoh client of this process's router) as the
+    world sees it, and the world (a router this process is a client of) as an agent sees it.
+    ``port_of()`` gives a free loopback port."""
+    import signal
+
+    out = {}
+    for name, child_node, child_mode, my_node, my_mode in (
+            ("agent killed, seen by the world", "1", "client", "world", "router"),
+            ("world killed, seen by an agent", "world", "router", 0, "client")):
+        times = []
+        for _ in range(kills):
+            endpoint = f"tcp/127.0.0.1:{port_of()}"
+            me = None
+            if my_mode == "router":
+                me = ZenohEndpoint(my_node, run, b"k" * 32,
+                                   make_config("router", listen=[endpoint]))
+            child = subprocess.Popen([sys.executable, "-c", _TOKEN_CHILD, child_node,
+                                      child_mode, endpoint, run], stdout=subprocess.PIPE,
+                                     text=True)
+            try:
+                child.stdout.readline()
+                if me is None:
+                    me = ZenohEndpoint(my_node, run, b"k" * 32,
+                                       make_config("client", connect=[endpoint]))
+                deadline = time.monotonic() + _WAIT
+                while not any(p.alive and p.pid == child.pid for p in me.presence()):
+                    if time.monotonic() > deadline:
+                        raise RuntimeError("the child's token never appeared")
+                    time.sleep(0.002)
+                t0 = time.perf_counter()
+                child.send_signal(signal.SIGKILL)
+                while not any(not p.alive and p.pid == child.pid for p in me.presence()):
+                    if time.perf_counter() - t0 > _WAIT:
+                        raise RuntimeError("the child's token never went")
+                    time.sleep(0.0005)
+                times.append((time.perf_counter() - t0) * 1e3)
+            finally:
+                child.kill()
+                child.wait()
+                if me is not None:
+                    me.close()
+        times.sort()
+        out[name] = {"kills": kills, "median_ms": statistics.median(times),
+                     "p95_ms": times[min(len(times) - 1, math.ceil(0.95 * len(times)) - 1)],
+                     "max_ms": times[-1]}
     return out

@@ -7,15 +7,21 @@ or a Zenoh JSON5 config file. Multicast scouting and shared memory are off (zeno
 #2628). Each node subscribes to ``<prefix>/to/<node>`` and, for agents, ``<prefix>/to/team``;
 the subscriber's callback only appends the payload to an unbounded queue (it neither blocks
 nor calls Zenoh), which the process's own loop drains.
+
+Every node also holds a liveliness token ``<prefix>/alive/<node>/<host>/<pid>`` and watches
+everyone's: when a process dies its session's TCP connection closes and the router drops its
+token at once, so every other member hears of it within milliseconds (:meth:`presence`);
+a cut link drops it after the session lease (10 s by default).
 """
 
 from __future__ import annotations
 
+import os
 import queue
 
 import zenoh
 
-from comms.base import Endpoint
+from comms.base import Endpoint, Presence, host_id
 
 __all__ = ["ZenohEndpoint", "make_config"]
 
@@ -63,6 +69,35 @@ class ZenohEndpoint(Endpoint):
                                                               self._on))
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._puts: dict = {}   # dest -> its publisher's put (ints and names only)
+        self._presence: queue.SimpleQueue = queue.SimpleQueue()
+        live = self.session.liveliness()
+        self._token = live.declare_token(f"{self.prefix}/alive/{me}/{host_id()}/{os.getpid()}")
+        put = self._presence.put
+
+        def on_token(sample) -> None:   # Zenoh's thread: parse and queue, nothing more
+            put((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+        self._live_sub = live.declare_subscriber(f"{self.prefix}/alive/**", on_token,
+                                                 history=True)
+
+    def presence(self) -> list[Presence]:
+        out = []
+        n = len(self.prefix) + len("/alive/")
+        while True:
+            try:
+                key, alive = self._presence.get_nowait()
+            except queue.Empty:
+                return out
+            parts = key[n:].split("/")
+            if len(parts) != 3 or not parts[2].isdigit():
+                continue
+            name, host, pid = parts
+            node: int | str = name
+            if name.startswith("a") and name[1:].isdigit():
+                node = int(name[1:])
+            elif name != "world":
+                continue
+            if node != self.node:
+                out.append(Presence(node, host, int(pid), alive))
 
     def _put(self, dest: int | str, data: bytes) -> None:
         put = self._puts.get(dest) if type(dest) is int or type(dest) is str else None
@@ -93,6 +128,8 @@ class ZenohEndpoint(Endpoint):
         self.session.put(f"{self.prefix}/{key_suffix}", data)
 
     def close(self) -> None:
+        self._live_sub.undeclare()
+        self._token.undeclare()
         for s in self._subs:
             s.undeclare()
         for p in self._pubs.values():

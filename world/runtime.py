@@ -7,6 +7,13 @@ content) and one to ``timings.jsonl`` (wall-clock figures), flushed at once: a r
 at any moment leaves its log readable up to its last completed step. An agent down by the
 scenario's ``[faults]`` (world/faults.py) is neither waited for nor sent anything: its UAV
 flies its last plan, then a loiter turn, and the step's line lists it under ``down``.
+
+A crash nobody planned is found by liveliness (:meth:`Endpoint.presence`): when an agent's
+token goes and its process is dead on this host (or its token stays gone for
+``comms.partition_wait`` seconds: another host, or a cut link), the world declares it down
+from the first step it has no record of and tells the team (:class:`Down`). When its
+restarted process says hello, the world names the next step as its rejoin step and tells
+everyone, before the observation that lets them reach that step (:class:`Rejoin`).
 """
 
 from __future__ import annotations
@@ -18,12 +25,23 @@ from pathlib import Path
 
 import numpy as np
 
-from comms.base import Endpoint
-from comms.messages import Control, Hello, Rejoin, Shutdown, Start, StepRecord
+from comms.base import Endpoint, host_id, process_dead
+from comms.messages import Control, Down, Hello, Rejoin, Shutdown, Start, StepRecord
 from world.core import WorldCore
 from world.faults import Outages, loiter_control
 
-__all__ = ["WorldRuntime"]
+__all__ = ["RESUME_LOG", "WorldRuntime", "read_complete_lines"]
+
+RESUME_LOG = "steps.interrupted.jsonl"   # a run's log as it was when it stopped (--resume)
+
+
+def read_complete_lines(path: Path) -> list[bytes]:
+    """The complete lines of a JSONL log (a cut last line, as a killed run leaves it, is not
+    one), without their newlines; [] if there is no file."""
+    if not path.exists():
+        return []
+    data = path.read_bytes()
+    return data[:data.rfind(b"\n") + 1].splitlines()
 
 
 class WorldAborted(RuntimeError):
@@ -35,7 +53,8 @@ class WorldRuntime:
 
     def __init__(self, world: WorldCore, endpoint: Endpoint, out: str | Path | None,
                  progress: Callable[[dict], None] | None = None, wait_timeout: float = 120.0,
-                 alive: Callable[[], bool] | None = None) -> None:
+                 alive: Callable[[], bool] | None = None,
+                 expected: list[bytes] | None = None) -> None:
         self.world = world
         self.sc = world.scenario
         self.ep = endpoint
@@ -54,11 +73,56 @@ class WorldRuntime:
         self.outages = Outages.of(self.sc)
         self.last_plan: dict[int, tuple[int, list | None]] = {j: (0, None) for j in range(self.m)}
         self.rejoin_hello: set[int] = set()    # restarted agents that said hello
+        # unplanned crashes: agent -> (since, host, pid) of a token that went; agents whose
+        # restarted process said hello; the last step each agent sent its record of
+        self.host = host_id()
+        self.gone: dict[int, tuple[float, str, int]] = {}
+        self.pending: set[int] = set()
+        self.last_record: dict[int, int] = {}
+        self.crashes: list[dict] = []
+        self.planned: dict[int, int] = {}     # agent -> the pid [faults] kills (not a crash)
         self.step_now = -1
         self.start_time: float | None = None   # time.monotonic() when the run started
         self.loop_s: float | None = None       # wall time of the steps [s]
+        # a resumed run: the interrupted log's lines, which the re-run must equal
+        self.expected = expected or []
+
+    def _watch(self) -> None:
+        """Liveliness: note which agents' tokens went or came back, and declare down those
+        whose process is dead here or whose token has been gone too long."""
+        now = time.monotonic()
+        for p in self.ep.presence():
+            if not isinstance(p.node, int) or not 0 <= p.node < self.m:
+                continue
+            if p.alive:
+                if p.pid == self.pids.get(p.node):
+                    self.gone.pop(p.node, None)      # back after a cut link
+            elif p.pid == self.pids.get(p.node) and p.pid != self.planned.get(p.node):
+                self.gone.setdefault(p.node, (now, p.host, p.pid))
+        if self.started is None:
+            return                  # before the start a restarted process just says hello
+        for j, (since, host, pid) in list(self.gone.items()):
+            dead = host == self.host and process_dead(pid)
+            if dead or now - since > self.sc.comms.partition_wait:
+                del self.gone[j]
+                self._crash(j, "its process died" if dead else
+                            f"its token was gone for {now - since:.0f} s")
+
+    def _crash(self, j: int, why: str) -> None:
+        """Agent j crashed: down from the first step the world has no record of (it may have
+        sent its control and likelihood of that step; the team keeps what it got)."""
+        d = max(self.step_now, self.last_record.get(j, -1) + 1)
+        if self.outages.crash(j, d):
+            self.crashes.append({"agent": j, "from": d, "why": why,
+                                 "wall_s": time.monotonic() - (self.start_time or 0.0)})
+            self.ep.send("team", Down(step=d, agent=j), d * self.sc.world.dt)
+
+    def _crash_entry(self, j: int) -> dict:
+        """The latest crash of agent j (what the summary lists under ``crashes``)."""
+        return next((c for c in reversed(self.crashes) if c["agent"] == j), {})
 
     def _pump(self, timeout: float) -> bool:
+        self._watch()
         env = self.ep.recv(timeout)
         if env is None:
             return False
@@ -71,20 +135,31 @@ class WorldRuntime:
             restarted = self.pids.get(src, msg.pid) != msg.pid
             self.pids[src] = msg.pid
             back = self.outages.rejoins(src)
-            if (back is not None and self.started is not None
+            if (back is not None and self.started is not None and self.step_now <= back
                     and (restarted or self.step_now >= self.outages.kill_at)):
                 # the restarted process (a new pid; in one process, a hello once the outage
                 # has begun: the first agent's hellos stop at the start): it rejoins at back
                 self.rejoin_hello.add(src)
+            elif self.started is not None and restarted:
+                # a process that crashed (unplanned) is back: it rejoins at the next step
+                self.gone.pop(src, None)
+                if not self.outages.crashed(src):
+                    self._crash(src, "a new process said hello")
+                if src not in self.pending:
+                    self.pending.add(src)
+                    self._crash_entry(src)["hello_step"] = self.step_now
             elif self.started is not None:   # a repeated hello: the start may be lost
                 self.ep.send(src, self.started, 0.0)
         elif isinstance(msg, Control | StepRecord) and self.outages.down(src, msg.step):
-            # sent by a process about to be killed
+            # sent by a process about to be killed, or one declared down that is still there
             self.ep.reasons["control or record of a down agent's step"] += 1
+            if self.outages.crashed(src):
+                self.ep.send(src, Down(step=msg.step, agent=src), msg.step * self.sc.world.dt)
         elif isinstance(msg, Control) and msg.agent == src:
             self.controls[(msg.step, src)] = msg.u
         elif isinstance(msg, StepRecord) and msg.agent == src:
             self.records[(msg.step, src)] = msg
+            self.last_record[src] = max(msg.step, self.last_record.get(src, -1))
         else:
             self.ep.rejected += 1
             self.ep.reasons[f"unexpected {type(msg).__name__} from agent {src}"] += 1
@@ -114,39 +189,50 @@ class WorldRuntime:
         start_wall = time.perf_counter()
         self.start_time = time.monotonic()
         try:
+            if self.outages.agent >= 0:
+                self.planned[self.outages.agent] = self.pids[self.outages.agent]
             self.started = Start(poses=np.stack([poses[j] for j in range(m)]))
             self.ep.send("team", self.started, 0.0)
             first = None          # the step of the first detection
+            live = self.outages.live   # re-read each time: an agent may crash mid-step
             k = -1
             for k in range(sc.run.steps):
                 wall0 = time.perf_counter()
                 self.step_now = k
-                live = self.outages.live(k)
-                down = [j for j in range(m) if j not in live]
-                for j in live:
+                for j in self.outages.live(k):
                     if self.outages.rejoins(j) == k:
                         self._rejoin(j, k)
-                self._wait(lambda k=k, live=live: all((k, j) in self.controls for j in live),
+                # restarted after a crash: back at the next step (no agent can be past the
+                # start of this step, so everyone hears of it before it plans step k + 1)
+                back = [j for j in sorted(self.pending) if k + 1 < sc.run.steps]
+                for j in back:
+                    self.pending.discard(j)
+                    self.outages.back_at(j, k + 1)
+                    self._crash_entry(j)["back"] = k + 1
+                self._wait(lambda k=k: all((k, j) in self.controls for j in live(k)),
                            "controls", sc.comms.control_deadline)
-                missing = [j for j in live if (k, j) not in self.controls]
+                missing = [j for j in live(k) if (k, j) not in self.controls]
                 self.missing_controls += len(missing)
-                u = {j: self.controls.pop((k, j), self.previous[j]) for j in live}
-                for j in down:       # its UAV flies its last plan, then a loiter turn
-                    u[j] = loiter_control(self.last_plan[j][1], self.last_plan[j][0], k,
-                                          sc.uav.max_turn_rate)
+                u = {j: self.controls.pop((k, j), self.previous[j]) for j in live(k)}
+                for j in range(m):   # a down agent's UAV: its last plan, then a loiter turn
+                    if j not in u:
+                        u[j] = loiter_control(self.last_plan[j][1], self.last_plan[j][0], k,
+                                              sc.uav.max_turn_rate)
                 self.previous = dict(u)
                 truth = self.world.truth()
                 obs = self.world.step(u)
                 t_obs = (k + 0.5) * sc.world.dt
-                for j in live:
+                for j in back:
+                    self._announce_rejoin(j, k + 1)
+                for j in live(k):
                     self.ep.send(j, obs[j], t_obs)
-                if not self._wait(lambda k=k, live=live: all((k, j) in self.records
-                                                             for j in live),
+                if not self._wait(lambda k=k: all((k, j) in self.records for j in live(k)),
                                   "step records", self.wait_timeout):
-                    late = [j for j in live if (k, j) not in self.records]
+                    late = [j for j in live(k) if (k, j) not in self.records]
                     raise WorldAborted(f"no step record of step {k} from agents {late} within "
                                        f"{self.wait_timeout:.0f} s")
-                recs = [self.records.pop((k, j)) for j in live]
+                recs = [self.records.pop((k, j)) for j in live(k)]
+                down = [j for j in range(m) if j not in live(k)]
                 for r in recs:
                     self.last_plan[r.agent] = (k, r.record.get("plan"))
                 line = {"step": k, "target": truth["target"].tolist(),
@@ -161,14 +247,20 @@ class WorldRuntime:
                           "world_rejected": self.ep.rejected,
                           "agents": [r.timing for r in recs]}
                 self.records_out.append(line)
+                text = json.dumps(line)
+                if k < len(self.expected) and text.encode() != self.expected[k]:
+                    raise WorldAborted(
+                        f"resume: step {k} differs from the interrupted log, so the code or "
+                        f"the run's config changed since it was written (the interrupted log "
+                        f"is kept as {RESUME_LOG})")
                 if steps_f is not None:
-                    steps_f.write(json.dumps(line) + "\n")
+                    steps_f.write(text + "\n")
                     steps_f.flush()
                     timings_f.write(json.dumps(timing) + "\n")
                     timings_f.flush()
                 if self.progress is not None:
                     self.progress(line | {"_timing": timing})
-                if first is None and any(not np.isnan(obs[j].z) for j in live):
+                if first is None and any(not np.isnan(obs[j].z) for j in live(k)):
                     first = k
                 if (sc.run.stop_after_detection >= 0 and first is not None
                         and k >= first + sc.run.stop_after_detection):
@@ -188,8 +280,25 @@ class WorldRuntime:
                           self.wait_timeout):
             raise WorldAborted(f"agent {j} was not back for step {k} within "
                                f"{self.wait_timeout:.0f} s of its restart")
-        self.ep.send("team", Rejoin(step=k, agent=j, pose=self.world.poses[j].copy()),
+        self.ep.send("team", Rejoin(step=k, agent=j, pose=self.world.poses[j].copy(),
+                                    donor=_none(self.outages.donor(j, k)),
+                                    down=tuple(self._down_at(k, but=j))),
                      k * self.sc.world.dt)
+
+    def _down_at(self, k: int, but: int) -> list[int]:
+        return [a for a in range(self.m) if a != but and self.outages.down(a, k)]
+
+    def _announce_rejoin(self, j: int, k: int) -> None:
+        """Agent j, restarted after a crash, plans again from step k: tell it (with its pose
+        at k, its donor and who is still down) and every agent up, each on its own key ahead
+        of the observation that lets it reach step k."""
+        donor = _none(self.outages.donor(j, k))
+        self.outages.donors[(j, k)] = donor
+        msg = Rejoin(step=k, agent=j, pose=self.world.poses[j].copy(), donor=donor,
+                     down=tuple(self._down_at(k, but=j)))
+        for a in range(self.m):
+            if a == j or not self.outages.down(a, k):
+                self.ep.send(a, msg, k * self.sc.world.dt)
 
     def abort(self, reason: str) -> None:
         """Tell every agent to stop."""
@@ -197,3 +306,7 @@ class WorldRuntime:
             self.ep.send("team", Shutdown(reason=reason), 0.0)
         except Exception:
             pass
+
+
+def _none(donor: int | None) -> int:
+    return -1 if donor is None else donor

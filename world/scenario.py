@@ -315,6 +315,10 @@ class CommsParams(_Section):
     control_deadline: float = _f(120.0, "s", "wall-clock wait for an agent's control; a "
                                  "missing control keeps the previous one", lo=0.0,
                                  lo_open=True)
+    partition_wait: float = _f(60.0, "s", "wall-clock wait, once a member's liveliness "
+                               "token is gone while its process may live on (another host, "
+                               "a cut link), before it is declared down; a process found dead "
+                               "on this host is declared down at once", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -338,13 +342,21 @@ class FaultParams(_Section):
     agent ``agent`` is killed at the start of step ``kill_at`` (over Zenoh the orchestrator
     kills its process with SIGKILL) and is back, restarted and resynchronised, at step
     ``kill_at + down``. Meanwhile its UAV flies the rest of its last plan, then a loiter turn,
-    and the team plans without it."""
+    and the team plans without it. Separately, the link between agents ``cut_a`` and
+    ``cut_b`` can be cut for ``cut_steps`` steps from ``cut_at``: both ways, every message
+    sent meanwhile is lost (comms/links.py)."""
 
     _path: typing.ClassVar[str] = "faults"
     agent: int = _f(-1, "", "the agent killed; -1 = no fault", lo=-1, hi=15)
     kill_at: int = _f(1, "step", "the first step it misses", lo=1, hi=1_000_000)
     down: int = _f(10, "steps", "it is back this many steps later (beyond the run's end: "
                    "never)", lo=1, hi=1_000_000)
+    cut_a: int = _f(-1, "", "one end of a cut agent-to-agent link; -1 = no cut", lo=-1,
+                    hi=15)
+    cut_b: int = _f(-1, "", "its other end", lo=-1, hi=15)
+    cut_at: int = _f(1, "step", "the first step the link is cut (both ways: every message "
+                     "sent from then is lost)", lo=0, hi=1_000_000)
+    cut_steps: int = _f(10, "steps", "how long it stays cut", lo=1, hi=1_000_000)
 
 
 @dataclass(frozen=True)
@@ -380,6 +392,12 @@ class Scenario:
         if self.faults.agent >= self.team.agents:
             raise ConfigError(f"faults.agent = {self.faults.agent!r}: must be -1 (no fault) or "
                               f"an agent of the team, 0 .. {self.team.agents - 1}")
+        f = self.faults
+        if (f.cut_a >= 0) != (f.cut_b >= 0) or max(f.cut_a, f.cut_b) >= self.team.agents or (
+                f.cut_a >= 0 and f.cut_a == f.cut_b):
+            raise ConfigError(f"faults.cut_a, faults.cut_b = ({f.cut_a!r}, {f.cut_b!r}): must "
+                              f"both be -1 (no cut) or two different agents of the team, "
+                              f"0 .. {self.team.agents - 1}")
         max_roll = math.atan(self.uav.speed * self.uav.max_turn_rate / self.world.gravity)
         if max_roll + self.uav.fov / 2 >= math.pi / 2 - 1e-6:
             raise ConfigError(

@@ -30,6 +30,7 @@ from comms.messages import (
     BeliefRequest,
     BeliefState,
     Control,
+    Down,
     Hello,
     Likelihood,
     Observation,
@@ -1127,6 +1128,7 @@ def _reference_decode(data: bytes, key: bytes, run: str) -> Envelope:
 
 REJOIN_MESSAGES = {
     "rejoin": Rejoin(step=9, agent=1, pose=np.array([120.0, 80.0, 0.3])),
+    "down": Down(step=7, agent=2),
     "belief_request": BeliefRequest(step=9, agent=1),
     "belief_state": BeliefState(step=9, agent=0, belief=np.full((3, 4), 1.0 / 12)),
 }

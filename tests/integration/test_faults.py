@@ -119,3 +119,31 @@ def test_a_run_that_ends_while_an_agent_is_down(tmp_path):
     assert summary["first_detection_step"] is not None
     assert summary["steps"] == summary["first_detection_step"] + 3 < 40
     assert summary["outages"][0]["agent"] == 1
+
+
+def test_a_cut_link_loses_what_is_sent_while_it_is_cut(tmp_path):
+    """``faults.cut_a/cut_b``: every message between agents 0 and 1 sent in steps 5 .. 8 is
+    lost (outcome ``cut``, counted in the records' ``comms.cut``), nothing else is; the run
+    is as reproducible as any other, in one process and over Zenoh byte for byte."""
+    sc = with_overrides(Scenario(), {
+        **{k: v for k, v in SMALL.items() if not k.startswith("faults.")},
+        "team.strategy": "greedy", "faults.cut_a": 1, "faults.cut_b": 0,
+        "faults.cut_at": 5, "faults.cut_steps": 4})
+    seen: list[dict] = []
+    run_team(sc, tmp_path / "a", plot=False, wait_timeout=30.0, message_observer=seen.append)
+    for m in seen:
+        cut = {m["src"], m["dst"]} == {0, 1} and 5.0 <= m["sent"] < 9.0
+        assert (m["outcome"] == "cut") == cut, m
+    assert sum(m["outcome"] == "cut" for m in seen) > 0
+    lines = _lines(tmp_path / "a")
+    last = {a["agent"]: a["comms"] for a in lines[-1]["agents"]}
+    assert last[0]["cut"] > 0 and last[1]["cut"] > 0 and "cut" not in last[2]
+    code, _ = run_distributed(sc, tmp_path / "zenoh", timeout=RUN_TIMEOUT, printer=print,
+                              plot=False)
+    assert code == 0
+    assert (tmp_path / "a" / "steps.jsonl").read_bytes() == \
+        (tmp_path / "zenoh" / "steps.jsonl").read_bytes()
+    with pytest.raises(ConfigError, match=r"faults.cut_a, faults.cut_b = \(1, 1\)"):
+        with_overrides(sc, {"faults.cut_b": 1})
+    with pytest.raises(ConfigError, match=r"faults.cut_a, faults.cut_b = \(0, -1\)"):
+        with_overrides(Scenario(), {"faults.cut_a": 0})

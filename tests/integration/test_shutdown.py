@@ -40,11 +40,13 @@ def _default_sigint() -> None:
 
 
 @pytest.fixture
-def started_run(tmp_path):
+def started_run(tmp_path, request):
     """`searchtrack run` over Zenoh of a scenario too long to end by itself (once the target
-    is found, its steps take a few milliseconds), started as a subprocess and
-    waited on until steps.jsonl holds two steps; yields (process, out dir, children, console
-    path) and kills whatever is left at the end."""
+    is found, its steps take a few milliseconds), started as a subprocess (with the extra
+    options of the test's indirect parameter, if any) and waited on until steps.jsonl holds
+    two steps; yields (process, out dir, children, console path) and kills whatever is left
+    at the end."""
+    extra = list(getattr(request, "param", []))
     scenario = tmp_path / "scenario.toml"
     scenario.write_text(dump_scenario(with_overrides(Scenario(), LONG)))
     out = tmp_path / "run"
@@ -52,7 +54,7 @@ def started_run(tmp_path):
     with console.open("w") as fh:
         proc = subprocess.Popen(
             [sys.executable, "-m", "analysis.cli", "run", "--transport", "zenoh",
-             "--scenario", str(scenario), "--out", str(out)],
+             "--scenario", str(scenario), "--out", str(out), *extra],
             cwd=REPO, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             preexec_fn=_default_sigint)
     try:
@@ -119,9 +121,10 @@ def test_sigint_stops_every_process_with_code_130(started_run):
     assert "interrupt" in console.read_text()
 
 
+@pytest.mark.parametrize("started_run", [["--restart", "0"]], indirect=True)
 def test_killed_agent_fails_the_run_with_code_3(started_run):
-    """kill -9 of one agent process makes the orchestrator exit with code 3, end every other
-    process, and leave a readable log."""
+    """With ``--restart 0``, kill -9 of one agent process makes the orchestrator exit with
+    code 3, end every other process, and leave a readable log."""
     proc, out, children, console = started_run
     agents = [p for p, c in children.items() if " agent " in c]
     assert len(agents) == 2, children
@@ -136,6 +139,35 @@ def test_killed_agent_fails_the_run_with_code_3(started_run):
     assert procs_mentioning(str(out)) == {}
     _check_log(out)
     assert "exited with" in console.read_text()
+
+
+def test_killed_agent_is_restarted_and_ctrl_c_still_ends_everything(started_run):
+    """By default a killed agent is started again (console and processes.json say so) and
+    the run goes on; SIGINT then ends every process, the restarted one too."""
+    proc, out, children, console = started_run
+    agents = sorted(p for p, c in children.items() if " agent " in c)
+    os.kill(agents[0], signal.SIGKILL)
+    deadline = time.monotonic() + 30.0
+    restarted = None
+    while time.monotonic() < deadline and restarted is None:
+        procs = json.loads((out / "processes.json").read_text())
+        if procs["restarts"]:
+            restarted = procs["restarts"][0]["pid"]
+        time.sleep(0.05)
+    assert restarted is not None, _report(out, console)
+    lines = (out / "steps.jsonl").read_text().count("\n")
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and proc.poll() is None:
+        if (out / "steps.jsonl").read_text().count("\n") > lines + 5:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, _report(out, console)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=20.0) == 130, _report(out, console)
+    assert not any(exists(p) for p in [*children, restarted])
+    assert procs_mentioning(str(out)) == {}
+    _check_log(out)
+    assert "restarted" in console.read_text()
 
 
 def test_killed_orchestrator_takes_its_children_along(started_run):
