@@ -136,7 +136,7 @@ class AgentRuntime:
         """Send ``msg``; count it in the log's figures unless it is bookkeeping whose size
         depends on the wall clock (the step record carries the rejected-message count)."""
         pos = None if self.pose is None else (float(self.pose[0]), float(self.pose[1]))
-        size = self.ep.send(dest, msg, t, pos)
+        size = self.ep.send(dest, msg, t, pos, side=not count)
         if count:
             self.stats["sent_msgs"] += 1
             self.stats["sent_bytes"] += size
@@ -342,6 +342,7 @@ class AgentRuntime:
                 self.core.know_start(self.start.poses)
             if self.start_step > 0:
                 # the run may end (run.stop_after_detection) before this agent is back
+                self.ep.renumber(self.start_step)
                 self._rejoin_start()
             for k in range(self.start_step, self.steps):
                 if self.outages.down(self.id, k):
@@ -363,7 +364,7 @@ class AgentRuntime:
             if time.monotonic() > deadline:
                 raise RunAborted(f"agent {self.id}: {what} within {self.wait_timeout:.0f} s")
             # bookkeeping, not counted: how many hellos it takes is a wall-clock matter
-            self.ep.send("world", Hello(agent=self.id, pid=os.getpid()), 0.0)
+            self.ep.send("world", Hello(agent=self.id, pid=os.getpid()), 0.0, side=True)
             if also is not None:
                 also()
             until = time.monotonic() + 0.5
@@ -381,7 +382,8 @@ class AgentRuntime:
         donor = self.outages.donor(self.id, k)
         if donor is not None:
             def ask() -> None:
-                self.ep.send(donor, BeliefRequest(step=k, agent=self.id), k * self.dt)
+                self.ep.send(donor, BeliefRequest(step=k, agent=self.id), k * self.dt,
+                             side=True)
             self._hello_until(lambda: self.belief_state is not None,
                               f"no belief from agent {donor} for step {k}", also=ask)
             self.core.restore(self.belief_state.belief)

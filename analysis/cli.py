@@ -130,7 +130,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         code, summary = run_distributed(scenario, args.out, timeout=args.timeout,
                                         printer=lambda s: print(s, flush=True),
                                         zenoh_config=args.zenoh_config,
-                                        restart=args.restart, resume=resume is not None)
+                                        restart=args.restart, resume=resume is not None,
+                                        listen=args.listen, local_agents=args.local_agents)
     if summary is not None:
         print(final_line(summary, args.out, transport))
     return code
@@ -208,14 +209,15 @@ def _cmd_world(args: argparse.Namespace) -> int:
     from analysis.processes import world_main
 
     return world_main(args.config, args.run_id, args.listen, args.out, args.zenoh_config,
-                      plot=not args.no_plot, expect=args.expect)
+                      plot=not args.no_plot, expect=args.expect,
+                      hello_timeout=args.hello_timeout)
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
     from analysis.processes import agent_main
 
     return agent_main(args.id, args.config, args.run_id, args.connect, args.zenoh_config,
-                      rejoin=args.rejoin, resync=args.resync)
+                      rejoin=args.rejoin, resync=args.resync, key_file=args.key_file)
 
 
 def _cmd_figures_planner(args: argparse.Namespace) -> int:
@@ -318,6 +320,12 @@ def build_parser() -> argparse.ArgumentParser:
                              help="default: the scenario's comms.transport (zenoh)")
             cmd.add_argument("--timeout", type=float, help="wall-clock limit [s]")
             cmd.add_argument("--zenoh-config", help="a Zenoh JSON5 config for every session")
+            cmd.add_argument("--listen", metavar="tcp/ADDR:PORT",
+                             help="the world's endpoint, for agents on other hosts (default: "
+                             "a free port on 127.0.0.1)")
+            cmd.add_argument("--local-agents", type=int, metavar="K",
+                             help="start agents 0 .. K-1 here and print the command for each "
+                             "of the others, to run on another host (default: all here)")
             cmd.add_argument("--restart", type=int, default=3, metavar="N",
                              help="start an agent that dies again, at most N times per agent "
                              "(default 3; 0: a dead agent fails the run)")
@@ -365,6 +373,8 @@ def build_parser() -> argparse.ArgumentParser:
     world.add_argument("--expect", type=Path, metavar="LOG",
                        help="a resumed run: the interrupted steps.jsonl each re-run step must "
                        "equal byte for byte")
+    world.add_argument("--hello-timeout", type=float, metavar="S",
+                       help="wait this long for every agent's hello (default 120 s)")
     world.set_defaults(func=_cmd_world)
 
     agent = sub.add_parser("agent", help="an agent process (also on another host: export "
@@ -377,6 +387,9 @@ def build_parser() -> argparse.ArgumentParser:
     agent.add_argument("--rejoin", type=int, default=0, metavar="K",
                        help="(the orchestrator's) restarted after the outage of the "
                        "scenario's [faults]: plan again from step K")
+    agent.add_argument("--key-file", type=Path, metavar="FILE",
+                       help="the run's key (the run directory's run.key, copied here), instead "
+                       "of the SEARCHTRACK_KEY environment variable")
     agent.add_argument("--resync", action="store_true",
                        help="restarted after a crash: ask the world for the step to rejoin at, "
                        "and a teammate for the belief to go on from")
@@ -454,6 +467,17 @@ def _check_ranges(args: argparse.Namespace) -> None:
             raise ConfigError(f"--sigma = {args.sigma!r}: must be in (0, 1000)")
         if not 0.0 <= args.p_miss < 1.0:
             raise ConfigError(f"--p-miss = {args.p_miss!r}: must be in [0, 1)")
+    listen = getattr(args, "listen", None)
+    if listen is not None:
+        from analysis.orchestrator import parse_tcp
+
+        try:
+            parse_tcp(listen)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    local = getattr(args, "local_agents", None)
+    if local is not None and local < 0:
+        raise ConfigError(f"--local-agents = {local!r}: must be an integer >= 0")
     restart = getattr(args, "restart", None)
     if restart is not None and not 0 <= restart <= 100:
         raise ConfigError(f"--restart = {restart!r}: must be an integer in [0, 100]")

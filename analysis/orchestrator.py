@@ -58,14 +58,28 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
         pass
 
 
-def _wait_listening(port: int, proc: subprocess.Popen, limit: float = 30.0) -> bool:
+def parse_tcp(endpoint: str) -> tuple[str, int]:
+    """(host, port) of a ``tcp/HOST:PORT`` endpoint; ValueError naming it otherwise."""
+    if not endpoint.startswith("tcp/") or ":" not in endpoint[4:]:
+        raise ValueError(f"--listen = {endpoint!r}: must be tcp/HOST:PORT")
+    host, _, port = endpoint[4:].rpartition(":")
+    if not port.isdigit() or not 0 < int(port) < 65536 or not host:
+        raise ValueError(f"--listen = {endpoint!r}: must be tcp/HOST:PORT with a port in "
+                         f"1 .. 65535")
+    return host.strip("[]"), int(port)
+
+
+def _wait_listening(endpoint: str, proc: subprocess.Popen, limit: float = 30.0) -> bool:
+    host, port = parse_tcp(endpoint)
+    host = "127.0.0.1" if host in ("0.0.0.0", "") else host
     deadline = time.monotonic() + limit
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             return False
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_STREAM) as s:
             s.settimeout(0.2)
-            if s.connect_ex(("127.0.0.1", port)) == 0:
+            if s.connect_ex((host, port)) == 0:
                 return True
         time.sleep(0.05)
     return False
@@ -107,23 +121,46 @@ def _teardown(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
 def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None = None,
                     printer=print, zenoh_config: str | None = None,
                     plot: bool = True, restart: int = 3,
-                    resume: bool = False) -> tuple[int, dict | None]:
+                    resume: bool = False, listen: str | None = None,
+                    local_agents: int | None = None) -> tuple[int, dict | None]:
     """Run ``scenario`` as processes; returns (exit code, summary or None). ``plot``: the
     world process draws ``run.png``; ``restart``: how many times an agent that dies is
     started again before its death fails the run; ``resume``: ``out`` holds an interrupted
-    run (:func:`prepare_resume`): the re-run must equal its log."""
+    run (:func:`prepare_resume`): the re-run must equal its log; ``listen`` (tcp/ADDR:PORT)
+    and ``local_agents`` K: the world listens there and only agents 0 .. K-1 start here, the
+    command for each of the others, to run on another host, is printed (the run's key is in
+    ``run.key`` in the run directory, never on a command line)."""
     t_start = time.monotonic()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     restarts: list[dict] = []
     expect = ["--expect", str(out / RESUME_LOG)] if resume else []
-    for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png", "processes.json"):
+    from world.scenario import ConfigError
+
+    m = scenario.team.agents
+    local = m if local_agents is None else local_agents
+    if not 0 <= local <= m:
+        raise ConfigError(f"--local-agents = {local_agents!r}: must be in [0, {m}] for a team "
+                          f"of {m}")
+    if local < m and scenario.faults.agent >= local:
+        raise ConfigError(f"faults.agent = {scenario.faults.agent}: the orchestrator can kill "
+                          f"only the agents it starts, 0 .. {local - 1} (--local-agents "
+                          f"{local})")
+    if local < m and listen is None:
+        raise ConfigError(f"--local-agents {local}: agents on other hosts need the world's "
+                          f"endpoint, --listen tcp/ADDR:PORT")
+    run_id, key = new_run()
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png", "processes.json",
+                  "run.key"):
         (out / stale).unlink(missing_ok=True)
     config = out / "config.toml"
     config.write_text(dump_scenario(scenario))
-    run_id, key = new_run()
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
+    if local < m:
+        key_file = out / "run.key"
+        key_file.touch(mode=0o600)
+        key_file.chmod(0o600)
+        key_file.write_text(key.hex() + "\n")
     env = dict(os.environ, **{KEY_ENV: key.hex(), PARENT_ENV: str(os.getpid()),
                               T0_ENV: repr(t_start)})
     base = [sys.executable, "-m", "analysis.cli"]
@@ -147,10 +184,12 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     t0 = time.monotonic()
     code = 0
     try:
+        # remote agents are started by hand: give their hellos ten minutes
+        hello = ["--hello-timeout", "600"] if local < m else []
         world = spawn("world", ["world", "--config", str(config), "--run-id", run_id,
                                 "--listen", endpoint, "--out", str(out), *extra, *no_plot,
-                                *expect])
-        if not _wait_listening(port, world):
+                                *expect, *hello])
+        if not _wait_listening(endpoint, world):
             printer(f"error: the world process did not start listening on {endpoint} "
                     f"(see {logs / 'world.log'})")
             return EXIT_CHILD, None
@@ -159,10 +198,17 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                     "--connect", endpoint, *extra, *(["--rejoin", str(rejoin)] if rejoin else []),
                     *(["--resync"] if resync else [])]
 
-        agents = [spawn(f"agent{j}", agent_args(j)) for j in range(scenario.team.agents)]
+        agents = [spawn(f"agent{j}", agent_args(j)) for j in range(local)]
         _write_processes(out, world, agents, restarts)
         printer(f"run {run_id}: world pid {world.pid} on {endpoint}, agents "
                 f"{[a.pid for a in agents]}; logs in {logs}")
+        if local < m:
+            printer(f"waiting for agents {local} .. {m - 1} from other hosts (10 min). Copy "
+                    f"{config} and {out / 'run.key'} there, then run one command per agent:")
+            for j in range(local, m):
+                printer("  searchtrack agent " + " ".join(
+                    ["--id", str(j), "--config", "config.toml", "--key-file", "run.key",
+                     "--run-id", run_id, "--connect", endpoint, *extra]))
         offset, done = 0, 0
         progress = Progress(scenario.run.steps, scenario.world.dt, printer, t0)
         outages = Outages.of(scenario)
@@ -331,12 +377,20 @@ def run_start() -> float | None:
         return None
 
 
-def run_key() -> bytes:
-    """In a child: the run's HMAC key, from the environment."""
-    value = os.environ.get(KEY_ENV)
+def run_key(key_file: str | Path | None = None) -> bytes:
+    """In a child: the run's HMAC key, from ``key_file`` (an agent on another host: the run
+    directory's ``run.key``) or the environment (the orchestrator's children)."""
+    if key_file is not None:
+        try:
+            value = Path(key_file).read_text().strip()
+        except OSError as exc:
+            raise SystemExit(f"error: --key-file {key_file}: {exc.strerror}") from None
+    else:
+        value = os.environ.get(KEY_ENV)
     if not value:
-        raise SystemExit(f"error: {KEY_ENV} is not set: the run's key comes from the "
-                         f"orchestrator (searchtrack run) or must be exported for remote agents")
+        raise SystemExit(f"error: {KEY_ENV} is not set and no --key-file was given: the run's "
+                         f"key comes from the orchestrator (searchtrack run), or from its "
+                         f"run.key for an agent on another host")
     try:
         return bytes.fromhex(value)
     except ValueError:

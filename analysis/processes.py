@@ -33,7 +33,8 @@ def _terminate_on_sigterm() -> None:
 
 def world_main(config: Path, run_id: str, listen: str, out: Path,
                zenoh_config: str | None = None, wait_timeout: float = 120.0,
-               plot: bool = True, expect: Path | None = None) -> int:
+               plot: bool = True, expect: Path | None = None,
+               hello_timeout: float | None = None) -> int:
     """The world process: a Zenoh router, the world core, the run's log and summary (and
     ``run.png`` if ``plot``); ``expect``: the interrupted log a resumed run must equal."""
     from comms.zenoh_transport import ZenohEndpoint, make_config
@@ -46,7 +47,8 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
                        make_config("router", listen=[listen], config_file=zenoh_config))
     rt = WorldRuntime(WorldCore(scenario), ep, out, wait_timeout=wait_timeout,
                       alive=child_alive,
-                      expected=read_complete_lines(expect) if expect else None)
+                      expected=read_complete_lines(expect) if expect else None,
+                      hello_timeout=hello_timeout)
     try:
         lines = rt.run()
         summary = summarize(scenario, lines, time.perf_counter() - t0)
@@ -72,7 +74,7 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
 
 def agent_main(agent: int, config: Path, run_id: str, connect: str,
                zenoh_config: str | None = None, wait_timeout: float = 120.0,
-               rejoin: int = 0, resync: bool = False) -> int:
+               rejoin: int = 0, resync: bool = False, key_file: Path | None = None) -> int:
     """An agent process: a Zenoh client, the agent core and its runtime (``rejoin`` k > 0:
     the agent restarted after its outage of ``[faults]``, back at step k; ``resync``:
     restarted after a crash, back at the step the world names)."""
@@ -87,8 +89,12 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     # compiled kernels: loaded from the cache, or (first run on this machine) compiled, the
     # team's agents splitting the work between them (agents.kernels.warm_up)
     kernels.warm_up(first=agent)
-    ep = ZenohEndpoint(agent, run_id, run_key(),
-                       make_config("client", connect=[connect], config_file=zenoh_config))
+    # a restarted process subscribes without recovery: a recovering subscriber would fetch
+    # its predecessor's traffic from the publishers' caches; it gets what it needs by the
+    # rejoin (world/faults.py) instead
+    ep = ZenohEndpoint(agent, run_id, run_key(key_file),
+                       make_config("client", connect=[connect], config_file=zenoh_config),
+                       recover=not (rejoin or resync))
     rt = AgentRuntime(build_agent(scenario, agent, restart=rejoin), ep, link_limits(scenario),
                       scenario.seed, wait_timeout, alive=child_alive, start_step=rejoin,
                       stop_when_down=False,

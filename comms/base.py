@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import time as time_mod
 from abc import ABC, abstractmethod
 from collections import Counter
 from dataclasses import dataclass
@@ -60,6 +61,10 @@ def process_dead(pid: int) -> bool:
     return stat.rsplit(")", 1)[-1].split()[0] in ("Z", "X")
 
 
+SIDE_SEQ = 1 << 32    # the first sequence number of a node's bookkeeping messages
+_REMEMBER = 100_000   # sequence numbers remembered per sender (and range), at least
+
+
 class Endpoint(ABC):
     """One node's connection to the run's message bus."""
 
@@ -68,16 +73,29 @@ class Endpoint(ABC):
         self.run = run
         self.key = key
         self.seq = 0
+        # bookkeeping numbers start where no earlier life of this node's can have been
+        self.side_seq = SIDE_SEQ + time_mod.time_ns() // 1000
+        # (src, sequence number) of every message taken, per sender: a message delivered
+        # twice (a transport's recovery, a replay of captured bytes) is taken once
+        self._seen: dict = {}
+        self._floor: dict = {}
         self.sent_msgs = 0
         self.sent_bytes = 0
         self.received = 0
         self.rejected = 0
         self.reasons: Counter = Counter()
 
-    def send(self, dest: int | str, msg, time: float, pos=None) -> int:
-        """Encode, sign and send ``msg`` to ``dest``; returns its size in bytes."""
-        data = encode(msg, self.key, self.run, self.node, self.seq, time, pos)
-        self.seq += 1
+    def send(self, dest: int | str, msg, time: float, pos=None, side: bool = False) -> int:
+        """Encode, sign and send ``msg`` to ``dest``; returns its size in bytes. ``side``:
+        bookkeeping whose number depends on the wall clock (hellos, step records, rejoins)
+        numbered in a range of its own, so that the sequence numbers (and so the encoded
+        sizes) of the run's own messages are a function of the run alone."""
+        if side:
+            data = encode(msg, self.key, self.run, self.node, self.side_seq, time, pos)
+            self.side_seq += 1
+        else:
+            data = encode(msg, self.key, self.run, self.node, self.seq, time, pos)
+            self.seq += 1
         self._put(dest, data)
         self.sent_msgs += 1
         self.sent_bytes += len(data)
@@ -98,8 +116,37 @@ class Endpoint(ABC):
                 continue
             if env.src == self.node:
                 continue  # own broadcast echoed back
+            if not self._first(env.src, env.seq, hash(data)):
+                self.rejected += 1
+                self.reasons["a message already taken (duplicate or replay)"] += 1
+                continue
             self.received += 1
             return env
+
+    def _first(self, src, seq: int, digest: int) -> bool:
+        """Is this the first time these bytes come from (src, seq)? Only an exact copy is
+        refused: a different message under a number already seen (forged with the shared
+        key) goes on to the receiver's own checks, so it cannot shadow the genuine one. A
+        restarted sender numbers on from where no earlier life of it can have been
+        (:meth:`renumber`, ``side_seq``)."""
+        key = (src, seq >= SIDE_SEQ)
+        seen = self._seen.get(key)
+        if seen is None:
+            seen = self._seen[key] = set()
+        if (seq, digest) in seen or seq < self._floor.get(key, -1):
+            return False
+        seen.add((seq, digest))
+        if len(seen) > 2 * _REMEMBER:      # forget the oldest half
+            keep = sorted(seen)[-_REMEMBER:]
+            self._floor[key] = keep[0][0]
+            self._seen[key] = set(keep)
+        return True
+
+    def renumber(self, step: int) -> None:
+        """A node restarted at ``step``: number its messages from ``step * 2**20``, above all
+        its earlier lives' (fewer than 2**20 messages a step), the same way in every
+        transport."""
+        self.seq = max(self.seq, step << 20)
 
     def presence(self) -> list[Presence]:
         """The members that came or left since the last call (liveliness; none in one

@@ -8,6 +8,14 @@ or a Zenoh JSON5 config file. Multicast scouting and shared memory are off (zeno
 the subscriber's callback only appends the payload to an unbounded queue (it neither blocks
 nor calls Zenoh), which the process's own loop drains.
 
+Publishers and subscribers are Zenoh's *advanced* ones: every publisher numbers its samples
+and keeps the last ``RECOVERY_CACHE`` of them, and sends its last number every ``HEARTBEAT``
+seconds; a subscriber that sees a gap (or, by the heartbeat, a lost last sample) fetches the
+missing samples from that cache. So a link cut for longer than the session lease, which
+closes the session and loses whatever was in flight, costs nothing once the client has
+reconnected: every message is delivered, in order, once (tests/integration/test_two_hosts.py).
+A restarted process subscribes without recovery (it would fetch its predecessor's traffic).
+
 Every node also holds a liveliness token ``<prefix>/alive/<node>/<host>/<pid>`` and watches
 everyone's: when a process dies its session's TCP connection closes and the router drops its
 token at once, so every other member hears of it within milliseconds (:meth:`presence`);
@@ -18,30 +26,151 @@ from __future__ import annotations
 
 import os
 import queue
+from pathlib import Path
 
 import zenoh
+import zenoh.ext
 
 from comms.base import Endpoint, Presence, host_id
 
-__all__ = ["ZenohEndpoint", "make_config"]
+__all__ = ["ZenohEndpoint", "make_config", "read_json5"]
+
+RECOVERY_CACHE = 4096   # messages each publisher keeps for a subscriber that missed them
+HEARTBEAT = 0.5         # [s] how often a publisher tells its last sequence number
 
 
 def make_config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None,
                 config_file: str | None = None) -> zenoh.Config:
-    """A Zenoh config: from a JSON5 file if given, else ``mode`` with explicit endpoints,
-    multicast scouting off and shared memory off."""
+    """A Zenoh config: ``mode`` with explicit endpoints, multicast scouting off and shared
+    memory off; a JSON5 ``config_file`` then overrides only the settings it names (e.g. TLS,
+    a lease, a different endpoint), leaf by leaf."""
     import json
 
-    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
-    if not config_file:
-        conf.insert_json5("mode", json.dumps(mode))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("transport/shared_memory/enabled", "false")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if config_file:
+        zenoh.Config.from_file(config_file)      # Zenoh's own check of the file, its errors
+        for path, value in _leaves(read_json5(Path(config_file).read_text())):
+            conf.insert_json5(path, json.dumps(value))
     return conf
+
+
+def _leaves(tree: dict, prefix: str = ""):
+    """(slash path, value) of every leaf of a config tree (lists are leaves)."""
+    for key, value in tree.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            yield from _leaves(value, path + "/")
+        else:
+            yield path, value
+
+
+def read_json5(text: str):
+    """The value of a JSON5 document (what Zenoh config files use: comments, bare keys,
+    single-quoted strings, trailing commas); ValueError with the position otherwise."""
+    import json
+
+    i, n = 0, len(text)
+
+    def skip() -> None:
+        nonlocal i
+        while i < n:
+            if text[i].isspace():
+                i += 1
+            elif text.startswith("//", i):
+                j = text.find("\n", i)
+                i = n if j < 0 else j + 1
+            elif text.startswith("/*", i):
+                j = text.find("*/", i + 2)
+                if j < 0:
+                    raise ValueError(f"JSON5: unclosed comment at {i}")
+                i = j + 2
+            else:
+                return
+
+    def string() -> str:
+        nonlocal i
+        quote, j, out = text[i], i + 1, []
+        while j < n and text[j] != quote:
+            if text[j] == "\\" and j + 1 < n:
+                out.append(json.loads(f'"{text[j:j + 2]}"') if text[j + 1] in '"\\/bfnrt'
+                           else text[j + 1])
+                j += 2
+            else:
+                out.append(text[j])
+                j += 1
+        if j >= n:
+            raise ValueError(f"JSON5: unclosed string at {i}")
+        i = j + 1
+        return "".join(out)
+
+    def value():
+        nonlocal i
+        skip()
+        if i >= n:
+            raise ValueError("JSON5: unexpected end")
+        c = text[i]
+        if c == "{":
+            i += 1
+            obj = {}
+            while True:
+                skip()
+                if i < n and text[i] == "}":
+                    i += 1
+                    return obj
+                if text[i] in "\"'":
+                    key = string()
+                else:
+                    j = i
+                    while i < n and (text[i].isalnum() or text[i] in "_$-"):
+                        i += 1
+                    key = text[j:i]
+                    if not key:
+                        raise ValueError(f"JSON5: a key expected at {i}")
+                skip()
+                if i >= n or text[i] != ":":
+                    raise ValueError(f"JSON5: ':' expected at {i}")
+                i += 1
+                obj[key] = value()
+                skip()
+                if i < n and text[i] == ",":
+                    i += 1
+        if c == "[":
+            i += 1
+            arr = []
+            while True:
+                skip()
+                if i < n and text[i] == "]":
+                    i += 1
+                    return arr
+                arr.append(value())
+                skip()
+                if i < n and text[i] == ",":
+                    i += 1
+        if c in "\"'":
+            return string()
+        j = i
+        while i < n and (text[i].isalnum() or text[i] in "+-._"):
+            i += 1
+        word = text[j:i]
+        if word in ("true", "false", "null"):
+            return {"true": True, "false": False, "null": None}[word]
+        try:
+            return int(word, 0) if word.lower().startswith(("0x", "-0x")) else json.loads(word)
+        except ValueError:
+            raise ValueError(f"JSON5: cannot read {word!r} at {j}") from None
+
+    result = value()
+    skip()
+    if i != n:
+        raise ValueError(f"JSON5: trailing text at {i}")
+    return result
 
 
 def _appender(put):
@@ -56,17 +185,19 @@ class ZenohEndpoint(Endpoint):
     """A node's endpoint on the run's Zenoh network (open it inside the process that uses
     it: a session does not survive fork)."""
 
-    def __init__(self, node: int | str, run: str, key: bytes, conf: zenoh.Config) -> None:
+    def __init__(self, node: int | str, run: str, key: bytes, conf: zenoh.Config,
+                 recover: bool = True, cache: bool = True) -> None:
         super().__init__(node, run, key)
         self.prefix = f"searchtrack/{run}"
         self.session = zenoh.open(conf)
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._on = _appender(self._inbox.put)
         me = "world" if node == "world" else f"a{node}"
-        self._subs = [self.session.declare_subscriber(f"{self.prefix}/to/{me}", self._on)]
-        if node != "world":
-            self._subs.append(self.session.declare_subscriber(f"{self.prefix}/to/team",
-                                                              self._on))
+        self.recover = recover      # subscribers fetch what they missed (after a cut link)
+        self.cache = cache          # publishers keep what they sent, for those who missed it
+        keys = [f"{self.prefix}/to/{me}"] + ([f"{self.prefix}/to/team"] if node != "world"
+                                             else [])
+        self._subs = [self._subscriber(k) for k in keys]
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._puts: dict = {}   # dest -> its publisher's put (ints and names only)
         self._presence: queue.SimpleQueue = queue.SimpleQueue()
@@ -78,6 +209,15 @@ class ZenohEndpoint(Endpoint):
             put((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
         self._live_sub = live.declare_subscriber(f"{self.prefix}/alive/**", on_token,
                                                  history=True)
+
+    def _subscriber(self, key: str):
+        """A subscriber of ``key``: with ``recover``, one that notices a gap in a publisher's
+        sequence (or, by its heartbeat, a lost last sample) and fetches what it missed from
+        the publisher's cache; no history, so a process that starts late gets nothing old."""
+        if not self.recover:
+            return self.session.declare_subscriber(key, self._on)
+        return zenoh.ext.declare_advanced_subscriber(
+            self.session, key, self._on, recovery=zenoh.ext.RecoveryConfig(heartbeat=True))
 
     def presence(self) -> list[Presence]:
         out = []
@@ -110,9 +250,18 @@ class ZenohEndpoint(Endpoint):
         name = dest if dest in ("world", "team") else f"a{dest}"
         pub = self._pubs.get(name)
         if pub is None:
-            pub = self._pubs[name] = self.session.declare_publisher(
-                f"{self.prefix}/to/{name}", reliability=zenoh.Reliability.RELIABLE,
-                congestion_control=zenoh.CongestionControl.BLOCK)
+            key = f"{self.prefix}/to/{name}"
+            if self.cache:
+                pub = zenoh.ext.declare_advanced_publisher(
+                    self.session, key, reliability=zenoh.Reliability.RELIABLE,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    cache=zenoh.ext.CacheConfig(RECOVERY_CACHE),
+                    sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=HEARTBEAT))
+            else:
+                pub = self.session.declare_publisher(
+                    key, reliability=zenoh.Reliability.RELIABLE,
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+            self._pubs[name] = pub
         if type(dest) is int or type(dest) is str:
             self._puts[dest] = pub.put
         return pub

@@ -54,7 +54,8 @@ class WorldRuntime:
     def __init__(self, world: WorldCore, endpoint: Endpoint, out: str | Path | None,
                  progress: Callable[[dict], None] | None = None, wait_timeout: float = 120.0,
                  alive: Callable[[], bool] | None = None,
-                 expected: list[bytes] | None = None) -> None:
+                 expected: list[bytes] | None = None,
+                 hello_timeout: float | None = None) -> None:
         self.world = world
         self.sc = world.scenario
         self.ep = endpoint
@@ -62,6 +63,7 @@ class WorldRuntime:
         self.out = Path(out) if out is not None else None
         self.progress = progress
         self.wait_timeout = wait_timeout
+        self.hello_timeout = wait_timeout if hello_timeout is None else hello_timeout
         self.alive = alive or (lambda: True)
         self.pids: dict[int, int] = {}
         self.controls: dict[tuple[int, int], float] = {}
@@ -115,7 +117,7 @@ class WorldRuntime:
         if self.outages.crash(j, d):
             self.crashes.append({"agent": j, "from": d, "why": why,
                                  "wall_s": time.monotonic() - (self.start_time or 0.0)})
-            self.ep.send("team", Down(step=d, agent=j), d * self.sc.world.dt)
+            self.ep.send("team", Down(step=d, agent=j), d * self.sc.world.dt, side=True)
 
     def _crash_entry(self, j: int) -> dict:
         """The latest crash of agent j (what the summary lists under ``crashes``)."""
@@ -149,12 +151,13 @@ class WorldRuntime:
                     self.pending.add(src)
                     self._crash_entry(src)["hello_step"] = self.step_now
             elif self.started is not None:   # a repeated hello: the start may be lost
-                self.ep.send(src, self.started, 0.0)
+                self.ep.send(src, self.started, 0.0, side=True)
         elif isinstance(msg, Control | StepRecord) and self.outages.down(src, msg.step):
             # sent by a process about to be killed, or one declared down that is still there
             self.ep.reasons["control or record of a down agent's step"] += 1
             if self.outages.crashed(src):
-                self.ep.send(src, Down(step=msg.step, agent=src), msg.step * self.sc.world.dt)
+                self.ep.send(src, Down(step=msg.step, agent=src), msg.step * self.sc.world.dt,
+                             side=True)
         elif isinstance(msg, Control) and msg.agent == src:
             self.controls[(msg.step, src)] = msg.u
         elif isinstance(msg, StepRecord) and msg.agent == src:
@@ -178,9 +181,9 @@ class WorldRuntime:
         """The whole run; returns the per-step lines."""
         sc, m = self.sc, self.m
         poses = self.world.reset(sc.seed)
-        if not self._wait(lambda: len(self.pids) == m, "hello", self.wait_timeout):
+        if not self._wait(lambda: len(self.pids) == m, "hello", self.hello_timeout):
             raise WorldAborted(f"only agents {sorted(self.pids)} of {m} said hello within "
-                               f"{self.wait_timeout:.0f} s")
+                               f"{self.hello_timeout:.0f} s")
         steps_f = timings_f = None
         if self.out is not None:
             self.out.mkdir(parents=True, exist_ok=True)
@@ -283,7 +286,7 @@ class WorldRuntime:
         self.ep.send("team", Rejoin(step=k, agent=j, pose=self.world.poses[j].copy(),
                                     donor=_none(self.outages.donor(j, k)),
                                     down=tuple(self._down_at(k, but=j))),
-                     k * self.sc.world.dt)
+                     k * self.sc.world.dt, side=True)
 
     def _down_at(self, k: int, but: int) -> list[int]:
         return [a for a in range(self.m) if a != but and self.outages.down(a, k)]
@@ -298,7 +301,7 @@ class WorldRuntime:
                      down=tuple(self._down_at(k, but=j)))
         for a in range(self.m):
             if a == j or not self.outages.down(a, k):
-                self.ep.send(a, msg, k * self.sc.world.dt)
+                self.ep.send(a, msg, k * self.sc.world.dt, side=True)
 
     def abort(self, reason: str) -> None:
         """Tell every agent to stop."""

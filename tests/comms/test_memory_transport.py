@@ -153,3 +153,25 @@ def test_memory_endpoint_is_an_endpoint_and_closes():
     assert decode(encode(env.msg, net.key, net.run, 0, 0, 0.0), net.key, net.run).msg == env.msg
 
 
+
+
+def test_a_message_taken_twice_is_dropped_and_counted():
+    """The same bytes delivered twice (a transport's recovery overlapping a live delivery, or
+    a captured message replayed) are taken once; the copy is counted with its reason. A
+    node's bookkeeping is numbered apart from its own messages, and a restarted node numbers
+    on above its earlier lives, so neither is mistaken for a copy."""
+    net = _net()
+    a0, a1 = net.endpoint(0), net.endpoint(1)
+    data = encode(Control(step=3, agent=0, u=0.1), net.key, net.run, 0, 7, 3.5)
+    a0.inject(1, data)
+    a0.inject(1, data)
+    assert a1.recv(0.1).seq == 7
+    assert a1.recv(0.05) is None
+    assert a1.rejected == 1 and a1.reasons["a message already taken (duplicate or replay)"] == 1
+    a0.send(1, Control(step=3, agent=0, u=0.2), 3.5)                  # seq 0: not a copy
+    a0.send(1, Hello(agent=0, pid=1), 0.0, side=True)                 # bookkeeping range
+    a0.renumber(9)                                                    # restarted at step 9
+    a0.send(1, Control(step=9, agent=0, u=0.3), 9.5)
+    got = [a1.recv(0.1) for _ in range(3)]
+    assert got[0].seq == 0 and got[1].seq >= 1 << 32 and got[2].seq == 9 << 20
+    assert a1.rejected == 1

@@ -197,3 +197,24 @@ def test_endpoint_closes_cleanly(router, run):
     """An endpoint used as a context manager closes its session without error."""
     with _client(0, run, router) as a0:
         a0.send("world", Hello(agent=0, pid=1), 0.0)
+
+
+def test_a_zenoh_config_file_overrides_only_what_it_names(tmp_path):
+    """--zenoh-config: the file's settings (here a lease and gossip) apply; the mode, the
+    endpoints, scouting off and shared memory off stay; JSON5 comments, bare keys, single
+    quotes and trailing commas are read."""
+    from comms.zenoh_transport import make_config, read_json5
+
+    f = tmp_path / "z.json5"
+    f.write_text("// override\n{ transport: { link: { tx: { lease: 3000, }, }, },\n"
+                 "  'scouting': { \"gossip\": { enabled: false } }, /* done */ }\n")
+    conf = make_config("client", connect=["tcp/127.0.0.1:7447"], config_file=str(f))
+    assert conf.get_json("mode") == '"client"'
+    assert conf.get_json("scouting/multicast/enabled") == "false"
+    assert conf.get_json("transport/shared_memory/enabled") == "false"
+    assert conf.get_json("connect/endpoints") == '["tcp/127.0.0.1:7447"]'
+    assert conf.get_json("transport/link/tx/lease") == "3000"
+    assert conf.get_json("scouting/gossip/enabled") == "false"
+    assert read_json5("[1, 'a', {b: null,},]") == [1, "a", {"b": None}]
+    with pytest.raises(ValueError, match="JSON5"):
+        read_json5("{a: }")

@@ -1,0 +1,150 @@
+"""Two real network stacks: Linux network namespaces joined by a veth pair, made and removed
+by the test (addresses only inside them). The world and agent 0 run in one (``searchtrack run
+--listen ... --local-agents 1``), agent 1 in the other, started with the command the
+orchestrator prints. The log equals the in-memory run's byte for byte, and still does when
+the link is cut for 15 s (past Zenoh's 10 s session lease) mid-run and brought back: the
+sessions reconnect and every message lost in the cut is recovered, none taken twice."""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from analysis.run import run_team
+from world.scenario import Scenario, dump_scenario, with_overrides
+
+SC = {"grid.width": 400.0, "grid.height": 400.0, "run.steps": 300, "planner.budget": 4,
+      "planner.samples": 2, "run.predictions": False, "team.agents": 2}
+BIN = Path(sys.executable).parent
+
+
+def _netns_available() -> str | None:
+    if os.geteuid() != 0:
+        return "needs root to make network namespaces"
+    if shutil.which("ip") is None:
+        return "needs iproute2 (ip)"
+    probe = f"stprobe{os.getpid()}"
+    if subprocess.run(["ip", "netns", "add", probe], capture_output=True).returncode != 0:
+        return "this kernel or container does not allow network namespaces"
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    return None
+
+
+pytestmark = pytest.mark.skipif(_netns_available() is not None,
+                                reason=str(_netns_available()))
+
+
+@pytest.fixture
+def hosts():
+    """Two namespaces joined by a veth pair: (world's ns, agent's ns, world's address, the
+    world side's interface)."""
+    tag = f"{os.getpid() % 10000}"
+    nw, na, vw, va = f"stw{tag}", f"sta{tag}", f"vw{tag}", f"va{tag}"
+    net = 16 + os.getpid() % 200
+    addr_w, addr_a = f"10.231.{net}.1", f"10.231.{net}.2"
+
+    def ip(*args: str) -> None:
+        subprocess.run(["ip", *args], check=True, capture_output=True)
+
+    try:
+        ip("netns", "add", nw)
+        ip("netns", "add", na)
+        ip("link", "add", vw, "type", "veth", "peer", "name", va)
+        ip("link", "set", vw, "netns", nw)
+        ip("link", "set", va, "netns", na)
+        ip("-n", nw, "addr", "add", f"{addr_w}/30", "dev", vw)
+        ip("-n", na, "addr", "add", f"{addr_a}/30", "dev", va)
+        for ns, dev in ((nw, vw), (na, va)):
+            ip("-n", ns, "link", "set", dev, "up")
+            ip("-n", ns, "link", "set", "lo", "up")
+        yield nw, na, addr_w, vw
+    finally:
+        for ns in (nw, na):
+            for pid in subprocess.run(["ip", "netns", "pids", ns], capture_output=True,
+                                      text=True).stdout.split():
+                try:
+                    os.kill(int(pid), 9)
+                except (ProcessLookupError, ValueError):
+                    pass
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def _two_host_run(tmp_path: Path, hosts, cut_s: float = 0.0) -> tuple[Path, list[str]]:
+    nw, na, addr_w, vw = hosts
+    sc = with_overrides(Scenario(), SC)
+    (tmp_path / "sc.toml").write_text(dump_scenario(sc))
+    out = tmp_path / "run"
+    world = subprocess.Popen(
+        ["ip", "netns", "exec", nw, str(BIN / "searchtrack"), "run", "--scenario",
+         str(tmp_path / "sc.toml"), "--out", str(out), "--listen", f"tcp/{addr_w}:7447",
+         "--local-agents", "1", "--timeout", "150"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    console: list[str] = []
+    agent = None
+    try:
+        for line in world.stdout:
+            console.append(line.rstrip())
+            if line.startswith("  searchtrack agent "):
+                cmd = shlex.split(line)
+                assert "--key-file" in cmd and "SEARCHTRACK_KEY" not in line
+                agent = subprocess.Popen(["ip", "netns", "exec", na,
+                                          str(BIN / "searchtrack"), *cmd[1:]], cwd=out,
+                                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                         text=True)
+                break
+        assert agent is not None, "\n".join(console)
+        if cut_s:
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline:
+                log = out / "steps.jsonl"
+                if log.exists() and log.read_bytes().count(b"\n") >= 30:
+                    break
+                time.sleep(0.02)
+            subprocess.run(["ip", "-n", nw, "link", "set", vw, "down"], check=True)
+            time.sleep(cut_s)
+            subprocess.run(["ip", "-n", nw, "link", "set", vw, "up"], check=True)
+        rest, _ = world.communicate(timeout=200)
+        console += rest.splitlines()
+        assert world.returncode == 0, "\n".join(console)
+        agent.wait(timeout=30)
+        assert agent.returncode == 0, agent.stdout.read()
+    finally:
+        for p in (world, agent):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    run_team(sc, tmp_path / "memory", plot=False)
+    return out, console
+
+
+def _no_message_lost_or_taken_twice(out: Path) -> None:
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["rejected"] == 0 and summary["crashes"] == [], summary
+    last = json.loads((out / "timings.jsonl").read_text().splitlines()[-1])
+    assert all(a["rejected"] == 0 for a in last["agents"]), last
+
+
+def test_two_namespaces_give_the_memory_run(tmp_path, hosts):
+    out, console = _two_host_run(tmp_path, hosts)
+    assert any("Copy" in c and "run.key" in c for c in console)
+    assert (out / "steps.jsonl").read_bytes() == \
+        (tmp_path / "memory" / "steps.jsonl").read_bytes()
+    _no_message_lost_or_taken_twice(out)
+    assert oct((out / "run.key").stat().st_mode & 0o777) == "0o600"
+    key = (out / "run.key").read_text().strip()
+    assert all(key not in f.read_text() for f in (out / "logs").glob("*.log"))
+
+
+def test_a_15_s_cut_past_the_lease_is_recovered(tmp_path, hosts):
+    out, _ = _two_host_run(tmp_path, hosts, cut_s=15.0)
+    assert (out / "steps.jsonl").read_bytes() == \
+        (tmp_path / "memory" / "steps.jsonl").read_bytes()
+    _no_message_lost_or_taken_twice(out)
