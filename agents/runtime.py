@@ -128,6 +128,7 @@ class AgentRuntime:
         self.resync = rebuild is not None
         # the world's liveliness: (since, host, pid) when its token went (None: it is there)
         self.world_gone: tuple[float, str, int] | None = None
+        self.world_tokens: set[tuple[str, int]] = set()
         self.host = host_id()
         self.partition_wait = sc.comms.partition_wait
 
@@ -145,8 +146,11 @@ class AgentRuntime:
         """Liveliness: the world's process dead on this host (or gone from the network for
         ``comms.partition_wait`` seconds) ends this agent at once with a clear message."""
         for p in self.ep.presence():
-            if p.node == "world":
-                self.world_gone = None if p.alive else (time.monotonic(), p.host, p.pid)
+            if p.node == "world":     # gone once no token of a world is left
+                (self.world_tokens.add if p.alive else self.world_tokens.discard)(
+                    (p.host, p.pid))
+                self.world_gone = (None if self.world_tokens else
+                                   (time.monotonic(), p.host, p.pid))
         if self.world_gone is not None:
             since, host, pid = self.world_gone
             if host == self.host and process_dead(pid):

@@ -267,10 +267,14 @@ def bench_comms(messages: int = 2000, pings: int = 300) -> dict:
     """Comms layer vs raw zenoh-python between two processes (see comms/zenoh_bench.py)."""
     from analysis.orchestrator import free_port
     from comms.codec import new_run
-    from comms.zenoh_bench import bench_transport
+    from comms.keys import make_keyrings
+    from comms.zenoh_bench import bench_transport, codec_costs
 
     run, key = new_run()
     res = bench_transport(free_port(), run, key, messages, pings)
+    # the two ways of signing (comms.auth), in this process: each kind's encode and decode
+    res["auth"] = {"hmac": codec_costs(run, key, number=1000),
+                   "ed25519": codec_costs(run, make_keyrings(2)[1], number=300)}
     res.update({"benchmark": "comms", "messages": messages, "pings": pings,
                 "cores": os.cpu_count()})
     return res
@@ -284,7 +288,16 @@ def format_comms_table(r: dict) -> str:
     for name in ("comms", "raw"):
         lines.append(f"{name:>12} {r[name]['msgs_per_s']:>10.0f} {r[name]['rtt_ms']:>9.3f}")
     lines.append(f"comms / raw: throughput {r['throughput_ratio']:.2f}, "
-                 f"round trip {r['rtt_ratio']:.2f}")
+                 f"round trip {r['rtt_ratio']:.2f} (the echo signs with HMAC)")
+    if "auth" in r:
+        h, e = r["auth"]["hmac"], r["auth"]["ed25519"]
+        lines.append("signing (comms.auth), per message in this process [us]: encode / decode, "
+                     "and bytes")
+        lines.append(f"{'kind':>14} {'hmac':>15} {'ed25519':>15} {'bytes':>11}")
+        for kind in h["encode_us"]:
+            lines.append(f"{kind:>14} {h['encode_us'][kind]:>7.1f} / {h['decode_us'][kind]:<5.1f}"
+                         f" {e['encode_us'][kind]:>7.1f} / {e['decode_us'][kind]:<5.1f} "
+                         f"{h['bytes'][kind]:>5} / {e['bytes'][kind]:<5}")
     return "\n".join(lines)
 
 

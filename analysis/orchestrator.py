@@ -30,6 +30,7 @@ from pathlib import Path
 
 from analysis.progress import Progress
 from comms.codec import new_run
+from comms.keys import make_keyrings
 from world.faults import Outages
 from world.runtime import RESUME_LOG, read_complete_lines
 from world.scenario import Scenario, dump_scenario
@@ -151,18 +152,26 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     run_id, key = new_run()
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png", "processes.json",
-                  "run.key"):
+                  "run.key", *(f"agent{j}.key" for j in range(m))):
         (out / stale).unlink(missing_ok=True)
     config = out / "config.toml"
     config.write_text(dump_scenario(scenario))
     endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
-    if local < m:
-        key_file = out / "run.key"
+    # the run's keys: every member's own Ed25519 keyring (comms/keys.py), or one HMAC key
+    rings = make_keyrings(m) if scenario.comms.auth == "ed25519" else None
+
+    def secret(node) -> str:
+        return rings[node].to_text() if rings is not None else key.hex()
+
+    def key_name(j: int) -> str:
+        return f"agent{j}.key" if rings is not None else "run.key"
+
+    for j in range(local, m):     # the key files of the agents on other hosts (mode 600)
+        key_file = out / key_name(j)
         key_file.touch(mode=0o600)
         key_file.chmod(0o600)
-        key_file.write_text(key.hex() + "\n")
-    env = dict(os.environ, **{KEY_ENV: key.hex(), PARENT_ENV: str(os.getpid()),
-                              T0_ENV: repr(t_start)})
+        key_file.write_text(secret(j) + "\n")
+    env = dict(os.environ, **{PARENT_ENV: str(os.getpid()), T0_ENV: repr(t_start)})
     base = [sys.executable, "-m", "analysis.cli"]
     extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
     no_plot = [] if plot else ["--no-plot"]
@@ -172,10 +181,11 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     files = []
     log_of: dict[int, Path] = {}
 
-    def spawn(name: str, args: list[str]) -> subprocess.Popen:
+    def spawn(name: str, args: list[str], node) -> subprocess.Popen:
         fh = (logs / f"{name}.log").open("w")
         files.append(fh)
-        p = subprocess.Popen(base + args, env=env, stdout=fh, stderr=subprocess.STDOUT,
+        p = subprocess.Popen(base + args, env={**env, KEY_ENV: secret(node)}, stdout=fh,
+                             stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         procs.append(p)
         log_of[p.pid] = logs / f"{name}.log"
@@ -188,7 +198,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         hello = ["--hello-timeout", "600"] if local < m else []
         world = spawn("world", ["world", "--config", str(config), "--run-id", run_id,
                                 "--listen", endpoint, "--out", str(out), *extra, *no_plot,
-                                *expect, *hello])
+                                *expect, *hello], "world")
         if not _wait_listening(endpoint, world):
             printer(f"error: the world process did not start listening on {endpoint} "
                     f"(see {logs / 'world.log'})")
@@ -198,16 +208,18 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                     "--connect", endpoint, *extra, *(["--rejoin", str(rejoin)] if rejoin else []),
                     *(["--resync"] if resync else [])]
 
-        agents = [spawn(f"agent{j}", agent_args(j)) for j in range(local)]
+        agents = [spawn(f"agent{j}", agent_args(j), j) for j in range(local)]
         _write_processes(out, world, agents, restarts)
         printer(f"run {run_id}: world pid {world.pid} on {endpoint}, agents "
                 f"{[a.pid for a in agents]}; logs in {logs}")
         if local < m:
+            names = sorted({key_name(j) for j in range(local, m)})
             printer(f"waiting for agents {local} .. {m - 1} from other hosts (10 min). Copy "
-                    f"{config} and {out / 'run.key'} there, then run one command per agent:")
+                    f"{config} and the key file ({', '.join(names)} in {out}) there, then "
+                    f"run one command per agent:")
             for j in range(local, m):
                 printer("  searchtrack agent " + " ".join(
-                    ["--id", str(j), "--config", "config.toml", "--key-file", "run.key",
+                    ["--id", str(j), "--config", "config.toml", "--key-file", key_name(j),
                      "--run-id", run_id, "--connect", endpoint, *extra]))
         offset, done = 0, 0
         progress = Progress(scenario.run.steps, scenario.world.dt, printer, t0)
@@ -231,7 +243,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                             f"{outages.kill_at}")
                     if outages.back < scenario.run.steps:
                         agents[j] = spawn(f"agent{j}.restart{len(restarts) + 1}",
-                                          agent_args(j, outages.back))
+                                          agent_args(j, outages.back), j)
                         restarts.append({"agent": j, "step": outages.back,
                                          "killed_pid": old.pid, "pid": agents[j].pid})
                         printer(f"fault: agent {j} restarted (pid {agents[j].pid}), back at "
@@ -258,7 +270,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                     code = EXIT_CHILD
                     break
                 crashes[j] += 1
-                agents[j] = spawn(f"agent{j}.crash{crashes[j]}", agent_args(j, resync=True))
+                agents[j] = spawn(f"agent{j}.crash{crashes[j]}", agent_args(j, resync=True),
+                                  j)
                 restarts.append({"agent": j, "step": None, "exit": a.returncode,
                                  "killed_pid": a.pid, "pid": agents[j].pid})
                 printer(f"agent {j} (pid {a.pid}) exited with {_exit_text(a.returncode)}: "
@@ -377,9 +390,10 @@ def run_start() -> float | None:
         return None
 
 
-def run_key(key_file: str | Path | None = None) -> bytes:
-    """In a child: the run's HMAC key, from ``key_file`` (an agent on another host: the run
-    directory's ``run.key``) or the environment (the orchestrator's children)."""
+def run_key(key_file: str | Path | None = None):
+    """In a child: its keys, from ``key_file`` (an agent on another host: the run directory's
+    ``agent<j>.key`` or ``run.key``) or the environment (the orchestrator's children): its
+    :class:`comms.keys.Keyring` (``comms.auth = "ed25519"``) or the run's HMAC key (bytes)."""
     if key_file is not None:
         try:
             value = Path(key_file).read_text().strip()
@@ -391,7 +405,15 @@ def run_key(key_file: str | Path | None = None) -> bytes:
         raise SystemExit(f"error: {KEY_ENV} is not set and no --key-file was given: the run's "
                          f"key comes from the orchestrator (searchtrack run), or from its "
                          f"run.key for an agent on another host")
+    if value.startswith("{"):
+        from comms.keys import Keyring
+
+        try:
+            return Keyring.from_text(value)
+        except ValueError as exc:
+            raise SystemExit(f"error: the key ({key_file or KEY_ENV}): {exc}") from None
     try:
         return bytes.fromhex(value)
     except ValueError:
-        raise SystemExit(f"error: {KEY_ENV} must be hex") from None
+        raise SystemExit(f"error: the key ({key_file or KEY_ENV}) must be hex or a "
+                         f"searchtrack keyring") from None

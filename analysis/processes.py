@@ -89,10 +89,15 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     # compiled kernels: loaded from the cache, or (first run on this machine) compiled, the
     # team's agents splitting the work between them (agents.kernels.warm_up)
     kernels.warm_up(first=agent)
+    key = run_key(key_file)
+    if getattr(key, "node", agent) != agent:
+        print(f"agent: --id = {agent}, but the key given is agent {key.node}'s",
+              file=sys.stderr)
+        return 2
     # a restarted process subscribes without recovery: a recovering subscriber would fetch
     # its predecessor's traffic from the publishers' caches; it gets what it needs by the
     # rejoin (world/faults.py) instead
-    ep = ZenohEndpoint(agent, run_id, run_key(key_file),
+    ep = ZenohEndpoint(agent, run_id, key,
                        make_config("client", connect=[connect], config_file=zenoh_config),
                        recover=not (rejoin or resync))
     rt = AgentRuntime(build_agent(scenario, agent, restart=rejoin), ep, link_limits(scenario),

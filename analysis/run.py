@@ -23,6 +23,7 @@ from agents.core import AgentCore
 from agents.runtime import AgentDown, AgentRuntime, RunAborted
 from agents.strategies import make_strategy
 from comms.codec import new_run
+from comms.keys import make_keyrings
 from comms.links import LinkLimits
 from comms.memory import MemoryNetwork
 from world.core import RunSeeds, WorldCore, make_sensor, sensor_spec
@@ -73,7 +74,9 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "config.toml").write_text(dump_scenario(scenario))
-    net = MemoryNetwork(m, *new_run())
+    run_id, key = new_run()
+    net = MemoryNetwork(m, run_id, make_keyrings(m) if scenario.comms.auth == "ed25519"
+                        else key)
     limits = link_limits(scenario)
     cores = [build_agent(scenario, j, predictions) for j in range(m)]
     for core in cores:

@@ -142,6 +142,7 @@ class Study:
 # (fields first, then whole sections)
 _ADDED = {("planner", "outside_cost"): lambda v: v == 0.0,
           ("comms", "partition_wait"): lambda v: v == 60.0,
+          ("comms", "auth"): lambda v: v == "hmac",
           ("faults", "cut_a"): lambda v: v == -1, ("faults", "cut_b"): lambda v: v == -1,
           ("faults", "cut_at"): lambda v: v == 1, ("faults", "cut_steps"): lambda v: v == 10,
           ("faults", None): lambda v: v["agent"] < 0 and "cut_a" not in v}

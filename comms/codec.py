@@ -1,7 +1,10 @@
-"""Wire format: msgpack envelopes, authenticated with HMAC-SHA256, validated on decode.
+"""Wire format: msgpack envelopes, signed (Ed25519, per sender) or authenticated (HMAC-SHA256,
+one key for the run), validated on decode.
 
-A message on the wire is ``msgpack([envelope_bytes, tag])`` with
-``tag = HMAC-SHA256(run key, envelope_bytes)`` and the envelope a msgpack map::
+A message on the wire is ``msgpack([envelope_bytes, tag])`` with ``tag`` the sender's
+Ed25519 signature of ``envelope_bytes`` when ``key`` is a :class:`comms.keys.Keyring`
+(checked with the public key of the sender the envelope names), or
+``HMAC-SHA256(run key, envelope_bytes)`` when ``key`` is bytes; the envelope a msgpack map::
 
     {"v": SCHEMA_VERSION, "k": kind, "run": run id, "src": sender, "seq": n,
      "t": simulated send time [s], "pos": sender (x, y) [m] or None, "body": {...}}
@@ -353,6 +356,8 @@ def encode(msg, key: bytes, run: str, src: int | str, seq: int, time: float,
         outer = bytes((0x92, 0xC5, n >> 8, n & 0xFF))
     else:
         outer = b"\x92\xc6" + n.to_bytes(4, "big")
+    if type(key) is not bytes and hasattr(key, "sign"):    # Ed25519, comms/keys.py
+        return b"".join((outer, packed, b"\xc4\x40", key.sign(packed)))
     pads = _PADS.get(key) if type(key) is bytes else None
     if pads is None:
         return b"".join((outer, packed, b"\xc4\x20", _tag(key, packed)))
@@ -922,6 +927,18 @@ def _bytes_control(m, packed: bytes, size: int):
     return _envelope(msg, src_g, seq_g, t_g, px, py, size)
 
 
+def _claimed_src(packed: bytes):
+    """The sender an envelope names (before its signature is checked: whose key to check
+    it with); MessageError if there is none."""
+    try:
+        env = msgpack.unpackb(packed, raw=False, strict_map_key=True)
+    except Exception as exc:
+        raise MessageError(f"envelope not msgpack: {type(exc).__name__}") from None
+    if type(env) is not dict or "src" not in env:
+        raise MessageError("envelope: no sender")
+    return env["src"]
+
+
 def decode(data: bytes, key: bytes, run: str) -> Envelope:
     """Check and decode wire bytes; raise :class:`MessageError` saying what is wrong."""
     if type(data) is not bytes:
@@ -939,17 +956,22 @@ def decode(data: bytes, key: bytes, run: str) -> Envelope:
             and type(outer[1]) is bytes):     # (msgpack makes exact lists and bytes)
         raise MessageError("not an authenticated envelope")
     packed, tag = outer
-    pads = _PADS.get(key) if type(key) is bytes else None
-    if pads is None:
-        good = _tag(key, packed)
+    if type(key) is not bytes and hasattr(key, "verify"):  # Ed25519, comms/keys.py
+        why = key.verify(_claimed_src(packed), tag, packed)
+        if why is not None:
+            raise MessageError(why)
     else:
-        inner = pads[0].copy()
-        inner.update(packed)
-        mac = pads[1].copy()
-        mac.update(inner.digest())
-        good = mac.digest()
-    if not _compare_digest(good, tag):
-        raise MessageError("authentication failed (bad HMAC tag)")
+        pads = _PADS.get(key) if type(key) is bytes else None
+        if pads is None:
+            good = _tag(key, packed)
+        else:
+            inner = pads[0].copy()
+            inner.update(packed)
+            mac = pads[1].copy()
+            mac.update(inner.digest())
+            good = mac.digest()
+        if not _compare_digest(good, tag):
+            raise MessageError("authentication failed (bad HMAC tag)")
     if _FAST:
         try:
             entry = (_TABLES.get(run) or _table(run)).get(packed[_KIND_AT])

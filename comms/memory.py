@@ -17,7 +17,8 @@ class MemoryNetwork:
     """The queues of one run: one unbounded FIFO per node (``"world"`` and agents
     ``0 .. M-1``)."""
 
-    def __init__(self, n_agents: int, run: str, key: bytes) -> None:
+    def __init__(self, n_agents: int, run: str, key) -> None:
+        """``key``: the run's HMAC key (bytes), or node -> :class:`comms.keys.Keyring`."""
         self.n_agents = n_agents
         self.run = run
         self.key = key
@@ -36,7 +37,8 @@ class MemoryEndpoint(Endpoint):
     """A node's endpoint on a :class:`MemoryNetwork`."""
 
     def __init__(self, net: MemoryNetwork, node: int | str) -> None:
-        super().__init__(node, net.run, net.key)
+        super().__init__(node, net.run, net.key[node] if isinstance(net.key, dict)
+                         else net.key)
         self.net = net
 
     def _put(self, dest: int | str, data: bytes) -> None:

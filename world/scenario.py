@@ -315,6 +315,9 @@ class CommsParams(_Section):
     control_deadline: float = _f(120.0, "s", "wall-clock wait for an agent's control; a "
                                  "missing control keeps the previous one", lo=0.0,
                                  lo_open=True)
+    auth: str = _f("ed25519", "", "how messages are signed: each member with its own Ed25519 "
+                   "key (nobody can sign as another; about 0.2 ms a message more), or one "
+                   "HMAC key the whole run shares (faster)", choices=("ed25519", "hmac"))
     partition_wait: float = _f(60.0, "s", "wall-clock wait, once a member's liveliness "
                                "token is gone while its process may live on (another host, "
                                "a cut link), before it is declared down; a process found dead "

@@ -24,7 +24,8 @@ from world.scenario import Scenario, with_overrides
 SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
          "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
          "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
-         "team.start_y": 60.0, "team.spacing": 80.0}
+         "team.start_y": 60.0, "team.spacing": 80.0,
+         "comms.auth": "hmac"}   # messages forged with the shared key (Ed25519: test_keys.py)
 SPEC = SensorSpec("bearing", 0.1, 0.05, 100.0, math.pi / 4)
 
 

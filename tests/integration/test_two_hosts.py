@@ -95,6 +95,7 @@ def _two_host_run(tmp_path: Path, hosts, cut_s: float = 0.0) -> tuple[Path, list
             if line.startswith("  searchtrack agent "):
                 cmd = shlex.split(line)
                 assert "--key-file" in cmd and "SEARCHTRACK_KEY" not in line
+                assert '"private"' not in line
                 agent = subprocess.Popen(["ip", "netns", "exec", na,
                                           str(BIN / "searchtrack"), *cmd[1:]], cwd=out,
                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -134,13 +135,15 @@ def _no_message_lost_or_taken_twice(out: Path) -> None:
 
 def test_two_namespaces_give_the_memory_run(tmp_path, hosts):
     out, console = _two_host_run(tmp_path, hosts)
-    assert any("Copy" in c and "run.key" in c for c in console)
+    assert any("Copy" in c and "agent1.key" in c for c in console)
     assert (out / "steps.jsonl").read_bytes() == \
         (tmp_path / "memory" / "steps.jsonl").read_bytes()
     _no_message_lost_or_taken_twice(out)
-    assert oct((out / "run.key").stat().st_mode & 0o777) == "0o600"
-    key = (out / "run.key").read_text().strip()
-    assert all(key not in f.read_text() for f in (out / "logs").glob("*.log"))
+    assert oct((out / "agent1.key").stat().st_mode & 0o777) == "0o600"
+    assert not (out / "agent0.key").exists()      # a local agent's key never touches disk
+    key = json.loads((out / "agent1.key").read_text())
+    assert key["node"] == 1 and set(key["public"]) == {"world", "0", "1"}
+    assert all(key["private"] not in f.read_text() for f in (out / "logs").glob("*.log"))
 
 
 def test_a_15_s_cut_past_the_lease_is_recovered(tmp_path, hosts):

@@ -1,0 +1,113 @@
+"""Transport security for runs across hosts: a certificate authority of the run's own and a
+certificate for the world and each agent (``searchtrack keys --out DIR``), for Zenoh's TLS
+with mutual authentication (``searchtrack run --tls DIR``).
+
+Every session then proves its identity to the router before it can say anything: a session
+without a certificate signed by this CA (a rogue process on the network, or on loopback)
+cannot join the run at all, whatever it would publish. The certificates' common names are
+``world`` and ``agent<j>``. Keys are ECDSA P-256 (what every TLS stack takes); private keys
+are written with mode 600, and the CA's own key stays in DIR to make more certificates later.
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+from pathlib import Path
+
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+__all__ = ["make_certificates", "member_name", "tls_settings"]
+
+_DAYS = 365
+
+
+def member_name(node: int | str) -> str:
+    """The common name of a member's certificate: ``world`` or ``agent<j>``."""
+    return "world" if node == "world" else f"agent{int(node)}"
+
+
+def _name(cn: str) -> x509.Name:
+    return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+
+def _write_key(key, path: Path) -> None:
+    path.touch(mode=0o600)
+    path.chmod(0o600)
+    path.write_bytes(key.private_bytes(serialization.Encoding.PEM,
+                                       serialization.PrivateFormat.PKCS8,
+                                       serialization.NoEncryption()))
+
+
+def _san(host: str) -> x509.GeneralName:
+    try:
+        return x509.IPAddress(ipaddress.ip_address(host))
+    except ValueError:
+        return x509.DNSName(host)
+
+
+def make_certificates(out: str | Path, n_agents: int, hosts: list[str] | None = None) -> dict:
+    """Write ``ca.pem`` (+ ``ca.key``), ``world.pem``/``world.key`` (valid for ``localhost``,
+    127.0.0.1 and every name or address in ``hosts``: where agents will reach the world) and
+    ``agent<j>.pem``/``agent<j>.key`` for j < ``n_agents`` into ``out``; returns name -> path
+    of what it wrote."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    now = datetime.datetime.now(datetime.UTC)
+    start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=_DAYS)
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca = (x509.CertificateBuilder().subject_name(_name("searchtrack run CA"))
+          .issuer_name(_name("searchtrack run CA")).public_key(ca_key.public_key())
+          .serial_number(x509.random_serial_number()).not_valid_before(start)
+          .not_valid_after(end)
+          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True,
+                                       crl_sign=True, content_commitment=False,
+                                       key_encipherment=False, data_encipherment=False,
+                                       key_agreement=False, encipher_only=False,
+                                       decipher_only=False), critical=True)
+          .sign(ca_key, hashes.SHA256()))
+    written = {"ca": out / "ca.pem"}
+    (out / "ca.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    _write_key(ca_key, out / "ca.key")
+    names = {"world": ["localhost", "127.0.0.1", *(hosts or [])]}
+    names.update({member_name(j): [member_name(j)] for j in range(n_agents)})
+    for cn, sans in names.items():
+        key = ec.generate_private_key(ec.SECP256R1())
+        cert = (x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(ca.subject)
+                .public_key(key.public_key()).serial_number(x509.random_serial_number())
+                .not_valid_before(start).not_valid_after(end)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None),
+                               critical=True)
+                .add_extension(x509.SubjectAlternativeName([_san(h) for h in
+                                                            dict.fromkeys(sans)]),
+                               critical=False)
+                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                      ExtendedKeyUsageOID.CLIENT_AUTH]),
+                               critical=False)
+                .sign(ca_key, hashes.SHA256()))
+        (out / f"{cn}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+        _write_key(key, out / f"{cn}.key")
+        written[cn] = out / f"{cn}.pem"
+    return written
+
+
+def tls_settings(directory: str | Path, node: int | str, listen: bool) -> dict:
+    """The Zenoh settings (slash path -> value) for ``node``'s session with the certificates
+    in ``directory``: mutual TLS, the run's CA as the only root; ValueError naming a missing
+    file."""
+    d = Path(directory)
+    cn = member_name(node)
+    files = {"ca": d / "ca.pem", "cert": d / f"{cn}.pem", "key": d / f"{cn}.key"}
+    for what, path in files.items():
+        if not path.exists():
+            raise ValueError(f"--tls {directory}: no {path.name} there (the {what} of {cn}; "
+                             f"make them with searchtrack keys --out {directory})")
+    side = "listen" if listen else "connect"
+    return {"transport/link/tls/root_ca_certificate": str(files["ca"]),
+            f"transport/link/tls/{side}_certificate": str(files["cert"]),
+            f"transport/link/tls/{side}_private_key": str(files["key"]),
+            "transport/link/tls/enable_mtls": True}
