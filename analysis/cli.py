@@ -131,7 +131,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                         printer=lambda s: print(s, flush=True),
                                         zenoh_config=args.zenoh_config,
                                         restart=args.restart, resume=resume is not None,
-                                        listen=args.listen, local_agents=args.local_agents)
+                                        listen=args.listen, local_agents=args.local_agents,
+                                        tls=args.tls)
     if summary is not None:
         print(final_line(summary, args.out, transport))
     return code
@@ -210,14 +211,15 @@ def _cmd_world(args: argparse.Namespace) -> int:
 
     return world_main(args.config, args.run_id, args.listen, args.out, args.zenoh_config,
                       plot=not args.no_plot, expect=args.expect,
-                      hello_timeout=args.hello_timeout)
+                      hello_timeout=args.hello_timeout, tls=args.tls)
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
     from analysis.processes import agent_main
 
     return agent_main(args.id, args.config, args.run_id, args.connect, args.zenoh_config,
-                      rejoin=args.rejoin, resync=args.resync, key_file=args.key_file)
+                      rejoin=args.rejoin, resync=args.resync, key_file=args.key_file,
+                      tls=args.tls)
 
 
 def _cmd_figures_planner(args: argparse.Namespace) -> int:
@@ -258,6 +260,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.json:
         bench.write_json(result, args.json)
         print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_keys(args: argparse.Namespace) -> int:
+    from comms.certs import make_certificates
+
+    written = make_certificates(args.out, args.agents, args.host)
+    print(f"wrote to {args.out}: {', '.join(p.name for p in written.values())} (and their "
+          f".key files, mode 600; ca.key signs more certificates, keep it here)")
     return 0
 
 
@@ -323,6 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
             cmd.add_argument("--listen", metavar="tcp/ADDR:PORT",
                              help="the world's endpoint, for agents on other hosts (default: "
                              "a free port on 127.0.0.1)")
+            cmd.add_argument("--tls", type=Path, metavar="DIR",
+                             help="every session over mutual TLS with the run's certificates "
+                             "in DIR (make them with searchtrack keys); endpoints tls/ADDR:PORT")
             cmd.add_argument("--local-agents", type=int, metavar="K",
                              help="start agents 0 .. K-1 here and print the command for each "
                              "of the others, to run on another host (default: all here)")
@@ -373,6 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
     world.add_argument("--expect", type=Path, metavar="LOG",
                        help="a resumed run: the interrupted steps.jsonl each re-run step must "
                        "equal byte for byte")
+    world.add_argument("--tls", type=Path, metavar="DIR",
+                       help="mutual TLS with the certificates in DIR (searchtrack keys)")
     world.add_argument("--hello-timeout", type=float, metavar="S",
                        help="wait this long for every agent's hello (default 120 s)")
     world.set_defaults(func=_cmd_world)
@@ -390,6 +406,9 @@ def build_parser() -> argparse.ArgumentParser:
     agent.add_argument("--key-file", type=Path, metavar="FILE",
                        help="the run's key (the run directory's run.key, copied here), instead "
                        "of the SEARCHTRACK_KEY environment variable")
+    agent.add_argument("--tls", type=Path, metavar="DIR",
+                       help="mutual TLS: DIR holds ca.pem and this agent's agent<J>.pem and "
+                       "agent<J>.key (searchtrack keys)")
     agent.add_argument("--resync", action="store_true",
                        help="restarted after a crash: ask the world for the step to rejoin at, "
                        "and a teammate for the belief to go on from")
@@ -453,6 +472,16 @@ def build_parser() -> argparse.ArgumentParser:
     planner.add_argument("--steps", type=_positive_int, default=40,
                          help="steps of each Fig. 6-8 run (default: 40)")
     planner.set_defaults(func=_cmd_figures_planner)
+
+    keys = sub.add_parser("keys", help="a certificate authority and certificates for the world "
+                          "and each agent, for runs over mutual TLS (run --tls DIR)")
+    keys.add_argument("--out", type=Path, required=True, help="the folder to write them to")
+    keys.add_argument("--agents", type=_positive_int, default=2,
+                      help="certificates for agents 0 .. N-1 (default 2)")
+    keys.add_argument("--host", action="append", default=[], metavar="NAME_OR_ADDR",
+                      help="a name or address the agents will reach the world at (repeat; "
+                      "localhost and 127.0.0.1 are always in)")
+    keys.set_defaults(func=_cmd_keys)
 
     config = sub.add_parser("config", help="print the fully resolved scenario as TOML")
     config.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")

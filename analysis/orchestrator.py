@@ -60,9 +60,11 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
 
 
 def parse_tcp(endpoint: str) -> tuple[str, int]:
-    """(host, port) of a ``tcp/HOST:PORT`` endpoint; ValueError naming it otherwise."""
-    if not endpoint.startswith("tcp/") or ":" not in endpoint[4:]:
-        raise ValueError(f"--listen = {endpoint!r}: must be tcp/HOST:PORT")
+    """(host, port) of a ``tcp/HOST:PORT`` or ``tls/HOST:PORT`` endpoint; ValueError naming
+    it otherwise."""
+    if not endpoint.startswith(("tcp/", "tls/")) or ":" not in endpoint[4:]:
+        raise ValueError(f"--listen = {endpoint!r}: must be tcp/HOST:PORT (or tls/HOST:PORT "
+                         f"with --tls)")
     host, _, port = endpoint[4:].rpartition(":")
     if not port.isdigit() or not 0 < int(port) < 65536 or not host:
         raise ValueError(f"--listen = {endpoint!r}: must be tcp/HOST:PORT with a port in "
@@ -123,14 +125,16 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                     printer=print, zenoh_config: str | None = None,
                     plot: bool = True, restart: int = 3,
                     resume: bool = False, listen: str | None = None,
-                    local_agents: int | None = None) -> tuple[int, dict | None]:
+                    local_agents: int | None = None,
+                    tls: str | Path | None = None) -> tuple[int, dict | None]:
     """Run ``scenario`` as processes; returns (exit code, summary or None). ``plot``: the
     world process draws ``run.png``; ``restart``: how many times an agent that dies is
     started again before its death fails the run; ``resume``: ``out`` holds an interrupted
     run (:func:`prepare_resume`): the re-run must equal its log; ``listen`` (tcp/ADDR:PORT)
     and ``local_agents`` K: the world listens there and only agents 0 .. K-1 start here, the
     command for each of the others, to run on another host, is printed (the run's key is in
-    ``run.key`` in the run directory, never on a command line)."""
+    ``run.key`` in the run directory, never on a command line); ``tls``: a folder of the
+    run's certificates (``searchtrack keys``): every session uses mutual TLS."""
     t_start = time.monotonic()
     out = Path(out)
     restarts: list[dict] = []
@@ -149,6 +153,18 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     if local < m and listen is None:
         raise ConfigError(f"--local-agents {local}: agents on other hosts need the world's "
                           f"endpoint, --listen tcp/ADDR:PORT")
+    scheme = "tls" if tls else "tcp"
+    if listen is not None and not listen.startswith(scheme + "/"):
+        raise ConfigError(f"--listen = {listen!r}: {'with' if tls else 'without'} --tls the "
+                          f"endpoint must be {scheme}/ADDR:PORT")
+    if tls is not None:
+        from comms.certs import tls_settings
+
+        for node in ["world", *range(local)]:
+            try:
+                tls_settings(tls, node, listen=node == "world")
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
     run_id, key = new_run()
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png", "processes.json",
@@ -156,7 +172,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         (out / stale).unlink(missing_ok=True)
     config = out / "config.toml"
     config.write_text(dump_scenario(scenario))
-    endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
+    endpoint = listen or f"{scheme}/127.0.0.1:{free_port()}"
     # the run's keys: every member's own Ed25519 keyring (comms/keys.py), or one HMAC key
     rings = make_keyrings(m) if scenario.comms.auth == "ed25519" else None
 
@@ -174,6 +190,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     env = dict(os.environ, **{PARENT_ENV: str(os.getpid()), T0_ENV: repr(t_start)})
     base = [sys.executable, "-m", "analysis.cli"]
     extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
+    if tls is not None:
+        extra += ["--tls", str(Path(tls).resolve())]
     no_plot = [] if plot else ["--no-plot"]
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -217,10 +235,15 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
             printer(f"waiting for agents {local} .. {m - 1} from other hosts (10 min). Copy "
                     f"{config} and the key file ({', '.join(names)} in {out}) there, then "
                     f"run one command per agent:")
+            if tls is not None:
+                printer(f"and, from {tls}, ca.pem and each agent's agent<j>.pem and "
+                        f"agent<j>.key into a folder certs/ beside them")
+            remote = ["--zenoh-config", zenoh_config] if zenoh_config else []
+            remote += ["--tls", "certs"] if tls is not None else []
             for j in range(local, m):
                 printer("  searchtrack agent " + " ".join(
                     ["--id", str(j), "--config", "config.toml", "--key-file", key_name(j),
-                     "--run-id", run_id, "--connect", endpoint, *extra]))
+                     "--run-id", run_id, "--connect", endpoint, *remote]))
         offset, done = 0, 0
         progress = Progress(scenario.run.steps, scenario.world.dt, printer, t0)
         outages = Outages.of(scenario)

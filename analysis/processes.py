@@ -34,7 +34,7 @@ def _terminate_on_sigterm() -> None:
 def world_main(config: Path, run_id: str, listen: str, out: Path,
                zenoh_config: str | None = None, wait_timeout: float = 120.0,
                plot: bool = True, expect: Path | None = None,
-               hello_timeout: float | None = None) -> int:
+               hello_timeout: float | None = None, tls: Path | None = None) -> int:
     """The world process: a Zenoh router, the world core, the run's log and summary (and
     ``run.png`` if ``plot``); ``expect``: the interrupted log a resumed run must equal."""
     from comms.zenoh_transport import ZenohEndpoint, make_config
@@ -44,7 +44,8 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
     t0 = time.perf_counter()
     t_mono = time.monotonic()
     ep = ZenohEndpoint("world", run_id, run_key(),
-                       make_config("router", listen=[listen], config_file=zenoh_config))
+                       make_config("router", listen=[listen], config_file=zenoh_config,
+                                   tls=(tls, "world") if tls else None))
     rt = WorldRuntime(WorldCore(scenario), ep, out, wait_timeout=wait_timeout,
                       alive=child_alive,
                       expected=read_complete_lines(expect) if expect else None,
@@ -74,7 +75,8 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
 
 def agent_main(agent: int, config: Path, run_id: str, connect: str,
                zenoh_config: str | None = None, wait_timeout: float = 120.0,
-               rejoin: int = 0, resync: bool = False, key_file: Path | None = None) -> int:
+               rejoin: int = 0, resync: bool = False, key_file: Path | None = None,
+               tls: Path | None = None) -> int:
     """An agent process: a Zenoh client, the agent core and its runtime (``rejoin`` k > 0:
     the agent restarted after its outage of ``[faults]``, back at step k; ``resync``:
     restarted after a crash, back at the step the world names)."""
@@ -98,7 +100,8 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     # its predecessor's traffic from the publishers' caches; it gets what it needs by the
     # rejoin (world/faults.py) instead
     ep = ZenohEndpoint(agent, run_id, key,
-                       make_config("client", connect=[connect], config_file=zenoh_config),
+                       make_config("client", connect=[connect], config_file=zenoh_config,
+                                   tls=(tls, agent) if tls else None),
                        recover=not (rejoin or resync))
     rt = AgentRuntime(build_agent(scenario, agent, restart=rejoin), ep, link_limits(scenario),
                       scenario.seed, wait_timeout, alive=child_alive, start_step=rejoin,

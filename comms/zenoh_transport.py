@@ -40,10 +40,12 @@ HEARTBEAT = 0.5         # [s] how often a publisher tells its last sequence numb
 
 
 def make_config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None,
-                config_file: str | None = None) -> zenoh.Config:
+                config_file: str | None = None,
+                tls: tuple[str | Path, int | str] | None = None) -> zenoh.Config:
     """A Zenoh config: ``mode`` with explicit endpoints, multicast scouting off and shared
-    memory off; a JSON5 ``config_file`` then overrides only the settings it names (e.g. TLS,
-    a lease, a different endpoint), leaf by leaf."""
+    memory off; ``tls`` (certificate folder, node): mutual TLS with the run's certificates
+    (comms/certs.py); a JSON5 ``config_file`` then overrides only the settings it names (a
+    lease, a different endpoint), leaf by leaf."""
     import json
 
     conf = zenoh.Config()
@@ -54,6 +56,11 @@ def make_config(mode: str, listen: list[str] | None = None, connect: list[str] |
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if tls is not None:
+        from comms.certs import tls_settings
+
+        for path, value in tls_settings(tls[0], tls[1], listen=bool(listen)).items():
+            conf.insert_json5(path, json.dumps(value))
     if config_file:
         zenoh.Config.from_file(config_file)      # Zenoh's own check of the file, its errors
         for path, value in _leaves(read_json5(Path(config_file).read_text())):

@@ -77,15 +77,18 @@ def hosts():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
-def _two_host_run(tmp_path: Path, hosts, cut_s: float = 0.0) -> tuple[Path, list[str]]:
+def _two_host_run(tmp_path: Path, hosts, cut_s: float = 0.0,
+                  tls: Path | None = None) -> tuple[Path, list[str]]:
     nw, na, addr_w, vw = hosts
     sc = with_overrides(Scenario(), SC)
     (tmp_path / "sc.toml").write_text(dump_scenario(sc))
     out = tmp_path / "run"
+    scheme = "tls" if tls else "tcp"
     world = subprocess.Popen(
         ["ip", "netns", "exec", nw, str(BIN / "searchtrack"), "run", "--scenario",
-         str(tmp_path / "sc.toml"), "--out", str(out), "--listen", f"tcp/{addr_w}:7447",
-         "--local-agents", "1", "--timeout", "150"],
+         str(tmp_path / "sc.toml"), "--out", str(out), "--listen", f"{scheme}/{addr_w}:7447",
+         "--local-agents", "1", "--timeout", "150",
+         *(["--tls", str(tls)] if tls else [])],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     console: list[str] = []
     agent = None
@@ -94,6 +97,10 @@ def _two_host_run(tmp_path: Path, hosts, cut_s: float = 0.0) -> tuple[Path, list
             console.append(line.rstrip())
             if line.startswith("  searchtrack agent "):
                 cmd = shlex.split(line)
+                if tls:            # what the printed instructions say to copy
+                    (out / "certs").mkdir()
+                    for name in ("ca.pem", "agent1.pem", "agent1.key"):
+                        shutil.copy(tls / name, out / "certs" / name)
                 assert "--key-file" in cmd and "SEARCHTRACK_KEY" not in line
                 assert '"private"' not in line
                 agent = subprocess.Popen(["ip", "netns", "exec", na,
@@ -151,3 +158,41 @@ def test_a_15_s_cut_past_the_lease_is_recovered(tmp_path, hosts):
     assert (out / "steps.jsonl").read_bytes() == \
         (tmp_path / "memory" / "steps.jsonl").read_bytes()
     _no_message_lost_or_taken_twice(out)
+
+
+def test_over_mutual_tls_and_a_rogue_from_the_other_namespace_cannot_join(tmp_path, hosts):
+    """``searchtrack keys`` for the world's address, then the two-namespace run over TLS:
+    the remote agent follows the printed instructions, the log is the memory run's; a
+    session from the agent's namespace with no certificate of the run is refused."""
+    nw, na, addr_w, _ = hosts
+    certs = tmp_path / "certs"
+    subprocess.run([str(BIN / "searchtrack"), "keys", "--out", str(certs), "--agents", "2",
+                    "--host", addr_w], check=True, capture_output=True)
+    out, console = _two_host_run(tmp_path, hosts, tls=certs)
+    assert any("into a folder certs/" in c for c in console)
+    assert (out / "steps.jsonl").read_bytes() == \
+        (tmp_path / "memory" / "steps.jsonl").read_bytes()
+    _no_message_lost_or_taken_twice(out)
+    listener = subprocess.Popen(
+        ["ip", "netns", "exec", nw, sys.executable, "-c",
+         "import sys, time, zenoh\n"
+         "from comms.zenoh_transport import make_config\n"
+         f"s = zenoh.open(make_config('router', listen=['tls/{addr_w}:7448'], "
+         f"tls=({str(certs)!r}, 'world')))\n"
+         "print('up', flush=True); time.sleep(30)"],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert listener.stdout.readline().strip() == "up"
+        rogue = subprocess.run(
+            ["ip", "netns", "exec", na, sys.executable, "-c",
+             "import json, zenoh\n"
+             "from comms.zenoh_transport import make_config\n"
+             f"c = make_config('client', connect=['tls/{addr_w}:7448'])\n"
+             "c.insert_json5('transport/link/tls/root_ca_certificate', "
+             f"json.dumps({str(certs / 'ca.pem')!r}))\n"
+             "try:\n    zenoh.open(c)\nexcept zenoh.ZError as e:\n    print('refused', e)\n"],
+            capture_output=True, text=True, timeout=60)
+        assert rogue.stdout.startswith("refused Unable to connect"), rogue.stdout + rogue.stderr
+    finally:
+        listener.kill()
+        listener.wait()
