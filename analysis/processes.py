@@ -43,9 +43,13 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
     scenario = load_scenario(config)
     t0 = time.perf_counter()
     t_mono = time.monotonic()
+    from comms.certs import access_control
+
+    # over TLS, what each authenticated agent may send (comms/certs.py)
+    access = access_control(f"searchtrack/{run_id}", scenario.team.agents) if tls else None
     ep = ZenohEndpoint("world", run_id, run_key(),
                        make_config("router", listen=[listen], config_file=zenoh_config,
-                                   tls=(tls, "world") if tls else None))
+                                   tls=(tls, "world") if tls else None, access=access))
     rt = WorldRuntime(WorldCore(scenario), ep, out, wait_timeout=wait_timeout,
                       alive=child_alive,
                       expected=read_complete_lines(expect) if expect else None,

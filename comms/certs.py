@@ -20,7 +20,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-__all__ = ["make_certificates", "member_name", "tls_settings"]
+__all__ = ["access_control", "make_certificates", "member_name", "tls_settings"]
 
 _DAYS = 365
 
@@ -111,3 +111,39 @@ def tls_settings(directory: str | Path, node: int | str, listen: bool) -> dict:
             f"transport/link/tls/{side}_certificate": str(files["cert"]),
             f"transport/link/tls/{side}_private_key": str(files["key"]),
             "transport/link/tls/enable_mtls": True}
+
+
+_ALL = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+        "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+
+
+def access_control(prefix: str, n_agents: int) -> dict:
+    """The world router's access-control list for a run over mutual TLS: what reaches the
+    router from agent j's session (its certificate's common name ``agent<j>``) may only be
+    publications on the run's message keys (``<prefix>/to/...``) and a liveliness token of
+    its own (``<prefix>/alive/a<j>/...``); subscriptions and the recovery's queries and
+    replies are let through. Everything else an agent sends is denied: a token in the
+    world's or a teammate's name, a publication outside the run's keys. (Who a message is
+    from is the signatures' business: the keys name the receiver.)"""
+    rules = [
+        {"id": "send", "messages": ["put", "delete"], "flows": ["ingress"],
+         "permission": "allow",   # (and the advanced publishers' heartbeats, @adv)
+         "key_exprs": [f"{prefix}/to/**", f"{prefix}/to/**/@adv/**"]},
+        {"id": "listen", "messages": ["declare_subscriber", "declare_liveliness_subscriber",
+                                      "query", "reply", "declare_queryable",
+                                      "liveliness_query"],
+         "flows": ["ingress"], "permission": "allow",
+         "key_exprs": ["**", "**/@adv/**", "@adv/**"]},
+        {"id": "deliver", "messages": _ALL, "flows": ["egress"], "permission": "allow",
+         "key_exprs": ["**", "**/@adv/**", "@adv/**"]},
+    ]
+    subjects, policies = [], []
+    for j in range(n_agents):
+        rules.append({"id": f"token{j}", "messages": ["liveliness_token"],
+                      "flows": ["ingress"], "permission": "allow",
+                      "key_exprs": [f"{prefix}/alive/a{j}/**"]})
+        subjects.append({"id": f"agent{j}", "cert_common_names": [member_name(j)]})
+        policies.append({"rules": ["send", "listen", "deliver", f"token{j}"],
+                         "subjects": [f"agent{j}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}

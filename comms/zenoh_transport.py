@@ -41,11 +41,13 @@ HEARTBEAT = 0.5         # [s] how often a publisher tells its last sequence numb
 
 def make_config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None,
                 config_file: str | None = None,
-                tls: tuple[str | Path, int | str] | None = None) -> zenoh.Config:
+                tls: tuple[str | Path, int | str] | None = None,
+                access: dict | None = None) -> zenoh.Config:
     """A Zenoh config: ``mode`` with explicit endpoints, multicast scouting off and shared
     memory off; ``tls`` (certificate folder, node): mutual TLS with the run's certificates
-    (comms/certs.py); a JSON5 ``config_file`` then overrides only the settings it names (a
-    lease, a different endpoint), leaf by leaf."""
+    (comms/certs.py); ``access``: an access-control list (:func:`comms.certs.access_control`);
+    a JSON5 ``config_file`` then overrides only the settings it names (a lease, a different
+    endpoint), leaf by leaf."""
     import json
 
     conf = zenoh.Config()
@@ -61,6 +63,8 @@ def make_config(mode: str, listen: list[str] | None = None, connect: list[str] |
 
         for path, value in tls_settings(tls[0], tls[1], listen=bool(listen)).items():
             conf.insert_json5(path, json.dumps(value))
+    if access is not None:
+        conf.insert_json5("access_control", json.dumps(access))
     if config_file:
         zenoh.Config.from_file(config_file)      # Zenoh's own check of the file, its errors
         for path, value in _leaves(read_json5(Path(config_file).read_text())):

@@ -74,3 +74,44 @@ def test_a_run_over_mutual_tls_equals_the_memory_run(certs, tmp_path):
         (tmp_path / "memory" / "steps.jsonl").read_bytes()
     assert main(["run", "--tls", str(certs), "--listen", "tcp/127.0.0.1:7447",
                  "--steps", "2", "--out", str(tmp_path / "bad")]) == 2
+
+
+def test_the_access_control_list_holds_an_agent_to_its_own_identity(certs):
+    """Over mutual TLS the world's router lets agent 0 publish on the run's message keys and
+    hold its own liveliness token, and nothing else: a token in the world's or agent 1's
+    name, or a publication outside the run's keys, never reaches the router."""
+    import time
+
+    from comms.certs import access_control
+
+    prefix = "searchtrack/aclrun000000"
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    conf = make_config("router", listen=[endpoint], tls=(certs, "world"))
+    conf.insert_json5("access_control", json.dumps(access_control(prefix, 2)))
+    router = zenoh.open(conf)
+    puts: list[str] = []
+    tokens: list[str] = []
+    subs = [router.declare_subscriber("searchtrack/**", lambda s: puts.append(str(s.key_expr))),
+            router.liveliness().declare_subscriber(
+                "searchtrack/**", lambda s: tokens.append(str(s.key_expr)))]
+    agent = zenoh.open(make_config("client", connect=[endpoint], tls=(certs, 0)))
+    try:
+        time.sleep(0.3)
+        for key in (f"{prefix}/to/world", f"{prefix}/to/team", f"{prefix}/alive/a0/h/1",
+                    "searchtrack/otherrun0000/to/world"):
+            agent.put(key, b"x")
+        held = [agent.liveliness().declare_token(f"{prefix}/alive/{who}/h/1")
+                for who in ("a0", "world", "a1")]
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and (len(puts) < 2 or not tokens):
+            time.sleep(0.05)
+        time.sleep(0.5)            # what is denied would have come by now
+        assert sorted(puts) == [f"{prefix}/to/team", f"{prefix}/to/world"]
+        assert tokens == [f"{prefix}/alive/a0/h/1"]
+        for t in held:
+            t.undeclare()
+    finally:
+        agent.close()
+        for s in subs:
+            s.undeclare()
+        router.close()

@@ -196,3 +196,15 @@ def test_over_mutual_tls_and_a_rogue_from_the_other_namespace_cannot_join(tmp_pa
     finally:
         listener.kill()
         listener.wait()
+
+
+def test_a_15_s_cut_over_tls_with_access_control_is_recovered(tmp_path, hosts):
+    """The cut again, over mutual TLS with the world's access-control list on: the TLS
+    session comes back, and the recovery's queries and replies pass the list."""
+    certs = tmp_path / "certs"
+    subprocess.run([str(BIN / "searchtrack"), "keys", "--out", str(certs), "--agents", "2",
+                    "--host", hosts[2]], check=True, capture_output=True)
+    out, _ = _two_host_run(tmp_path, hosts, cut_s=15.0, tls=certs)
+    assert (out / "steps.jsonl").read_bytes() == \
+        (tmp_path / "memory" / "steps.jsonl").read_bytes()
+    _no_message_lost_or_taken_twice(out)
