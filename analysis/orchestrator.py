@@ -188,7 +188,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         key_file.chmod(0o600)
         key_file.write_text(secret(j) + "\n")
     env = dict(os.environ, **{PARENT_ENV: str(os.getpid()), T0_ENV: repr(t_start)})
-    base = [sys.executable, "-m", "analysis.cli"]
+    # -P: the installed package, never a folder of the same name where the run starts
+    base = [sys.executable, "-P", "-m", "analysis.cli"]
     extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
     if tls is not None:
         extra += ["--tls", str(Path(tls).resolve())]

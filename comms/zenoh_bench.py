@@ -132,7 +132,7 @@ def echo_main(mode: str, connect: str, run: str, key_hex: str) -> None:
 def _peer(mode: str, endpoint: str, run: str, key: bytes) -> subprocess.Popen:
     code = ("from comms.zenoh_bench import echo_main; "
             f"echo_main({mode!r}, {endpoint!r}, {run!r}, {key.hex()!r})")
-    return subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL)
+    return subprocess.Popen([sys.executable, "-P", "-c", code], stdin=subprocess.DEVNULL)
 
 
 def _measure(send, recv, messages: int, pings: int, what: str, lossy: bool = False) -> dict:
@@ -275,7 +275,7 @@ def bench_liveliness(port_of, run: str, kills: int = 20) -> dict:
             if my_mode == "router":
                 me = ZenohEndpoint(my_node, run, b"k" * 32,
                                    make_config("router", listen=[endpoint]))
-            child = subprocess.Popen([sys.executable, "-c", _TOKEN_CHILD, child_node,
+            child = subprocess.Popen([sys.executable, "-P", "-c", _TOKEN_CHILD, child_node,
                                       child_mode, endpoint, run], stdout=subprocess.PIPE,
                                      text=True)
             try:
