@@ -138,6 +138,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return code
 
 
+EXIT_RUNS_FAILED = 3     # `study`: some of its runs failed
+
+
 def _cmd_study(args: argparse.Namespace) -> int:
     from analysis.study import load_study, run_study
 
@@ -152,6 +155,11 @@ def _cmd_study(args: argparse.Namespace) -> int:
     rows = run_study(study, out, args.workers, args.transport, progress, args.executor)
     failed = sum(r["status"] != "ok" for r in rows)
     print(f"wrote {out}/runs.csv and steps.csv: {len(rows)} runs, {failed} failed")
+    if failed:
+        print(f"error: {failed} of {len(rows)} runs failed (each run's error.txt under "
+              f"{out}/runs says why; the others are kept, and a rerun resumes)",
+              file=sys.stderr)
+        return EXIT_RUNS_FAILED
     return 0
 
 
@@ -284,6 +292,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="searchtrack",
         description="Cooperative search and tracking by a team of UAVs with bearing-only "
                     "cameras, minimising expected entropy over a receding horizon.")
+    from analysis.provenance import package_version
+
+    parser.add_argument("--version", action="version",
+                        version=f"searchtrack {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     figures = sub.add_parser("figures", help="reproduce the paper's figures")

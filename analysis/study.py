@@ -57,6 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.provenance import versions
 from analysis.search import detection_hazards, footprints, search_metrics
 from world.footprint import inside_footprint
 from world.scenario import (
@@ -450,4 +451,4 @@ def _write_tables(study: Study, out: Path, jobs: dict[str, dict], entries: list,
          "transport": next(iter(jobs.values()))["transport"] if jobs else study.transport,
          "bound_check": study.bound_check, "search": study.search, "runs": len(jobs),
          "rows": len(rows),
-         "failed": sum(r["status"] != "ok" for r in rows)}, indent=2))
+         "failed": sum(r["status"] != "ok" for r in rows), "versions": versions()}, indent=2))

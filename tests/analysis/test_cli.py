@@ -91,3 +91,21 @@ def test_default_scenario_round_trips() -> None:
     from world.scenario import Scenario, load_scenario
 
     assert load_scenario(ROOT / "scenarios" / "default.toml") == Scenario()
+
+
+def test_version_and_the_records_of_what_a_result_was_made_with(tmp_path, capsys):
+    """``--version`` prints the package's version; a run's summary.json records it with the
+    git commit (in a checkout) and the versions of Python and the libraries (issue 12)."""
+    import json
+    from importlib import metadata
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"searchtrack {metadata.version('searchtrack')}"
+    assert main(["sim", "--steps", "2", "--set", "planner.budget=4", "--out",
+                 str(tmp_path / "run")]) == 0
+    v = json.loads((tmp_path / "run" / "summary.json").read_text())["versions"]
+    assert v["searchtrack"] == metadata.version("searchtrack")
+    assert v["numpy"] == np.__version__ and v["eclipse-zenoh"] and v["msgpack"] and v["python"]
+    assert v["git_commit"] is None or len(v["git_commit"].split("+")[0]) == 40

@@ -38,6 +38,10 @@ def test_smoke_study_writes_tidy_tables_and_resumes(tmp_path):
     assert all(r["resumed"] == 1 for r in again)
     assert {p: p.stat().st_mtime_ns for p in logs} == logs
     assert _rows(tmp_path / "runs.csv")[0]["mean_entropy"] == runs[0]["mean_entropy"]
+    import json
+
+    versions = json.loads((tmp_path / "study.json").read_text())["versions"]
+    assert versions["searchtrack"] and versions["numpy"] and versions["python"]
 
 
 def test_study_runs_draw_run_png_only_when_asked(tmp_path):
@@ -76,6 +80,9 @@ def test_failed_run_is_recorded_and_does_not_stop_the_study(tmp_path):
     assert sum(r["status"] == "ok" for r in rows) == 3
     report = write_report(tmp_path).read_text()
     assert "Failed runs" in report and config_hash(victim) in report
+    from analysis.cli import main
+
+    assert main(["study", str(SMOKE), "--out", str(tmp_path), "--workers", "2"]) == 3
 
 
 def test_report_has_means_with_intervals_and_paired_differences(tmp_path):
