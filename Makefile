@@ -13,7 +13,7 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 run: $(VENV)/.installed  ## the main job: the default team over Zenoh (2 UAVs, greedy, bound, N = 3)
-	$(VENV)/bin/searchtrack run --out $(OUT)/run
+	$(VENV)/bin/searchtrack run
 
 figures: $(VENV)/.installed  ## the paper's figures and the prediction-accuracy table
 	$(VENV)/bin/searchtrack figures coupling --out $(OUT)/coupling

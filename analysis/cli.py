@@ -92,6 +92,43 @@ def _scenario_from_args(args: argparse.Namespace) -> Scenario:
         raise ConfigError(text) from None
 
 
+_RUN_FILES = ("config.toml", "steps.jsonl", "summary.json", "timings.jsonl", "logs")
+
+
+def _fresh_run_dir(out: Path | None, overwrite: bool, seed: int) -> Path:
+    """Where a new run goes. ``out`` None: a new ``results/runs/<time>-s<seed>`` (and
+    ``results/latest`` pointing to it). An ``out`` holding an earlier run is refused, naming
+    it, unless ``overwrite`` (then it is cleared); one holding anything else is never
+    cleared."""
+    import shutil
+    import time as time_mod
+
+    if out is None:
+        runs = Path("results") / "runs"
+        stamp = time_mod.strftime("%Y%m%d-%H%M%S")
+        out = runs / f"{stamp}-s{seed}"
+        n = 1
+        while out.exists():
+            n += 1
+            out = runs / f"{stamp}-s{seed}-{n}"
+        out.mkdir(parents=True)
+        latest = Path("results") / "latest"
+        if latest.is_symlink() or not latest.exists():
+            latest.unlink(missing_ok=True)
+            latest.symlink_to(Path("runs") / out.name)
+        return out
+    if out.exists() and any(out.iterdir()):
+        held = [f for f in _RUN_FILES if (out / f).exists()]
+        if not held:
+            raise ConfigError(f"--out {out}: the directory holds files that are not a run's; "
+                              f"choose an empty or new directory")
+        if not overwrite:
+            raise ConfigError(f"--out {out}: holds an earlier run ({', '.join(held)}); choose "
+                              f"another directory, or add --overwrite to replace it")
+        shutil.rmtree(out)
+    return out
+
+
 _SCENARIO_OPTIONS = ("scenario", "agents", "strategy", "coupling", "horizon", "steps", "seed",
                      "budget", "samples", "latency", "jitter", "bandwidth", "loss",
                      "comm_range", "set")
@@ -107,7 +144,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if resume is not None:
         given = [f"--{k.replace('_', '-')}" for k in _SCENARIO_OPTIONS
                  if getattr(args, k, None) is not None]
-        if given or args.out != Path(f"results/{args.command}"):
+        if given or args.out is not None:
             raise ConfigError(f"--resume {resume}: the run goes on with its own config.toml "
                               f"and directory; drop {', '.join(given) or '--out'}")
         scenario, done = prepare_resume(resume)
@@ -119,6 +156,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"interrupted log byte for byte), then going on from step {done}", flush=True)
     else:
         scenario = _scenario_from_args(args)
+        args.out = _fresh_run_dir(args.out, args.overwrite, scenario.seed)
     transport = "memory" if args.command == "sim" else (args.transport
                                                          or scenario.comms.transport)
     progress = Progress(scenario.run.steps, scenario.world.dt)
@@ -355,8 +393,11 @@ def build_parser() -> argparse.ArgumentParser:
             cmd.add_argument("--restart", type=int, default=3, metavar="N",
                              help="start an agent that dies again, at most N times per agent "
                              "(default 3; 0: a dead agent fails the run)")
-        cmd.add_argument("--out", type=Path, default=Path(f"results/{name}"),
-                         help=f"run directory (default: results/{name})")
+        cmd.add_argument("--out", type=Path,
+                         help="run directory, which must not hold a run yet (default: a new "
+                         "results/runs/<time>-<seed>, with results/latest pointing to it)")
+        cmd.add_argument("--overwrite", action="store_true",
+                         help="--out may hold an earlier run: clear it first")
         cmd.set_defaults(func=_cmd_run)
 
     study = sub.add_parser("study", help="run a study: many runs over a grid of factors")

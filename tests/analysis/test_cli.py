@@ -109,3 +109,33 @@ def test_version_and_the_records_of_what_a_result_was_made_with(tmp_path, capsys
     assert v["searchtrack"] == metadata.version("searchtrack")
     assert v["numpy"] == np.__version__ and v["eclipse-zenoh"] and v["msgpack"] and v["python"]
     assert v["git_commit"] is None or len(v["git_commit"].split("+")[0]) == 40
+
+
+def test_a_run_is_never_overwritten_silently(tmp_path, monkeypatch, capsys):
+    """The default output is a new results/runs/<time>-s<seed> each time (results/latest
+    points to the newest), so two runs keep both; --out onto an earlier run is refused
+    naming it (exit 2) unless --overwrite, which clears it first (no stale logs); a folder
+    that is not a run's is never cleared (issue 12)."""
+    monkeypatch.chdir(tmp_path)
+    quick = ["--steps", "2", "--set", "planner.budget=4"]
+    assert main(["sim", *quick]) == 0
+    assert main(["sim", *quick]) == 0
+    runs = sorted((tmp_path / "results" / "runs").iterdir())
+    assert len(runs) == 2 and all((r / "steps.jsonl").exists() for r in runs)
+    latest = tmp_path / "results" / "latest"
+    assert latest.is_symlink() and latest.resolve() == runs[-1].resolve()
+    out = tmp_path / "mine"
+    assert main(["sim", *quick, "--out", str(out)]) == 0
+    (out / "logs").mkdir()
+    (out / "logs" / "stale.log").write_text("from before")
+    capsys.readouterr()
+    assert main(["sim", *quick, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {out}: holds an earlier run" in err and "--overwrite" in err
+    assert main(["sim", *quick, "--out", str(out), "--overwrite"]) == 0
+    assert not (out / "logs" / "stale.log").exists()
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "thesis.tex").write_text("keep me")
+    assert main(["sim", *quick, "--out", str(other), "--overwrite"]) == 2
+    assert (other / "thesis.tex").read_text() == "keep me"
