@@ -129,6 +129,13 @@ def _fresh_run_dir(out: Path | None, overwrite: bool, seed: int) -> Path:
     return out
 
 
+_OPTION_FIELDS = {"agents": "team.agents", "strategy": "team.strategy",
+                  "coupling": "team.coupling", "horizon": "planner.horizon",
+                  "steps": "run.steps", "seed": "seed", "budget": "planner.budget",
+                  "samples": "planner.samples", "latency": "comms.latency",
+                  "jitter": "comms.jitter", "bandwidth": "comms.bandwidth",
+                  "loss": "comms.loss", "comm_range": "comms.comm_range"}
+
 _SCENARIO_OPTIONS = ("scenario", "agents", "strategy", "coupling", "horizon", "steps", "seed",
                      "budget", "samples", "latency", "jitter", "bandwidth", "loss",
                      "comm_range", "set")
@@ -162,8 +169,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     progress = Progress(scenario.run.steps, scenario.world.dt)
 
     if transport == "memory":
-        summary = run_team(scenario, args.out, progress=progress, resume=resume is not None)
-        code = 0
+        from world.runtime import RunTimeout
+
+        try:
+            summary = run_team(scenario, args.out, progress=progress,
+                               resume=resume is not None, timeout=args.timeout)
+            code = 0
+        except RunTimeout as exc:
+            print(f"error: {exc} (--timeout {args.timeout:g} s); the log is complete up to "
+                  f"the step before", file=sys.stderr)
+            summary, code = None, 4
     else:
         code, summary = run_distributed(scenario, args.out, timeout=args.timeout,
                                         printer=lambda s: print(s, flush=True),
@@ -183,6 +198,18 @@ def _cmd_study(args: argparse.Namespace) -> int:
     from analysis.study import load_study, run_study
 
     study = load_study(args.file)
+    pairs = _set_pairs(args.set or [])
+    if pairs:
+        import dataclasses
+
+        from world.scenario import with_overrides
+
+        factors = set(study.factors) | {k for d in study.designs.values() for k in d}
+        clash = sorted(set(pairs) & factors)
+        if clash:
+            raise ConfigError(f"--set {clash[0]}: a factor of this study (its values come "
+                              f"from the study file); --set changes the base only")
+        study = dataclasses.replace(study, base=with_overrides(study.base, pairs))
     out = args.out or Path("results") / "studies" / study.name
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers = {args.workers}: must be an integer >= 1")
@@ -324,6 +351,43 @@ def _cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Help that shows each option's default (unless its text already says it, or it has
+    none), keeps the examples of an epilog as written, and lists the allowed values."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if ("default" not in text and default not in (None, False, argparse.SUPPRESS)
+                and action.option_strings and not isinstance(default, list)):
+            text += f" (default: {default})"
+        return text
+
+
+_EXAMPLES = {
+    "run": """examples:
+  searchtrack run                                   the default team -> results/latest/
+  searchtrack run --agents 3 --strategy full --set target.prior=lkp --out results/lkp
+  searchtrack run --resume results/lkp              continue an interrupted run""",
+    "sim": """examples:
+  searchtrack sim --steps 100 --set comms.loss=0.3  one process, in-memory transport""",
+    "study": """examples:
+  searchtrack study studies/strategies.toml --workers 2
+  searchtrack study studies/search.toml --set run.steps=120 --out results/studies/short""",
+}
+
+
+def _format_all(parser: argparse.ArgumentParser) -> None:
+    """Give ``parser`` and every sub-command the :class:`_Help` formatter (and examples)."""
+    parser.formatter_class = _Help
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                if name in _EXAMPLES and sub.epilog is None:
+                    sub.epilog = _EXAMPLES[name]
+                _format_all(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``searchtrack``."""
     parser = argparse.ArgumentParser(
@@ -369,6 +433,15 @@ def build_parser() -> argparse.ArgumentParser:
         cmd.add_argument("--bandwidth", type=float, help="link bandwidth [bytes/s], 0 = no cap")
         cmd.add_argument("--loss", type=float, help="message loss probability")
         cmd.add_argument("--comm-range", type=float, help="communication range [m], 0 = any")
+        base = Scenario()
+        for action in cmd._actions:      # the scenario's own value is these options' default
+            key = _OPTION_FIELDS.get(action.dest)
+            if key is not None:
+                section, _, fname = key.rpartition(".")
+                value = getattr(getattr(base, section), fname) if section else \
+                    getattr(base, fname)
+                action.help = f"{action.help or key} (default: the scenario's {key}; " \
+                              f"built in: {value})"
         cmd.add_argument("--resume", type=Path, metavar="DIR",
                          help="continue an interrupted run (its world died, or it was killed) "
                          "from its own config.toml: the completed steps are re-run and checked "
@@ -376,10 +449,12 @@ def build_parser() -> argparse.ArgumentParser:
         cmd.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
                          help="any scenario field, e.g. --set target.prior=lkp (repeatable; "
                               "`searchtrack config` lists them)")
+        cmd.add_argument("--timeout", type=float,
+                         help="wall-clock limit [s]: past it the run stops (exit 4), its log "
+                         "kept")
         if name == "run":
             cmd.add_argument("--transport", choices=("zenoh", "memory"),
                              help="default: the scenario's comms.transport (zenoh)")
-            cmd.add_argument("--timeout", type=float, help="wall-clock limit [s]")
             cmd.add_argument("--zenoh-config", help="a Zenoh JSON5 config for every session")
             cmd.add_argument("--listen", metavar="tcp/ADDR:PORT",
                              help="the world's endpoint, for agents on other hosts (default: "
@@ -407,6 +482,9 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--transport", choices=("zenoh", "memory"),
                        help="default: the study's (memory)")
     study.add_argument("--executor", help="dask://HOST:PORT: run on an existing Dask cluster")
+    study.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
+                       help="override a field of the study's base scenario (repeat), e.g. "
+                       "--set run.steps=100")
     study.set_defaults(func=_cmd_study)
     report = sub.add_parser("report", help="REPORT.md of a study directory")
     report.add_argument("dir", type=Path)
@@ -430,7 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--every", type=_positive_int, default=1, help="check every n-th step")
     bc.set_defaults(func=_cmd_bound_check)
 
-    world = sub.add_parser("world", help="(internal) the world process of a run")
+    world = sub.add_parser("world", help="the world process of a run: the orchestrator starts "
+                           "it; by hand, give it the run's config, a run id, its endpoint, "
+                           "and its key in SEARCHTRACK_KEY")
     world.add_argument("--config", type=Path, required=True)
     world.add_argument("--run-id", required=True)
     world.add_argument("--listen", required=True, help="e.g. tcp/127.0.0.1:7447")
@@ -539,6 +619,7 @@ def build_parser() -> argparse.ArgumentParser:
     config = sub.add_parser("config", help="print the fully resolved scenario as TOML")
     config.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
     config.set_defaults(func=_cmd_config)
+    _format_all(parser)
     return parser
 
 

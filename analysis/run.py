@@ -59,10 +59,12 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
              wait_timeout: float = 120.0,
              belief_observer: Callable[[int, int, np.ndarray], None] | None = None,
              message_observer: Callable[[dict], None] | None = None,
-             plot: bool = True, resume: bool = False) -> dict:
+             plot: bool = True, resume: bool = False,
+             timeout: float | None = None) -> dict:
     """Run ``scenario`` in this process over the in-memory transport; returns the summary
     (and writes the run directory ``out`` if given, with ``run.png`` if ``plot``; ``resume``:
-    ``out`` holds an interrupted run the re-run must equal, ``prepare_resume``).
+    ``out`` holds an interrupted run the re-run must equal, ``prepare_resume``; ``timeout``:
+    a wall-clock limit [s], :class:`world.runtime.RunTimeout` past it, the log kept).
     ``belief_observer(agent, step, posterior)`` is called with every agent's fused belief of
     every step;
     ``message_observer(record)`` with every team message a link admits or drops (its
@@ -110,7 +112,8 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
         t.start()
     expected = read_complete_lines(out_dir / RESUME_LOG) if resume and out_dir else None
     world_rt = WorldRuntime(WorldCore(scenario), net.endpoint("world"), out_dir, progress,
-                            wait_timeout, alive=lambda: not errors, expected=expected)
+                            wait_timeout, alive=lambda: not errors, expected=expected,
+                            deadline=None if timeout is None else time.monotonic() + timeout)
     try:
         lines = world_rt.run()
     except BaseException as exc:

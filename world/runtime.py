@@ -30,7 +30,7 @@ from comms.messages import Control, Down, Hello, Rejoin, Shutdown, Start, StepRe
 from world.core import WorldCore
 from world.faults import Outages, loiter_control
 
-__all__ = ["RESUME_LOG", "WorldRuntime", "read_complete_lines"]
+__all__ = ["RESUME_LOG", "RunTimeout", "WorldRuntime", "read_complete_lines"]
 
 RESUME_LOG = "steps.interrupted.jsonl"   # a run's log as it was when it stopped (--resume)
 
@@ -48,6 +48,10 @@ class WorldAborted(RuntimeError):
     """An agent stayed silent past the wait limit."""
 
 
+class RunTimeout(WorldAborted):
+    """The run's wall-clock limit (``deadline``) passed before its last step."""
+
+
 class WorldRuntime:
     """Runs the world for a whole run over ``endpoint``; writes the logs into ``out``."""
 
@@ -55,7 +59,8 @@ class WorldRuntime:
                  progress: Callable[[dict], None] | None = None, wait_timeout: float = 120.0,
                  alive: Callable[[], bool] | None = None,
                  expected: list[bytes] | None = None,
-                 hello_timeout: float | None = None) -> None:
+                 hello_timeout: float | None = None,
+                 deadline: float | None = None) -> None:
         self.world = world
         self.sc = world.scenario
         self.ep = endpoint
@@ -64,6 +69,7 @@ class WorldRuntime:
         self.progress = progress
         self.wait_timeout = wait_timeout
         self.hello_timeout = wait_timeout if hello_timeout is None else hello_timeout
+        self.deadline = deadline               # time.monotonic() by which the run must end
         self.alive = alive or (lambda: True)
         self.pids: dict[int, int] = {}
         self.controls: dict[tuple[int, int], float] = {}
@@ -200,6 +206,8 @@ class WorldRuntime:
             live = self.outages.live   # re-read each time: an agent may crash mid-step
             k = -1
             for k in range(sc.run.steps):
+                if self.deadline is not None and time.monotonic() > self.deadline:
+                    raise RunTimeout(f"timeout at step {k}/{sc.run.steps}")
                 wall0 = time.perf_counter()
                 self.step_now = k
                 for j in self.outages.live(k):

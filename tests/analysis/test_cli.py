@@ -139,3 +139,36 @@ def test_a_run_is_never_overwritten_silently(tmp_path, monkeypatch, capsys):
     (other / "thesis.tex").write_text("keep me")
     assert main(["sim", *quick, "--out", str(other), "--overwrite"]) == 2
     assert (other / "thesis.tex").read_text() == "keep me"
+
+
+def test_help_shows_defaults_allowed_values_and_examples(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    out = " ".join(capsys.readouterr().out.split())       # as if unwrapped
+    assert "built in: 2" in out and "{independent,greedy,full" in out
+    assert "examples:" in out and "searchtrack run --resume" in out
+    assert "(default 3; 0: a dead agent fails the run)" in out
+
+
+def test_sim_timeout_stops_the_run_with_exit_4_and_keeps_its_log(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["sim", "--steps", "100000", "--set", "planner.budget=4", "--timeout", "2",
+                 "--out", str(out)]) == 4
+    assert "timeout at step" in capsys.readouterr().err
+    lines = (out / "steps.jsonl").read_text().splitlines()
+    assert lines and not (out / "summary.json").exists()
+
+
+def test_study_set_changes_the_base_and_refuses_a_factor(tmp_path, capsys):
+    import json
+
+    smoke = ROOT / "studies" / "smoke.toml"
+    assert main(["study", str(smoke), "--out", str(tmp_path), "--workers", "2",
+                 "--set", "run.steps=3"]) == 0
+    runs = list((tmp_path / "runs").glob("*/config.toml"))
+    assert runs and all("steps = 3" in r.read_text() for r in runs)
+    assert json.loads((tmp_path / "study.json").read_text())["rows"] == 4
+    capsys.readouterr()
+    assert main(["study", str(smoke), "--out", str(tmp_path), "--set",
+                 "team.strategy=full"]) == 2
+    assert "--set team.strategy: a factor of this study" in capsys.readouterr().err
