@@ -6,10 +6,16 @@ OUT    ?= results
 
 .PHONY: run test lint bench figures studies search clean
 
-$(VENV)/.installed: pyproject.toml
+# what running needs (make run); the versions are those the README's figures were measured with
+$(VENV)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e . -c constraints.txt
+	touch $@
+
+# and what testing and linting need (make test, make lint)
+$(VENV)/.installed-dev: $(VENV)/.installed
+	$(PY) -m pip install --quiet -e '.[dev]' -c constraints.txt
 	touch $@
 
 run: $(VENV)/.installed  ## the main job: the default team over Zenoh (2 UAVs, greedy, bound, N = 3)
@@ -35,10 +41,10 @@ search: $(VENV)/.installed  ## the search benchmark (3 priors x 7 strategies), t
 	$(VENV)/bin/searchtrack study studies/run_length.toml --out $(OUT)/studies/run_length
 	$(VENV)/bin/searchtrack report $(OUT)/studies/run_length
 
-test: $(VENV)/.installed  ## the test suite
+test: $(VENV)/.installed-dev  ## the test suite
 	$(PY) -m pytest -q
 
-lint: $(VENV)/.installed
+lint: $(VENV)/.installed-dev
 	$(VENV)/bin/ruff check .
 
 bench: $(VENV)/.installed
