@@ -32,7 +32,8 @@ every ``study.bound_check_every`` steps.
 
 Every run is exactly what ``searchtrack run`` does with that scenario, in its own directory
 ``DIR/runs/<hash>`` named by a hash of its fully resolved config; a run whose directory holds
-a ``summary.json`` is not run again (resumption), and a run that fails leaves ``error.txt``
+a ``summary.json`` made by this version of searchtrack is not run again (resumption), and a
+run that fails leaves ``error.txt``
 and a row with ``status = failed`` without stopping the study. Results: ``DIR/runs.csv``
 (one row per run: the run's hash, every factor value, the seed, status, error, metrics) and
 ``DIR/steps.csv`` (one row per run and step), both plain CSV that pandas or a spreadsheet
@@ -57,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.provenance import versions
+from analysis.provenance import package_version, versions
 from analysis.search import detection_hazards, footprints, search_metrics
 from world.footprint import inside_footprint
 from world.scenario import (
@@ -320,6 +321,21 @@ def run_metrics(scenario: Scenario, run_dir: Path) -> tuple[dict, list[dict]]:
     return metrics, rows
 
 
+def _reusable(run_dir: Path) -> bool:
+    """Has ``run_dir`` a finished run made by this version of searchtrack? (A run key is the
+    hash of the resolved config; a run made by another version is run again, so new code
+    never silently reuses old results. Runs from before versions were recorded were made by
+    0.1.0.)"""
+    path = run_dir / "summary.json"
+    if not path.exists():
+        return False
+    try:
+        made = json.loads(path.read_text()).get("versions", {}).get("searchtrack", "0.1.0")
+    except ValueError:
+        return False
+    return made == package_version()
+
+
 def _run_one(job: dict) -> dict:
     """Worker: one run of the study (a fresh process), and its bound check if asked; never
     raises. Returns the run's outcome: status, error, resumed and metrics."""
@@ -327,7 +343,8 @@ def _run_one(job: dict) -> dict:
     row = {"run": job["hash"], "status": "ok", "error": ""}
     try:
         scenario = scenario_from_dict(job["scenario"])
-        if not (run_dir / "summary.json").exists():
+        if not _reusable(run_dir):
+            (run_dir / "bound_check.json").unlink(missing_ok=True)
             if job["transport"] == "zenoh":
                 from analysis.orchestrator import run_distributed
 

@@ -42,6 +42,14 @@ def test_smoke_study_writes_tidy_tables_and_resumes(tmp_path):
 
     versions = json.loads((tmp_path / "study.json").read_text())["versions"]
     assert versions["searchtrack"] and versions["numpy"] and versions["python"]
+    # a run made by another version of searchtrack is run again; the others are reused
+    first = next(iter(logs)).parent / "summary.json"
+    doc = json.loads(first.read_text())
+    doc["versions"]["searchtrack"] = "0.0.9"
+    first.write_text(json.dumps(doc))
+    third = run_study(study, tmp_path, workers=2)
+    assert sorted(r["resumed"] for r in third) == [0, 1, 1, 1]
+    assert json.loads(first.read_text())["versions"]["searchtrack"] != "0.0.9"
 
 
 def test_study_runs_draw_run_png_only_when_asked(tmp_path):
