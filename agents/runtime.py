@@ -215,8 +215,7 @@ class AgentRuntime:
             if env.src == "world":
                 self.rejoined[msg.agent] = msg.step
                 self.outages.back_at(msg.agent, msg.step)
-                if msg.agent != self.id and self.outages.rejoins(msg.agent) != msg.step:
-                    self.outages.donors[(msg.agent, msg.step)] = msg.donor
+                self.outages.donors[(msg.agent, msg.step)] = msg.donor   # the world's choice
                 self.last_seq.pop(msg.agent, None)     # a new process counts from 0
                 if msg.agent == self.id and (msg.step == self.start_step
                                              or (self.resync and self.rejoin is None)):

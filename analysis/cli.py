@@ -537,8 +537,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="(the orchestrator's) restarted after the outage of the "
                        "scenario's [faults]: plan again from step K")
     agent.add_argument("--key-file", type=Path, metavar="FILE",
-                       help="the run's key (the run directory's run.key, copied here), instead "
-                       "of the SEARCHTRACK_KEY environment variable")
+                       help="this agent's keys (the run directory's agent<J>.key, or run.key "
+                       "with comms.auth = hmac, copied here), instead of the SEARCHTRACK_KEY "
+                       "environment variable")
     agent.add_argument("--tls", type=Path, metavar="DIR",
                        help="mutual TLS: DIR holds ca.pem and this agent's agent<J>.pem and "
                        "agent<J>.key (searchtrack keys)")

@@ -33,7 +33,7 @@ from comms.codec import new_run
 from comms.keys import make_keyrings
 from world.faults import Outages
 from world.runtime import RESUME_LOG, read_complete_lines
-from world.scenario import Scenario, dump_scenario
+from world.scenario import ConfigError, Scenario, dump_scenario, load_scenario
 
 __all__ = ["EXIT_CHILD", "EXIT_INTERRUPT", "EXIT_TIMEOUT", "free_port", "prepare_resume",
            "run_distributed"]
@@ -132,15 +132,14 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     started again before its death fails the run; ``resume``: ``out`` holds an interrupted
     run (:func:`prepare_resume`): the re-run must equal its log; ``listen`` (tcp/ADDR:PORT)
     and ``local_agents`` K: the world listens there and only agents 0 .. K-1 start here, the
-    command for each of the others, to run on another host, is printed (the run's key is in
-    ``run.key`` in the run directory, never on a command line); ``tls``: a folder of the
+    command for each of the others, to run on another host, is printed (each one's keys in
+    ``agent<j>.key``, or the shared ``run.key`` with ``comms.auth = "hmac"``, in the run
+    directory, never on a command line); ``tls``: a folder of the
     run's certificates (``searchtrack keys``): every session uses mutual TLS."""
     t_start = time.monotonic()
     out = Path(out)
     restarts: list[dict] = []
     expect = ["--expect", str(out / RESUME_LOG)] if resume else []
-    from world.scenario import ConfigError
-
     m = scenario.team.agents
     local = m if local_agents is None else local_agents
     if not 0 <= local <= m:
@@ -341,8 +340,6 @@ def prepare_resume(run_dir: str | Path) -> tuple[Scenario, int | None]:
     and how many steps its log completed (None: it is complete, nothing to do). The longest
     log written so far (a resume may itself be interrupted) is kept as ``steps.interrupted.
     jsonl``, which the re-run must equal line for line; ``steps.jsonl`` starts afresh."""
-    from world.scenario import ConfigError, load_scenario
-
     run_dir = Path(run_dir)
     config = run_dir / "config.toml"
     if not config.exists():

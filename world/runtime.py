@@ -291,22 +291,22 @@ class WorldRuntime:
                           self.wait_timeout):
             raise WorldAborted(f"agent {j} was not back for step {k} within "
                                f"{self.wait_timeout:.0f} s of its restart")
-        self.ep.send("team", Rejoin(step=k, agent=j, pose=self.world.poses[j].copy(),
-                                    donor=_none(self.outages.donor(j, k)),
-                                    down=tuple(self._down_at(k, but=j))),
-                     k * self.sc.world.dt, side=True)
+        self.ep.send("team", self._rejoin_message(j, k), k * self.sc.world.dt, side=True)
 
-    def _down_at(self, k: int, but: int) -> list[int]:
-        return [a for a in range(self.m) if a != but and self.outages.down(a, k)]
+    def _rejoin_message(self, j: int, k: int) -> Rejoin:
+        """Agent j plans again from step k: its pose at k, the donor the world names (the
+        one every agent then uses) and the teammates still down then."""
+        donor = self.outages.donor(j, k)
+        self.outages.donors[(j, k)] = -1 if donor is None else donor
+        return Rejoin(step=k, agent=j, pose=self.world.poses[j].copy(),
+                      donor=self.outages.donors[(j, k)],
+                      down=tuple(a for a in range(self.m)
+                                 if a != j and self.outages.down(a, k)))
 
     def _announce_rejoin(self, j: int, k: int) -> None:
-        """Agent j, restarted after a crash, plans again from step k: tell it (with its pose
-        at k, its donor and who is still down) and every agent up, each on its own key ahead
-        of the observation that lets it reach step k."""
-        donor = _none(self.outages.donor(j, k))
-        self.outages.donors[(j, k)] = donor
-        msg = Rejoin(step=k, agent=j, pose=self.world.poses[j].copy(), donor=donor,
-                     down=tuple(self._down_at(k, but=j)))
+        """Agent j, restarted after a crash, plans again from step k: tell it and every agent
+        up, each on its own key ahead of the observation that lets it reach step k."""
+        msg = self._rejoin_message(j, k)
         for a in range(self.m):
             if a == j or not self.outages.down(a, k):
                 self.ep.send(a, msg, k * self.sc.world.dt, side=True)
@@ -318,6 +318,3 @@ class WorldRuntime:
         except Exception:
             pass
 
-
-def _none(donor: int | None) -> int:
-    return -1 if donor is None else donor
