@@ -18,33 +18,20 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
 
-from agents import kernels
-from agents.bound import coupling_weights, horizon_bound
-from agents.estimator import PredictedPrior
-from agents.filter import (
-    BoxLikelihood,
-    GridFilter,
-    cell_likelihood_box,
-    random_walk_kernel,
-)
-from agents.grid import Grid
-from agents.planner import RecedingHorizonPlanner, sensor_from_spec
+from agents.filter import BoxLikelihood, GridFilter, cell_likelihood_box
+from agents.planner import Decision, RecedingHorizonPlanner
 from agents.strategies.base import CooperationStrategy
 from comms.messages import Control, Likelihood, Observation, Plan, SensorSpec
 from world.footprint import footprint_corners
-from world.kinematics import roll_angle
 from world.scenario import Scenario
+from world.sensors import sensor_from_spec
 from world.target import RandomWalk, prior_belief
 
 __all__ = ["AgentCore"]
-
-# corners of the square [-1, 1]^2, counter-clockwise (footprint order)
-_UNIT_SQUARE = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
 
 
 class AgentCore:
@@ -58,12 +45,9 @@ class AgentCore:
         self.strategy = strategy
         self.spec = spec
         self.rng = rng
-        self.grid = Grid.from_params(scenario.grid)
-        motion = RandomWalk(scenario.target.q)
-        self.filter = GridFilter(self.grid, motion, self.initial_belief())
-        kernel = random_walk_kernel(motion.q, self.grid.cell)
-        self.planner = RecedingHorizonPlanner(self.grid, kernel, sensor, spec, scenario.uav,
-                                              scenario.world, scenario.planner)
+        self.planner = RecedingHorizonPlanner.from_scenario(scenario, sensor=sensor, spec=spec)
+        self.grid = self.planner.grid
+        self.filter = GridFilter(self.grid, RandomWalk(scenario.target.q), self.initial_belief())
         self.predictions_enabled = predictions
         self.pose: NDArray | None = None
         self.step = 0
@@ -81,15 +65,12 @@ class AgentCore:
         self.too_old = 0
         self.belief_observer = None   # optional callable(agent, step, posterior (ny, nx))
         self._sensors: dict[SensorSpec, object] = {spec: sensor}
-        # adaptive cooperation: the freshest position held of each teammate (step, x, y),
-        # and the recipients of this step's plans (decided and announced a step ahead)
         self._context = None               # a decision opened ahead of its round (prepare)
         self._context_step = -1
         self._round_context = None         # this step's decision context, for a later round
+        # the freshest position held of each teammate (step, x, y): from the Start, then
+        # from its likelihoods (the adaptive strategy's coordination bound reads it)
         self.last_seen: dict[int, tuple[int, float, float]] = {}
-        self.coord_to: tuple[int, ...] = self.default_recipients(agent, scenario.team.agents)
-        self._next_coord: tuple[int, ...] | None = None
-        self._coord_bounds: dict[int, float] = {}
 
     def initial_belief(self) -> NDArray:
         """The prior P(x_0) (:func:`world.target.prior_belief`): uniform (search), a Gaussian
@@ -108,10 +89,7 @@ class AgentCore:
         self.pose = np.asarray(pose, dtype=float)
         self._log = {"agent": self.id, "rounds": 0, "evaluations": 0}
         self._timing = {"agent": self.id, "plan_s": 0.0, "predict_s": 0.0}
-        if self.strategy.adaptive:
-            if self._next_coord is not None:
-                self.coord_to = self._next_coord
-            self._log["coordinate"] = list(self.coord_to)
+        self._log.update(self.strategy.begin_step(self))
 
     def prepare(self, step: int) -> bool:
         """Before the plan rounds of step k: if this agent will plan in a later round only
@@ -121,11 +99,7 @@ class AgentCore:
         decision, and everything drawn from the agent's generator, is the same as
         without it. Returns whether there is such work."""
         self._context = None
-        m = self.scenario.team.agents
-        first = next((r for r in range(m) if self.strategy.plans_in_round(self.id, m, r)), None)
-        if (first is None or first == 0 or not self.strategy.optimise
-                or self.strategy.coupling == "joint"
-                or not self.planner.inside_area(self.pose)):
+        if not self.strategy.plans_ahead(self) or not self.planner.inside_area(self.pose):
             return False
         previous = self.own_plan.controls if self.own_plan is not None else None
         self._context = self.planner.begin(self.filter.belief, self.pose, self.rng, previous)
@@ -138,10 +112,32 @@ class AgentCore:
         return self._context is not None and self._context.speculate()
 
     def plan_round(self, step: int, rnd: int) -> Plan | None:
-        """Plan in round ``rnd`` if the strategy says so; returns the Plan to broadcast."""
+        """Plan in round ``rnd`` if the strategy says so (its :meth:`decide`); returns the
+        Plan (the runtime sends it to the strategy's recipients), or None."""
         if not self.strategy.plans_in_round(self.id, self.scenario.team.agents, rnd):
             return None
         visible = self.strategy.visible(self.id, step, rnd, self.plans)
+        decision = self.strategy.decide(self, step, rnd, visible)
+        self._moved = self.strategy.moved(
+            self.own_plan.controls if self.own_plan is not None and self.own_plan.step == step
+            else None, decision.controls)
+        plan = Plan(step=step, agent=self.id, round=rnd, controls=decision.controls,
+                    poses=decision.poses, corners=decision.corners,
+                    individual_cost=decision.individual_cost, sensor=self.spec,
+                    moved=self._moved)
+        self._log["rounds"] += 1
+        self._timing["plan_s"] += decision.seconds
+        self._log["evaluations"] += decision.evaluations
+        self._log["objective"] = (decision.objective if math.isfinite(decision.objective)
+                                  else None)
+        self.own_plan = plan
+        return plan
+
+    def optimise(self, step: int, rnd: int, visible: list[Plan]) -> Decision:
+        """The receding-horizon decision of round ``rnd`` against the teammates' plans
+        ``visible``, with the strategy's coupling (Eq. 5-9): from the decision opened ahead
+        (:meth:`prepare`) if there is one; back into the area if the UAV is outside it;
+        otherwise a fresh or, in a later round of the step, a continued decision."""
         previous = self.own_plan.controls if self.own_plan is not None else None
         same_step = self.own_plan is not None and self.own_plan.step == step
         context, self._context = self._context, None
@@ -156,14 +152,14 @@ class AgentCore:
                                          context=context)
             self._timing["ahead_evaluations"] = context.speculated
             self._round_context = context
-        elif self.strategy.optimise and not self.planner.inside_area(self.pose):
+        elif not self.planner.inside_area(self.pose):
             # outside the area nothing is in view over the horizon: fly back in
             back = self.planner.return_seed(self.pose, self.filter.belief)
             decision = self.planner.plan(self.filter.belief, self.pose, step, "individual", [],
                                          self.rng, start=back[None], refine=False)
             self._round_context = None
             self._log["returning"] = True
-        elif self.strategy.optimise:
+        else:
             # a later round of this step re-plans from this step's plan, as it is, with the
             # earlier round's common random numbers and individual costs; the first round
             # starts from the last step's plan (shifted by the candidate set)
@@ -177,22 +173,7 @@ class AgentCore:
                                          context=context)
             self._round_context = context
             decision = dataclasses.replace(decision, seconds=time.perf_counter() - t0)
-        else:  # a baseline: its policy's turn rates, as they are, with no cost evaluated
-            decision = self.planner.follow(self.pose, self.strategy.policy(self))
-        self._moved = self.strategy.moved(
-            self.own_plan.controls if self.own_plan is not None and self.own_plan.step == step
-            else None, decision.controls)
-        plan = Plan(step=step, agent=self.id, round=rnd, controls=decision.controls,
-                    poses=decision.poses, corners=decision.corners,
-                    individual_cost=decision.individual_cost, sensor=self.spec,
-                    moved=self._moved)
-        self._log["rounds"] += 1
-        self._timing["plan_s"] += decision.seconds
-        self._log["evaluations"] += decision.evaluations
-        self._log["objective"] = (decision.objective if math.isfinite(decision.objective)
-                                  else None)
-        self.own_plan = plan
-        return plan if self.strategy.shares_plans else None
+        return decision
 
     def moved_last_round(self) -> bool:
         """Did this agent's plan move in the round it last planned?"""
@@ -237,21 +218,10 @@ class AgentCore:
 
     def observe(self, obs: Observation) -> Likelihood:
         """Own observation of step k -> the Likelihood message for the team (kept too)."""
-        coordinate = None
-        if self.strategy.adaptive:
-            coordinate = self._next_coord = self.coordination_set(obs.step, obs.next_pose)
         lik = Likelihood(step=obs.step, agent=self.id, pose=obs.pose, roll=obs.roll, z=obs.z,
-                         sensor=self.spec, coordinate=coordinate)
+                         sensor=self.spec, coordinate=self.strategy.announce(self, obs))
         self.likelihoods.setdefault(obs.step, {})[self.id] = lik
-        self.next_pose = obs.next_pose
         return lik
-
-    # --- adaptive cooperation ---------------------------------------------------------------
-    @staticmethod
-    def default_recipients(agent: int, n_agents: int) -> tuple[int, ...]:
-        """Before anything is known (step 0), an adaptive agent sends its plans to every
-        later agent (the ones that plan after it)."""
-        return tuple(range(agent + 1, n_agents))
 
     def restore(self, belief: NDArray) -> None:
         """A restarted agent takes its donor's belief, predicted to the rejoin step (ny, nx)
@@ -268,55 +238,6 @@ class AgentCore:
         for a, pose in enumerate(np.asarray(poses, dtype=float)):
             if a != self.id:
                 self.last_seen.setdefault(a, (0, float(pose[0]), float(pose[1])))
-
-    @cached_property
-    def reach(self) -> float:
-        """The farthest a footprint corner can lie from its UAV's ground position [m]."""
-        u = self.scenario.uav
-        rmax = float(roll_angle(u.max_turn_rate, u.speed, self.scenario.world.gravity))
-        c = footprint_corners(np.zeros(3), np.array([0.0, rmax]), u.altitude, u.fov)
-        return float(np.sqrt((c**2).sum(axis=-1)).max())
-
-    def coordination_set(self, step: int, next_pose: NDArray) -> tuple[int, ...]:
-        """The later teammates this agent will send its step ``step + 1`` plans to: those
-        whose coupling with its plan can exceed ``planner.coordination_threshold``.
-
-        For teammate i, last seen at (x_i, y_i) at step s, the bound is ``sum_t Î_t``
-        (Eq. 21-23, per-step extension) with i the perfect sensor on the square of half-side
-        ``V dt (step + 1 + t - s) + reach`` around (x_i, y_i), which holds every footprint i
-        can have at step + 1 + t, and this agent's sensor along its current plan shifted to
-        step + 1 from ``next_pose`` (3,), on the belief predicted to step + 1 without the
-        step's observations (module :mod:`agents.strategies.adaptive`). A teammate never
-        heard from is coordinated with. Returns the recipients (sorted); the bounds [nats]
-        are kept for the log.
-        """
-        m = self.scenario.team.agents
-        later = list(range(self.id + 1, m))
-        self._coord_bounds = {}
-        if not later or self.own_plan is None:
-            return tuple(later)
-        p = self.planner
-        uav, dt = self.scenario.uav, self.scenario.world.dt
-        controls = self.own_plan.controls
-        shifted = np.r_[controls[1:], controls[-1:]]
-        track = p.track(next_pose, shifted[None])
-        ahead = kernels.predict(kernels.as_input(self.filter.belief), p.kernel)
-        prior = PredictedPrior.build(self.grid, ahead, p.kernel, p.steps)
-        w = coupling_weights(p.steps, p.params.coupling_extension)
-        out = []
-        for i in later:
-            seen = self.last_seen.get(i)
-            if seen is None:
-                out.append(i)
-                continue
-            s, x, y = seen
-            half = uav.speed * dt * (step + 1 + np.arange(p.steps) - s) + self.reach  # (T,)
-            regions = np.array([x, y]) + half[:, None, None] * _UNIT_SQUARE           # (T, 4, 2)
-            bound = float(horizon_bound(prior, track, regions[None])[0] @ w)
-            self._coord_bounds[i] = bound
-            if bound >= p.params.coordination_threshold:
-                out.append(i)
-        return tuple(out)
 
     def likelihood_on_grid(self, msg: Likelihood) -> BoxLikelihood:
         """Rebuild ``P(z | x)`` on this agent's grid from a likelihood message, averaged over
@@ -375,9 +296,7 @@ class AgentCore:
             "collapsed": collapsed,
             "detected": [a for a in sorted(held) if not np.isnan(held[a].z)],
         })
-        if self.strategy.adaptive:
-            rec["coordination_bounds"] = {str(a): round(b, 9)
-                                          for a, b in sorted(self._coord_bounds.items())}
+        rec.update(self.strategy.record(self))
         self.timing = dict(self._timing)
         if self.belief_observer is not None:
             self.belief_observer(self.id, step, self.filter.belief)

@@ -56,26 +56,17 @@ from agents.estimator import (
     SensorTrack,
     StratifiedEstimator,
 )
+from agents.filter import random_walk_kernel
 from agents.grid import Grid
+from agents.strategies.registry import COUPLINGS
 from comms.messages import Plan, SensorSpec
+from world.core import make_sensor, sensor_spec
 from world.footprint import footprint_corners
 from world.kinematics import roll_angle, wrap_angle
-from world.scenario import PlannerParams, UAVParams, WorldParams
-from world.sensors import BearingSensor, RangeSensor, Sensor
+from world.scenario import PlannerParams, Scenario, UAVParams, WorldParams
+from world.sensors import Sensor, sensor_from_spec
 
-__all__ = ["COUPLINGS", "Decision", "DecisionContext", "RecedingHorizonPlanner",
-           "sensor_from_spec"]
-
-COUPLINGS = ("individual", "bound", "joint")
-
-
-def sensor_from_spec(spec: SensorSpec) -> Sensor:
-    """The measurement model described by a :class:`SensorSpec`."""
-    if spec.kind == "bearing":
-        return BearingSensor(p_miss=spec.p_miss, sigma=spec.sigma)
-    if spec.kind == "range":
-        return RangeSensor(p_miss=spec.p_miss, sigma=spec.sigma, altitude=spec.altitude)
-    raise ValueError(f"unknown sensor kind {spec.kind!r}")
+__all__ = ["Decision", "DecisionContext", "RecedingHorizonPlanner"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,6 +201,21 @@ class RecedingHorizonPlanner:
         self._spans: dict[tuple[float, float], float] = {}
         self._prior: tuple[NDArray, PredictedPrior] | None = None
 
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, params: PlannerParams | None = None,
+                      kernel: NDArray | None = None, sensor: Sensor | None = None,
+                      spec: SensorSpec | None = None) -> RecedingHorizonPlanner:
+        """The planner of an agent of ``scenario``: the one way a planner is built from a
+        scenario (its grid, the target's random-walk kernel, Eq. 28, the team's sensor and
+        platform); ``params``, ``kernel``, ``sensor`` and ``spec`` replace the scenario's
+        where given."""
+        grid = Grid.from_params(scenario.grid)
+        if kernel is None:
+            kernel = random_walk_kernel(scenario.target.q, grid.cell)
+        return cls(grid, kernel, make_sensor(scenario) if sensor is None else sensor,
+                   sensor_spec(scenario) if spec is None else spec, scenario.uav,
+                   scenario.world, scenario.planner if params is None else params)
+
     # --- models of the own UAV over the horizon -------------------------------------------------
     def track(self, pose: NDArray, controls: NDArray) -> SensorTrack:
         """Views of C candidate plans: controls (C, T) from ``pose`` (3,) -> SensorTrack.
@@ -232,7 +238,7 @@ class RecedingHorizonPlanner:
     def _span(self, altitude: float, fov: float) -> float:
         if (altitude, fov) not in self._spans:  # cached: track() runs on the hot path
             roll = roll_angle(self.uav.max_turn_rate, self.uav.speed, self.world.gravity)
-            c = footprint_corners(np.zeros(3), roll, altitude, fov)
+            c = footprint_corners(np.zeros(3), roll, altitude, fov)   # another sensor's spec
             self._spans[(altitude, fov)] = float(max(np.ptp(c[:, 0]), np.ptp(c[:, 1]))
                                                  * math.sqrt(2.0))
         return self._spans[(altitude, fov)]

@@ -44,7 +44,7 @@ from comms.messages import (
 )
 from world.faults import Outages, cut_window
 
-__all__ = ["AgentDown", "AgentRuntime", "RunAborted", "RunComplete", "round_cap"]
+__all__ = ["AgentDown", "AgentRuntime", "RunAborted", "RunComplete"]
 
 
 class RunAborted(RuntimeError):
@@ -58,15 +58,6 @@ class RunComplete(RunAborted):
 class AgentDown(RuntimeError):
     """This agent is down from this step by the scenario's ``[faults]`` (in one process: the
     thread ends here, as a killed process would, and a new runtime rejoins later)."""
-
-
-def round_cap(strategy_name: str, n_agents: int, max_rounds: int) -> int:
-    """R, the most plan rounds a step can hold (spaces the rounds in simulated time)."""
-    if strategy_name in ("greedy", "adaptive"):
-        return max(n_agents, 1)
-    if strategy_name == "full":
-        return max_rounds
-    return 1
 
 
 class AgentRuntime:
@@ -86,7 +77,7 @@ class AgentRuntime:
         self.dt = sc.world.dt
         self.steps = sc.run.steps
         self.strategy = core.strategy
-        self.rounds = round_cap(self.strategy.name, self.m, sc.planner.max_rounds)
+        self.rounds = self.strategy.round_cap(self.m)
         self.links = {a: Link(limits, seed, a, self.id, cut=cut_window(sc, a, self.id))
                       for a in range(self.m) if a != self.id}
         self.has_cut = any(link.cut is not None for link in self.links.values())
@@ -104,8 +95,8 @@ class AgentRuntime:
         self.admissions: list[tuple[float, int, str, float]] = []
         self.pose_at: dict[int, np.ndarray] = {}
         self.last_seq: dict[int, int] = {}
-        # adaptive cooperation: step -> src -> the agents src sends that step's plans to
-        # (announced in src's likelihood of the step before; read from every one sent)
+        # step -> src -> what src announced for its plans of that step with its likelihood
+        # of the step before (the adaptive strategy: their recipients; read from every one)
         self.announced: dict[int, dict[int, tuple[int, ...]]] = {}
         # optional: told of every team message this agent's links admit or drop (replays)
         self.message_observer = message_observer
@@ -302,12 +293,11 @@ class AgentRuntime:
             heapq.heappush(self.held, item)
 
     def _send_plan(self, plan: Plan, t: float) -> None:
-        """Broadcast a plan, or, in adaptive cooperation, send it to this step's recipients
-        only (to the team in one message when they are all the teammates)."""
-        if not self.strategy.adaptive:
-            self._send("team", plan, t)
+        """Send a plan to the strategy's recipients: to the team in one message when they
+        are all the teammates, to each otherwise (none: the plan stays here)."""
+        to = self.strategy.recipients(self.core)
+        if not to:
             return
-        to = self.core.coord_to
         if set(to) == set(self.links):
             self._send("team", plan, t)
         else:
@@ -316,13 +306,8 @@ class AgentRuntime:
 
     def _sends_to_me(self, k: int, src: int) -> bool:
         """Will ``src`` send its plans of step k to this agent?"""
-        if not self.strategy.adaptive:
-            return True
-        to = self.announced.get(k, {}).get(src)
-        if to is None:
-            to = (AgentCore.default_recipients(src, self.m)
-                  if k == 0 or self.outages.rejoins_at(src, k) else ())
-        return self.id in to
+        return self.strategy.sends_to(src, self.id, self.m, self.announced.get(k, {}).get(src),
+                                      fresh=k == 0 or self.outages.rejoins_at(src, k))
 
     # --- the run ----------------------------------------------------------------------------
     def run(self) -> None:
@@ -417,8 +402,8 @@ class AgentRuntime:
             if plan is not None:
                 self._send_plan(plan, t_r)
             changed = self.id in planners and core.moved_last_round()
-            if self.strategy.shares_plans:
-                others = [a for a in planners if a != self.id and self._sends_to_me(k, a)]
+            others = [a for a in planners if a != self.id and self._sends_to_me(k, a)]
+            if others:
                 self._wait(lambda r=rnd, o=others: all((k, r, a) in self.plans_sent
                                                        or down(a, k) for a in o),
                            f"the plans of round {rnd} of step {k}")

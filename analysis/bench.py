@@ -132,17 +132,13 @@ def _bench_planner_setup(horizon: int):
     """A planner on the default scenario with the given horizon, and two belief states."""
     from dataclasses import replace
 
-    from agents.filter import random_walk_kernel
     from agents.planner import RecedingHorizonPlanner
     from comms.messages import Plan
-    from world.core import make_sensor, sensor_spec
     from world.scenario import Scenario
 
     sc = Scenario()
-    params = replace(sc.planner, horizon=horizon)
-    grid = Grid.from_params(sc.grid)
-    planner = RecedingHorizonPlanner(grid, random_walk_kernel(sc.target.q, grid.cell),
-                                     make_sensor(sc), sensor_spec(sc), sc.uav, sc.world, params)
+    planner = RecedingHorizonPlanner.from_scenario(sc, replace(sc.planner, horizon=horizon))
+    grid = planner.grid
     gx, gy = np.meshgrid(grid.xs, grid.ys)
     track = np.exp(-0.5 * ((gx - 500.0) ** 2 + (gy - 520.0) ** 2) / 30.0**2)
     states = {"search": (np.full(grid.shape, 1.0 / grid.points.shape[0]),

@@ -24,6 +24,7 @@ is one where the premise failed, not the bound.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -32,6 +33,7 @@ import numpy as np
 from agents.bound import coupling_weights, horizon_bound
 from agents.estimator import PredictedPrior, expected_entropy
 from agents.filter import predict
+from agents.strategies import make_strategy, run_rounds
 from analysis.run import build_agent, run_team
 from comms.messages import Plan
 from world.scenario import load_scenario
@@ -39,10 +41,38 @@ from world.scenario import load_scenario
 __all__ = ["bound_check"]
 
 
-def _plan_msg(agent: int, step: int, decision, spec) -> Plan:
-    return Plan(step=step, agent=agent, round=0, controls=decision.controls,
+def _plan_msg(agent: int, step: int, rnd: int, decision, spec) -> Plan:
+    return Plan(step=step, agent=agent, round=rnd, controls=decision.controls,
                 poses=decision.poses, corners=decision.corners,
                 individual_cost=decision.individual_cost, sensor=spec)
+
+
+class _Solver:
+    """One step's two-agent plans by a strategy's own rounds
+    (:func:`agents.strategies.base.run_rounds`), from one predicted belief and the poses."""
+
+    def __init__(self, planner, prior, poses, step, spec, rng) -> None:
+        self.planner, self.prior, self.poses = planner, prior, poses
+        self.step, self.spec, self.rng = step, spec, rng
+        self.warm: dict[int, np.ndarray] = {}    # agent -> its latest plan's controls
+
+    def __call__(self, strategy, passes: int = 1, alone: list[Plan] | None = None,
+                 held: dict[int, Plan] | None = None) -> list[Plan]:
+        """The plans [agent 0, agent 1]: each decision re-optimised ``passes`` times; an agent
+        with no plan to plan against takes its plan in ``alone`` (if given)."""
+        def plan(j: int, rnd: int, visible: list[Plan]) -> Plan:
+            if alone is not None and not visible:
+                return alone[j]
+            d = None
+            for _ in range(passes):
+                keep = d.controls if d is not None else self.warm.get(j)
+                d = self.planner.plan(self.prior, self.poses[j], self.step, strategy.coupling,
+                                      visible, self.rng, keep=keep)
+            self.warm[j] = d.controls
+            return _plan_msg(j, self.step, rnd, d, self.spec)
+
+        final = run_rounds(strategy, 2, self.step, plan, held=held)
+        return [final[j] for j in range(2)]
 
 
 def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
@@ -65,24 +95,18 @@ def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
         k = line["step"] + 1
         prior = predict(beliefs[k - 1], planner.kernel)
         poses = [np.array(p) for p in lines[k]["poses"]]
-        # the independent solution: each agent alone
-        ind = [planner.plan(prior, poses[j], k, "individual", [], rng) for j in range(2)]
-        # as much search for the independent plans as full cooperation gets (greedy's
-        # decision and its rounds), each pass re-optimising from the plan as it is
-        for _ in range(rounds + 1):
-            ind = [planner.plan(prior, poses[j], k, "individual", [], rng,
-                                keep=ind[j].controls) for j in range(2)]
-        # greedy: agent 0 alone, agent 1 against agent 0's plan
-        greedy = [ind[0], planner.plan(prior, poses[1], k, "joint",
-                                       [_plan_msg(0, k, ind[0], spec)], rng,
-                                       keep=ind[1].controls)]
-        # full cooperation: rounds of joint re-optimisation against the other's plan
-        full = list(greedy)
-        for _ in range(rounds):
-            for j in range(2):
-                other = _plan_msg(1 - j, k, full[1 - j], spec)
-                full[j] = planner.plan(prior, poses[j], k, "joint", [other], rng,
-                                       keep=full[j].controls)
+        # each solution is its strategy's rounds; every decision is warm-started from the
+        # agent's plan in the solution before, with the same generator
+        solve = _Solver(planner, prior, poses, k, spec, rng)
+        # the independent solution: each agent alone, given as many passes as full
+        # cooperation gets (greedy's decision and its rounds)
+        ind = solve(make_strategy("independent"), passes=rounds + 2)
+        # greedy: agent 0 alone (its independent plan), agent 1 against agent 0's plan
+        greedy = solve(make_strategy("greedy", "joint"), alone=ind)
+        # full cooperation: rounds of joint re-optimisation against the other's latest plan,
+        # from the greedy plans (held as the plans of the step before)
+        full = solve(make_strategy("full", "joint", max_rounds=rounds),
+                     held={j: dataclasses.replace(p, step=k - 1) for j, p in enumerate(greedy)})
         pp = PredictedPrior.build(planner.grid, prior, planner.kernel, planner.steps)
         draws = planner.draws(rng, 1, planner.params.prediction_samples)["team"]
         own_draws = planner.draws(rng, 0, planner.params.prediction_samples)["own"]

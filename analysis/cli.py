@@ -21,6 +21,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from agents.strategies.registry import COUPLINGS, entry, strategy_names
 from world.scenario import ConfigError, Scenario, dump_scenario, load_scenario
 
 
@@ -419,10 +420,12 @@ def build_parser() -> argparse.ArgumentParser:
         cmd = sub.add_parser(name, help=text)
         cmd.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
         cmd.add_argument("--agents", type=int, help="number of UAVs M")
-        cmd.add_argument("--strategy",
-                         choices=("independent", "greedy", "full", "adaptive", "pursuit",
-                                  "lawnmower"))
-        cmd.add_argument("--coupling", choices=("individual", "bound", "joint"))
+        cmd.add_argument("--strategy", choices=strategy_names(),
+                         help="cooperation strategy: " + "; ".join(
+                             f"{e.name}: {e.summary}" for e in map(entry, strategy_names())))
+        cmd.add_argument("--coupling", choices=COUPLINGS,
+                         help="how an agent's cost accounts for its teammates (the strategy's "
+                         "own when left out)")
         cmd.add_argument("--horizon", type=int, help="N: plans of N + 1 turn rates")
         cmd.add_argument("--steps", type=int, help="steps K to simulate")
         cmd.add_argument("--seed", type=int, help="the run's seed")

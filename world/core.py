@@ -13,10 +13,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from comms.messages import Observation, SensorSpec
-from world.footprint import footprint_corners
-from world.kinematics import roll_angle, step_pose
+from world.footprint import view_footprints
+from world.kinematics import step_pose
 from world.scenario import Scenario
-from world.sensors import BearingSensor, RangeSensor, Sensor
+from world.sensors import Sensor, sensor_from_spec
 from world.target import RandomWalk, draw_from_prior, prior_belief
 
 __all__ = ["RunSeeds", "WorldCore", "make_sensor", "sensor_spec", "start_poses"]
@@ -64,11 +64,9 @@ def sensor_spec(scenario: Scenario) -> SensorSpec:
 
 
 def make_sensor(scenario: Scenario) -> Sensor:
-    """The measurement model of the scenario's sensors."""
-    s = scenario.sensor
-    if s.kind == "bearing":
-        return BearingSensor(p_miss=s.p_miss, sigma=s.sigma)
-    return RangeSensor(p_miss=s.p_miss, sigma=s.sigma, altitude=scenario.uav.altitude)
+    """The measurement model of the scenario's sensors (:func:`world.sensors.sensor_from_spec`
+    of :func:`sensor_spec`)."""
+    return sensor_from_spec(sensor_spec(scenario))
 
 
 def start_poses(scenario: Scenario) -> NDArray[np.float64]:
@@ -137,8 +135,7 @@ class WorldCore:
         if not np.all(np.isfinite(u)):
             raise ValueError(f"non-finite control at step {self.step_index}: {u}")
         u = np.clip(u, -sc.uav.max_turn_rate, sc.uav.max_turn_rate)
-        roll = roll_angle(u, sc.uav.speed, sc.world.gravity)
-        corners = footprint_corners(self.poses, roll, sc.uav.altitude, sc.uav.fov)
+        roll, corners = view_footprints(self.poses, u, sc.uav, sc.world.gravity)
         obs = {}
         nxt = step_pose(self.poses, u, sc.uav.speed, sc.world.dt, sc.uav.max_turn_rate)
         for j in range(self.n_agents):

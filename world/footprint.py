@@ -18,7 +18,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["footprint_corners", "inside_footprint", "points_in_footprint"]
+from world.kinematics import roll_angle
+
+__all__ = ["footprint_corners", "inside_footprint", "max_reach", "points_in_footprint",
+           "view_footprints"]
 
 # Corner slopes (t_f, t_r) in the order front-right, front-left, back-left, back-right:
 # counter-clockwise on the ground.
@@ -56,6 +59,27 @@ def footprint_corners(pose: ArrayLike, roll: ArrayLike, altitude: float,
     gx = pose[..., 0:1] + a_f * c + a_r * s
     gy = pose[..., 1:2] + a_f * s - a_r * c
     return np.stack([gx, gy], axis=-1)
+
+
+def view_footprints(poses: ArrayLike, controls: ArrayLike, uav,
+                    gravity: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The roll (Eq. 25) and the camera footprint of UAVs flying ``controls`` at ``poses``:
+    the one place the two are computed from a scenario's platform.
+
+    ``poses`` (..., 3) [m, m, rad]; ``controls`` turn rates [rad/s], broadcastable with
+    ``poses[..., 0]``; ``uav`` the platform (``speed`` [m/s], ``altitude`` [m], ``fov``
+    [rad], e.g. :class:`world.scenario.UAVParams`); ``gravity`` [m/s^2]. Returns the roll
+    angles (...) [rad] and the corners (..., 4, 2) [m].
+    """
+    roll = roll_angle(np.asarray(controls, dtype=float), uav.speed, gravity)
+    return roll, footprint_corners(poses, roll, uav.altitude, uav.fov)
+
+
+def max_reach(uav, gravity: float) -> float:
+    """The farthest a footprint corner can lie from its UAV's ground position [m]: at the
+    largest roll, ``uav.max_turn_rate`` [rad/s] (Eq. 25), or level."""
+    _, c = view_footprints(np.zeros(3), np.array([0.0, uav.max_turn_rate]), uav, gravity)
+    return float(np.sqrt((c**2).sum(axis=-1)).max())
 
 
 def inside_footprint(corners: ArrayLike, x: ArrayLike, y: ArrayLike) -> NDArray[np.bool_]:

@@ -17,10 +17,12 @@ import functools
 import math
 import tomllib
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from agents.strategies.registry import COUPLINGS, coupling_for, strategy_names
 
 __all__ = [
     "CommsParams",
@@ -49,16 +51,24 @@ class ConfigError(ValueError):
 
 
 def _f(default: Any, unit: str, doc: str, *, lo: float | None = None, hi: float | None = None,
-       lo_open: bool = False, hi_open: bool = False, choices: tuple[str, ...] | None = None):
-    """A documented, range-checked dataclass field."""
+       lo_open: bool = False, hi_open: bool = False,
+       choices: tuple[str, ...] | Callable[[], tuple[str, ...]] | None = None):
+    """A documented, range-checked dataclass field (``choices``: the allowed strings, or a
+    function giving them, read when a value is checked: a registry)."""
     return field(default=default, metadata={"unit": unit, "doc": doc, "lo": lo, "hi": hi,
                                             "lo_open": lo_open, "hi_open": hi_open,
                                             "choices": choices})
 
 
+def field_choices(meta: Mapping[str, Any]) -> tuple[str, ...] | None:
+    """The allowed strings of a field (its metadata), or None."""
+    choices = meta.get("choices")
+    return choices() if callable(choices) else choices
+
+
 def _allowed(meta: Mapping[str, Any]) -> str:
     if meta.get("choices"):
-        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+        return "one of " + ", ".join(repr(c) for c in field_choices(meta))
     lo, hi = meta.get("lo"), meta.get("hi")
     left = "(" if meta.get("lo_open") else "["
     right = ")" if meta.get("hi_open") else "]"
@@ -94,7 +104,7 @@ def _check_value(path: str, value: Any, typ: Any, meta: Mapping[str, Any]) -> An
         out = value
     else:  # pragma: no cover - a programming error in this module
         raise TypeError(f"unsupported field type {typ!r} for {path}")
-    choices = meta.get("choices")
+    choices = field_choices(meta)
     if choices is not None and out not in choices:
         raise ConfigError(f"{path} = {value!r}: must be {_allowed(meta)}")
     lo, hi = meta.get("lo"), meta.get("hi")
@@ -238,17 +248,31 @@ class TeamParams(_Section):
 
     _path: typing.ClassVar[str] = "team"
     agents: int = _f(2, "", "number of UAVs M", lo=1, hi=16)
-    strategy: str = _f("greedy", "", "cooperation strategy",
-                       choices=("independent", "greedy", "full", "adaptive", "pursuit",
-                                "lawnmower"))
-    coupling: str = _f("bound", "", "how an agent accounts for the others in its cost",
-                       choices=("individual", "bound", "joint"))
+    strategy: str = _f("greedy", "", "cooperation strategy (agents/strategies/registry.py)",
+                       choices=strategy_names)
+    coupling: str = _f("bound", "", "how an agent accounts for the others in its cost; left "
+                       "out: the strategy's own ('individual' for those that plan alone)",
+                       choices=COUPLINGS)
     start_y: float = _f(100.0, "m", "UAVs start this far north of the south edge, spread "
                         "evenly east-west", lo=0.0)
     start_heading: float = _f(math.pi / 2, "rad", "initial heading (pi/2 = north)",
                               lo=-math.pi, hi=math.pi)
     spacing: float = _f(0.0, "m", "east-west spacing of the UAVs at the start, centred on the "
                         "area; 0 spreads them evenly over its width", lo=0.0)
+
+    @classmethod
+    def _complete(cls, data: Mapping[str, Any]) -> Mapping[str, Any]:
+        """A ``[team]`` table without ``coupling`` gets its strategy's default."""
+        strategy = data.get("strategy", cls.strategy)
+        if "coupling" not in data and strategy in strategy_names():
+            return {**data, "coupling": coupling_for(strategy, None)}
+        return data
+
+    def _check(self) -> None:
+        try:
+            coupling_for(self.strategy, self.coupling)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -425,6 +449,9 @@ def _build(cls: type, data: Mapping[str, Any], path: str) -> Any:
         where = path or "the scenario"
         raise ConfigError(f"unknown field {(path + '.' if path else '') + unknown[0]!s} in "
                           f"{where}; allowed: {', '.join(sorted(names))}")
+    complete = getattr(cls, "_complete", None)
+    if complete is not None:
+        data = complete(data)
     kwargs = {}
     for name, value in data.items():
         typ = _field_type(cls, name)
@@ -519,5 +546,12 @@ def with_overrides(scenario: Scenario, overrides: Mapping[str, Any]) -> Scenario
         if parts[-1] not in node:
             raise ConfigError(f"unknown field {dotted!r}")
         node[parts[-1]] = value
+    team = data["team"]
+    if ("team.strategy" in overrides and "team.coupling" not in overrides
+            and team["strategy"] in strategy_names()):
+        try:
+            coupling_for(team["strategy"], team["coupling"])
+        except ValueError:
+            del team["coupling"]   # another strategy: its own default coupling
     return scenario_from_dict(data)
 

@@ -32,6 +32,7 @@ __all__ = [
     "Sensor",
     "gaussian_density",
     "is_null",
+    "sensor_from_spec",
 ]
 
 NO_DETECTION = math.nan  #: the observation z = ∅
@@ -175,3 +176,16 @@ class RangeSensor(Sensor):
     def _h(self, sx: NDArray, sy: NDArray, tx: NDArray, ty: NDArray) -> NDArray[np.float64]:
         dx, dy = tx - sx, ty - sy
         return np.sqrt(dx * dx + dy * dy + self.altitude**2)
+
+
+def sensor_from_spec(spec) -> Sensor:
+    """The measurement model a sensor description names: the one builder of a sensor.
+
+    ``spec`` carries ``kind`` (``"bearing"`` or ``"range"``), ``p_miss``, ``sigma`` [rad for
+    a bearing, m for a range] and ``altitude`` [m], e.g. :class:`comms.messages.SensorSpec`
+    (an agent's own, or a teammate's announced with its plan or likelihood)."""
+    if spec.kind == "bearing":
+        return BearingSensor(p_miss=spec.p_miss, sigma=spec.sigma)
+    if spec.kind == "range":
+        return RangeSensor(p_miss=spec.p_miss, sigma=spec.sigma, altitude=spec.altitude)
+    raise ValueError(f"unknown sensor kind {spec.kind!r}: must be 'bearing' or 'range'")

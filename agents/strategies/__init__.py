@@ -1,11 +1,24 @@
-"""Cooperation strategies: who plans when, and which teammates' plans each one may use."""
+"""Cooperation strategies: who plans when, against which plans, and what each agent tells
+its teammates. One strategy is one module here, registered in :mod:`.registry`; the contract
+is :class:`.base.CooperationStrategy`. The classes load on first use."""
 
-from agents.strategies.adaptive import AdaptiveCooperation
-from agents.strategies.base import CooperationStrategy, make_strategy
-from agents.strategies.full import FullCooperation
-from agents.strategies.greedy import GreedySequential
-from agents.strategies.independent import Independent, Pursuit
-from agents.strategies.lawnmower import Lawnmower
+from __future__ import annotations
 
-__all__ = ["AdaptiveCooperation", "CooperationStrategy", "FullCooperation", "GreedySequential",
-           "Independent", "Lawnmower", "Pursuit", "make_strategy"]
+import importlib
+
+from agents.strategies.registry import make_strategy, register, strategy_names
+
+__all__ = ["AdaptiveCooperation", "Baseline", "CooperationStrategy", "FullCooperation",
+           "GreedySequential", "Independent", "Lawnmower", "Pursuit", "Solo", "make_strategy",
+           "register", "run_rounds", "strategy_names"]
+
+_WHERE = {"AdaptiveCooperation": "adaptive", "Baseline": "base", "CooperationStrategy": "base",
+          "FullCooperation": "full", "GreedySequential": "greedy",
+          "Independent": "independent", "Lawnmower": "lawnmower", "Pursuit": "pursuit",
+          "Solo": "base", "run_rounds": "base"}
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"agents.strategies.{_WHERE[name]}"), name)
+    raise AttributeError(f"module 'agents.strategies' has no attribute {name!r}")

@@ -10,7 +10,7 @@ known position that holds every footprint i can reach by then. A perfect sensor 
 region is more informative (its report on the smaller region is a function of its report on
 the larger), so this bounds the coupling whatever i plans; below the threshold, ignoring it
 costs the pair at most the threshold (for two agents the loss of ignoring the coupling
-cannot exceed the coupling). :meth:`agents.core.AgentCore.coordination_set` computes it.
+cannot exceed the coupling). :meth:`AdaptiveCooperation.coordination_set` computes it.
 
 Which plans go where must be known to the receiver before the round (so that it waits for
 exactly the plans sent to it): agent j decides the recipients of its step k + 1 plans when it
@@ -19,17 +19,108 @@ observes at step k and announces them in its step-k Likelihood (``coordinate``).
 
 from __future__ import annotations
 
+import numpy as np
+from numpy.typing import NDArray
+
+from agents import kernels
+from agents.bound import coupling_weights, horizon_bound
+from agents.estimator import PredictedPrior
 from agents.strategies.greedy import GreedySequential
 from comms.messages import Plan
+from world.footprint import max_reach
+
+__all__ = ["AdaptiveCooperation"]
+
+# corners of the square [-1, 1]^2, counter-clockwise (footprint order)
+_UNIT_SQUARE = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
 
 
 class AdaptiveCooperation(GreedySequential):
     """Greedy order; plans go only to the later agents the sender is coupled with."""
 
     name = "adaptive"
-    adaptive = True
+
+    def __init__(self, coupling: str = "bound", max_rounds: int = 4,
+                 change_tol: float = 1e-3) -> None:
+        super().__init__(coupling, max_rounds, change_tol)
+        self.to: tuple[int, ...] | None = None     # this step's recipients (None: step 0)
+        self.next_to: tuple[int, ...] | None = None   # decided and announced a step ahead
+        self.bounds: dict[int, float] = {}         # teammate -> its coupling bound [nats]
+
+    @staticmethod
+    def default_recipients(agent: int, n_agents: int) -> tuple[int, ...]:
+        """Before anything is known (step 0, or a rejoin), an agent sends its plans to every
+        later agent (the ones that plan after it)."""
+        return tuple(range(agent + 1, n_agents))
 
     def visible(self, agent: int, step: int, rnd: int, plans: dict[int, Plan]) -> list[Plan]:
         # only this step's plans: an old plan from a teammate that has since stopped
         # coordinating is not a prediction of what it will do
         return [plans[a] for a in sorted(plans) if a < agent and plans[a].step == step]
+
+    def begin_step(self, core) -> dict:
+        if self.next_to is not None:
+            self.to = self.next_to
+        if self.to is None:
+            self.to = self.default_recipients(core.id, core.scenario.team.agents)
+        return {"coordinate": list(self.to)}
+
+    def recipients(self, core) -> tuple[int, ...]:
+        return self.to if self.to is not None else self.default_recipients(
+            core.id, core.scenario.team.agents)
+
+    def sends_to(self, src, receiver, n_agents, announced, fresh) -> bool:
+        if announced is None:
+            announced = self.default_recipients(src, n_agents) if fresh else ()
+        return receiver in announced
+
+    def announce(self, core, obs) -> tuple[int, ...]:
+        self.next_to = self.coordination_set(core, obs.step, obs.next_pose)
+        return self.next_to
+
+    def record(self, core) -> dict:
+        return {"coordination_bounds": {str(a): round(b, 9)
+                                        for a, b in sorted(self.bounds.items())}}
+
+    def coordination_set(self, core, step: int, next_pose: NDArray) -> tuple[int, ...]:
+        """The later teammates ``core``'s agent will send its step ``step + 1`` plans to:
+        those whose coupling with its plan can exceed ``planner.coordination_threshold``.
+
+        For teammate i, last seen at (x_i, y_i) at step s (``core.last_seen``), the bound is
+        ``sum_t Î_t`` (Eq. 21-23, per-step extension) with i the perfect sensor on the square
+        of half-side ``V dt (step + 1 + t - s) + reach`` [m] around (x_i, y_i), which holds
+        every footprint i can have at step + 1 + t, and this agent's sensor along its current
+        plan shifted to step + 1 from ``next_pose`` (3,), on the belief predicted to step + 1
+        without the step's observations (module docstring). A teammate never heard from is
+        coordinated with. Returns the recipients (sorted); the bounds [nats] are kept for
+        the log.
+        """
+        sc = core.scenario
+        m = sc.team.agents
+        later = list(range(core.id + 1, m))
+        self.bounds = {}
+        if not later or core.own_plan is None:
+            return tuple(later)
+        p = core.planner
+        uav, dt = sc.uav, sc.world.dt
+        reach = max_reach(uav, sc.world.gravity)
+        controls = core.own_plan.controls
+        shifted = np.r_[controls[1:], controls[-1:]]
+        track = p.track(next_pose, shifted[None])
+        ahead = kernels.predict(kernels.as_input(core.filter.belief), p.kernel)
+        prior = PredictedPrior.build(core.grid, ahead, p.kernel, p.steps)
+        w = coupling_weights(p.steps, p.params.coupling_extension)
+        out = []
+        for i in later:
+            seen = core.last_seen.get(i)
+            if seen is None:
+                out.append(i)
+                continue
+            s, x, y = seen
+            half = uav.speed * dt * (step + 1 + np.arange(p.steps) - s) + reach      # (T,)
+            regions = np.array([x, y]) + half[:, None, None] * _UNIT_SQUARE           # (T, 4, 2)
+            bound = float(horizon_bound(prior, track, regions[None])[0] @ w)
+            self.bounds[i] = bound
+            if bound >= p.params.coordination_threshold:
+                out.append(i)
+        return tuple(out)

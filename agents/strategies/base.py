@@ -1,34 +1,62 @@
 """The contract of a cooperation strategy.
 
-A step's planning happens in rounds 0, 1, ... Each round, the strategy says which agents
-plan, and which of the plans an agent holds it may plan against; after each round it says
-whether planning is over. An agent sees only the messages it was sent, so the same strategy
-runs unchanged whether agents share a process or talk over a network.
+A strategy decides everything that differs between ways of cooperating; the agent core
+(:mod:`agents.core`) and its runtime (:mod:`agents.runtime`) only ask it:
+
+- **rounds**: how many plan rounds a step can hold (:meth:`~CooperationStrategy.round_cap`),
+  who plans in round r (:meth:`~CooperationStrategy.plans_in_round`), against which of the
+  plans an agent holds (:meth:`~CooperationStrategy.visible`), and when planning is over
+  (:meth:`~CooperationStrategy.done`);
+- **the decision**: the plan an agent makes in a round (:meth:`~CooperationStrategy.decide`:
+  an expected-entropy optimisation by default, a fixed policy for a baseline), and whether
+  it can start it before its round (:meth:`~CooperationStrategy.plans_ahead`);
+- **messages**: who gets an agent's plan (:meth:`~CooperationStrategy.recipients`), whether a
+  teammate's plan is to be waited for (:meth:`~CooperationStrategy.sends_to`), and what an
+  agent announces with its likelihood (:meth:`~CooperationStrategy.announce`);
+- **the log**: what it adds to an agent's step record (:meth:`~CooperationStrategy.begin_step`,
+  :meth:`~CooperationStrategy.record`).
+
+An agent sees only the messages it was sent, so the same strategy runs unchanged whether the
+agents share a process or talk over a network. Every agent has its own strategy object, which
+may keep state (e.g. the adaptive strategy's recipients). :func:`run_rounds` plays one step's
+rounds in one process, as the runtimes do over a network (used by
+:mod:`analysis.boundcheck`).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from comms.messages import Plan
 
-__all__ = ["CooperationStrategy", "make_strategy"]
+if TYPE_CHECKING:  # pragma: no cover
+    from agents.core import AgentCore
+    from agents.planner import Decision
+    from comms.messages import Observation
+
+__all__ = ["Baseline", "CooperationStrategy", "Solo", "run_rounds"]
 
 
 class CooperationStrategy(ABC):
-    """Who plans in which round, against which plans, and when a step's planning ends."""
+    """Who plans in which round, against which plans, what each one decides and tells."""
 
-    name: str = ""
-    shares_plans: bool = True   # are plans broadcast to the team?
-    optimise: bool = True       # False: fly the proportional seed only (a baseline)
-    adaptive: bool = False      # True: plans go only to the teammates chosen each step
+    name: ClassVar[str] = ""
 
-    def __init__(self, coupling: str, max_rounds: int = 1, change_tol: float = 1e-3) -> None:
-        self.coupling = coupling
-        self.max_rounds = max_rounds
-        self.change_tol = change_tol
+    def __init__(self, coupling: str = "bound", max_rounds: int = 4,
+                 change_tol: float = 1e-3) -> None:
+        self.coupling = coupling        # how the agent's cost accounts for the others
+        self.max_rounds = max_rounds    # planner.max_rounds: the round limit, where it has one
+        self.change_tol = change_tol    # a plan that moves less has not moved [rad/s]
+
+    # --- rounds ----------------------------------------------------------------------------
+    @abstractmethod
+    def round_cap(self, n_agents: int) -> int:
+        """R, the most plan rounds a step can hold (spaces the rounds in simulated time)."""
 
     @abstractmethod
     def plans_in_round(self, agent: int, n_agents: int, rnd: int) -> bool:
@@ -42,28 +70,116 @@ class CooperationStrategy(ABC):
     def done(self, n_agents: int, rnd: int, changed: bool) -> bool:
         """Is planning over after round ``rnd``? ``changed``: did any plan move this round."""
 
-    def policy(self, core) -> np.ndarray:
-        """A baseline's turn rates (T,) for the agent ``core`` (an AgentCore) at its pose,
-        flown as they are (only strategies with ``optimise = False`` have one)."""
-        raise NotImplementedError(f"strategy {self.name!r} optimises; it has no fixed policy")
+    def first_round(self, agent: int, n_agents: int) -> int | None:
+        """The first round ``agent`` plans in (None: it never does)."""
+        return next((r for r in range(self.round_cap(n_agents))
+                     if self.plans_in_round(agent, n_agents, r)), None)
 
-    def moved(self, old: np.ndarray | None, new: np.ndarray) -> bool:
+    def moved(self, old: NDArray | None, new: NDArray) -> bool:
         """Did a plan move by more than the tolerance (or appear)?"""
         return old is None or bool(np.max(np.abs(np.asarray(old) - new)) > self.change_tol)
 
+    # --- the decision ----------------------------------------------------------------------
+    def decide(self, core: AgentCore, step: int, rnd: int, visible: list[Plan]) -> Decision:
+        """The plan ``core``'s agent makes in round ``rnd`` against ``visible``: by default
+        the receding-horizon optimisation of its cost with this strategy's coupling
+        (:meth:`agents.core.AgentCore.optimise`)."""
+        return core.optimise(step, rnd, visible)
 
-def make_strategy(name: str, coupling: str, max_rounds: int = 4,
-                  change_tol: float = 1e-3) -> CooperationStrategy:
-    """Build a strategy by name: ``independent``, ``greedy``, ``full``, ``adaptive`` or the
-    baselines ``pursuit`` and ``lawnmower``."""
-    from agents.strategies.adaptive import AdaptiveCooperation
-    from agents.strategies.full import FullCooperation
-    from agents.strategies.greedy import GreedySequential
-    from agents.strategies.independent import Independent, Pursuit
-    from agents.strategies.lawnmower import Lawnmower
+    def plans_ahead(self, core: AgentCore) -> bool:
+        """May the agent open its decision before its round, while it waits for the plans it
+        needs? Yes when it plans in a later round only and its individual costs do not
+        depend on those plans (any coupling but ``joint``)."""
+        first = self.first_round(core.id, core.scenario.team.agents)
+        return first is not None and first > 0 and self.coupling != "joint"
 
-    table = {"independent": Independent, "greedy": GreedySequential, "full": FullCooperation,
-             "adaptive": AdaptiveCooperation, "pursuit": Pursuit, "lawnmower": Lawnmower}
-    if name not in table:
-        raise ValueError(f"strategy must be one of {sorted(table)}, got {name!r}")
-    return table[name](coupling=coupling, max_rounds=max_rounds, change_tol=change_tol)
+    # --- messages --------------------------------------------------------------------------
+    def recipients(self, core: AgentCore) -> tuple[int, ...]:
+        """The teammates ``core``'s plan of this step goes to (every one by default)."""
+        return tuple(a for a in range(core.scenario.team.agents) if a != core.id)
+
+    def sends_to(self, src: int, receiver: int, n_agents: int,
+                 announced: tuple[int, ...] | None, fresh: bool) -> bool:
+        """Does ``src`` send its plans of a step to ``receiver`` (so that ``receiver`` waits
+        for them)? ``announced``: what ``src`` announced for that step with its last
+        likelihood (None: nothing heard); ``fresh``: the step is src's first (step 0 or
+        its rejoin after an outage)."""
+        return True
+
+    def announce(self, core: AgentCore, obs: Observation) -> tuple[int, ...] | None:
+        """What the agent tells the team with its likelihood of step k about its plans of
+        step k + 1 (``Likelihood.coordinate``: their recipients), or None."""
+        return None
+
+    # --- the log ---------------------------------------------------------------------------
+    def begin_step(self, core: AgentCore) -> dict:
+        """Fields this strategy adds to the agent's step record at the start of a step."""
+        return {}
+
+    def record(self, core: AgentCore) -> dict:
+        """Fields this strategy adds to the agent's step record at its end."""
+        return {}
+
+
+class Solo(CooperationStrategy):
+    """An agent that plans alone: one round, against nobody, and no plans sent."""
+
+    def round_cap(self, n_agents: int) -> int:
+        return 1
+
+    def plans_in_round(self, agent: int, n_agents: int, rnd: int) -> bool:
+        return rnd == 0
+
+    def visible(self, agent: int, step: int, rnd: int, plans: dict[int, Plan]) -> list[Plan]:
+        return []
+
+    def done(self, n_agents: int, rnd: int, changed: bool) -> bool:
+        return True
+
+    def recipients(self, core: AgentCore) -> tuple[int, ...]:
+        return ()
+
+    def sends_to(self, src, receiver, n_agents, announced, fresh) -> bool:
+        return False
+
+
+class Baseline(Solo):
+    """A solo policy flown as it is: no expected entropy is evaluated (pursuit, lawnmower)."""
+
+    @abstractmethod
+    def policy(self, core: AgentCore) -> NDArray:
+        """The turn rates (T,) [rad/s] the agent of ``core`` flies from its pose."""
+
+    def decide(self, core: AgentCore, step: int, rnd: int, visible: list[Plan]) -> Decision:
+        return core.planner.follow(core.pose, self.policy(core))
+
+    def plans_ahead(self, core: AgentCore) -> bool:
+        return False
+
+
+def run_rounds(strategy: CooperationStrategy, n_agents: int, step: int,
+               plan: Callable[[int, int, list[Plan]], Plan],
+               held: dict[int, Plan] | None = None) -> dict[int, Plan]:
+    """Play one step's plan rounds in one process, every message delivered at once.
+
+    ``plan(agent, rnd, visible)`` makes an agent's Plan of a round; ``held``: the plans the
+    agents hold when the step starts (e.g. the previous step's). The rounds are the
+    runtime's (:meth:`agents.runtime.AgentRuntime.step`): in round r every agent the
+    strategy names plans against what it holds from the rounds before, and the round's plans
+    are delivered after it. Returns every agent's final plan (agent -> Plan; only the agents
+    that planned).
+    """
+    plans = dict(held or {})
+    final: dict[int, Plan] = {}
+    rnd = 0
+    while True:
+        new = {a: plan(a, rnd, strategy.visible(a, step, rnd,
+                                                {b: p for b, p in plans.items() if b != a}))
+               for a in range(n_agents) if strategy.plans_in_round(a, n_agents, rnd)}
+        changed = any(strategy.moved(final[a].controls if a in final else None, p.controls)
+                      for a, p in new.items())
+        plans.update(new)
+        final.update(new)
+        if strategy.done(n_agents, rnd, changed) or rnd + 1 >= strategy.round_cap(n_agents):
+            return final
+        rnd += 1

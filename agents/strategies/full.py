@@ -13,6 +13,9 @@ class FullCooperation(CooperationStrategy):
 
     name = "full"
 
+    def round_cap(self, n_agents: int) -> int:
+        return self.max_rounds
+
     def plans_in_round(self, agent: int, n_agents: int, rnd: int) -> bool:
         return True
 

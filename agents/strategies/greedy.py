@@ -12,9 +12,8 @@ class GreedySequential(CooperationStrategy):
 
     name = "greedy"
 
-    def __init__(self, coupling: str = "bound", max_rounds: int = 1,
-                 change_tol: float = 1e-3) -> None:
-        super().__init__(coupling, max_rounds, change_tol)
+    def round_cap(self, n_agents: int) -> int:
+        return max(n_agents, 1)
 
     def plans_in_round(self, agent: int, n_agents: int, rnd: int) -> bool:
         return agent == rnd

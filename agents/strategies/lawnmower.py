@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.strategies.independent import Independent
+from agents.strategies.base import Baseline
 from world.kinematics import rollout, wrap_angle
 
 __all__ = ["Lawnmower", "sweep_legs", "sweep_path"]
@@ -100,11 +100,10 @@ def _segment(a, b) -> NDArray:
     return np.asarray(a, float) + f * (np.asarray(b, float) - np.asarray(a, float))
 
 
-class Lawnmower(Independent):
+class Lawnmower(Baseline):
     """Baseline: every agent flies the parallel sweep of its own strip (module docstring)."""
 
     name = "lawnmower"
-    optimise = False
 
     def __init__(self, coupling: str = "individual", max_rounds: int = 1,
                  change_tol: float = 1e-3) -> None:

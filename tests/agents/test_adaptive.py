@@ -58,7 +58,7 @@ def decision():
     core.last_seen[1] = seen
     next_pose = rollout(pose, dec.controls[:1], sc.uav.speed, sc.world.dt,
                         sc.uav.max_turn_rate)[0]
-    core.coordination_set(0, next_pose)
+    core.strategy.coordination_set(core, 0, next_pose)
     return core, next_pose, seen
 
 
@@ -82,18 +82,18 @@ def test_decision_bound_holds_for_every_reachable_teammate_plan(decision, headin
                                  p.steps)
     w = coupling_weights(p.steps)
     real = float(horizon_bound(prior, own, mate.corners)[0] @ w)
-    assert real <= core._coord_bounds[1] + 1e-9
+    assert real <= core.strategy.bounds[1] + 1e-9
 
 
 def test_decision_bound_is_positive_when_the_teammate_is_near(decision):
     """The teammate last seen 55 m away can reach the footprints: the bound is not zero, and
     it falls as the teammate is seen farther away (down to zero out of reach)."""
     core, next_pose, _ = decision
-    near = core._coord_bounds[1]
+    near = core.strategy.bounds[1]
     assert near > 0.1
     core.last_seen[1] = (-1, 290.0, 290.0)
-    core.coordination_set(0, next_pose)
-    far = core._coord_bounds[1]
+    core.strategy.coordination_set(core, 0, next_pose)
+    far = core.strategy.bounds[1]
     assert far < near
 
 

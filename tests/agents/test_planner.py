@@ -8,11 +8,9 @@ import numpy as np
 import pytest
 
 from agents.estimator import Draws, PredictedPrior, expected_entropy
-from agents.filter import random_walk_kernel
 from agents.grid import Grid
 from agents.planner import RecedingHorizonPlanner
 from comms.messages import Plan
-from world.core import make_sensor, sensor_spec
 from world.footprint import footprint_corners
 from world.kinematics import roll_angle, rollout
 from world.scenario import Scenario, with_overrides
@@ -31,10 +29,7 @@ def _scenario(**overrides) -> Scenario:
 
 def _planner(sc: Scenario) -> RecedingHorizonPlanner:
     """A planner built as AgentCore builds it."""
-    grid = Grid.from_params(sc.grid)
-    kernel = random_walk_kernel(sc.target.q, grid.cell)
-    return RecedingHorizonPlanner(grid, kernel, make_sensor(sc), sensor_spec(sc), sc.uav,
-                                  sc.world, sc.planner)
+    return RecedingHorizonPlanner.from_scenario(sc)
 
 
 def _blob(grid: Grid, cx: float, cy: float, std: float) -> np.ndarray:

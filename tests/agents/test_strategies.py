@@ -15,6 +15,7 @@ import pytest
 
 from agents.core import AgentCore
 from agents.planner import RecedingHorizonPlanner
+from agents.runtime import AgentRuntime
 from agents.strategies import (
     FullCooperation,
     GreedySequential,
@@ -69,10 +70,11 @@ def test_full_rounds_and_visibility():
     assert s.done(2, 3, True)                                   # round limit
 
 
-def test_independent_never_shares_and_ignores_coupling():
-    """Independent: one round, no plans shared or seen, coupling forced to 'individual'."""
-    s = Independent(coupling="bound", max_rounds=5)
-    assert s.coupling == "individual" and not s.shares_plans
+def test_independent_plans_alone_and_sends_nothing():
+    """Independent: one round, no plans sent, seen or waited for."""
+    s = make_strategy("independent", max_rounds=5)
+    assert s.coupling == "individual" and s.round_cap(3) == 1
+    assert not s.sends_to(0, 1, 2, None, fresh=True)
     assert s.plans_in_round(1, 2, 0) and not s.plans_in_round(1, 2, 1)
     assert s.visible(1, 5, 0, {0: _plan(0, 5)}) == []
     assert s.done(2, 0, True)
@@ -83,10 +85,21 @@ def test_independent_never_shares_and_ignores_coupling():
                                            ("full", FullCooperation)],
                          ids=["independent", "greedy", "full"])
 def test_make_strategy_builds_by_name(name, cls):
-    """make_strategy returns the named class with the given coupling and round limit."""
-    s = make_strategy(name, "joint", max_rounds=3)
-    assert isinstance(s, cls) and s.name == name
-    assert s.coupling == ("individual" if name == "independent" else "joint")
+    """make_strategy returns the named class with the given coupling and round limit, and
+    the strategy's own coupling when none is given."""
+    coupling = "individual" if name == "independent" else "joint"
+    s = make_strategy(name, coupling, max_rounds=3)
+    assert isinstance(s, cls) and s.name == name and s.coupling == coupling
+    assert make_strategy(name).coupling == ("individual" if name == "independent" else "bound")
+
+
+def test_make_strategy_rejects_a_meaningless_coupling():
+    """A strategy whose agents plan alone takes no coupling but 'individual'; the error names
+    the field, the value and what the strategy accepts."""
+    with pytest.raises(ValueError, match=r"team.coupling = 'bound'.*'individual'"):
+        make_strategy("independent", "bound")
+    with pytest.raises(ValueError, match="'bound', 'joint'"):
+        make_strategy("greedy", "individual")
 
 
 def test_make_strategy_rejects_unknown_name():
@@ -98,7 +111,7 @@ def test_make_strategy_rejects_unknown_name():
 
 # --- the strategies in a team ------------------------------------------------------------------
 
-def _spy_run(monkeypatch, strategy: str, coupling: str = "bound") -> dict:
+def _spy_run(monkeypatch, strategy: str, coupling: str | None = None) -> dict:
     """Run a 2-agent team, recording received messages, sent plans and planner calls."""
     log: dict = {"received": {}, "sent": [], "plan": [], "predict": []}
     stacks: dict = {}        # agents run in threads: one call stack per thread
@@ -119,6 +132,7 @@ def _spy_run(monkeypatch, strategy: str, coupling: str = "bound") -> dict:
     who = _Who()
     orig_receive, orig_round = AgentCore.receive, AgentCore.plan_round
     orig_account = AgentCore.account
+    orig_send = AgentRuntime._send
     orig_plan, orig_pred = RecedingHorizonPlanner.plan, RecedingHorizonPlanner.predictions
 
     def receive(self, msg):
@@ -131,9 +145,12 @@ def _spy_run(monkeypatch, strategy: str, coupling: str = "bound") -> dict:
             out = orig_round(self, step, rnd)
         finally:
             who.pop()
-        if out is not None:
-            log["sent"].append(out)
         return out
+
+    def send(self, dest, msg, *args, **kwargs):
+        if isinstance(msg, Plan):
+            log["sent"].append(msg)
+        return orig_send(self, dest, msg, *args, **kwargs)
 
     def account(self, step):
         who.append((self.id, step, None))
@@ -163,10 +180,11 @@ def _spy_run(monkeypatch, strategy: str, coupling: str = "bound") -> dict:
     monkeypatch.setattr(AgentCore, "receive", receive)
     monkeypatch.setattr(AgentCore, "plan_round", plan_round)
     monkeypatch.setattr(AgentCore, "account", account)
+    monkeypatch.setattr(AgentRuntime, "_send", send)
     monkeypatch.setattr(RecedingHorizonPlanner, "plan", plan)
     monkeypatch.setattr(RecedingHorizonPlanner, "predictions", predictions)
     sc = with_overrides(Scenario(), {**SMALL, "team.strategy": strategy,
-                                     "team.coupling": coupling})
+                                     **({} if coupling is None else {"team.coupling": coupling})})
     log["summary"] = run_team(sc, None)
     log["scenario"] = sc
     return log
@@ -220,7 +238,7 @@ def test_full_team_plans_against_previous_round(monkeypatch):
 
 def test_independent_team_shares_no_plans(monkeypatch):
     """Independent: no Plan is ever sent or received and every call uses 'individual'."""
-    log = _spy_run(monkeypatch, "independent", coupling="bound")
+    log = _spy_run(monkeypatch, "independent")
     assert log["sent"] == []
     assert not any(isinstance(m, Plan) for msgs in log["received"].values() for m in msgs)
     assert log["plan"]

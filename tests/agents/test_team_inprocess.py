@@ -9,7 +9,7 @@ import math
 import pytest
 
 from analysis.run import run_team
-from world.scenario import Scenario, load_scenario, with_overrides
+from world.scenario import ConfigError, Scenario, load_scenario, with_overrides
 
 SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 3, "planner.budget": 6,
          "planner.samples": 2, "team.agents": 2, "target.start": "fixed",
@@ -92,8 +92,15 @@ def test_different_seed_changes_steps(tmp_path):
 @pytest.mark.parametrize("coupling", ["individual", "bound", "joint"])
 @pytest.mark.parametrize("strategy", ["independent", "greedy", "full"])
 def test_every_strategy_and_coupling_runs(tmp_path, strategy, coupling):
-    """Each strategy with each coupling mode completes a short run with sane records."""
-    sc = _scenario(**{"team.strategy": strategy, "team.coupling": coupling})
+    """Each strategy with each coupling it accepts completes a short run with sane records;
+    a coupling it does not accept (independent agents plan against nobody; cooperating ones
+    account for each other) is refused on load, naming both."""
+    overrides = {"team.strategy": strategy, "team.coupling": coupling}
+    if (strategy == "independent") != (coupling == "individual"):
+        with pytest.raises(ConfigError, match=f"team.coupling = '{coupling}'.*{strategy}"):
+            _scenario(**overrides)
+        return
+    sc = _scenario(**overrides)
     summary = run_team(sc, tmp_path)
     records = _records(tmp_path / "steps.jsonl")
     assert summary["steps"] == len(records) == sc.run.steps

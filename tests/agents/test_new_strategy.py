@@ -1,0 +1,100 @@
+"""A new strategy is one file and one registration: the example of docs/STRATEGIES.md, taken
+from the page as it is, registered and run in a team; the core and the runtime are not
+touched. Also: the registry is the one list the scenario and the command line read."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+from agents.strategies import registry
+from analysis.api import run_team
+from analysis.cli import build_parser
+from world.scenario import ConfigError, Scenario, with_overrides
+
+DOC = Path(__file__).resolve().parents[2] / "docs" / "STRATEGIES.md"
+SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
+         "planner.samples": 2, "target.start": "fixed", "target.start_x": 150.0,
+         "target.start_y": 150.0, "team.start_y": 60.0, "run.predictions": False}
+
+
+def _blocks() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.S)
+
+
+@pytest.fixture
+def leader(monkeypatch, tmp_path):
+    """The page's strategy file written as a module of its own, and the page's register
+    line run (a private copy of the registry, restored afterwards)."""
+    source, line = _blocks()[:2]
+    path = tmp_path / "leader_strategy.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location("leader_strategy", path)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "leader_strategy", module)
+    spec.loader.exec_module(module)
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    monkeypatch.setattr(registry, "_CLASSES", dict(registry._CLASSES))
+    exec(line.replace("agents.strategies.leader:", "leader_strategy:"),
+         {"register": registry.register})
+    return module.LeaderFollower
+
+
+def test_the_page_shows_a_file_and_its_registration():
+    """The page's first block is a strategy class, its second one register(...) line."""
+    source, line = _blocks()[:2]
+    assert "class LeaderFollower(CooperationStrategy)" in source
+    assert line.strip().startswith('register("leader", "agents.strategies.leader:LeaderFollower"')
+
+
+def test_a_registered_strategy_runs_a_team(leader):
+    """Four agents under the page's strategy: the leader plans in round 0 against nothing,
+    every follower in round 1 against the leader's plan of the step; only the leader's
+    plans travel (one to each follower per step, besides the likelihoods)."""
+    sc = with_overrides(Scenario(), {**SMALL, "team.agents": 4, "team.strategy": "leader"})
+    assert sc.team.coupling == "bound"                      # the strategy's default
+    run = run_team(sc)
+    m, steps = 4, sc.run.steps
+    assert run.summary["steps"] == steps and run.summary["strategy"] == "leader"
+    for rec in run.records:
+        rounds = {a["agent"]: a["rounds"] for a in rec["agents"]}
+        assert rounds == {0: 1, 1: 1, 2: 1, 3: 1}
+    assert run.summary["messages_delivered"] == steps * (m * (m - 1) + (m - 1))
+
+
+def test_a_registered_strategy_is_validated_and_offered(leader):
+    """The scenario refuses a coupling the strategy does not accept; the command line
+    offers the strategy; make_strategy builds it."""
+    with pytest.raises(ConfigError, match=r"team.coupling = 'individual'.*'leader'"):
+        with_overrides(Scenario(), {"team.strategy": "leader", "team.coupling": "individual"})
+    s = registry.make_strategy("leader", "joint")
+    assert isinstance(s, leader) and s.coupling == "joint"
+    args = build_parser().parse_args(["sim", "--strategy", "leader"])
+    assert args.strategy == "leader"
+
+
+def test_registry_is_the_one_list():
+    """Scenario choices, CLI choices and make_strategy agree with the registry."""
+    names = registry.strategy_names()
+    assert names == ("independent", "greedy", "full", "adaptive", "pursuit", "lawnmower")
+    for name in names:
+        s = registry.make_strategy(name)
+        assert s.name == name and s.coupling == registry.entry(name).default_coupling
+        with_overrides(Scenario(), {"team.strategy": name})        # each loads
+    with pytest.raises(ConfigError, match=r"team.strategy = 'anarchy'.*'lawnmower'"):
+        with_overrides(Scenario(), {"team.strategy": "anarchy"})
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["sim", "--strategy", "anarchy"])
+
+
+def test_register_refuses_bad_entries():
+    """A duplicate name, or a coupling that is not one, is refused by name."""
+    with pytest.raises(ValueError, match="'greedy' is registered already"):
+        registry.register("greedy", "x:Y", ("bound",))
+    with pytest.raises(ValueError, match="couplings"):
+        registry.register("new", "x:Y", ("telepathy",))
+    assert "new" not in registry.strategy_names()
