@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 OUT    ?= results
 
-.PHONY: run test lint bench figures studies search clean
+.PHONY: run test test-fast lint bench figures studies search clean
 
 # what running needs (make run); the versions are those the README's figures were measured with
 $(VENV)/.installed: pyproject.toml constraints.txt
@@ -41,8 +41,11 @@ search: $(VENV)/.installed  ## the search benchmark (3 priors x 7 strategies), t
 	$(VENV)/bin/searchtrack study studies/run_length.toml --out $(OUT)/studies/run_length
 	$(VENV)/bin/searchtrack report $(OUT)/studies/run_length
 
-test: $(VENV)/.installed-dev  ## the test suite
+test: $(VENV)/.installed-dev  ## the test suite, all of it (as CI runs it)
 	$(PY) -m pytest -q
+
+test-fast: $(VENV)/.installed-dev  ## the tests without processes or slow ones (about 2 min)
+	$(PY) -m pytest -q -m "not slow and not processes"
 
 lint: $(VENV)/.installed-dev
 	$(VENV)/bin/ruff check .

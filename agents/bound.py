@@ -42,7 +42,7 @@ from scipy.special import rel_entr
 
 from agents import kernels
 from agents.coupling import DiscretizedSensor, most_informative_bound, noise_entropy
-from agents.estimator import PredictedPrior, SensorTrack
+from agents.horizon import PredictedPrior, SensorTrack
 from world.footprint import inside_footprint
 from world.sensors import BearingSensor, gaussian_density
 

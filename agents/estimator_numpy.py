@@ -19,7 +19,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.estimator import (
+from agents.filter import entropy, predict, update
+from agents.grid import Grid
+from agents.horizon import (
     _BRANCH_FLOOR,
     _FULL_SAMPLES_AT,
     Draws,
@@ -28,8 +30,6 @@ from agents.estimator import (
     diffusion_pad,
     kernel_std,
 )
-from agents.filter import entropy, predict, update
-from agents.grid import Grid
 from world.footprint import inside_footprint
 from world.sensors import gaussian_density
 from world.target import reflect_into
@@ -50,7 +50,7 @@ class StratifiedNumpyEstimator:
 def build_prior_numpy(grid: Grid, prior: NDArray, kernel: NDArray,
                       steps: int) -> PredictedPrior:
     """:meth:`PredictedPrior.build` in NumPy (scipy's convolution, cumulative sums)."""
-    from agents.estimator import support_box
+    from agents.horizon import support_box
 
     rows, cols = support_box(prior, diffusion_pad(kernel, steps + 1))
     crop = prior[rows, cols] / prior[rows, cols].sum()

@@ -61,7 +61,7 @@ _TWO_PI = 2.0 * math.pi
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 _TINY = 1e-280          # as agents.filter: below this total the product is redone in log space
 _SHIFT = 1e-300         # p log(p + 1e-300): 0 log 0 = 0
-_BRANCH_FLOOR = 1e-12   # as agents.estimator
+_BRANCH_FLOOR = 1e-12   # as agents.horizon
 
 
 # --- elementary functions --------------------------------------------------------------------

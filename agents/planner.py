@@ -41,7 +41,7 @@ import hashlib
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,15 +49,10 @@ from scipy.ndimage import uniform_filter
 
 from agents import kernels
 from agents.bound import coupling_weights, horizon_bound
-from agents.estimator import (
-    Draws,
-    HorizonEstimator,
-    PredictedPrior,
-    SensorTrack,
-    StratifiedEstimator,
-)
+from agents.estimator import HorizonEstimator, StratifiedEstimator
 from agents.filter import random_walk_kernel
 from agents.grid import Grid
+from agents.horizon import Draws, PredictedPrior, SensorTrack
 from agents.strategies.registry import COUPLINGS
 from comms.messages import Plan, SensorSpec
 from world.core import make_sensor, sensor_spec
@@ -80,7 +75,6 @@ class Decision:
     individual_cost: float       # J_q of the chosen plan [nats]
     evaluations: int             # cost evaluations spent
     seconds: float               # wall time of the decision
-    costs: dict = field(default_factory=dict)  # per-candidate diagnostics (optional)
 
 
 class DecisionContext:

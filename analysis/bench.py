@@ -182,8 +182,9 @@ def bench_planner(horizons: tuple[int, ...] = (1, 2, 3, 4, 6, 8), decisions: int
     planner, states, mate = _bench_planner_setup(3)
     belief, pose = states["track"]
     from agents.bound import horizon_bound, horizon_bound_numpy
-    from agents.estimator import PredictedPrior, expected_entropy
+    from agents.estimator import expected_entropy
     from agents.estimator_numpy import expected_entropy_numpy
+    from agents.horizon import PredictedPrior
 
     t_steps = planner.steps
     cands = np.linspace(-0.2, 0.2, planner.params.budget)[:, None] * np.ones(t_steps)

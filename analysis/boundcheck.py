@@ -31,8 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from agents.bound import coupling_weights, horizon_bound
-from agents.estimator import PredictedPrior, expected_entropy
+from agents.estimator import expected_entropy
 from agents.filter import predict
+from agents.horizon import PredictedPrior
 from agents.strategies import make_strategy, run_rounds
 from analysis.run import build_agent, run_team
 from comms.messages import Plan

@@ -390,7 +390,8 @@ def _format_all(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``searchtrack``."""
+    """The argument parser of ``searchtrack``: one function below adds each group of
+    commands."""
     parser = argparse.ArgumentParser(
         prog="searchtrack",
         description="Cooperative search and tracking by a team of UAVs with bearing-only "
@@ -400,7 +401,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version",
                         version=f"searchtrack {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_figures(sub)
+    _add_run(sub)
+    _add_study(sub)
+    _add_run_tools(sub)
+    _add_processes(sub)
+    _add_bench(sub)
+    _add_keys_and_config(sub)
+    _format_all(parser)
+    return parser
 
+
+def _add_figures(sub) -> None:
+    """``figures coupling`` and ``figures planner``: the paper's figures."""
     figures = sub.add_parser("figures", help="reproduce the paper's figures")
     fsub = figures.add_subparsers(dest="figure", required=True, metavar="FIGURE")
     coupling = fsub.add_parser("coupling", help="Fig. 4 and 5: I(z1; z2) and its upper bound")
@@ -413,38 +426,55 @@ def build_parser() -> argparse.ArgumentParser:
     coupling.add_argument("--p-miss", type=float, default=0.0,
                           help="probability of a missed detection (default: 0, as the paper)")
     coupling.set_defaults(func=_cmd_figures_coupling)
+    planner = fsub.add_parser("planner", help="Fig. 1, 3, 6-8 and prediction_accuracy.json")
+    planner.add_argument("--out", type=Path, default=Path("results/planner"),
+                         help="output directory (default: results/planner)")
+    planner.add_argument("--seeds", type=_positive_int, default=10,
+                         help="seeds of the Fig. 6-8 runs (default: 10)")
+    planner.add_argument("--steps", type=_positive_int, default=40,
+                         help="steps of each Fig. 6-8 run (default: 40)")
+    planner.set_defaults(func=_cmd_figures_planner)
 
+
+def _add_scenario_options(cmd) -> None:
+    """The options of ``run`` and ``sim`` that set a scenario field; each one's help shows
+    the built-in value (the scenario file's, when one is given, wins over it)."""
+    cmd.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
+    cmd.add_argument("--agents", type=int, help="number of UAVs M")
+    cmd.add_argument("--strategy", choices=strategy_names(),
+                     help="cooperation strategy: " + "; ".join(
+                         f"{e.name}: {e.summary}" for e in map(entry, strategy_names())))
+    cmd.add_argument("--coupling", choices=COUPLINGS,
+                     help="how an agent's cost accounts for its teammates (the strategy's "
+                     "own when left out)")
+    cmd.add_argument("--horizon", type=int, help="N: plans of N + 1 turn rates")
+    cmd.add_argument("--steps", type=int, help="steps K to simulate")
+    cmd.add_argument("--seed", type=int, help="the run's seed")
+    cmd.add_argument("--budget", type=int, help="cost evaluations per plan decision")
+    cmd.add_argument("--samples", type=int, help="sampled histories per sensor")
+    cmd.add_argument("--latency", type=float, help="link latency [s]")
+    cmd.add_argument("--jitter", type=float, help="link jitter [s]")
+    cmd.add_argument("--bandwidth", type=float, help="link bandwidth [bytes/s], 0 = no cap")
+    cmd.add_argument("--loss", type=float, help="message loss probability")
+    cmd.add_argument("--comm-range", type=float, help="communication range [m], 0 = any")
+    base = Scenario()
+    for action in cmd._actions:      # the scenario's own value is these options' default
+        key = _OPTION_FIELDS.get(action.dest)
+        if key is not None:
+            section, _, fname = key.rpartition(".")
+            value = getattr(getattr(base, section), fname) if section else \
+                getattr(base, fname)
+            action.help = f"{action.help or key} (default: the scenario's {key}; " \
+                          f"built in: {value})"
+
+
+def _add_run(sub) -> None:
+    """``run`` and ``sim``: a team, with the scenario options."""
     for name, text in (("run", "run a team: the world and one process per agent over Zenoh "
                                 "(or --transport memory)"),
                        ("sim", "alias of `run --transport memory`: the team in one process")):
         cmd = sub.add_parser(name, help=text)
-        cmd.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
-        cmd.add_argument("--agents", type=int, help="number of UAVs M")
-        cmd.add_argument("--strategy", choices=strategy_names(),
-                         help="cooperation strategy: " + "; ".join(
-                             f"{e.name}: {e.summary}" for e in map(entry, strategy_names())))
-        cmd.add_argument("--coupling", choices=COUPLINGS,
-                         help="how an agent's cost accounts for its teammates (the strategy's "
-                         "own when left out)")
-        cmd.add_argument("--horizon", type=int, help="N: plans of N + 1 turn rates")
-        cmd.add_argument("--steps", type=int, help="steps K to simulate")
-        cmd.add_argument("--seed", type=int, help="the run's seed")
-        cmd.add_argument("--budget", type=int, help="cost evaluations per plan decision")
-        cmd.add_argument("--samples", type=int, help="sampled histories per sensor")
-        cmd.add_argument("--latency", type=float, help="link latency [s]")
-        cmd.add_argument("--jitter", type=float, help="link jitter [s]")
-        cmd.add_argument("--bandwidth", type=float, help="link bandwidth [bytes/s], 0 = no cap")
-        cmd.add_argument("--loss", type=float, help="message loss probability")
-        cmd.add_argument("--comm-range", type=float, help="communication range [m], 0 = any")
-        base = Scenario()
-        for action in cmd._actions:      # the scenario's own value is these options' default
-            key = _OPTION_FIELDS.get(action.dest)
-            if key is not None:
-                section, _, fname = key.rpartition(".")
-                value = getattr(getattr(base, section), fname) if section else \
-                    getattr(base, fname)
-                action.help = f"{action.help or key} (default: the scenario's {key}; " \
-                              f"built in: {value})"
+        _add_scenario_options(cmd)
         cmd.add_argument("--resume", type=Path, metavar="DIR",
                          help="continue an interrupted run (its world died, or it was killed) "
                          "from its own config.toml: the completed steps are re-run and checked "
@@ -478,6 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="--out may hold an earlier run: clear it first")
         cmd.set_defaults(func=_cmd_run)
 
+
+def _add_study(sub) -> None:
+    """``study``: many runs over a grid of factors."""
     study = sub.add_parser("study", help="run a study: many runs over a grid of factors")
     study.add_argument("file", type=Path, help="the study TOML (studies/*.toml)")
     study.add_argument("--out", type=Path, help="default: results/studies/<name>")
@@ -489,6 +522,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="override a field of the study's base scenario (repeat), e.g. "
                        "--set run.steps=100")
     study.set_defaults(func=_cmd_study)
+
+
+def _add_run_tools(sub) -> None:
+    """``report``, ``replay``, ``plot``, ``bound-check``: what is made of a run or a study."""
     report = sub.add_parser("report", help="REPORT.md of a study directory")
     report.add_argument("dir", type=Path)
     report.set_defaults(func=_cmd_report)
@@ -511,6 +548,9 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--every", type=_positive_int, default=1, help="check every n-th step")
     bc.set_defaults(func=_cmd_bound_check)
 
+
+def _add_processes(sub) -> None:
+    """``world`` and ``agent``: the processes of a run, for the orchestrator or by hand."""
     world = sub.add_parser("world", help="the world process of a run: the orchestrator starts "
                            "it; by hand, give it the run's config, a run id, its endpoint, "
                            "and its key in SEARCHTRACK_KEY")
@@ -551,6 +591,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "and a teammate for the belief to go on from")
     agent.set_defaults(func=_cmd_agent)
 
+
+def _add_bench(sub) -> None:
+    """``bench ...``: the benchmarks."""
     bench = sub.add_parser("bench", help="benchmarks (print a table, optionally write JSON)")
     bsub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
     bfilter = bsub.add_parser("filter", help="grid filter predict + update + entropy step")
@@ -601,15 +644,9 @@ def build_parser() -> argparse.ArgumentParser:
     bstudy.add_argument("--json", type=Path, help="also write the result as JSON here")
     bstudy.set_defaults(func=_cmd_bench)
 
-    planner = fsub.add_parser("planner", help="Fig. 1, 3, 6-8 and prediction_accuracy.json")
-    planner.add_argument("--out", type=Path, default=Path("results/planner"),
-                         help="output directory (default: results/planner)")
-    planner.add_argument("--seeds", type=_positive_int, default=10,
-                         help="seeds of the Fig. 6-8 runs (default: 10)")
-    planner.add_argument("--steps", type=_positive_int, default=40,
-                         help="steps of each Fig. 6-8 run (default: 40)")
-    planner.set_defaults(func=_cmd_figures_planner)
 
+def _add_keys_and_config(sub) -> None:
+    """``keys`` (TLS certificates) and ``config`` (the resolved scenario)."""
     keys = sub.add_parser("keys", help="a certificate authority and certificates for the world "
                           "and each agent, for runs over mutual TLS (run --tls DIR)")
     keys.add_argument("--out", type=Path, required=True, help="the folder to write them to")
@@ -623,8 +660,6 @@ def build_parser() -> argparse.ArgumentParser:
     config = sub.add_parser("config", help="print the fully resolved scenario as TOML")
     config.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
     config.set_defaults(func=_cmd_config)
-    _format_all(parser)
-    return parser
 
 
 def _check_ranges(args: argparse.Namespace) -> None:

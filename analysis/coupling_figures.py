@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,7 +23,10 @@ from agents.coupling import (
     mutual_information,
 )
 
-__all__ = ["CouplingSetup", "coupling_curves", "write_coupling_figures"]
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+__all__ = ["CouplingSetup", "coupling_curves", "coupling_figure", "write_coupling_figures"]
 
 COLUMNS = ("offset", "overlap", "I", "I_bound_1", "I_bound_2", "I_eq20")
 
@@ -87,13 +91,14 @@ def coupling_curves(setup: CouplingSetup, prior_kind: str) -> dict[str, np.ndarr
     return {name: table[:, i] for i, name in enumerate(COLUMNS)}
 
 
-def _plot(curves: dict[str, np.ndarray], title: str, path: Path, setup: CouplingSetup) -> None:
-    import matplotlib
+def coupling_figure(curves: dict[str, np.ndarray], title: str,
+                    setup: CouplingSetup) -> Figure:
+    """The figure of :func:`coupling_curves`'s ``curves`` (built without pyplot: no backend
+    is touched, nothing is registered; save it with ``fig.savefig``)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.0, 4.0), dpi=120)
+    fig = Figure(figsize=(6.0, 4.0), dpi=120)
+    ax = fig.subplots()
     d = curves["offset"]
     ax.plot(d, curves["I"], "k-", lw=2, label=r"$I(z^1; z^2)$ (Eq. 18)")
     ax.plot(d, curves["I_bound_1"], "C0--", lw=2,
@@ -113,8 +118,15 @@ def _plot(curves: dict[str, np.ndarray], title: str, path: Path, setup: Coupling
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
+    return fig
+
+
+def _plot(curves: dict[str, np.ndarray], title: str, path: Path,
+          setup: CouplingSetup) -> Figure:
+    """:func:`coupling_figure` saved to ``path``; returns it."""
+    fig = coupling_figure(curves, title, setup)
     fig.savefig(path)
-    plt.close(fig)
+    return fig
 
 
 def write_coupling_figures(out: str | Path, setup: CouplingSetup | None = None) -> list[Path]:

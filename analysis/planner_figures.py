@@ -14,26 +14,29 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from analysis.run import run_team
 from world.scenario import Scenario, with_overrides
 
-__all__ = ["PAPER", "fig1", "fig3", "fig678", "prediction_accuracy", "write_planner_figures"]
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+__all__ = ["PAPER", "fig1", "fig1_figure", "fig3", "fig3_figure", "fig678", "fig678_figure",
+           "prediction_accuracy", "write_planner_figures"]
 
 PAPER = {"individual": {"mse": 6.99, "rms_pct": 11.0}, "bound": {"mse": 5.44, "rms_pct": 9.7},
          "per_sensor": {"individual": [4.99, 8.99], "bound": [6.08, 4.79]}}
 MODES = ("individual", "bound", "joint")
 
 
-def _plt():
-    import matplotlib
+def _figure(**kwargs) -> Figure:
+    """A figure built without pyplot: no backend is touched, nothing is registered."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return Figure(**kwargs)
 
 
 def tracking_scenario(**overrides) -> Scenario:
@@ -48,16 +51,28 @@ def tracking_scenario(**overrides) -> Scenario:
 # --- Fig. 1 --------------------------------------------------------------------------------
 
 def fig1(out: Path, steps: int = 60, seed: int = 1) -> dict:
-    """One UAV tracking a slowly moving target with horizon N = 1 and N = 4."""
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 5), dpi=110, sharex=True, sharey=True)
+    """One UAV tracking a slowly moving target with horizon N = 1 and N = 4: runs them,
+    writes ``fig1_horizon.png`` (:func:`fig1_figure`) and returns their summaries."""
+    runs = {}
     result = {}
-    for ax, n in zip(axes, (1, 4), strict=True):
+    for n in (1, 4):
         sc = tracking_scenario(**{"team.agents": 1, "planner.horizon": n, "run.steps": steps,
                                   "seed": seed, "team.strategy": "independent",
                                   "team.coupling": "individual"})
         recs: list = []
         summary = run_team(sc, None, progress=recs.append, predictions=False)
+        runs[n] = (recs, summary)
+        result[f"N{n}"] = {k: summary[k] for k in ("mean_entropy", "rmse", "detections")}
+    fig1_figure(runs).savefig(out / "fig1_horizon.png")
+    return result
+
+
+def fig1_figure(runs: dict[int, tuple[list[dict], dict]]) -> Figure:
+    """Fig. 1 from :func:`fig1`'s runs, ``{horizon N: (step records, run summary)}``: one
+    panel per horizon."""
+    fig = _figure(figsize=(10, 5), dpi=110)
+    axes = fig.subplots(1, len(runs), sharex=True, sharey=True, squeeze=False)[0]
+    for ax, (n, (recs, summary)) in zip(axes, runs.items(), strict=True):
         poses = np.array([r["poses"][0] for r in recs])
         target = np.array([r["target"] for r in recs])
         ax.plot(poses[:, 0], poses[:, 1], "C0-", lw=1.2, label="UAV")
@@ -68,14 +83,12 @@ def fig1(out: Path, steps: int = 60, seed: int = 1) -> dict:
         ax.set_aspect("equal")
         ax.set_xlabel("x east [m]")
         ax.grid(alpha=0.3)
-        result[f"N{n}"] = {k: summary[k] for k in ("mean_entropy", "rmse", "detections")}
     axes[0].set_ylabel("y north [m]")
     axes[0].legend(fontsize=8)
-    fig.suptitle("Fig. 1: one UAV, slowly moving target, horizon N = 1 vs N = 4", fontsize=10)
+    fig.suptitle("Fig. 1: one UAV, slowly moving target, horizon N = "
+                 + " vs N = ".join(str(n) for n in runs), fontsize=10)
     fig.tight_layout()
-    fig.savefig(out / "fig1_horizon.png")
-    plt.close(fig)
-    return result
+    return fig
 
 
 # --- Fig. 3 --------------------------------------------------------------------------------
@@ -84,30 +97,27 @@ def fig3_setup(horizon: int = 4):
     """One UAV heading east on the grid's centre line, a stationary target 90 m ahead, known
     to ~20 m: (planner, belief, pose, target)."""
     from agents.filter import random_walk_kernel
-    from agents.grid import Grid
     from agents.planner import RecedingHorizonPlanner
-    from world.core import make_sensor, sensor_spec
 
     sc = with_overrides(Scenario(), {"grid.width": 500.0, "grid.height": 500.0,
                                      "target.q": 0.0, "planner.horizon": horizon,
                                      "planner.budget": 60, "planner.samples": 240})
-    grid = Grid.from_params(sc.grid)
+    planner = RecedingHorizonPlanner.from_scenario(sc, kernel=random_walk_kernel(0.0, sc.grid.cell))
+    grid = planner.grid
     gx, gy = np.meshgrid(grid.xs, grid.ys)
     target = np.array([240.0, 250.0])
     belief = np.exp(-0.5 * ((gx - target[0]) ** 2 + (gy - target[1]) ** 2) / 20.0**2)
     belief /= belief.sum()
-    planner = RecedingHorizonPlanner(grid, random_walk_kernel(0.0, grid.cell), make_sensor(sc),
-                                     sensor_spec(sc), sc.uav, sc.world, sc.planner)
     pose = np.array([150.0, 250.0, 0.0])
     return planner, belief, pose, target
 
 
 def fig3(out: Path, seed: int = 3) -> dict:
     """The two symmetric locally optimal plans around a stationary target, and the cost of
-    constant-turn plans showing the locally worst straight path between them."""
-    from agents.estimator import PredictedPrior
+    constant-turn plans showing the locally worst straight path between them: writes
+    ``fig3_local_optima.png`` (:func:`fig3_figure`), returns the plans and costs."""
+    from agents.horizon import PredictedPrior
 
-    plt = _plt()
     planner, belief, pose, target = fig3_setup()
     umax = planner.uav.max_turn_rate
     t_steps = planner.steps
@@ -122,13 +132,25 @@ def fig3(out: Path, seed: int = 3) -> dict:
     family = np.repeat(rates[:, None], t_steps, axis=1)
     costs = planner.objective(prior, planner.track(pose, family), "individual", [],
                               draws)["value"]
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.6), dpi=110)
+    fig3_figure(planner, pose, target, res, rates, costs).savefig(out / "fig3_local_optima.png")
+    return {name: {"controls": d.controls.tolist(), "cost": d.objective}
+            for name, d in res.items()} | {"straight_cost": float(costs[len(rates) // 2])}
+
+
+def fig3_figure(planner, pose: np.ndarray, target: np.ndarray, plans: dict, rates: np.ndarray,
+                costs: np.ndarray) -> Figure:
+    """Fig. 3 from :func:`fig3`'s computation: the straight plan and the ``plans["left"]``
+    and ``plans["right"]`` optima (decisions) flown from ``pose``, and the cost of the
+    constant-turn plans ``rates`` [rad/s] (``costs`` [nats])."""
+    t_steps = planner.steps
+    fig = _figure(figsize=(11, 4.6), dpi=110)
+    ax, ax2 = fig.subplots(1, 2)
     straight = planner.track(pose, np.zeros((1, t_steps)))
     for label, track, color in (("straight", straight, "0.5"),
-                                ("left optimum", planner.track(pose, res["left"].controls[None]),
+                                ("left optimum", planner.track(pose, plans["left"].controls[None]),
                                  "C0"),
                                 ("right optimum",
-                                 planner.track(pose, res["right"].controls[None]), "C1")):
+                                 planner.track(pose, plans["right"].controls[None]), "C1")):
         p = np.concatenate([pose[None], track.poses[0]])
         ax.plot(p[:, 0], p[:, 1], "-o", color=color, ms=3, label=label)
         for c in track.corners[0]:
@@ -141,17 +163,14 @@ def fig3(out: Path, seed: int = 3) -> dict:
     ax.set_title(f"Fig. 3: locally optimal plans, N = {t_steps - 1}", fontsize=9)
     ax2.plot(rates, costs, "k-")
     for name, color in (("left", "C0"), ("right", "C1")):
-        ax2.axhline(res[name].objective, color=color, ls="--",
-                    label=f"{name} optimum {res[name].objective:.2f} nats")
+        ax2.axhline(plans[name].objective, color=color, ls="--",
+                    label=f"{name} optimum {plans[name].objective:.2f} nats")
     ax2.set_xlabel("constant turn rate of the plan [rad/s] (positive = left)")
     ax2.set_ylabel("expected entropy over the horizon J [nats]")
     ax2.grid(alpha=0.3)
     ax2.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "fig3_local_optima.png")
-    plt.close(fig)
-    return {name: {"controls": d.controls.tolist(), "cost": d.objective}
-            for name, d in res.items()} | {"straight_cost": float(costs[len(rates) // 2])}
+    return fig
 
 
 # --- Fig. 6-8 and the accuracy table -------------------------------------------------------
@@ -191,8 +210,9 @@ def prediction_accuracy(runs: list[list[dict]], horizon: int) -> dict:
 
 def fig678(out: Path, seeds: int = 10, steps: int = 40, first_seed: int = 0,
            progress=None) -> dict:
-    """Run the two-UAV tracking runs, draw Fig. 6-8 for the first seed, write the table."""
-    plt = _plt()
+    """Run the two-UAV tracking runs, draw Fig. 6-8 for the first seed
+    (``fig678_prediction.png``, :func:`fig678_figure`), write the table
+    (``prediction_accuracy.json``) and return it."""
     runs = []
     horizon = 3
     for s in range(first_seed, first_seed + seeds):
@@ -206,11 +226,18 @@ def fig678(out: Path, seeds: int = 10, steps: int = 40, first_seed: int = 0,
             progress(s)
     acc = prediction_accuracy(runs, horizon)
     (out / "prediction_accuracy.json").write_text(json.dumps(acc, indent=2) + "\n")
+    fig678_figure(runs[0], acc).savefig(out / "fig678_prediction.png")
+    return acc
 
-    recs = runs[0]
+
+def fig678_figure(recs: list[dict], acc: dict) -> Figure:
+    """Fig. 6-8 from one two-UAV run's step records and :func:`prediction_accuracy`'s table
+    (its horizon; the rms errors in the legends)."""
+    horizon = acc["horizon"]
     real = realised_costs(recs, horizon)
     pred = predicted_costs(recs, horizon)
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), dpi=110)
+    fig = _figure(figsize=(15, 4.6), dpi=110)
+    axes = fig.subplots(1, 3)
     poses = np.array([r["poses"] for r in recs])
     target = np.array([r["target"] for r in recs])
     ax = axes[0]
@@ -234,9 +261,7 @@ def fig678(out: Path, seeds: int = 10, steps: int = 40, first_seed: int = 0,
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "fig678_prediction.png")
-    plt.close(fig)
-    return acc
+    return fig
 
 
 def format_accuracy(acc: dict) -> str:

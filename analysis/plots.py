@@ -3,28 +3,29 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from world.footprint import footprint_corners
-from world.kinematics import roll_angle
+from world.footprint import view_footprints
 from world.scenario import Scenario
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["plot_run"]
 
 
 def plot_run(scenario: Scenario, records: list[dict], path: str | Path,
-             belief: np.ndarray | None = None) -> None:
+             belief: np.ndarray | None = None) -> Figure:
     """Trajectories, last footprints, the target's track and the entropy over time, with the
-    first detection marked (or a plain note that the target was not found)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    first detection marked (or a plain note that the target was not found), saved to
+    ``path``; returns the figure (built without pyplot: no backend is touched)."""
+    from matplotlib.figure import Figure
 
     g = scenario.grid
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 5), dpi=110,
-                                  gridspec_kw={"width_ratios": [1.1, 1]})
+    fig = Figure(figsize=(11, 5), dpi=110)
+    ax, ax2 = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.1, 1]})
     poses = np.array([r["poses"] for r in records])                 # (K, M, 3)
     target = np.array([r["target"] for r in records])
 
@@ -34,8 +35,7 @@ def plot_run(scenario: Scenario, records: list[dict], path: str | Path,
     for j in range(poses.shape[1]):
         ax.plot(poses[:, j, 0], poses[:, j, 1], lw=1.2, label=f"UAV {j}")
         u = records[-1]["controls"][j] if "controls" in records[-1] else 0.0
-        roll = roll_angle(u or 0.0, scenario.uav.speed, scenario.world.gravity)
-        c = footprint_corners(poses[-1, j], roll, scenario.uav.altitude, scenario.uav.fov)
+        _, c = view_footprints(poses[-1, j], u or 0.0, scenario.uav, scenario.world.gravity)
         ax.fill(c[:, 0], c[:, 1], alpha=0.25)
         est = np.array([of(r, j)["mean"] if of(r, j) else [np.nan, np.nan] for r in records])
         if j == 0:
@@ -74,4 +74,4 @@ def plot_run(scenario: Scenario, records: list[dict], path: str | Path,
     ax2.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
+    return fig

@@ -16,9 +16,13 @@ import json
 import math
 from collections import defaultdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import stats
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["mean_ci", "write_report"]
 
@@ -141,29 +145,40 @@ def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy",
     return lines
 
 
+def _new_figure(**kwargs) -> Figure:
+    """A figure built without pyplot: no backend is touched, nothing is registered."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kwargs)
+
+
 def _figure(d: Path, groups, factors, summary) -> str | None:
+    """:func:`_build_figure` saved as ``report_entropy.png`` in ``d``; its name."""
+    fig = _build_figure(groups, factors, summary)
+    if fig is None:
+        return None
+    name = "report_entropy.png"
+    fig.savefig(d / name)
+    return name
+
+
+def _build_figure(groups, factors, summary) -> Figure | None:
+    """The mean entropy (95 % CI) per factor combination; None without groups."""
     if not groups:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     keys = sorted(groups)
     means = [summary[(k, "mean_entropy")][0] for k in keys]
     halves = [summary[(k, "mean_entropy")][1] for k in keys]
     halves = [h if math.isfinite(h) else 0.0 for h in halves]
-    fig, ax = plt.subplots(figsize=(max(5.0, 0.6 * len(keys) + 2), 4), dpi=110)
+    fig = _new_figure(figsize=(max(5.0, 0.6 * len(keys) + 2), 4), dpi=110)
+    ax = fig.subplots()
     ax.bar(range(len(keys)), means, yerr=halves, capsize=3, color="C0")
     ax.set_xticks(range(len(keys)))
     ax.set_xticklabels([", ".join(k) for k in keys], rotation=45, ha="right", fontsize=7)
     ax.set_ylabel("mean entropy of the belief [nats] (95 % CI)")
     ax.set_xlabel(", ".join(factors))
     fig.tight_layout()
-    name = "report_entropy.png"
-    fig.savefig(d / name)
-    plt.close(fig)
-    return name
+    return fig
 
 
 def _bound_section(d: Path, ok: list[dict], which: str) -> list[str]:
@@ -224,15 +239,19 @@ def _bound_section(d: Path, ok: list[dict], which: str) -> list[str]:
 
 
 def _bound_figure(d: Path, steps) -> str:
-    import matplotlib
+    """:func:`_build_bound_figure` saved as ``report_bound.png`` in ``d``; its name."""
+    name = "report_bound.png"
+    _build_bound_figure(steps).savefig(d / name)
+    return name
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
+def _build_bound_figure(steps) -> Figure:
+    """The checked steps' gaps against the coupling bound."""
     b = np.array([x["bound"] for _, x in steps])
     g = np.array([x["gap"] for _, x in steps])
     gg = np.array([x.get("gap_greedy", math.nan) for _, x in steps])
-    fig, ax = plt.subplots(figsize=(4.8, 4.2), dpi=110)
+    fig = _new_figure(figsize=(4.8, 4.2), dpi=110)
+    ax = fig.subplots()
     top = max(float(np.nanmax(b)), float(np.nanmax(g)), 1e-3) * 1.05
     ax.plot([0, top], [0, top], "k--", lw=1, label="gap = bound")
     ax.scatter(b, g, s=10, alpha=0.6, label="independent − full")
@@ -241,10 +260,7 @@ def _bound_figure(d: Path, steps) -> str:
     ax.set_ylabel("team-cost gap to full cooperation [nats]")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    name = "report_bound.png"
-    fig.savefig(d / name)
-    plt.close(fig)
-    return name
+    return fig
 
 
 _ZERO_IS_UNLIMITED = ("comms.bandwidth", "comms.comm_range")
@@ -279,12 +295,16 @@ def _series(rows: list[dict], cols: list[str]) -> dict[tuple, list[dict]]:
 
 
 def _line_figure(d: Path, rows: list[dict], x: str, series_cols: list[str], dname: str) -> str:
-    import matplotlib
+    """:func:`_build_line_figure` saved in ``d``; its name."""
+    name = f"report_{(dname or 'sweep').replace(' ', '_')}.png"
+    _build_line_figure(rows, x, series_cols, dname).savefig(d / name)
+    return name
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), dpi=110)
+def _build_line_figure(rows: list[dict], x: str, series_cols: list[str], dname: str) -> Figure:
+    """Mean entropy and rms error against the swept factor ``x``, a line per series."""
+    fig = _new_figure(figsize=(9, 3.6), dpi=110)
+    axes = fig.subplots(1, 2)
     levels_all = sorted({float(r[x]) for r in rows})
     # 0 means "unlimited" for these limits: drawn at the right end of a log axis, as ∞
     unlimited = x in _ZERO_IS_UNLIMITED and 0.0 in levels_all and len(levels_all) > 1
@@ -314,22 +334,23 @@ def _line_figure(d: Path, rows: list[dict], x: str, series_cols: list[str], dnam
     axes[0].legend(fontsize=7)
     fig.suptitle(f"{dname or 'study'}: 95 % intervals over seeds", fontsize=9)
     fig.tight_layout()
-    name = f"report_{(dname or 'sweep').replace(' ', '_')}.png"
-    fig.savefig(d / name)
-    plt.close(fig)
-    return name
+    return fig
 
 
 def _map_figure(d: Path, rows: list[dict], swept: list[str], series_cols: list[str],
                 dname: str) -> str:
-    import matplotlib
+    """:func:`_build_map_figure` saved in ``d``; its name."""
+    name = f"report_{(dname or 'map').replace(' ', '_')}.png"
+    _build_map_figure(rows, swept, series_cols, dname).savefig(d / name)
+    return name
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
+def _build_map_figure(rows: list[dict], swept: list[str], series_cols: list[str],
+                      dname: str) -> Figure:
+    """Maps of the mean entropy over the two swept factors, one per series."""
     series = _series(rows, series_cols)
-    fig, axes = plt.subplots(1, len(series), figsize=(4.4 * len(series), 3.8), dpi=110,
-                             squeeze=False)
+    fig = _new_figure(figsize=(4.4 * len(series), 3.8), dpi=110)
+    axes = fig.subplots(1, len(series), squeeze=False)
     def order(key: str) -> list[float]:
         """Levels from the mildest limit to the harshest (0 = unlimited first)."""
         levels = sorted({float(r[key]) for r in rows})
@@ -364,13 +385,21 @@ def _map_figure(d: Path, rows: list[dict], swept: list[str], series_cols: list[s
         ax.set_ylabel(swept[1])
         ax.set_title(", ".join(key) or "all", fontsize=8)
     fig.colorbar(im, ax=axes[0].tolist(), label="mean entropy [nats]")
-    name = f"report_{(dname or 'map').replace(' ', '_')}.png"
-    fig.savefig(d / name)
-    plt.close(fig)
-    return name
+    return fig
 
 
 def _paired_figure(d: Path, ok: list[dict], factors: list[str], pair_on: str) -> str | None:
+    """:func:`_build_paired_figure` saved as ``report_paired.png`` in ``d``; its name, or
+    None if there is no such figure."""
+    fig = _build_paired_figure(ok, factors, pair_on)
+    if fig is None:
+        return None
+    name = "report_paired.png"
+    fig.savefig(d / name)
+    return name
+
+
+def _build_paired_figure(ok: list[dict], factors: list[str], pair_on: str) -> Figure | None:
     """Paired Δ mean entropy against independent agents, and bytes sent per run, for each
     strategy (or variant), against the one other factor if there is one (e.g. team size);
     None if the study has several other factors."""
@@ -381,15 +410,11 @@ def _paired_figure(d: Path, ok: list[dict], factors: list[str], pair_on: str) ->
     x = others[0] if others else None
     xs = sorted({r[x] if x else "" for r in ok},
                 key=lambda v: (_num(v) is None, _num(v) or 0.0, v))
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     by: dict[tuple, dict] = defaultdict(dict)
     for r in ok:
         by[(r[x] if x else "", r[pair_on])][r["seed"]] = r
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    fig = _new_figure(figsize=(10, 3.8), dpi=110)
+    axes = fig.subplots(1, 2)
     shown = [v for v in levels if v != "independent"]
     width = 0.8 / max(len(shown), 1)
     for i, v in enumerate(shown):
@@ -415,10 +440,7 @@ def _paired_figure(d: Path, ok: list[dict], factors: list[str], pair_on: str) ->
     axes[1].set_yscale("log")
     axes[0].legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    name = "report_paired.png"
-    fig.savefig(d / name)
-    plt.close(fig)
-    return name
+    return fig
 
 
 # --- search ----------------------------------------------------------------------------------
@@ -682,9 +704,17 @@ def _detected_by(pairs: list[tuple[dict, dict]], side: int, horizon: float) -> n
 
 
 def _search_figure(d: Path, index: int, label: str, curves: dict, anchor: dict) -> str:
-    from matplotlib.figure import Figure
+    """:func:`_build_search_figure` saved as ``report_search_<index>.png`` in ``d``; its
+    name."""
+    name = f"report_search_{index}.png"
+    _build_search_figure(label, curves, anchor).savefig(d / name, bbox_inches="tight")
+    return name
 
-    fig = Figure(figsize=(7.5, 4.8), dpi=110)
+
+def _build_search_figure(label: str, curves: dict, anchor: dict) -> Figure:
+    """Detection curves per strategy (``{name: (t, p, lo, hi, rb curve or None)}``) against
+    the ``anchor`` curves."""
+    fig = _new_figure(figsize=(7.5, 4.8), dpi=110)
     ax = fig.subplots()
     for name, (t, p, lo, hi, rb) in curves.items():
         line, = ax.step(t, p, where="post", label=str(name))
@@ -702,6 +732,4 @@ def _search_figure(d: Path, index: int, label: str, curves: dict, anchor: dict) 
     ax.set_title((label or "detection") + "\nsteps: the 0/1 outcomes (Wilson bands); dashed: "
                  "Rao-Blackwellised", fontsize=9)
     ax.legend(fontsize=8, loc="upper left")
-    name = f"report_search_{index}.png"
-    fig.savefig(d / name, bbox_inches="tight")
-    return name
+    return fig

@@ -32,8 +32,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from world.footprint import footprint_corners, inside_footprint
-from world.kinematics import roll_angle
+from world.footprint import inside_footprint, view_footprints
 
 __all__ = ["PASS_WINDOW", "REDUNDANCY_WINDOW", "anchors", "detection_curve",
            "detection_hazards", "footprints", "hazard_curve", "restricted_mean",
@@ -92,10 +91,9 @@ def restricted_mean(times: list[float | None], horizon: float) -> list[float]:
 def footprints(scenario, lines: list[dict]) -> list[NDArray[np.float64]]:
     """Each logged step's footprints (M, 4, 2) [m]: the rolled camera's (Eq. 25) at the
     logged poses with the turn rates the world applied."""
-    u = scenario.uav
-    return [footprint_corners(np.array(line["poses"], dtype=float),
-                              roll_angle(np.array(line["controls"], dtype=float), u.speed,
-                                         scenario.world.gravity), u.altitude, u.fov)
+    return [view_footprints(np.array(line["poses"], dtype=float),
+                            np.array(line["controls"], dtype=float), scenario.uav,
+                            scenario.world.gravity)[1]
             for line in lines]
 
 

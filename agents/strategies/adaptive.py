@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from agents import kernels
 from agents.bound import coupling_weights, horizon_bound
-from agents.estimator import PredictedPrior
+from agents.horizon import PredictedPrior
 from agents.strategies.greedy import GreedySequential
 from comms.messages import Plan
 from world.footprint import max_reach

@@ -17,8 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agents.bound import coupling_weights, horizon_bound
-from agents.estimator import PredictedPrior
 from agents.filter import predict
+from agents.horizon import PredictedPrior
 from analysis.run import build_agent, run_team
 from world.kinematics import rollout
 from world.scenario import Scenario, with_overrides

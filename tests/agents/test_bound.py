@@ -11,7 +11,6 @@ import math
 
 import numpy as np
 import pytest
-from _grid_setup import GRID, KERNEL, blob, make_track
 
 from agents.bound import coupling_weights, horizon_bound
 from agents.coupling import (
@@ -20,7 +19,8 @@ from agents.coupling import (
     most_informative_bound,
     mutual_information,
 )
-from agents.estimator import PredictedPrior, SensorTrack
+from agents.grid import Grid
+from agents.horizon import PredictedPrior, SensorTrack
 from world.footprint import points_in_footprint
 from world.sensors import BearingSensor
 
@@ -30,16 +30,16 @@ STEPS = 3
 OWN = np.array([[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [-0.2, 0.1, 0.0]])
 
 
-def _full(pp: PredictedPrior, t: int) -> np.ndarray:
-    """``commons[t]`` embedded into the full grid, flattened (n,)."""
-    full = np.zeros(GRID.shape)
+def _full(grid: Grid, pp: PredictedPrior, t: int) -> np.ndarray:
+    """``commons[t]`` embedded into the full ``grid``, flattened (n,)."""
+    full = np.zeros(grid.shape)
     full[pp.rows, pp.cols] = pp.commons[t]
     return full.ravel()
 
 
-def _views(track: SensorTrack, c: int, t: int) -> DiscretizedSensor:
+def _views(grid: Grid, track: SensorTrack, c: int, t: int) -> DiscretizedSensor:
     return DiscretizedSensor.from_sensor(track.sensor, track.poses[c, t], track.corners[c, t],
-                                         GRID.points)
+                                         grid.points)
 
 
 # other UAV's start x: heavy overlap, partial overlap, touching/disjoint (no common cell)
@@ -47,70 +47,85 @@ SETUPS = [(120.0, 110.0), (150.0, 125.0), (190.0, 140.0)]
 SETUP_IDS = ["overlap-20m", "overlap-50m", "disjoint-90m"]
 
 
-def _setup(other_x: float, centre_x: float):
-    prior = blob(centre_x, 110.0, 15.0)
-    pp = PredictedPrior.build(GRID, prior, KERNEL, STEPS)
-    own = make_track(SENSOR, (100.0, 60.0, NORTH), OWN)
-    other = make_track(SENSOR, (other_x, 60.0, NORTH), np.zeros((1, STEPS)))
-    return pp, own, other
+@pytest.fixture(scope="module")
+def two_uavs(paper_grid, paper_kernel, blob, make_track):
+    """``two_uavs(other_x, centre_x)``: (predicted prior, own track, other's track) for a
+    belief centred at (centre_x, 110) and the other UAV starting at (other_x, 60)."""
+
+    def setup(other_x: float, centre_x: float):
+        prior = blob(centre_x, 110.0, 15.0)
+        pp = PredictedPrior.build(paper_grid, prior, paper_kernel, STEPS)
+        own = make_track(SENSOR, (100.0, 60.0, NORTH), OWN)
+        other = make_track(SENSOR, (other_x, 60.0, NORTH), np.zeros((1, STEPS)))
+        return pp, own, other
+
+    return setup
 
 
 @pytest.mark.parametrize(("other_x", "centre_x"), SETUPS, ids=SETUP_IDS)
-def test_horizon_bound_matches_full_grid_bound(other_x, centre_x):
+def test_horizon_bound_matches_full_grid_bound(other_x, centre_x, two_uavs, paper_grid):
     """horizon_bound equals most_informative_bound on the full grid within 1e-3 relative."""
-    pp, own, other = _setup(other_x, centre_x)
+    grid = paper_grid
+    pp, own, other = two_uavs(other_x, centre_x)
     fast = horizon_bound(pp, own, other.corners)
     assert fast.shape == (len(OWN), STEPS)
     exact = np.zeros_like(fast)
     for c in range(len(OWN)):
         for t in range(STEPS):
-            region = points_in_footprint(other.corners[0, t], GRID.points)
-            exact[c, t] = most_informative_bound(_full(pp, t), region, _views(own, c, t))
+            region = points_in_footprint(other.corners[0, t], grid.points)
+            exact[c, t] = most_informative_bound(_full(grid, pp, t), region,
+                                                 _views(grid, own, c, t))
     assert np.all(exact > 0)
     np.testing.assert_allclose(fast, exact, rtol=1e-3, atol=1e-12)
 
 
 @pytest.mark.parametrize(("other_x", "centre_x"), SETUPS, ids=SETUP_IDS)
-def test_horizon_bound_dominates_mutual_information(other_x, centre_x):
+def test_horizon_bound_dominates_mutual_information(other_x, centre_x, two_uavs, paper_grid):
     """horizon_bound >= I(z^m; z^q) of Eq. 18 with both sensors' full models."""
-    pp, own, other = _setup(other_x, centre_x)
+    grid = paper_grid
+    pp, own, other = two_uavs(other_x, centre_x)
     fast = horizon_bound(pp, own, other.corners)
     for c in range(len(OWN)):
         for t in range(STEPS):
-            info = mutual_information(_full(pp, t), _views(other, 0, t), _views(own, c, t))
+            info = mutual_information(_full(grid, pp, t), _views(grid, other, 0, t),
+                                      _views(grid, own, c, t))
             assert info > 0
             assert fast[c, t] >= info - 1e-9, (c, t, fast[c, t], info)
 
 
-def test_disjoint_region_with_mass_still_bounds():
+def test_disjoint_region_with_mass_still_bounds(two_uavs, paper_grid):
     """A disjoint region holding mass gives a positive bound >= the Eq. 20 information."""
-    pp, own, other = _setup(190.0, 140.0)
+    grid = paper_grid
+    pp, own, other = two_uavs(190.0, 140.0)
     for t in range(STEPS):
-        d_own, d_other = _views(own, 0, t), _views(other, 0, t)
+        d_own, d_other = _views(grid, own, 0, t), _views(grid, other, 0, t)
         assert not np.any((d_own.p_detect > 0) & (d_other.p_detect > 0))
     fast = horizon_bound(pp, own, other.corners)
     for t in range(STEPS):
-        eq20 = disjoint_mutual_information(_full(pp, t), _views(other, 0, t), _views(own, 0, t))
+        eq20 = disjoint_mutual_information(_full(grid, pp, t), _views(grid, other, 0, t),
+                                           _views(grid, own, 0, t))
         assert eq20 > 1e-3
         assert fast[0, t] >= eq20 - 1e-9
 
 
-def test_horizon_bound_zero_when_region_holds_no_mass():
+def test_horizon_bound_zero_when_region_holds_no_mass(blob, make_track, paper_grid,
+                                                       paper_kernel):
     """A perfect sensor whose region holds no belief mass carries no information: Î = 0."""
+    grid = paper_grid
     prior = blob(130.0, 150.0, 8.0)
-    pp = PredictedPrior.build(GRID, prior, KERNEL, STEPS)
+    pp = PredictedPrior.build(grid, prior, paper_kernel, STEPS)
     own = make_track(SENSOR, (130.0, 100.0, NORTH), OWN)
     far = make_track(SENSOR, (20.0, 0.0, NORTH), np.zeros((1, STEPS)))   # > 10 std away
     for t in range(STEPS):
-        region = points_in_footprint(far.corners[0, t], GRID.points)
-        assert _full(pp, t)[region].sum() < 1e-20
-        assert np.any(_views(own, 0, t).p_detect[_full(pp, t) > 1e-3] > 0)
+        region = points_in_footprint(far.corners[0, t], grid.points)
+        assert _full(grid, pp, t)[region].sum() < 1e-20
+        assert np.any(_views(grid, own, 0, t).p_detect[_full(grid, pp, t) > 1e-3] > 0)
     np.testing.assert_allclose(horizon_bound(pp, own, far.corners), 0.0, rtol=0, atol=1e-9)
 
 
-def test_horizon_bound_broadcasts_regions_over_candidates():
+def test_horizon_bound_broadcasts_regions_over_candidates(two_uavs):
     """One region set (1, T) against C candidates equals the per-candidate results."""
-    pp, own, other = _setup(150.0, 125.0)
+    pp, own, other = two_uavs(150.0, 125.0)
     batch = horizon_bound(pp, own, other.corners)
     for c in range(len(OWN)):
         single = SensorTrack(SENSOR, own.poses[c:c + 1], own.corners[c:c + 1])

@@ -12,16 +12,10 @@ import math
 
 import numpy as np
 import pytest
-from _grid_setup import GRID, KERNEL, UAV, WORLD, blob, make_track
 
-from agents.estimator import (
-    Draws,
-    PredictedPrior,
-    SensorTrack,
-    expected_entropy,
-    expected_entropy_reference,
-)
+from agents.estimator import expected_entropy, expected_entropy_reference
 from agents.filter import entropy, predict, random_walk_kernel, update
+from agents.horizon import Draws, PredictedPrior, SensorTrack
 from world.footprint import points_in_footprint
 from world.sensors import BearingSensor
 
@@ -31,24 +25,24 @@ NORTH = math.pi / 2
 
 # --- helpers -----------------------------------------------------------------------------------
 
-def _reference_samples(prior, tracks, seed: int, samples: int, kernel=KERNEL) -> np.ndarray:
+def _reference_samples(grid, kernel, prior, tracks, seed: int, samples: int) -> np.ndarray:
     """Single-sample reference estimates (samples, C, T), for a mean and its standard error."""
     rng = np.random.default_rng(seed)
-    return np.array([expected_entropy_reference(GRID, prior, kernel, tracks, rng, 1)
+    return np.array([expected_entropy_reference(grid, prior, kernel, tracks, rng, 1)
                      for _ in range(samples)])
 
 
-def _null_filter_entropies(prior, tracks, kernel=KERNEL) -> np.ndarray:
-    """Entropies (T,) of the deterministic all-∅ filter on the full grid (one candidate)."""
+def _null_filter_entropies(grid, kernel, prior, tracks) -> np.ndarray:
+    """Entropies (T,) of the deterministic all-∅ filter on the full ``grid`` (one candidate)."""
     b = prior / prior.sum()
     out = []
     for t in range(tracks[0].steps):
         if t > 0:
             b = predict(b, kernel)
         liks = [tr.sensor.likelihood(np.nan, tr.poses[0, t], tr.corners[0, t],
-                                     GRID.points).reshape(GRID.shape) for tr in tracks]
+                                     grid.points).reshape(grid.shape) for tr in tracks]
         b, _ = update(b, liks)
-        out.append(float(entropy(b, GRID.cell_area)))
+        out.append(float(entropy(b, grid.cell_area)))
     return np.array(out)
 
 
@@ -62,17 +56,18 @@ CANDIDATES = np.array([[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [-0.2, 0.0, 0.1]])
     [(None, (100.0, 110.0)), ((130.0, 70.0, NORTH), (115.0, 110.0))],
     ids=["one-sensor", "two-sensors"],
 )
-def test_fast_estimator_agrees_with_reference(second, centre):
+def test_fast_estimator_agrees_with_reference(second, centre, blob, make_track, paper_grid,
+                                              paper_kernel):
     """The stratified estimator equals the plain Monte-Carlo definition within 4 SE + 0.02."""
     prior = blob(*centre, 15.0)
     steps = CANDIDATES.shape[1]
     tracks = [make_track(SENSOR, (100.0, 60.0, NORTH), CANDIDATES)]
     if second is not None:
         tracks.append(make_track(SENSOR, second, np.zeros((1, steps))))
-    pp = PredictedPrior.build(GRID, prior, KERNEL, steps)
+    pp = PredictedPrior.build(paper_grid, prior, paper_kernel, steps)
     fast = expected_entropy(pp, tracks, Draws.draw(np.random.default_rng(11), steps, 400,
                                                    len(tracks)))
-    ref = _reference_samples(prior, tracks, seed=12, samples=500)
+    ref = _reference_samples(paper_grid, paper_kernel, prior, tracks, seed=12, samples=500)
     mean = ref.mean(axis=0)
     se = ref.std(axis=0, ddof=1) / math.sqrt(ref.shape[0])
     assert fast.shape == (len(CANDIDATES), steps)
@@ -82,56 +77,59 @@ def test_fast_estimator_agrees_with_reference(second, centre):
 
 # --- exact branches ------------------------------------------------------------------------------
 
-def test_no_mass_in_footprints_gives_no_observation_entropies():
+def test_no_mass_in_footprints_gives_no_observation_entropies(blob, make_track, paper_grid,
+                                                              paper_kernel):
     """With no belief mass in any footprint the result is prior.entropies() (the ∅ filter)."""
     prior = blob(30.0, 170.0, 6.0)                  # > 12 std from every footprint
     steps = 4
     controls = np.array([[0.0] * steps, [0.2] * steps, [-0.1, 0.1, -0.1, 0.1]])
     track = make_track(SENSOR, (150.0, 40.0, NORTH), controls)
-    pp = PredictedPrior.build(GRID, prior, KERNEL, steps)
+    pp = PredictedPrior.build(paper_grid, prior, paper_kernel, steps)
     out = expected_entropy(pp, [track], Draws.draw(np.random.default_rng(0), steps, 16, 1))
     np.testing.assert_allclose(out, np.broadcast_to(pp.entropies(), out.shape), rtol=0,
                                atol=1e-9)
     for c in range(len(controls)):
         single = SensorTrack(SENSOR, track.poses[c:c + 1], track.corners[c:c + 1])
-        np.testing.assert_allclose(out[c], _null_filter_entropies(prior, [single]), rtol=0,
-                                   atol=1e-9)
+        null = _null_filter_entropies(paper_grid, paper_kernel, prior, [single])
+        np.testing.assert_allclose(out[c], null, rtol=0, atol=1e-9)
 
 
-def test_certain_miss_gives_deterministic_null_filter():
+def test_certain_miss_gives_deterministic_null_filter(blob, make_track, paper_grid,
+                                                      paper_kernel):
     """With P_miss = 1 - 1e-13 over the mass the estimate is the ∅-filtered entropy (1e-9)."""
     sensor = BearingSensor(p_miss=1.0 - 1e-13)
     prior = blob(100.0, 100.0, 12.0)
     steps = 4
     for controls in ([0.0] * steps, [0.2, -0.2, 0.2, 0.0]):
         track = make_track(sensor, (100.0, 60.0, NORTH), [controls])
-        pp = PredictedPrior.build(GRID, prior, KERNEL, steps)
+        pp = PredictedPrior.build(paper_grid, prior, paper_kernel, steps)
         out = expected_entropy(pp, [track], Draws.draw(np.random.default_rng(1), steps, 8, 1))
-        np.testing.assert_allclose(out[0], _null_filter_entropies(prior, [track]), rtol=0,
-                                   atol=1e-9)
+        null = _null_filter_entropies(paper_grid, paper_kernel, prior, [track])
+        np.testing.assert_allclose(out[0], null, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("p_miss", [0.999, 0.5, 0.1], ids=["pmiss-0.999", "pmiss-0.5",
                                                           "pmiss-0.1"])
 @pytest.mark.parametrize("n_sensors", [1, 2], ids=["one-sensor", "two-sensors"])
-def test_point_mass_in_footprint_is_exact(p_miss, n_sensors):
+def test_point_mass_in_footprint_is_exact(p_miss, n_sensors, make_track, paper_grid):
     """Static target, mass 0.3 on one cell seen at every step and 0.7 far away: the expected
     entropy is alpha_t H(∅ belief) + (1 - alpha_t) log A exactly, alpha_t = P(∅ through t)."""
+    grid = paper_grid
     sensor = BearingSensor(p_miss=p_miss)
-    kernel = random_walk_kernel(0.0, GRID.cell)
+    kernel = random_walk_kernel(0.0, grid.cell)
     steps = 3
     poses = [(100.0, 40.0, NORTH), (110.0, 40.0, NORTH)][:n_sensors]
     tracks = [make_track(sensor, p, np.zeros((1, steps))) for p in poses]
-    prior = np.zeros(GRID.shape)
-    iy, ix = GRID.cell_of(np.array([102.5, 62.5]))
+    prior = np.zeros(grid.shape)
+    iy, ix = grid.cell_of(np.array([102.5, 62.5]))
     prior[iy, ix] = 0.3
     prior[30:40, 0:8] = 0.7 / 80.0                    # x < 40 m, y > 150 m
     for tr in tracks:                                  # the set-up the closed form assumes
         for t in range(steps):
-            inside = points_in_footprint(tr.corners[0, t], GRID.points).reshape(GRID.shape)
+            inside = points_in_footprint(tr.corners[0, t], grid.points).reshape(grid.shape)
             assert inside[iy, ix]
             assert not np.any(inside[30:40, 0:8])
-    pp = PredictedPrior.build(GRID, prior, kernel, steps)
+    pp = PredictedPrior.build(grid, prior, kernel, steps)
     out = expected_entropy(pp, tracks, Draws.draw(np.random.default_rng(2), steps, 8,
                                                   n_sensors))
     expected = []
@@ -139,19 +137,19 @@ def test_point_mass_in_footprint_is_exact(p_miss, n_sensors):
         a_null = 0.3 * p_miss ** (n_sensors * (t + 1))
         alpha = a_null + 0.7
         belief = np.array([a_null, *np.full(80, 0.7 / 80.0)]) / alpha
-        h_null = float(-(belief * np.log(belief)).sum() + math.log(GRID.cell_area))
-        expected.append(alpha * h_null + (1.0 - alpha) * math.log(GRID.cell_area))
+        h_null = float(-(belief * np.log(belief)).sum() + math.log(grid.cell_area))
+        expected.append(alpha * h_null + (1.0 - alpha) * math.log(grid.cell_area))
     np.testing.assert_allclose(out[0], expected, rtol=0, atol=1e-9)
 
 
 # --- common random numbers ---------------------------------------------------------------------
 
-def test_same_draws_give_identical_output():
+def test_same_draws_give_identical_output(blob, make_track, paper_grid, paper_kernel):
     """The same Draws (or Draws from the same seed) give bit-identical estimates."""
     prior = blob(100.0, 110.0, 15.0)
     tracks = [make_track(SENSOR, (100.0, 60.0, NORTH), CANDIDATES),
               make_track(SENSOR, (130.0, 70.0, NORTH), np.zeros((1, 3)))]
-    pp = PredictedPrior.build(GRID, prior, KERNEL, 3)
+    pp = PredictedPrior.build(paper_grid, prior, paper_kernel, 3)
     draws = Draws.draw(np.random.default_rng(5), 3, 32, 2)
     first = expected_entropy(pp, tracks, draws)
     np.testing.assert_array_equal(expected_entropy(pp, tracks, draws), first)
@@ -161,11 +159,12 @@ def test_same_draws_give_identical_output():
     assert not np.array_equal(other, first)
 
 
-def test_common_random_numbers_reduce_difference_variance():
+def test_common_random_numbers_reduce_difference_variance(blob, make_track, paper_grid,
+                                                          paper_kernel):
     """J(c1) - J(c2) under shared draws varies far less over seeds than J(c1) alone and than
     the difference under independent draws."""
     prior = blob(100.0, 110.0, 15.0)
-    pp = PredictedPrior.build(GRID, prior, KERNEL, 3)
+    pp = PredictedPrior.build(paper_grid, prior, paper_kernel, 3)
     track = make_track(SENSOR, (100.0, 60.0, NORTH), [[0.0, 0.0, 0.0], [0.01, 0.01, 0.01]])
     seeds = 10
     costs = np.array([expected_entropy(pp, [track], Draws.draw(np.random.default_rng(s), 3,
@@ -180,10 +179,11 @@ def test_common_random_numbers_reduce_difference_variance():
 
 
 @pytest.mark.parametrize("n_sensors", [1, 2], ids=["one-sensor", "two-sensors"])
-def test_candidate_result_independent_of_batch(n_sensors):
+def test_candidate_result_independent_of_batch(n_sensors, blob, make_track, paper_grid,
+                                                paper_kernel):
     """A candidate's estimate does not depend on which other candidates share its batch."""
     prior = blob(100.0, 110.0, 15.0)
-    pp = PredictedPrior.build(GRID, prior, KERNEL, 3)
+    pp = PredictedPrior.build(paper_grid, prior, paper_kernel, 3)
     batch = np.array([[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [-0.2, 0.0, 0.1], [0.2, -0.2, 0.2]])
     draws = Draws.draw(np.random.default_rng(3), 3, 32, n_sensors)
     other = [make_track(SENSOR, (130.0, 70.0, NORTH), np.zeros((1, 3)))][:n_sensors - 1]
@@ -199,9 +199,9 @@ def test_candidate_result_independent_of_batch(n_sensors):
     np.testing.assert_allclose(run(batch[[2, 0]]), full[[2, 0]], rtol=1e-9, atol=1e-9)
 
 
-def test_steps_mismatch_is_rejected():
+def test_steps_mismatch_is_rejected(blob, make_track, paper_grid, paper_kernel):
     """Tracks with a different number of steps than the predicted prior raise ValueError."""
-    pp = PredictedPrior.build(GRID, blob(100.0, 110.0, 15.0), KERNEL, 3)
+    pp = PredictedPrior.build(paper_grid, blob(100.0, 110.0, 15.0), paper_kernel, 3)
     track = make_track(SENSOR, (100.0, 60.0, NORTH), np.zeros((1, 4)))
     with pytest.raises(ValueError, match="steps"):
         expected_entropy(pp, [track], Draws.draw(np.random.default_rng(0), 4, 4, 1))
@@ -209,7 +209,8 @@ def test_steps_mismatch_is_rejected():
 
 # --- the estimator contract ------------------------------------------------------------------
 
-def test_estimators_are_interchangeable_behind_the_contract():
+def test_estimators_are_interchangeable_behind_the_contract(blob, make_track, paper_grid,
+                                                            paper_kernel):
     """The three estimators take (prior, tracks, draws) and return (C, T): the stratified one
     equals its NumPy twin to round-off, and the Monte-Carlo definition agrees with both
     within its sampling error."""
@@ -217,7 +218,7 @@ def test_estimators_are_interchangeable_behind_the_contract():
     from agents.estimator_numpy import StratifiedNumpyEstimator
 
     prior = blob(100.0, 110.0, 15.0)
-    pp = PredictedPrior.build(GRID, prior, KERNEL, 3)
+    pp = PredictedPrior.build(paper_grid, prior, paper_kernel, 3)
     track = make_track(SENSOR, (100.0, 60.0, NORTH), CANDIDATES[:1])
     draws = Draws.draw(np.random.default_rng(13), 3, 400, 1)
     fast = StratifiedEstimator()(pp, [track], draws)
@@ -230,7 +231,8 @@ def test_estimators_are_interchangeable_behind_the_contract():
     np.testing.assert_array_less(np.abs(fast - mc.mean(axis=0)), 4.0 * se + 0.02)
 
 
-def test_planner_takes_its_estimator_as_a_component():
+def test_planner_takes_its_estimator_as_a_component(blob, paper_grid, paper_kernel, paper_uav,
+                                                     paper_world):
     """A planner given the NumPy twin makes the decision the compiled one makes."""
     from agents.estimator_numpy import StratifiedNumpyEstimator
     from agents.planner import RecedingHorizonPlanner
@@ -239,8 +241,8 @@ def test_planner_takes_its_estimator_as_a_component():
     params = PlannerParams(budget=12, samples=8)
 
     def make(estimator):
-        return RecedingHorizonPlanner(GRID, KERNEL, SENSOR, None, UAV, WORLD, params,
-                                      estimator=estimator)
+        return RecedingHorizonPlanner(paper_grid, paper_kernel, SENSOR, None, paper_uav,
+                                      paper_world, params, estimator=estimator)
 
     belief = blob(100.0, 110.0, 15.0)
     pose = np.array([100.0, 60.0, NORTH])

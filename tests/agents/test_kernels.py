@@ -15,13 +15,12 @@ import math
 
 import numpy as np
 import pytest
-from _grid_setup import GRID, KERNEL, UAV, WORLD, blob, make_track
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents import kernels
 from agents.bound import horizon_bound, horizon_bound_numpy
-from agents.estimator import Draws, PredictedPrior, SensorTrack, expected_entropy
+from agents.estimator import expected_entropy
 from agents.estimator_numpy import build_prior_numpy, expected_entropy_numpy
 from agents.filter import (
     GridFilter,
@@ -33,6 +32,7 @@ from agents.filter import (
     update,
 )
 from agents.grid import Grid
+from agents.horizon import Draws, PredictedPrior, SensorTrack
 from world.footprint import footprint_corners
 from world.kinematics import roll_angle, rollout
 from world.sensors import BearingSensor, RangeSensor
@@ -137,7 +137,7 @@ def test_fused_filter_step_matches_numpy(q):
 
 @pytest.mark.parametrize("sensor", [BEARING, RANGE], ids=["bearing", "range"])
 @pytest.mark.parametrize("z", [math.nan, "detect"], ids=["null", "detection"])
-def test_cell_likelihood_box_matches_numpy(sensor, z):
+def test_cell_likelihood_box_matches_numpy(sensor, z, blob):
     """The compiled cell-averaged likelihood (Eq. 29) equals cell_likelihood on its box and
     the constant outside it; the grid filter fuses it to the same posterior."""
     grid = Grid(nx=60, ny=60, cell=5.0)
@@ -156,7 +156,7 @@ def test_cell_likelihood_box_matches_numpy(sensor, z):
     np.testing.assert_allclose(a.belief, b.belief, rtol=1e-11, atol=1e-300)
 
 
-def test_update_boxes_is_dense_update_bit_for_bit():
+def test_update_boxes_is_dense_update_bit_for_bit(blob):
     """Box likelihoods multiply in the same order as the dense ones: the same posterior, bit
     for bit, for several ∅ and detections; a collapse goes to the dense path."""
     grid = Grid(nx=60, ny=60, cell=5.0)
@@ -180,19 +180,20 @@ def test_update_boxes_is_dense_update_bit_for_bit():
 
 # --- kinematics ---------------------------------------------------------------------------------
 
-def test_track_is_numpy_rollout_bit_for_bit():
+def test_track_is_numpy_rollout_bit_for_bit(paper_uav, paper_world):
     """Poses (Eq. 24) and rolled footprints (Eq. 25) equal the NumPy rollout exactly."""
+    uav, world = paper_uav, paper_world
     rng = np.random.default_rng(5)
     pose = np.array([123.4, 567.8, 3.1])
     controls = rng.uniform(-0.3, 0.3, (40, 9))
-    poses, corners = kernels.track(pose, controls, UAV.speed, WORLD.dt, UAV.max_turn_rate,
-                                   WORLD.gravity, UAV.altitude, UAV.fov)
-    u = np.clip(controls, -UAV.max_turn_rate, UAV.max_turn_rate)
-    later = rollout(pose, u[:, :-1], UAV.speed, WORLD.dt, UAV.max_turn_rate)
+    poses, corners = kernels.track(pose, controls, uav.speed, world.dt, uav.max_turn_rate,
+                                   world.gravity, uav.altitude, uav.fov)
+    u = np.clip(controls, -uav.max_turn_rate, uav.max_turn_rate)
+    later = rollout(pose, u[:, :-1], uav.speed, world.dt, uav.max_turn_rate)
     ref = np.concatenate([np.broadcast_to(pose, (40, 1, 3)), later], axis=1)
     np.testing.assert_array_equal(poses, ref)
     np.testing.assert_array_equal(corners, footprint_corners(
-        ref, roll_angle(u, UAV.speed, WORLD.gravity), UAV.altitude, UAV.fov))
+        ref, roll_angle(u, uav.speed, world.gravity), uav.altitude, uav.fov))
 
 
 def test_nearest_max_cell_matches_numpy_selection():
@@ -211,17 +212,18 @@ def test_nearest_max_cell_matches_numpy_selection():
 
 # --- the predicted prior and the estimator ------------------------------------------------------
 
-PRIORS = {"tracking": lambda: blob(100.0, 110.0, 15.0),
-          "search": lambda: np.full(GRID.shape, 1.0 / (GRID.nx * GRID.ny)),
-          "edge": lambda: blob(10.0, 190.0, 12.0)}
+# name: prior on the grid, from the ``blob`` fixture and the grid (``paper_grid``)
+PRIORS = {"tracking": lambda blob, grid: blob(100.0, 110.0, 15.0),
+          "search": lambda blob, grid: np.full(grid.shape, 1.0 / (grid.nx * grid.ny)),
+          "edge": lambda blob, grid: blob(10.0, 190.0, 12.0)}
 
 
 @pytest.mark.parametrize("name", sorted(PRIORS))
-def test_build_prior_matches_numpy(name):
+def test_build_prior_matches_numpy(name, blob, paper_grid, paper_kernel):
     """The compiled predicted prior: beliefs bit for bit, tables and sums to round-off."""
-    prior = PRIORS[name]()
-    fast = PredictedPrior.build(GRID, prior, KERNEL, 5)
-    ref = build_prior_numpy(GRID, prior, KERNEL, 5)
+    prior = PRIORS[name](blob, paper_grid)
+    fast = PredictedPrior.build(paper_grid, prior, paper_kernel, 5)
+    ref = build_prior_numpy(paper_grid, prior, paper_kernel, 5)
     assert (fast.rows, fast.cols) == (ref.rows, ref.cols)
     np.testing.assert_array_equal(fast.commons, ref.commons)
     np.testing.assert_allclose(fast.whole, ref.whole, rtol=1e-13)
@@ -252,14 +254,16 @@ ESTIMATOR_CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(ESTIMATOR_CASES))
-def test_estimator_kernel_matches_numpy_per_candidate(case):
+def test_estimator_kernel_matches_numpy_per_candidate(case, blob, make_track, paper_grid,
+                                                        paper_kernel):
     """Each candidate's expected entropies (Eq. 3, 14-15) equal the NumPy stratified
     estimator's on the same draws to 1e-10 relative."""
     prior_name, pose, mates, sensor, horizon = ESTIMATOR_CASES[case]
     steps = horizon + 1
     own_sensor = BEARING if sensor == "mixed" else sensor
     mate_sensor = RANGE if sensor == "mixed" else sensor
-    pp = PredictedPrior.build(GRID, PRIORS[prior_name](), KERNEL, steps)
+    pp = PredictedPrior.build(paper_grid, PRIORS[prior_name](blob, paper_grid), paper_kernel,
+                              steps)
     cands = _candidates(steps, 6, seed=len(case))
     own = make_track(own_sensor, pose, cands)
     others = [make_track(mate_sensor, p, np.zeros((1, steps))) for p in mates]
@@ -272,10 +276,11 @@ def test_estimator_kernel_matches_numpy_per_candidate(case):
         np.testing.assert_allclose(fast[c], ref, rtol=1e-10, atol=1e-10)
 
 
-def test_estimator_kernel_candidate_is_independent_of_its_batch():
+def test_estimator_kernel_candidate_is_independent_of_its_batch(blob, make_track, paper_grid,
+                                                                 paper_kernel):
     """A candidate's estimate is the same bit for bit whatever batch it is evaluated in (the
     planner evaluates ahead of time and memoises on this)."""
-    pp = PredictedPrior.build(GRID, blob(100.0, 110.0, 15.0), KERNEL, 4)
+    pp = PredictedPrior.build(paper_grid, blob(100.0, 110.0, 15.0), paper_kernel, 4)
     cands = _candidates(4, 8, seed=3)
     draws = Draws.draw(np.random.default_rng(8), 4, 4, 1)
     full = expected_entropy(pp, [make_track(BEARING, (100.0, 60.0, NORTH), cands)], draws)
@@ -286,15 +291,15 @@ def test_estimator_kernel_candidate_is_independent_of_its_batch():
 
 
 @pytest.mark.parametrize("offset", [8.0, 40.0], ids=["underflow", "collapse"])
-def test_estimator_kernel_log_space_path_matches_numpy(offset):
+def test_estimator_kernel_log_space_path_matches_numpy(offset, make_track, paper_grid):
     """A point-mass belief observed with every bearing ``offset`` noise std off: at 8 sigma
     the products are tiny but representable; at 40 sigma the likelihood of the only cell
     with mass underflows to zero, so the update goes to log space and, with nothing left,
     restarts from the uniform prior times the likelihoods (agents.filter.update) — the
     kernel takes the same paths."""
-    prior = np.zeros(GRID.shape)
+    prior = np.zeros(paper_grid.shape)
     prior[20, 20] = 1.0
-    pp = PredictedPrior.build(GRID, prior, random_walk_kernel(0.0, GRID.cell), 3)
+    pp = PredictedPrior.build(paper_grid, prior, random_walk_kernel(0.0, paper_grid.cell), 3)
     track = make_track(BearingSensor(p_miss=0.0, sigma=0.01), (102.0, 60.0, NORTH),
                        np.zeros((1, 3)))
     base = Draws.draw(np.random.default_rng(9), 3, 4, 1)
@@ -312,10 +317,11 @@ def test_estimator_kernel_log_space_path_matches_numpy(offset):
                          [(120.0, "tracking"), (150.0, "tracking"), (190.0, "tracking"),
                           (110.0, "search"), (60.0, "edge")],
                          ids=["overlap-20m", "overlap-50m", "disjoint", "search", "edge"])
-def test_horizon_bound_kernel_matches_numpy(other_x, prior_name):
+def test_horizon_bound_kernel_matches_numpy(other_x, prior_name, blob, make_track, paper_grid,
+                                            paper_kernel):
     """The compiled bound (Eq. 21-23) equals the NumPy one (FFT on the nodes) to 1e-10,
     against one region for all candidates and against one region per candidate."""
-    pp = PredictedPrior.build(GRID, PRIORS[prior_name](), KERNEL, 4)
+    pp = PredictedPrior.build(paper_grid, PRIORS[prior_name](blob, paper_grid), paper_kernel, 4)
     own = make_track(BEARING, (100.0, 60.0, NORTH), _candidates(4, 5, seed=1))
     other = make_track(BEARING, (other_x, 70.0, NORTH), np.zeros((1, 4)))
     np.testing.assert_allclose(horizon_bound(pp, own, other.corners),
@@ -326,9 +332,9 @@ def test_horizon_bound_kernel_matches_numpy(other_x, prior_name):
                                horizon_bound_numpy(pp, own, per_cand), rtol=1e-10, atol=1e-12)
 
 
-def test_horizon_bound_range_sensor_uses_numpy():
+def test_horizon_bound_range_sensor_uses_numpy(blob, make_track, paper_grid, paper_kernel):
     """A range sensor has no compiled bound: the NumPy path answers."""
-    pp = PredictedPrior.build(GRID, PRIORS["tracking"](), KERNEL, 3)
+    pp = PredictedPrior.build(paper_grid, PRIORS["tracking"](blob, paper_grid), paper_kernel, 3)
     own = make_track(RANGE, (100.0, 60.0, NORTH), _candidates(3, 3, seed=2))
     other = make_track(BEARING, (120.0, 70.0, NORTH), np.zeros((1, 3)))
     np.testing.assert_array_equal(horizon_bound(pp, own, other.corners),

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from agents.estimator import Draws, PredictedPrior, expected_entropy
+from agents.estimator import expected_entropy
 from agents.grid import Grid
+from agents.horizon import Draws, PredictedPrior
 from agents.planner import RecedingHorizonPlanner
 from comms.messages import Plan
 from world.footprint import footprint_corners

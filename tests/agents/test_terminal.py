@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from agents import kernels
-from agents.estimator import PredictedPrior
+from agents.horizon import PredictedPrior
 from analysis.run import build_agent, run_team
 from world.footprint import inside_footprint
 from world.scenario import Scenario, with_overrides

@@ -52,6 +52,7 @@ def test_smoke_study_writes_tidy_tables_and_resumes(tmp_path):
     assert json.loads(first.read_text())["versions"]["searchtrack"] != "0.0.9"
 
 
+@pytest.mark.slow
 def test_study_runs_draw_run_png_only_when_asked(tmp_path):
     """A study's runs skip run.png (half a second each) unless the study sets run_plots =
     true; `searchtrack plot RUN` draws it afterwards from the log, up to a cut last line."""
@@ -125,6 +126,8 @@ def test_bad_study_files_are_named(tmp_path, text, needle):
         load_study(f)
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_dask_executor_on_a_local_cluster(tmp_path):
     """The same runs submitted to a Dask cluster on loopback give the local tables."""
     from distributed import LocalCluster
@@ -150,6 +153,8 @@ def test_unknown_executor_is_rejected(tmp_path):
         run_study(load_study(SMOKE), tmp_path, executor="slurm://x")
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_smoke_study_over_zenoh_gives_the_memory_tables(tmp_path):
     """`--transport zenoh`: every run is a real distributed run (world + agent processes,
     Zenoh on loopback), and the tables equal the in-memory study's (wall-clock columns

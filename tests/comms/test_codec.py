@@ -684,6 +684,7 @@ def _routing(draw):
     return src, seq, time, pos
 
 
+@pytest.mark.slow
 @settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(msg=_message(), routing=_routing())
 def test_codec_matches_the_reference_on_random_messages(msg, routing):

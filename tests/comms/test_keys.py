@@ -98,6 +98,7 @@ def _mutations(genuine: list[bytes], n: int, rng: np.random.Generator) -> list[b
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("count", [100_000], ids=["1e5"])
 def test_fuzzed_and_replayed_messages_into_a_live_run_change_nothing(tmp_path, monkeypatch,
                                                                      count):

@@ -18,6 +18,8 @@ from comms.certs import make_certificates, tls_settings
 from comms.zenoh_transport import make_config
 from world.scenario import Scenario, with_overrides
 
+pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
+
 
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory):
@@ -80,6 +82,7 @@ def test_the_access_control_list_holds_an_agent_to_its_own_identity(certs):
     """Over mutual TLS the world's router lets agent 0 publish on the run's message keys and
     hold its own liveliness token, and nothing else: a token in the world's or agent 1's
     name, or a publication outside the run's keys, never reaches the router."""
+    import threading
     import time
 
     from comms.certs import access_control
@@ -91,20 +94,28 @@ def test_the_access_control_list_holds_an_agent_to_its_own_identity(certs):
     router = zenoh.open(conf)
     puts: list[str] = []
     tokens: list[str] = []
-    subs = [router.declare_subscriber("searchtrack/**", lambda s: puts.append(str(s.key_expr))),
-            router.liveliness().declare_subscriber(
-                "searchtrack/**", lambda s: tokens.append(str(s.key_expr)))]
+    allowed = threading.Event()        # both allowed puts and the allowed token are in
+
+    def heard(into: list[str]):
+        def callback(sample) -> None:
+            into.append(str(sample.key_expr))
+            if len(puts) >= 2 and tokens:
+                allowed.set()
+        return callback
+
+    subs = [router.declare_subscriber("searchtrack/**", heard(puts)),
+            router.liveliness().declare_subscriber("searchtrack/**", heard(tokens))]
     agent = zenoh.open(make_config("client", connect=[endpoint], tls=(certs, 0)))
     try:
-        time.sleep(0.3)
+        deadline = time.monotonic() + 5.0      # the TLS session is up (this process's state)
+        while not list(agent.info.routers_zid()) and time.monotonic() < deadline:
+            time.sleep(0.01)
         for key in (f"{prefix}/to/world", f"{prefix}/to/team", f"{prefix}/alive/a0/h/1",
                     "searchtrack/otherrun0000/to/world"):
             agent.put(key, b"x")
         held = [agent.liveliness().declare_token(f"{prefix}/alive/{who}/h/1")
                 for who in ("a0", "world", "a1")]
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and (len(puts) < 2 or not tokens):
-            time.sleep(0.05)
+        assert allowed.wait(5.0), (puts, tokens)
         time.sleep(0.5)            # what is denied would have come by now
         assert sorted(puts) == [f"{prefix}/to/team", f"{prefix}/to/world"]
         assert tokens == [f"{prefix}/alive/a0/h/1"]

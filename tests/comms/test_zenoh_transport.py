@@ -17,6 +17,8 @@ from comms.codec import encode, new_run
 from comms.messages import Control, Hello, Likelihood, Plan, SensorSpec
 from comms.zenoh_transport import ZenohEndpoint, make_config
 
+pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
+
 SPEC = SensorSpec("bearing", 0.1, 0.05, 100.0, math.pi / 4)
 
 

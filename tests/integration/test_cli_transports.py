@@ -12,6 +12,8 @@ from analysis.cli import main
 from analysis.run import run_team
 from world.scenario import Scenario, dump_scenario, load_scenario, with_overrides
 
+pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
+
 SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
          "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
          "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,

@@ -14,11 +14,12 @@ import time
 from pathlib import Path
 
 import pytest
-from _procs import exists
 
 from analysis.orchestrator import prepare_resume, run_distributed
 from analysis.run import run_team
 from world.scenario import Scenario, with_overrides
+
+pytestmark = [pytest.mark.processes, pytest.mark.slow]   # real processes over Zenoh
 
 BASE = {"grid.width": 400.0, "grid.height": 400.0, "planner.budget": 4,
         "planner.samples": 2, "run.predictions": False, "team.agents": 3,
@@ -32,7 +33,7 @@ def _lines(out: Path) -> list[dict]:
     return [json.loads(x) for x in path.read_text().splitlines() if x.endswith("}")]
 
 
-def _run_and_kill(out: Path, scenario: Scenario, victim: int, at_step: int,
+def _run_and_kill(out: Path, scenario: Scenario, victim: int, at_step: int, wait_for,
                   restart: int = 3) -> tuple[int, dict | None, list[str], int]:
     """Run in a thread; SIGKILL agent ``victim``'s process once the log reaches
     ``at_step``; return (exit code, summary, printed lines, killed pid)."""
@@ -45,25 +46,27 @@ def _run_and_kill(out: Path, scenario: Scenario, victim: int, at_step: int,
 
     th = threading.Thread(target=go)
     th.start()
-    deadline = time.monotonic() + 90.0
-    pid = None
-    while time.monotonic() < deadline and th.is_alive():
+
+    def reached() -> bool:
         lines = _lines(out)
-        if lines and lines[-1]["step"] >= at_step and (out / "processes.json").exists():
-            pid = json.loads((out / "processes.json").read_text())[f"agent{victim}"]
-            os.kill(pid, signal.SIGKILL)
-            break
-        time.sleep(0.01)
+        return not th.is_alive() or (bool(lines) and lines[-1]["step"] >= at_step
+                                     and (out / "processes.json").exists())
+
+    wait_for(reached, 90.0, f"the log to reach step {at_step}")
+    assert th.is_alive(), "the run ended before the kill\n" + "\n".join(printed)
+    pid = json.loads((out / "processes.json").read_text())[f"agent{victim}"]
+    os.kill(pid, signal.SIGKILL)
     th.join(timeout=150.0)
-    assert pid is not None, "\n".join(printed)
     code, summary = result["r"]
     return code, summary, printed, pid
 
 
 @pytest.mark.parametrize("strategy", ["greedy", "full"])
-def test_an_agent_killed_mid_run_is_restarted_and_rejoins(tmp_path, strategy):
+def test_an_agent_killed_mid_run_is_restarted_and_rejoins(tmp_path, strategy, processes,
+                                                          wait_for):
     sc = with_overrides(Scenario(), {**BASE, "team.strategy": strategy})
-    code, summary, printed, pid = _run_and_kill(tmp_path, sc, victim=1, at_step=25)
+    code, summary, printed, pid = _run_and_kill(tmp_path, sc, victim=1, at_step=25,
+                                                wait_for=wait_for)
     assert code == 0, "\n".join(printed)
     lines = _lines(tmp_path)
     assert [ln["step"] for ln in lines] == list(range(400))          # no step is missing
@@ -84,26 +87,27 @@ def test_an_agent_killed_mid_run_is_restarted_and_rejoins(tmp_path, strategy):
     procs = json.loads((tmp_path / "processes.json").read_text())
     (restart,) = procs["restarts"]
     assert restart["killed_pid"] == pid and procs["agent1"] == restart["pid"] != pid
-    assert all(not exists(p) for role, p in procs.items() if role != "restarts")
-    assert not exists(pid)
+    assert all(not processes.alive(p) for role, p in procs.items() if role != "restarts")
+    assert not processes.alive(pid)
     assert any("agent 1" in p and "signal SIGKILL" in p and "restarted" in p for p in printed)
 
 
-def test_with_no_restarts_left_a_crash_fails_the_run(tmp_path):
+def test_with_no_restarts_left_a_crash_fails_the_run(tmp_path, processes, wait_for):
     """``--restart 0``: a dead agent ends the run with exit 3, naming it and its log, and
     leaves no process behind; the log is readable up to the last completed step."""
     sc = with_overrides(Scenario(), {**BASE, "team.agents": 2})
     code, summary, printed, pid = _run_and_kill(tmp_path, sc, victim=0, at_step=10,
-                                                restart=0)
-    assert code == 3 and summary is None and not exists(pid)
+                                                wait_for=wait_for, restart=0)
+    assert code == 3 and summary is None and not processes.alive(pid)
     assert any("agent 0 exited with signal SIGKILL" in p for p in printed), printed
     lines = _lines(tmp_path)
     assert lines and [ln["step"] for ln in lines] == list(range(len(lines)))
     procs = json.loads((tmp_path / "processes.json").read_text())
-    assert all(not exists(p) for role, p in procs.items() if role != "restarts")
+    assert all(not processes.alive(p) for role, p in procs.items() if role != "restarts")
 
 
-def test_the_world_killed_then_resumed_equals_an_uninterrupted_run(tmp_path):
+def test_the_world_killed_then_resumed_equals_an_uninterrupted_run(tmp_path, processes,
+                                                                   wait_for):
     """SIGKILL the world mid-run: the agents hear of it by liveliness and stop, the run ends
     (exit 3) naming the resume command, no process is left; ``--resume`` re-runs the done
     steps (each checked against the log), goes on, and the log equals an uninterrupted
@@ -119,12 +123,8 @@ def test_the_world_killed_then_resumed_equals_an_uninterrupted_run(tmp_path):
 
     th = threading.Thread(target=go)
     th.start()
-    deadline = time.monotonic() + 90.0
-    while time.monotonic() < deadline:
-        lines = _lines(out)
-        if lines and lines[-1]["step"] >= 40:
-            break
-        time.sleep(0.01)
+    wait_for(lambda: (lines := _lines(out)) and lines[-1]["step"] >= 40, 90.0,
+             "the log to reach step 40")
     procs = json.loads((out / "processes.json").read_text())
     t_kill = time.monotonic()
     os.kill(procs["world"], signal.SIGKILL)
@@ -133,7 +133,7 @@ def test_the_world_killed_then_resumed_equals_an_uninterrupted_run(tmp_path):
     code, summary = result["r"]
     assert code == 3 and summary is None
     assert any(f"searchtrack run --resume {out}" in p for p in printed), printed
-    assert all(not exists(p) for role, p in procs.items() if role != "restarts")
+    assert all(not processes.alive(p) for role, p in procs.items() if role != "restarts")
     assert stopped_s < 20.0, f"the run took {stopped_s:.1f} s to stop"   # not a 120 s wait
     done = len(_lines(out))
     assert 40 < done < 300

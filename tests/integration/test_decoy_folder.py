@@ -8,6 +8,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
+
 
 def test_a_run_from_a_folder_with_a_decoy_package(tmp_path):
     for name in ("analysis", "comms", "world", "agents"):

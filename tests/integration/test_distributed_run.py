@@ -10,11 +10,12 @@ import os
 from pathlib import Path
 
 import pytest
-from _procs import exists, procs_mentioning
 
 from analysis.orchestrator import run_distributed
 from analysis.run import run_team
 from world.scenario import Scenario, load_scenario, with_overrides
+
+pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
 
 SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
          "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
@@ -133,7 +134,7 @@ def test_distributed_run_writes_a_complete_run_directory(runs, strategy):
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES, ids=STRATEGIES)
-def test_distributed_run_uses_separate_processes_and_leaves_none(runs, strategy):
+def test_distributed_run_uses_separate_processes_and_leaves_none(runs, strategy, processes):
     """The summary's agent pids are distinct and not this process; after the run none of
     them, and no process naming the run directory, is left."""
     run = runs(strategy)
@@ -141,8 +142,8 @@ def test_distributed_run_uses_separate_processes_and_leaves_none(runs, strategy)
     pids = run["summary"]["agent_pids"]
     assert len(pids) == run["scenario"].team.agents and len(set(pids)) == len(pids)
     assert os.getpid() not in pids
-    assert not any(exists(p) for p in pids)
-    assert procs_mentioning(str(run["out"])) == {}
+    assert not any(processes.alive(p) for p in pids)
+    assert processes.mentioning(str(run["out"])) == {}
 
 
 @pytest.mark.parametrize("strategy", ["greedy", "lawnmower"])

@@ -11,12 +11,13 @@ import json
 from pathlib import Path
 
 import pytest
-from _procs import exists
 
 from analysis.orchestrator import run_distributed
 from analysis.run import run_team
 from world.faults import Outages, loiter_control
 from world.scenario import ConfigError, Scenario, with_overrides
+
+pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
 
 SMALL = {"grid.width": 400.0, "grid.height": 400.0, "run.steps": 16, "planner.budget": 4,
          "planner.samples": 2, "run.predictions": False, "team.agents": 3,
@@ -66,7 +67,7 @@ def test_an_agent_that_never_comes_back(tmp_path):
     assert summary["outages"] == [{"agent": 1, "from": 5, "to": 16}]
 
 
-def test_killed_process_restarted_over_zenoh_equals_memory(tmp_path):
+def test_killed_process_restarted_over_zenoh_equals_memory(tmp_path, processes):
     """The orchestrator SIGKILLs agent 1's process after step 4 and starts another that
     rejoins at step 9: the run completes (exit 0), processes.json names the restart, the
     killed process is gone, and steps.jsonl equals the in-memory run's byte for byte."""
@@ -79,8 +80,8 @@ def test_killed_process_restarted_over_zenoh_equals_memory(tmp_path):
     (restart,) = procs["restarts"]
     assert restart["agent"] == 1 and restart["step"] == 9
     assert procs["agent1"] == restart["pid"] != restart["killed_pid"]
-    assert not exists(restart["killed_pid"])
-    assert all(not exists(pid) for role, pid in procs.items() if role != "restarts")
+    assert not processes.alive(restart["killed_pid"])
+    assert all(not processes.alive(pid) for role, pid in procs.items() if role != "restarts")
     assert summary["restarts"] == [{"agent": 1, "step": 9}]
     assert any("killed agent 1" in p for p in printed)
     run_team(sc, tmp_path / "memory", plot=False, wait_timeout=30.0)

@@ -9,13 +9,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
-from _procs import exists, procs_mentioning
 
 from world.scenario import Scenario, dump_scenario, with_overrides
+
+pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
 
 REPO = Path(__file__).resolve().parents[2]
 LONG = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 100_000, "planner.budget": 6,
@@ -40,7 +40,7 @@ def _default_sigint() -> None:
 
 
 @pytest.fixture
-def started_run(tmp_path, request):
+def started_run(tmp_path, request, processes, wait_for):
     """`searchtrack run` over Zenoh of a scenario too long to end by itself (once the target
     is found, its steps take a few milliseconds), started as a subprocess (with the extra
     options of the test's indirect parameter, if any) and waited on until steps.jsonl holds
@@ -59,21 +59,19 @@ def started_run(tmp_path, request):
             preexec_fn=_default_sigint)
     try:
         steps = out / "steps.jsonl"
-        deadline = time.monotonic() + START_LIMIT
-        while time.monotonic() < deadline and proc.poll() is None:
-            if steps.exists() and steps.read_text().count("\n") >= 2:
-                break
-            time.sleep(0.05)
+        wait_for(lambda: proc.poll() is not None
+                 or (steps.exists() and steps.read_text().count("\n") >= 2),
+                 START_LIMIT, "the run to reach step 2")
         assert proc.poll() is None, "the run ended early\n" + _report(out, console)
         assert steps.exists() and steps.read_text().count("\n") >= 2, (
             "the run did not reach step 2\n" + _report(out, console))
-        children = {p: c for p, c in procs_mentioning(str(out)).items() if p != proc.pid}
+        children = {p: c for p, c in processes.mentioning(str(out)).items() if p != proc.pid}
         yield proc, out, children, console
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-        for pid in procs_mentioning(str(out)):
+        for pid in processes.mentioning(str(out)):
             try:
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
@@ -93,17 +91,7 @@ def _check_log(out: Path) -> None:
         f.read_text()
 
 
-def _wait_gone(pids, limit: float = 15.0) -> list[int]:
-    """The pids still alive after waiting up to ``limit`` seconds for them to end."""
-    deadline = time.monotonic() + limit
-    alive = [p for p in pids if exists(p)]
-    while alive and time.monotonic() < deadline:
-        time.sleep(0.05)
-        alive = [p for p in alive if exists(p)]
-    return alive
-
-
-def test_sigint_stops_every_process_with_code_130(started_run):
+def test_sigint_stops_every_process_with_code_130(started_run, processes):
     """SIGINT to `searchtrack run` ends it with exit code 130, every world and agent process
     is gone, and steps.jsonl is readable with consecutive steps from 0."""
     proc, out, children, console = started_run
@@ -115,14 +103,14 @@ def test_sigint_stops_every_process_with_code_130(started_run):
     except subprocess.TimeoutExpired:
         pytest.fail("searchtrack run did not stop after SIGINT\n" + _report(out, console))
     assert code == 130, _report(out, console)
-    assert not any(exists(p) for p in children)
-    assert procs_mentioning(str(out)) == {}
+    assert not any(processes.alive(p) for p in children)
+    assert processes.mentioning(str(out)) == {}
     _check_log(out)
     assert "interrupt" in console.read_text()
 
 
 @pytest.mark.parametrize("started_run", [["--restart", "0"]], indirect=True)
-def test_killed_agent_fails_the_run_with_code_3(started_run):
+def test_killed_agent_fails_the_run_with_code_3(started_run, processes):
     """With ``--restart 0``, kill -9 of one agent process makes the orchestrator exit with
     code 3, end every other process, and leave a readable log."""
     proc, out, children, console = started_run
@@ -135,54 +123,48 @@ def test_killed_agent_fails_the_run_with_code_3(started_run):
         pytest.fail("searchtrack run did not stop after an agent died\n"
                     + _report(out, console))
     assert code == 3, _report(out, console)
-    assert not any(exists(p) for p in children)
-    assert procs_mentioning(str(out)) == {}
+    assert not any(processes.alive(p) for p in children)
+    assert processes.mentioning(str(out)) == {}
     _check_log(out)
     assert "exited with" in console.read_text()
 
 
-def test_killed_agent_is_restarted_and_ctrl_c_still_ends_everything(started_run):
+def test_killed_agent_is_restarted_and_ctrl_c_still_ends_everything(started_run, processes,
+                                                                    wait_for):
     """By default a killed agent is started again (console and processes.json say so) and
     the run goes on; SIGINT then ends every process, the restarted one too."""
     proc, out, children, console = started_run
     agents = sorted(p for p, c in children.items() if " agent " in c)
     os.kill(agents[0], signal.SIGKILL)
-    deadline = time.monotonic() + 30.0
-    restarted = None
-    while time.monotonic() < deadline and restarted is None:
-        procs = json.loads((out / "processes.json").read_text())
-        if procs["restarts"]:
-            restarted = procs["restarts"][0]["pid"]
-        time.sleep(0.05)
-    assert restarted is not None, _report(out, console)
+    restarts = wait_for(lambda: json.loads((out / "processes.json").read_text())["restarts"],
+                        30.0, "the restart\n" + _report(out, console))
+    restarted = restarts[0]["pid"]
     lines = (out / "steps.jsonl").read_text().count("\n")
-    deadline = time.monotonic() + 30.0
-    while time.monotonic() < deadline and proc.poll() is None:
-        if (out / "steps.jsonl").read_text().count("\n") > lines + 5:
-            break
-        time.sleep(0.05)
+    wait_for(lambda: proc.poll() is not None
+             or (out / "steps.jsonl").read_text().count("\n") > lines + 5,
+             30.0, "5 more steps")
     assert proc.poll() is None, _report(out, console)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=20.0) == 130, _report(out, console)
-    assert not any(exists(p) for p in [*children, restarted])
-    assert procs_mentioning(str(out)) == {}
+    assert not any(processes.alive(p) for p in [*children, restarted])
+    assert processes.mentioning(str(out)) == {}
     _check_log(out)
     assert "restarted" in console.read_text()
 
 
-def test_killed_orchestrator_takes_its_children_along(started_run):
+def test_killed_orchestrator_takes_its_children_along(started_run, processes):
     """kill -9 of `searchtrack run` itself ends the world and agent processes (they die with
     their parent) and leaves a readable log."""
     proc, out, children, _console = started_run
     assert len(children) == 3, children
     proc.kill()
     proc.wait()
-    left = _wait_gone(list(children))
+    left = processes.wait_gone(list(children))
     assert left == [], {p: children[p] for p in left}
     _check_log(out)
 
 
-def test_timeout_stops_the_run_with_code_4(tmp_path):
+def test_timeout_stops_the_run_with_code_4(tmp_path, processes):
     """run_distributed with a wall-clock timeout shorter than the run returns exit code 4,
     writes no summary, ends every process, and leaves a readable log."""
     from analysis.orchestrator import EXIT_TIMEOUT, run_distributed
@@ -194,7 +176,7 @@ def test_timeout_stops_the_run_with_code_4(tmp_path):
     assert code == EXIT_TIMEOUT == 4, printed
     assert summary is None and not (out / "summary.json").exists()
     assert any("timeout" in line for line in printed)
-    assert procs_mentioning(str(out)) == {}
+    assert processes.mentioning(str(out)) == {}
     if (out / "steps.jsonl").exists() and (out / "steps.jsonl").read_text():
         recs = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
         assert [r["step"] for r in recs] == list(range(len(recs)))

@@ -7,8 +7,8 @@ and the run must still start."""
 from __future__ import annotations
 
 import threading
-import time
 
+import pytest
 import zenoh
 
 from agents.runtime import AgentRuntime
@@ -20,13 +20,15 @@ from world.core import WorldCore
 from world.runtime import WorldAborted, WorldRuntime
 from world.scenario import Scenario, with_overrides
 
+pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
+
 SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 2, "planner.budget": 6,
          "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 1,
          "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
          "team.start_y": 60.0}
 
 
-def test_agent_that_says_hello_before_the_world_subscribes_still_joins(tmp_path):
+def test_agent_that_says_hello_before_the_world_subscribes_still_joins(tmp_path, wait_for):
     """An agent whose hello went out before the world's endpoint existed is still taken into
     the run: the world gets its hello (or a repeat of it) and the run completes."""
     sc = with_overrides(Scenario(), SMALL)
@@ -46,9 +48,7 @@ def test_agent_that_says_hello_before_the_world_subscribes_still_joins(tmp_path)
 
     thread = threading.Thread(target=agent_main, daemon=True)
     thread.start()
-    deadline = time.monotonic() + 10.0
-    while agent_ep.sent_msgs == 0 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_for(lambda: agent_ep.sent_msgs, 10.0, "the agent's first hello")
     assert agent_ep.sent_msgs >= 1          # the hello is out, nobody listened yet
     world_ep = ZenohEndpoint("world", run, key, make_config("client", connect=[endpoint]))
     world = WorldRuntime(WorldCore(sc), world_ep, tmp_path, wait_timeout=8.0)

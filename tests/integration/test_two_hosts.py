@@ -38,8 +38,9 @@ def _netns_available() -> str | None:
     return None
 
 
-pytestmark = pytest.mark.skipif(_netns_available() is not None,
-                                reason=str(_netns_available()))
+pytestmark = [pytest.mark.processes, pytest.mark.slow,
+              pytest.mark.skipif(_netns_available() is not None,
+                                 reason=str(_netns_available()))]
 
 
 @pytest.fixture
@@ -77,8 +78,8 @@ def hosts():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
-def _two_host_run(tmp_path: Path, hosts, cut_s: float = 0.0,
-                  tls: Path | None = None) -> tuple[Path, list[str]]:
+def _two_host_run(tmp_path: Path, hosts, cut_s: float = 0.0, tls: Path | None = None,
+                  wait_for=None) -> tuple[Path, list[str]]:
     nw, na, addr_w, vw = hosts
     sc = with_overrides(Scenario(), SC)
     (tmp_path / "sc.toml").write_text(dump_scenario(sc))
@@ -110,12 +111,9 @@ def _two_host_run(tmp_path: Path, hosts, cut_s: float = 0.0,
                 break
         assert agent is not None, "\n".join(console)
         if cut_s:
-            deadline = time.monotonic() + 60.0
-            while time.monotonic() < deadline:
-                log = out / "steps.jsonl"
-                if log.exists() and log.read_bytes().count(b"\n") >= 30:
-                    break
-                time.sleep(0.02)
+            log = out / "steps.jsonl"
+            wait_for(lambda: log.exists() and log.read_bytes().count(b"\n") >= 30, 60.0,
+                     "30 steps before the cut")
             subprocess.run(["ip", "-n", nw, "link", "set", vw, "down"], check=True)
             time.sleep(cut_s)
             subprocess.run(["ip", "-n", nw, "link", "set", vw, "up"], check=True)
@@ -153,8 +151,8 @@ def test_two_namespaces_give_the_memory_run(tmp_path, hosts):
     assert all(key["private"] not in f.read_text() for f in (out / "logs").glob("*.log"))
 
 
-def test_a_15_s_cut_past_the_lease_is_recovered(tmp_path, hosts):
-    out, _ = _two_host_run(tmp_path, hosts, cut_s=15.0)
+def test_a_15_s_cut_past_the_lease_is_recovered(tmp_path, hosts, wait_for):
+    out, _ = _two_host_run(tmp_path, hosts, cut_s=15.0, wait_for=wait_for)
     assert (out / "steps.jsonl").read_bytes() == \
         (tmp_path / "memory" / "steps.jsonl").read_bytes()
     _no_message_lost_or_taken_twice(out)
@@ -198,13 +196,13 @@ def test_over_mutual_tls_and_a_rogue_from_the_other_namespace_cannot_join(tmp_pa
         listener.wait()
 
 
-def test_a_15_s_cut_over_tls_with_access_control_is_recovered(tmp_path, hosts):
+def test_a_15_s_cut_over_tls_with_access_control_is_recovered(tmp_path, hosts, wait_for):
     """The cut again, over mutual TLS with the world's access-control list on: the TLS
     session comes back, and the recovery's queries and replies pass the list."""
     certs = tmp_path / "certs"
     subprocess.run([str(BIN / "searchtrack"), "keys", "--out", str(certs), "--agents", "2",
                     "--host", hosts[2]], check=True, capture_output=True)
-    out, _ = _two_host_run(tmp_path, hosts, cut_s=15.0, tls=certs)
+    out, _ = _two_host_run(tmp_path, hosts, cut_s=15.0, tls=certs, wait_for=wait_for)
     assert (out / "steps.jsonl").read_bytes() == \
         (tmp_path / "memory" / "steps.jsonl").read_bytes()
     _no_message_lost_or_taken_twice(out)

@@ -26,7 +26,7 @@ from world.scenario import (
     with_overrides,
 )
 
-DEFAULT_TOML = Path(__file__).parents[1] / "scenarios" / "default.toml"
+DEFAULT_TOML = Path(__file__).parents[2] / "scenarios" / "default.toml"
 
 
 def _non_default() -> Scenario:

@@ -1,0 +1,38 @@
+"""Fixtures shared by every test package.
+
+Markers (registered in pyproject.toml): ``processes`` for tests that start OS processes or
+open Zenoh sessions, ``slow`` for tests that take more than about 10 s on a 2-core machine.
+``make test-fast`` runs the rest; ``make test`` and CI run everything.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import TypeVar
+
+import pytest
+
+T = TypeVar("T")
+
+
+def _wait_for(condition: Callable[[], T], timeout: float, what: str,
+              interval: float = 0.01) -> T:
+    """Wait until ``condition()`` is truthy and return its value; AssertionError naming
+    ``what`` after ``timeout`` seconds. For states kept by another process (a file it
+    writes); where this process can be told of a change, wait on an event instead."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"waited {timeout:g} s for {what}")
+        time.sleep(interval)
+
+
+@pytest.fixture
+def wait_for() -> Callable[..., object]:
+    """``wait_for(condition, timeout, what)``: poll another process's state until it holds
+    (:func:`_wait_for`)."""
+    return _wait_for
