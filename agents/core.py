@@ -45,7 +45,8 @@ class AgentCore:
         self.strategy = strategy
         self.spec = spec
         self.rng = rng
-        self.planner = RecedingHorizonPlanner.from_scenario(scenario, sensor=sensor, spec=spec)
+        self.planner = RecedingHorizonPlanner.from_scenario(scenario, sensor=sensor, spec=spec,
+                                                            agent=agent)
         self.grid = self.planner.grid
         self.filter = GridFilter(self.grid, RandomWalk(scenario.target.q), self.initial_belief())
         self.predictions_enabled = predictions

@@ -188,6 +188,7 @@ class RecedingHorizonPlanner:
         self.sensor = sensor
         self.spec = spec
         self.uav = uav
+        self.fastest = uav.speed     # the team's fastest UAV [m/s]: bounds any footprint's roll
         self.world = world
         self.params = params
         self.estimator = estimator if estimator is not None else StratifiedEstimator()
@@ -198,17 +199,20 @@ class RecedingHorizonPlanner:
     @classmethod
     def from_scenario(cls, scenario: Scenario, params: PlannerParams | None = None,
                       kernel: NDArray | None = None, sensor: Sensor | None = None,
-                      spec: SensorSpec | None = None) -> RecedingHorizonPlanner:
-        """The planner of an agent of ``scenario``: the one way a planner is built from a
-        scenario (its grid, the target's random-walk kernel, Eq. 28, the team's sensor and
+                      spec: SensorSpec | None = None, agent: int = 0) -> RecedingHorizonPlanner:
+        """The planner of agent ``agent`` of ``scenario``: the one way a planner is built from
+        a scenario (its grid, the target's random-walk kernel, Eq. 28, the agent's sensor and
         platform); ``params``, ``kernel``, ``sensor`` and ``spec`` replace the scenario's
         where given."""
         grid = Grid.from_params(scenario.grid)
         if kernel is None:
             kernel = random_walk_kernel(scenario.target.q, grid.cell)
-        return cls(grid, kernel, make_sensor(scenario) if sensor is None else sensor,
-                   sensor_spec(scenario) if spec is None else spec, scenario.uav,
-                   scenario.world, scenario.planner if params is None else params)
+        planner = cls(grid, kernel, make_sensor(scenario, agent) if sensor is None else sensor,
+                      sensor_spec(scenario, agent) if spec is None else spec,
+                      scenario.platform(agent), scenario.world,
+                      scenario.planner if params is None else params)
+        planner.fastest = max(scenario.platform(j).speed for j in range(scenario.team.agents))
+        return planner
 
     # --- models of the own UAV over the horizon -------------------------------------------------
     def track(self, pose: NDArray, controls: NDArray) -> SensorTrack:
@@ -230,8 +234,10 @@ class RecedingHorizonPlanner:
         return self._span(self.uav.altitude, self.uav.fov)
 
     def _span(self, altitude: float, fov: float) -> float:
+        """The largest extent [m] of a footprint from ``altitude`` [m] with ``fov`` [rad] at
+        any heading and roll the team can fly (its fastest UAV at the turn-rate bound)."""
         if (altitude, fov) not in self._spans:  # cached: track() runs on the hot path
-            roll = roll_angle(self.uav.max_turn_rate, self.uav.speed, self.world.gravity)
+            roll = roll_angle(self.uav.max_turn_rate, self.fastest, self.world.gravity)
             c = footprint_corners(np.zeros(3), roll, altitude, fov)   # another sensor's spec
             self._spans[(altitude, fov)] = float(max(np.ptp(c[:, 0]), np.ptp(c[:, 1]))
                                                  * math.sqrt(2.0))

@@ -35,7 +35,8 @@ def plot_run(scenario: Scenario, records: list[dict], path: str | Path,
     for j in range(poses.shape[1]):
         ax.plot(poses[:, j, 0], poses[:, j, 1], lw=1.2, label=f"UAV {j}")
         u = records[-1]["controls"][j] if "controls" in records[-1] else 0.0
-        _, c = view_footprints(poses[-1, j], u or 0.0, scenario.uav, scenario.world.gravity)
+        _, c = view_footprints(poses[-1, j], u or 0.0, scenario.platform(j),
+                               scenario.world.gravity)
         ax.fill(c[:, 0], c[:, 1], alpha=0.25)
         est = np.array([of(r, j)["mean"] if of(r, j) else [np.nan, np.nan] for r in records])
         if j == 0:

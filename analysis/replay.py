@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from world.footprint import view_footprints
+from world.core import team_footprints
 from world.scenario import load_scenario
 
 if TYPE_CHECKING:
@@ -77,7 +77,7 @@ def _new_figure() -> Figure:
 def _draw(ax, scenario, lines: list[dict], beliefs: dict[int, np.ndarray],
           messages: list[dict], line: dict) -> None:
     """Draw the frame of step ``line`` on ``ax`` (cleared first)."""
-    g, u = scenario.grid, scenario.uav
+    g = scenario.grid
     extent = (g.x0, g.x0 + g.width, g.y0, g.y0 + g.height)
     k = line["step"]
     ax.clear()
@@ -85,8 +85,8 @@ def _draw(ax, scenario, lines: list[dict], beliefs: dict[int, np.ndarray],
     ax.imshow(np.log10(b + 1e-12), origin="lower", extent=extent, cmap="viridis",
               vmin=-8, vmax=max(-1.0, float(np.log10(b.max()))))
     poses = np.array([r["poses"] for r in lines[:k + 1]])
-    _, corners = view_footprints(np.array(line["poses"]), np.array(line["controls"]), u,
-                                 scenario.world.gravity)
+    _, corners = team_footprints(scenario, np.array(line["poses"]),
+                                 np.array(line["controls"]))
     for j in range(poses.shape[1]):
         ax.plot(poses[:, j, 0], poses[:, j, 1], "w-", lw=1)
         ax.fill(corners[j][:, 0], corners[j][:, 1], color=f"C{j + 1}", alpha=0.4)

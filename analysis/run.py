@@ -49,7 +49,8 @@ def build_agent(scenario: Scenario, agent: int, predictions: bool = True,
     strategy = make_strategy(scenario.team.strategy, scenario.team.coupling, p.max_rounds,
                              p.change_tol)
     seeds = RunSeeds(scenario.seed, scenario.team.agents)
-    return AgentCore(agent, scenario, strategy, sensor_spec(scenario), make_sensor(scenario),
+    return AgentCore(agent, scenario, strategy, sensor_spec(scenario, agent),
+                     make_sensor(scenario, agent),
                      seeds.agent(agent, restart),
                      predictions=predictions and scenario.run.predictions)
 

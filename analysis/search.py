@@ -32,7 +32,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from world.footprint import inside_footprint, view_footprints
+from world.core import team_footprints
+from world.footprint import inside_footprint
 
 __all__ = ["PASS_WINDOW", "REDUNDANCY_WINDOW", "anchors", "detection_curve",
            "detection_hazards", "footprints", "hazard_curve", "restricted_mean",
@@ -43,10 +44,18 @@ PASS_WINDOW = 10.0         # a UAV's own footprints this recent are its current 
 
 
 def sweep_rate(scenario) -> float:
-    """``M W V / A`` [1/s]: the fraction of the area an ideal sweep covers per second."""
-    u, g = scenario.uav, scenario.grid
-    width = 2.0 * u.altitude * math.tan(0.5 * u.fov)
-    return scenario.team.agents * width * u.speed / (g.width * g.height)
+    """``sum_j W_j V_j / A`` [1/s]: the fraction of the area an ideal sweep covers per second
+    (``M W V / A`` for a team of equal platforms; W the footprint's level width)."""
+    g = scenario.grid
+    if not scenario.team.members:
+        u = scenario.uav
+        width = 2.0 * u.altitude * math.tan(0.5 * u.fov)
+        return scenario.team.agents * width * u.speed / (g.width * g.height)
+    swept = 0.0
+    for j in range(scenario.team.agents):
+        u = scenario.platform(j)
+        swept += 2.0 * u.altitude * math.tan(0.5 * u.fov) * u.speed
+    return swept / (g.width * g.height)
 
 
 def anchors(rate: float, t: NDArray) -> dict[str, NDArray]:
@@ -91,9 +100,8 @@ def restricted_mean(times: list[float | None], horizon: float) -> list[float]:
 def footprints(scenario, lines: list[dict]) -> list[NDArray[np.float64]]:
     """Each logged step's footprints (M, 4, 2) [m]: the rolled camera's (Eq. 25) at the
     logged poses with the turn rates the world applied."""
-    return [view_footprints(np.array(line["poses"], dtype=float),
-                            np.array(line["controls"], dtype=float), scenario.uav,
-                            scenario.world.gravity)[1]
+    return [team_footprints(scenario, np.array(line["poses"], dtype=float),
+                            np.array(line["controls"], dtype=float))[1]
             for line in lines]
 
 
@@ -123,7 +131,7 @@ def detection_hazards(scenario, lines: list[dict],
     t = scenario.target
     grid = Grid.from_params(scenario.grid)
     filt = GridFilter(grid, RandomWalk(t.q), prior_belief(t, grid.xs, grid.ys))
-    sensor = make_sensor(scenario)
+    sensors = [make_sensor(scenario, j) for j in range(scenario.team.agents)]
     corners = footprints(scenario, lines) if corners is None else corners
     out = []
     for line, fp in zip(lines, corners, strict=True):
@@ -133,7 +141,7 @@ def detection_hazards(scenario, lines: list[dict],
         for j in range(len(poses)):
             if j in down:
                 continue
-            lik = cell_likelihood_box(sensor, math.nan, poses[j], fp[j], grid)
+            lik = cell_likelihood_box(sensors[j], math.nan, poses[j], fp[j], grid)
             post[lik.rows, lik.cols] *= lik.values
         z = float(post.sum())
         out.append(min(max(1.0 - z, 0.0), 1.0))     # (1 + 1e-16 with nothing in view)

@@ -147,7 +147,8 @@ _ADDED = {("planner", "outside_cost"): lambda v: v == 0.0,
           ("comms", "auth"): lambda v: v == "hmac",
           ("faults", "cut_a"): lambda v: v == -1, ("faults", "cut_b"): lambda v: v == -1,
           ("faults", "cut_at"): lambda v: v == 1, ("faults", "cut_steps"): lambda v: v == 10,
-          ("faults", None): lambda v: v["agent"] < 0 and "cut_a" not in v}
+          ("faults", None): lambda v: v["agent"] < 0 and "cut_a" not in v,
+          ("team", "members"): lambda v: not v}
 
 
 def config_hash(scenario: Scenario) -> str:
@@ -382,8 +383,9 @@ def run_study(study: Study, out: str | Path, workers: int | None = None,
     """Run (or resume) every run of ``study`` into ``out``; returns the rows (one per run of
     each design, in the study's order).
 
-    ``executor``: None runs ``workers`` local processes (spawned); ``"dask://HOST:PORT"``
-    submits the same runs to an existing Dask cluster (every worker must see ``out``).
+    ``executor``: None runs ``workers`` local processes (spawned; ``workers = 1``: one after
+    the other in this process); ``"dask://HOST:PORT"`` submits the same runs to an existing
+    Dask cluster (every worker must see ``out``).
     """
     import dataclasses
 
@@ -422,7 +424,10 @@ def run_study(study: Study, out: str | Path, workers: int | None = None,
                      left)
 
     todo = list(jobs.values())
-    if executor is None:
+    if executor is None and workers == 1:
+        for job in todo:               # in this process: what it registered is there too
+            collect(_run_one(job))
+    elif executor is None:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             for fut in as_completed([pool.submit(_run_one, job) for job in todo]):

@@ -10,7 +10,7 @@ core except through :meth:`truth`, for logging.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from comms.messages import Observation, SensorSpec
 from world.footprint import view_footprints
@@ -19,7 +19,8 @@ from world.scenario import Scenario
 from world.sensors import Sensor, sensor_from_spec
 from world.target import RandomWalk, draw_from_prior, prior_belief
 
-__all__ = ["RunSeeds", "WorldCore", "make_sensor", "sensor_spec", "start_poses"]
+__all__ = ["RunSeeds", "WorldCore", "make_sensor", "sensor_spec", "start_poses",
+           "team_footprints", "team_speeds"]
 
 
 class RunSeeds:
@@ -56,17 +57,42 @@ class RunSeeds:
             kid.entropy, spawn_key=(*kid.spawn_key, 1 << 32, restart)))
 
 
-def sensor_spec(scenario: Scenario) -> SensorSpec:
-    """The team's sensor description from the scenario."""
-    s = scenario.sensor
-    return SensorSpec(kind=s.kind, p_miss=s.p_miss, sigma=s.sigma,
-                      altitude=scenario.uav.altitude, fov=scenario.uav.fov)
+def sensor_spec(scenario: Scenario, agent: int = 0) -> SensorSpec:
+    """UAV ``agent``'s sensor description (:meth:`world.scenario.Scenario.sensor_of`: its
+    ``[[team.members]]`` table, or the scenario's ``[sensor]`` and ``[uav]``)."""
+    m = scenario.sensor_of(agent)
+    return SensorSpec(kind=m.kind, p_miss=m.p_miss, sigma=m.sigma, altitude=m.altitude,
+                      fov=m.fov)
 
 
-def make_sensor(scenario: Scenario) -> Sensor:
-    """The measurement model of the scenario's sensors (:func:`world.sensors.sensor_from_spec`
-    of :func:`sensor_spec`)."""
-    return sensor_from_spec(sensor_spec(scenario))
+def make_sensor(scenario: Scenario, agent: int = 0) -> Sensor:
+    """UAV ``agent``'s measurement model (:func:`world.sensors.sensor_from_spec` of
+    :func:`sensor_spec`)."""
+    return sensor_from_spec(sensor_spec(scenario, agent))
+
+
+def team_footprints(scenario: Scenario, poses: ArrayLike,
+                    controls: ArrayLike) -> tuple[NDArray, NDArray]:
+    """The roll (Eq. 25) and camera footprint of every UAV of the team: ``poses`` (..., M, 3)
+    [m, m, rad] flying turn rates ``controls`` (..., M) [rad/s], each on its own platform
+    (:meth:`world.scenario.Scenario.platform`). Returns roll (..., M) [rad] and corners
+    (..., M, 4, 2) [m]."""
+    g = scenario.world.gravity
+    if not scenario.team.members:
+        return view_footprints(poses, controls, scenario.uav, g)
+    poses = np.asarray(poses, dtype=float)
+    controls = np.broadcast_to(np.asarray(controls, dtype=float), poses.shape[:-1])
+    parts = [view_footprints(poses[..., j, :], controls[..., j], scenario.platform(j), g)
+             for j in range(poses.shape[-2])]
+    return (np.stack([r for r, _ in parts], axis=-1),
+            np.stack([c for _, c in parts], axis=-3))
+
+
+def team_speeds(scenario: Scenario) -> float | NDArray:
+    """Every UAV's airspeed [m/s]: one number for a team of equal platforms, else (M,)."""
+    if not scenario.team.members:
+        return scenario.uav.speed
+    return np.array([m.speed for m in scenario.team.members])
 
 
 def start_poses(scenario: Scenario) -> NDArray[np.float64]:
@@ -87,7 +113,7 @@ class WorldCore:
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
         self.n_agents = scenario.team.agents
-        self.sensor = make_sensor(scenario)
+        self.sensors = [make_sensor(scenario, j) for j in range(self.n_agents)]
         self.motion = RandomWalk(scenario.target.q)
         g = scenario.grid
         self.lo = np.array([g.x0, g.y0])
@@ -135,12 +161,12 @@ class WorldCore:
         if not np.all(np.isfinite(u)):
             raise ValueError(f"non-finite control at step {self.step_index}: {u}")
         u = np.clip(u, -sc.uav.max_turn_rate, sc.uav.max_turn_rate)
-        roll, corners = view_footprints(self.poses, u, sc.uav, sc.world.gravity)
+        roll, corners = team_footprints(sc, self.poses, u)
         obs = {}
-        nxt = step_pose(self.poses, u, sc.uav.speed, sc.world.dt, sc.uav.max_turn_rate)
+        nxt = step_pose(self.poses, u, team_speeds(sc), sc.world.dt, sc.uav.max_turn_rate)
         for j in range(self.n_agents):
-            z = float(self.sensor.sample(self.poses[j], corners[j], self.target,
-                                         self._sensor_rngs[j]))
+            z = float(self.sensors[j].sample(self.poses[j], corners[j], self.target,
+                                             self._sensor_rngs[j]))
             obs[j] = Observation(step=self.step_index, agent=j, pose=self.poses[j].copy(),
                                  roll=float(roll[j]), z=z, next_pose=nxt[j].copy())
         self.poses = nxt

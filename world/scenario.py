@@ -29,6 +29,7 @@ __all__ = [
     "ConfigError",
     "FaultParams",
     "GridParams",
+    "MemberParams",
     "PlannerParams",
     "RunParams",
     "Scenario",
@@ -131,8 +132,8 @@ class _Section:
         hints = _type_hints(type(self))
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
             typ = hints[f.name]
-            if dataclasses.is_dataclass(typ):
-                continue
+            if dataclasses.is_dataclass(typ) or typing.get_origin(typ) is tuple:
+                continue          # a section, or a list of tables: validated when built
             value = _check_value(f"{self._path}.{f.name}".lstrip("."), getattr(self, f.name),
                                  typ, f.metadata)
             object.__setattr__(self, f.name, value)
@@ -243,6 +244,30 @@ class TargetParams(_Section):
 
 
 @dataclass(frozen=True)
+class MemberParams(_Section):
+    """One UAV of a team whose sensors or platforms differ (``[[team.members]]``, one table
+    per UAV in index order). A field left out takes the scenario's ``[sensor]`` or ``[uav]``
+    value; the turn-rate bound is the team's (``uav.max_turn_rate``)."""
+
+    _path: typing.ClassVar[str] = "team.members"
+    kind: str = _f("bearing", "", "measurement model of this UAV's sensor",
+                   choices=("bearing", "range"))
+    p_miss: float = _f(0.1, "", "P(no detection | target in footprint)",
+                       lo=0.0, hi=1.0, hi_open=True)
+    sigma: float = _f(0.05, "", "noise std: rad for a bearing, m for a range",
+                      lo=0.0, lo_open=True)
+    fov: float = _f(math.pi / 4, "rad", "full angle of the square camera field of view",
+                    lo=0.0, lo_open=True, hi=math.pi, hi_open=True)
+    altitude: float = _f(100.0, "m", "constant altitude h", lo=0.0, lo_open=True, hi=10000.0)
+    speed: float = _f(20.0, "m/s", "constant airspeed V", lo=0.0, lo_open=True, hi=200.0)
+
+    def _check(self) -> None:
+        if self.kind == "bearing" and self.sigma > 1.0:
+            raise ConfigError(f"team.members.sigma = {self.sigma!r}: a bearing's noise std "
+                              f"[rad] must be in (0, 1]")
+
+
+@dataclass(frozen=True)
 class TeamParams(_Section):
     """The team: its size, formation at the start, and how its agents cooperate."""
 
@@ -259,6 +284,9 @@ class TeamParams(_Section):
                               lo=-math.pi, hi=math.pi)
     spacing: float = _f(0.0, "m", "east-west spacing of the UAVs at the start, centred on the "
                         "area; 0 spreads them evenly over its width", lo=0.0)
+    members: tuple[MemberParams, ...] = field(
+        default=(), metadata={"doc": "per-UAV sensor and platform ([[team.members]]); none: "
+                              "every UAV has the [sensor] and [uav] of the scenario"})
 
     @classmethod
     def _complete(cls, data: Mapping[str, Any]) -> Mapping[str, Any]:
@@ -273,6 +301,9 @@ class TeamParams(_Section):
             coupling_for(self.strategy, self.coupling)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+        if self.members and len(self.members) != self.agents:
+            raise ConfigError(f"team.members: {len(self.members)} [[team.members]] tables for "
+                              f"team.agents = {self.agents}: give one per UAV, or none")
 
 
 @dataclass(frozen=True)
@@ -402,6 +433,50 @@ class Scenario:
     run: RunParams = field(default_factory=RunParams)
     faults: FaultParams = field(default_factory=FaultParams)
 
+    @classmethod
+    def _complete(cls, data: Mapping[str, Any]) -> Mapping[str, Any]:
+        """Each ``[[team.members]]`` table gets the ``[sensor]`` and ``[uav]`` values it
+        leaves out (its noise: the sensor's std for the member's kind)."""
+        team = data.get("team")
+        if not isinstance(team, Mapping) or not team.get("members"):
+            return data
+        members = team["members"]
+        if not isinstance(members, list | tuple):
+            raise ConfigError(f"team.members = {members!r}: must be a list of tables "
+                              f"([[team.members]])")
+        sensor, uav = dict(data.get("sensor", {})), dict(data.get("uav", {}))
+        sp, up = SensorParams(), UAVParams()
+        filled = []
+        for j, m in enumerate(members):
+            if not isinstance(m, Mapping):
+                raise ConfigError(f"team.members[{j}] = {m!r}: must be a table")
+            kind = m.get("kind", sensor.get("kind", sp.kind))
+            sigma_key = "sigma_bearing" if kind == "bearing" else "sigma_range"
+            filled.append({"kind": kind,
+                           "p_miss": sensor.get("p_miss", sp.p_miss),
+                           "sigma": sensor.get(sigma_key, getattr(sp, sigma_key)),
+                           "fov": uav.get("fov", up.fov),
+                           "altitude": uav.get("altitude", up.altitude),
+                           "speed": uav.get("speed", up.speed), **m})
+        return {**data, "team": {**team, "members": filled}}
+
+    def platform(self, agent: int) -> UAVParams:
+        """UAV ``agent``'s platform: the ``[uav]`` values, with its member's speed, altitude
+        and field of view in a team of differing members."""
+        if not self.team.members:
+            return self.uav
+        m = self.team.members[agent]
+        return dataclasses.replace(self.uav, speed=m.speed, altitude=m.altitude, fov=m.fov)
+
+    def sensor_of(self, agent: int) -> MemberParams:
+        """UAV ``agent``'s sensor and platform as one member (the ``[sensor]`` and ``[uav]``
+        values when the team's members are all alike)."""
+        if self.team.members:
+            return self.team.members[agent]
+        s, u = self.sensor, self.uav
+        return MemberParams(kind=s.kind, p_miss=s.p_miss, sigma=s.sigma, fov=u.fov,
+                            altitude=u.altitude, speed=u.speed)
+
     def __post_init__(self) -> None:
         _check_value("seed", self.seed, int, {"lo": 0, "hi": 2**63 - 1})
         # The footprint is bounded only if the tilted pyramid stays below the horizon:
@@ -425,13 +500,16 @@ class Scenario:
             raise ConfigError(f"faults.cut_a, faults.cut_b = ({f.cut_a!r}, {f.cut_b!r}): must "
                               f"both be -1 (no cut) or two different agents of the team, "
                               f"0 .. {self.team.agents - 1}")
-        max_roll = math.atan(self.uav.speed * self.uav.max_turn_rate / self.world.gravity)
-        if max_roll + self.uav.fov / 2 >= math.pi / 2 - 1e-6:
-            raise ConfigError(
-                f"uav.max_turn_rate = {self.uav.max_turn_rate!r} rad/s with uav.speed = "
-                f"{self.uav.speed!r} m/s gives a roll of {max_roll:.3f} rad, which with "
-                f"uav.fov = {self.uav.fov!r} rad tilts the camera above the horizon: "
-                f"need atan(V*u_max/g) + fov/2 < pi/2")
+        for j in range(self.team.agents if self.team.members else 1):
+            u = self.platform(j)
+            where = f"team.members[{j}]" if self.team.members else "uav"
+            max_roll = math.atan(u.speed * u.max_turn_rate / self.world.gravity)
+            if max_roll + u.fov / 2 >= math.pi / 2 - 1e-6:
+                raise ConfigError(
+                    f"uav.max_turn_rate = {u.max_turn_rate!r} rad/s with {where}.speed = "
+                    f"{u.speed!r} m/s gives a roll of {max_roll:.3f} rad, which with "
+                    f"{where}.fov = {u.fov!r} rad tilts the camera above the horizon: "
+                    f"need atan(V*u_max/g) + fov/2 < pi/2")
 
 
 # --- TOML load / dump -------------------------------------------------------------------------
@@ -458,9 +536,23 @@ def _build(cls: type, data: Mapping[str, Any], path: str) -> Any:
         sub = f"{path}.{name}" if path else name
         if isinstance(typ, type) and dataclasses.is_dataclass(typ):
             kwargs[name] = _build(typ, value, sub)
+        elif typing.get_origin(typ) is tuple:
+            item = typing.get_args(typ)[0]
+            if not isinstance(value, list | tuple):
+                raise ConfigError(f"{sub} = {value!r}: must be a list of tables ([[{sub}]])")
+            kwargs[name] = tuple(_build_item(item, v, f"{sub}[{j}]", sub)
+                                 for j, v in enumerate(value))
         else:
             kwargs[name] = value
     return cls(**kwargs)
+
+
+def _build_item(cls: type, data: Any, path: str, generic: str) -> Any:
+    """One table of a list of tables; its errors name it by index (``team.members[1]``)."""
+    try:
+        return _build(cls, data, path)
+    except ConfigError as exc:
+        raise ConfigError(str(exc).replace(generic + ".", path + ".", 1)) from None
 
 
 def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
@@ -469,8 +561,10 @@ def scenario_from_dict(data: Mapping[str, Any]) -> Scenario:
 
 
 def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
-    """Nested plain dict of every field (the fully resolved scenario)."""
-    return dataclasses.asdict(scenario)
+    """Nested plain dict of every field (the fully resolved scenario; lists of tables as
+    lists of dicts)."""
+    return dataclasses.asdict(scenario, dict_factory=lambda items: {
+        k: list(v) if isinstance(v, tuple) else v for k, v in items})
 
 
 def read_toml(path: str | Path, what: str) -> dict[str, Any]:
@@ -511,18 +605,30 @@ def dump_scenario(scenario: Scenario) -> str:
     lines: list[str] = []
 
     def emit(obj: Any, prefix: str) -> None:
-        subs = []
+        subs, lists = [], []
         for f in dataclasses.fields(obj):
             value = getattr(obj, f.name)
             if dataclasses.is_dataclass(value):
                 subs.append((f.name, value))
                 continue
+            if isinstance(value, tuple) and value and dataclasses.is_dataclass(value[0]):
+                lists.append((f.name, value))
+                continue
+            if isinstance(value, tuple) and not value and typing.get_origin(
+                    _field_type(type(obj), f.name)) is tuple:
+                value = []               # an empty list of tables
             meta = f.metadata
             note = ""
             if meta.get("doc"):
                 unit = f" [{meta['unit']}]" if meta.get("unit") else ""
                 note = f"  # {meta['doc']}{unit}"
             lines.append(f"{f.name} = {_toml_value(value)}{note}")
+        for name, items in lists:
+            table = f"{prefix}.{name}" if prefix else name
+            for item in items:
+                lines.append("")
+                lines.append(f"[[{table}]]")
+                emit(item, table)
         for name, value in subs:
             table = f"{prefix}.{name}" if prefix else name
             lines.append("")

@@ -88,10 +88,11 @@ class AdaptiveCooperation(GreedySequential):
 
         For teammate i, last seen at (x_i, y_i) at step s (``core.last_seen``), the bound is
         ``sum_t Î_t`` (Eq. 21-23, per-step extension) with i the perfect sensor on the square
-        of half-side ``V dt (step + 1 + t - s) + reach`` [m] around (x_i, y_i), which holds
-        every footprint i can have at step + 1 + t, and this agent's sensor along its current
-        plan shifted to step + 1 from ``next_pose`` (3,), on the belief predicted to step + 1
-        without the step's observations (module docstring). A teammate never heard from is
+        of half-side ``V dt (step + 1 + t - s) + reach`` [m] around (x_i, y_i) (V and reach
+        of i's own platform), which holds every footprint i can have at step + 1 + t, and
+        this agent's sensor along its current plan shifted to step + 1 from ``next_pose``
+        (3,), on the belief predicted to step + 1 without the step's observations (module
+        docstring). A teammate never heard from is
         coordinated with. Returns the recipients (sorted); the bounds [nats] are kept for
         the log.
         """
@@ -102,8 +103,7 @@ class AdaptiveCooperation(GreedySequential):
         if not later or core.own_plan is None:
             return tuple(later)
         p = core.planner
-        uav, dt = sc.uav, sc.world.dt
-        reach = max_reach(uav, sc.world.gravity)
+        dt = sc.world.dt
         controls = core.own_plan.controls
         shifted = np.r_[controls[1:], controls[-1:]]
         track = p.track(next_pose, shifted[None])
@@ -117,7 +117,9 @@ class AdaptiveCooperation(GreedySequential):
                 out.append(i)
                 continue
             s, x, y = seen
-            half = uav.speed * dt * (step + 1 + np.arange(p.steps) - s) + reach      # (T,)
+            mate = sc.platform(i)            # the teammate's own platform: how far it gets
+            reach = max_reach(mate, sc.world.gravity)
+            half = mate.speed * dt * (step + 1 + np.arange(p.steps) - s) + reach     # (T,)
             regions = np.array([x, y]) + half[:, None, None] * _UNIT_SQUARE           # (T, 4, 2)
             bound = float(horizon_bound(prior, track, regions[None])[0] @ w)
             self.bounds[i] = bound

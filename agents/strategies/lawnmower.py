@@ -113,7 +113,7 @@ class Lawnmower(Baseline):
 
     def _build(self, core) -> None:
         sc = core.scenario
-        g, u, m = sc.grid, sc.uav, sc.team.agents
+        g, u, m = sc.grid, sc.platform(core.id), sc.team.agents
         width = 2.0 * u.altitude * math.tan(0.5 * u.fov)
         radius = u.speed / u.max_turn_rate
         strip = g.width / m
@@ -130,7 +130,7 @@ class Lawnmower(Baseline):
         if self.path is None:
             self._build(core)
         sc = core.scenario
-        u, dt = sc.uav, sc.world.dt
+        u, dt = sc.platform(core.id), sc.world.dt
         pose = np.asarray(core.pose, dtype=float).copy()
         self.progress = self._advance(pose, self.progress)
         idx = self.progress

@@ -1,8 +1,9 @@
 """Hypothesis properties of the coupling measures (agents/coupling.py, Eq. 18-23).
 
 Random priors (uniform, Gaussian mixtures, Dirichlet vectors), random regions (1-D intervals
-of a scalar position sensor; 2-D camera footprints of a circular BearingSensor on a small
-grid), random noise and miss probabilities.
+of a scalar position sensor; 2-D camera footprints of a circular BearingSensor or a
+RangeSensor on a small grid, and pairs of the two kinds: a team of different sensors),
+random noise, altitudes and miss probabilities.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from agents.coupling import (
 )
 from agents.grid import Grid
 from world.footprint import footprint_corners
-from world.sensors import BearingSensor
+from world.sensors import BearingSensor, RangeSensor
 
 FOV = math.pi / 4
 CELL = 5.0
@@ -128,7 +129,39 @@ def bearing_cases(draw) -> Case:
     return Case(prior, s1, s2)
 
 
-any_case = st.one_of(scalar_cases(), bearing_cases())
+def _range_view(draw, grid: Grid, near: np.ndarray | None = None) -> DiscretizedSensor:
+    """A RangeSensor's view of a random camera footprint (slant range from its altitude);
+    the UAV within 15 m of ``near`` if given."""
+    w, h = grid.nx * grid.cell, grid.ny * grid.cell
+    if near is None:
+        xy = [draw(st.floats(-10.0, w + 10.0)), draw(st.floats(-10.0, h + 10.0))]
+    else:
+        xy = [near[0] + draw(st.floats(-15.0, 15.0)), near[1] + draw(st.floats(-15.0, 15.0))]
+    pose = np.array([*xy, draw(st.floats(-math.pi, math.pi))])
+    altitude = draw(st.floats(12.0, 45.0))
+    corners = footprint_corners(pose, draw(st.floats(-0.35, 0.35)), altitude, FOV)
+    sensor = RangeSensor(p_miss=draw(st.floats(0.0, 0.9)), sigma=draw(st.floats(0.5, 10.0)),
+                         altitude=altitude)
+    return DiscretizedSensor.from_sensor(sensor, pose, corners, grid.points)
+
+
+@st.composite
+def mixed_cases(draw, kinds: tuple[str, str] = ("bearing", "range")) -> Case:
+    """Two views of sensors of the given kinds (in a random order) on a grid of <= 16 x 16
+    cells, the second UAV often close to the first."""
+    grid = Grid(nx=draw(st.integers(6, 16)), ny=draw(st.integers(6, 16)), cell=CELL)
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    prior = _prior(draw(st.sampled_from(PRIOR_KINDS)), grid.points, grid.lo, grid.hi, rng)
+    centre = np.array([draw(st.floats(0.0, grid.nx * CELL)), draw(st.floats(0.0, grid.ny * CELL))])
+    view = {"bearing": _bearing_view, "range": _range_view}
+    first, second = kinds if draw(st.booleans()) else kinds[::-1]
+    s1 = view[first](draw, grid, centre)
+    s2 = view[second](draw, grid, centre if draw(st.booleans()) else None)
+    return Case(prior, s1, s2)
+
+
+any_case = st.one_of(scalar_cases(), bearing_cases(), mixed_cases(),
+                     mixed_cases(("range", "range")))
 
 
 def _info_x(prior: np.ndarray, s: DiscretizedSensor) -> float:
@@ -160,6 +193,20 @@ def test_information_non_negative_and_symmetric(case):
 def test_bound_dominates_information(case):
     """Î >= I with either sensor replaced by the perfect sensor on its own region."""
     i = mutual_information(case.prior, case.s1, case.s2)
+    b12 = most_informative_bound(case.prior, case.s1.p_detect > 0, case.s2)
+    b21 = most_informative_bound(case.prior, case.s2.p_detect > 0, case.s1)
+    assert b12 >= i - 1e-7
+    assert b21 >= i - 1e-7
+
+
+@settings(max_examples=120, deadline=None)
+@given(case=mixed_cases())
+def test_bound_dominates_information_for_a_bearing_and_a_range_sensor(case):
+    """A team of different sensors: Î >= I for a bearing-only camera and a range sensor,
+    whichever of the two is replaced by the perfect sensor on its footprint (the bound needs
+    only that footprint, not the teammate's sensor model)."""
+    i = mutual_information(case.prior, case.s1, case.s2)
+    assume(i > 1e-6)                           # the footprints share probability mass
     b12 = most_informative_bound(case.prior, case.s1.p_detect > 0, case.s2)
     b21 = most_informative_bound(case.prior, case.s2.p_detect > 0, case.s1)
     assert b12 >= i - 1e-7

@@ -5,6 +5,7 @@ touched. Also: the registry is the one list the scenario and the command line re
 from __future__ import annotations
 
 import importlib.util
+import json
 import re
 import sys
 from pathlib import Path
@@ -98,3 +99,19 @@ def test_register_refuses_bad_entries():
     with pytest.raises(ValueError, match="couplings"):
         registry.register("new", "x:Y", ("telepathy",))
     assert "new" not in registry.strategy_names()
+
+
+def test_a_registered_strategy_in_a_study_in_this_process(leader, tmp_path):
+    """``run_study(..., workers=1)`` runs in this process, so a strategy registered at run
+    time (a notebook's) is a level of a study like any other."""
+    from analysis.api import run_study
+
+    body = "\n".join(f'"{k}" = {json.dumps(v)}' for k, v in SMALL.items())   # TOML values
+    (tmp_path / "leader.toml").write_text(
+        '[study]\nname = "leader"\nseeds = 1\ntransport = "memory"\n\n[base]\n' + body
+        + '\n"team.agents" = 3\n\n[factors]\n"team.strategy" = ["greedy", "leader"]\n')
+    study = run_study(tmp_path / "leader.toml", out=tmp_path / "out", workers=1)
+    runs = study.runs
+    rows = runs.to_dict("records") if hasattr(runs, "to_dict") else runs
+    assert sorted(r["team.strategy"] for r in rows) == ["greedy", "leader"]
+    assert all(r["status"] == "ok" for r in rows)

@@ -76,7 +76,8 @@ from analysis.coupling_figures import CouplingSetup, coupling_figure, write_coup
 from analysis.planner_figures import fig1, fig3, fig678, fig678_figure, tracking_scenario
 from analysis.plots import plot_run
 from analysis.replay import replay, replay_figure
-from analysis.report import _build_search_figure, _search_figure, write_report
+from analysis.report import write_report
+from analysis.report_figures import build_search_figure, search_figure
 from analysis.run import run_team
 from world.scenario import load_scenario
 
@@ -110,8 +111,8 @@ p = 1 - np.exp(-t / 20)
 curves = {"a": (t, p, 0.9 * p, np.minimum(1.1 * p, 1), (t[1:], 0.95 * p[1:])),
           "b": (t, 0.8 * p, 0.7 * p, 0.9 * p, None)}
 anchor = {"ideal": np.minimum(t / 30, 1), "random": 1 - np.exp(-t / 30)}
-assert _search_figure(d, 0, "x = 1", curves, anchor) == "report_search_0.png"
-figures["search"] = _build_search_figure("x = 1", curves, anchor)
+assert search_figure(d, 0, "x = 1", curves, anchor) == "report_search_0.png"
+figures["search"] = build_search_figure("x = 1", curves, anchor)
 print(json.dumps({"backend": matplotlib.get_backend(),
                   "pyplot": "matplotlib.pyplot" in sys.modules,
                   "figures": {k: isinstance(v, Figure) for k, v in figures.items()}}))

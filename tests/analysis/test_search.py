@@ -211,7 +211,7 @@ search = true
 def test_ratios_to_the_sweep():
     """P(detected by H) and restricted mean ratios on paired seeds: 2 of 4 sweeps found by
     H = 100 (at 50 and 100 s) against 4 of 4 (at 10, 20, 30, 40 s); censored runs count H."""
-    from analysis.report import _ratios
+    from analysis.report_search import _ratios
 
     sweep = [{"seed": i, "detect_time_s": t} for i, t in enumerate(["50.0", "100.0", "", ""])]
     other = [{"seed": i, "detect_time_s": f"{10.0 * (i + 1)}"} for i in range(4)]

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from analysis.report import mean_ci, write_report
+from analysis.report import write_report
+from analysis.report_stats import mean_ci
 from analysis.study import config_hash, load_study, run_study
 from world.scenario import ConfigError
 

@@ -163,3 +163,16 @@ def test_zenoh_run_ended_after_the_detection_equals_memory(tmp_path, strategy):
             == (tmp_path / "memory" / "steps.jsonl").read_bytes())
     assert not [p for p in summary["agent_pids"] if psutil.pid_exists(p)
                 and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
+
+
+def test_a_mixed_team_over_zenoh_gives_the_memory_run(tmp_path):
+    """A team of a bearing camera and a range sensor on a faster, higher UAV
+    ([[team.members]]), greedy with the footprint bound, over lossy links: the agent
+    processes write exactly the in-process run's steps.jsonl."""
+    sc = _scenario(**{**LOSSY, "team.members": [
+        {"kind": "bearing"}, {"kind": "range", "sigma": 4.0, "altitude": 150.0, "speed": 25.0}]})
+    code, _, printed = _distributed(sc, tmp_path / "zenoh")
+    assert code == 0, "\n".join(printed) + "\n" + _logs(tmp_path / "zenoh")
+    run_team(sc, tmp_path / "memory")
+    mem = (tmp_path / "memory" / "steps.jsonl").read_bytes()
+    assert mem and (tmp_path / "zenoh" / "steps.jsonl").read_bytes() == mem

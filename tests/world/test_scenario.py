@@ -259,3 +259,73 @@ def test_default_toml_loads():
     s = load_scenario(DEFAULT_TOML)
     assert isinstance(s, Scenario)
     assert scenario_from_dict(tomllib.loads(dump_scenario(s))) == s
+
+
+# --- a team of different sensors and platforms ([[team.members]]) -----------------------------
+
+MIXED_TOML = """
+[sensor]
+sigma_range = 7.0
+
+[team]
+agents = 3
+
+[[team.members]]
+kind = "range"
+
+[[team.members]]
+altitude = 150.0
+speed = 25.0
+
+[[team.members]]
+kind = "range"
+sigma = 3.0
+p_miss = 0.2
+"""
+
+
+def test_members_fill_what_they_leave_out_from_sensor_and_uav(tmp_path):
+    """A member takes the [sensor] and [uav] values it does not name (the noise of its own
+    kind); the team's platforms and sensor descriptions follow the members."""
+    from world.core import sensor_spec
+
+    path = tmp_path / "mixed.toml"
+    path.write_text(MIXED_TOML)
+    sc = load_scenario(path)
+    m = sc.team.members
+    assert [x.kind for x in m] == ["range", "bearing", "range"]
+    assert [x.sigma for x in m] == [7.0, 0.05, 3.0]
+    assert [x.p_miss for x in m] == [0.1, 0.1, 0.2]
+    assert sc.platform(1).speed == 25.0 and sc.platform(1).altitude == 150.0
+    assert sc.platform(0) == dataclasses.replace(sc.uav)              # the [uav] values
+    assert sc.platform(1).max_turn_rate == sc.uav.max_turn_rate       # the team's bound
+    spec = sensor_spec(sc, 2)
+    assert (spec.kind, spec.sigma, spec.p_miss, spec.altitude) == ("range", 3.0, 0.2, 100.0)
+    again = tmp_path / "again.toml"
+    again.write_text(dump_scenario(sc))
+    assert "[[team.members]]" in again.read_text() and load_scenario(again) == sc
+
+
+def test_a_team_without_members_is_homogeneous():
+    """No [[team.members]]: every UAV has the scenario's [sensor] and [uav] (today's team),
+    and the dumped scenario says so (an empty list of members)."""
+    sc = Scenario()
+    assert sc.team.members == () and sc.platform(1) is sc.uav
+    assert sc.sensor_of(0).kind == sc.sensor.kind and sc.sensor_of(0).sigma == sc.sensor.sigma
+    assert "members = []" in dump_scenario(sc) and "\n[[team.members]]" not in dump_scenario(sc)
+
+
+@pytest.mark.parametrize(("members", "needles"), [
+    ([{}], ["team.members", "1 [[team.members]] tables", "team.agents = 2"]),
+    ([{"kind": "sonar"}, {}], ["team.members[0].kind = 'sonar'", "'bearing', 'range'"]),
+    ([{}, {"speed": -1.0}], ["team.members[1].speed = -1.0", "(0, 200]"]),
+    ([{}, {"colour": "red"}], ["team.members[1].colour", "allowed"]),
+    ([{}, {"sigma": 2.0}], ["team.members[1].sigma = 2.0", "bearing"]),
+    ([{}, {"speed": 150.0}], ["team.members[1].speed = 150.0", "horizon"]),
+    ("range", ["team.members = 'range'", "list of tables"]),
+], ids=["count", "kind", "speed", "unknown", "bearing-sigma", "roll", "not-a-list"])
+def test_bad_members_name_the_member_and_the_field(members, needles):
+    """A bad member is refused naming its index, the field, the value and what is allowed."""
+    with pytest.raises(ConfigError) as err:
+        with_overrides(Scenario(), {"team.members": members})
+    assert all(n in str(err.value) for n in needles), str(err.value)

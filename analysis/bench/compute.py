@@ -1,44 +1,25 @@
-"""Benchmarks (never tests): they print a table and can write JSON.
+"""The compute benchmarks, in one process.
 
 ``searchtrack bench filter``: one predict + update + entropy step of the grid filter, on a
 single belief and per belief on a batch, beside the floor of one elementwise multiply-and-sum
-over the same array.
+over the same array. ``searchtrack bench planner``: plan decisions against the horizon, the
+fast cost estimator against its NumPy twin and the Monte-Carlo reference, and peak memory.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import time
-from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
 from agents.filter import entropy, normalize, predict, random_walk_kernel, update
 from agents.grid import Grid
+from analysis.bench.common import median_time
 from world.footprint import footprint_corners
 from world.sensors import BearingSensor
 
-__all__ = ["bench_comms", "bench_filter", "bench_planner", "bench_run", "bench_study",
-           "format_comms_table", "format_filter_table", "format_planner_table",
-           "format_run_table", "format_study_table", "write_json"]
-
-
-def _median_time(fn: Callable[[], object], repeats: int, min_time: float = 0.2) -> float:
-    """Median wall time of ``fn`` [s] over ``repeats`` timed rounds, each long enough to time."""
-    fn()  # warm up
-    t0 = time.perf_counter()
-    fn()
-    once = max(time.perf_counter() - t0, 1e-7)
-    inner = max(1, int(min_time / repeats / once))
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(inner):
-            fn()
-        samples.append((time.perf_counter() - t0) / inner)
-    return float(np.median(samples))
+__all__ = ["bench_filter", "bench_planner", "format_filter_table", "format_planner_table"]
 
 
 def bench_filter(sizes: tuple[int, ...] = (128, 200, 256), batch: int = 64,
@@ -88,11 +69,11 @@ def bench_filter(sizes: tuple[int, ...] = (128, 200, 256), batch: int = 64,
 
         ref_post, ref_h = step(single)
         h_fast = fast()
-        t_fast = _median_time(fast, repeats)
-        t_single = _median_time(lambda p=single, f=step: f(p), repeats)
-        t_batch = _median_time(lambda p=many, f=step: f(p), repeats) / batch
-        t_agent = _median_time(agent, repeats)
-        t_floor = _median_time(lambda p=single, lik=lik: (p * lik).sum(), repeats)
+        t_fast = median_time(fast, repeats)
+        t_single = median_time(lambda p=single, f=step: f(p), repeats)
+        t_batch = median_time(lambda p=many, f=step: f(p), repeats) / batch
+        t_agent = median_time(agent, repeats)
+        t_floor = median_time(lambda p=single, lik=lik: (p * lik).sum(), repeats)
         rows.append({"grid": f"{n}x{n}", "cells": n * n, "step_us": t_fast * 1e6,
                      "numpy_step_us": t_single * 1e6,
                      "batch_step_us_per_belief": t_batch * 1e6,
@@ -119,13 +100,6 @@ def format_filter_table(result: dict) -> str:
                      f"{r['batch_step_us_per_belief']:>18.1f} {r['agent_step_us']:>15.1f} "
                      f"{r['floor_us']:>11.1f} {r['agreement']['entropy_abs']:>12.1e}")
     return "\n".join(lines)
-
-
-def write_json(result: dict, path: str | Path) -> None:
-    """Write a benchmark result as JSON."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2) + "\n")
 
 
 def _bench_planner_setup(horizon: int):
@@ -197,8 +171,8 @@ def bench_planner(horizons: tuple[int, ...] = (1, 2, 3, 4, 6, 8), decisions: int
         expected_entropy(PredictedPrior.build(planner.grid, belief, planner.kernel, t_steps),
                          [tracks], draws)
 
-    t_fast = _median_time(fast, 3, 0.5) / len(cands)
-    t_numpy = _median_time(lambda: expected_entropy_numpy(prior, [tracks], draws), 3,
+    t_fast = median_time(fast, 3, 0.5) / len(cands)
+    t_numpy = median_time(lambda: expected_entropy_numpy(prior, [tracks], draws), 3,
                            0.5) / len(cands)
     one = planner.track(pose, cands[:1])
     histories = k * t_steps
@@ -257,157 +231,4 @@ def format_planner_table(result: dict) -> str:
                  f"nats")
     lines.append(f"peak memory: {result['peak_mb']:.0f} MB RSS of this process, "
                  f"{result['traced_peak_mb']:.0f} MB allocated by a decision")
-    return "\n".join(lines)
-
-
-def bench_comms(messages: int = 2000, pings: int = 300) -> dict:
-    """Comms layer vs raw zenoh-python between two processes (see comms/zenoh_bench.py)."""
-    from analysis.orchestrator import free_port
-    from comms.codec import new_run
-    from comms.keys import make_keyrings
-    from comms.zenoh_bench import bench_transport, codec_costs
-
-    run, key = new_run()
-    res = bench_transport(free_port(), run, key, messages, pings)
-    # the two ways of signing (comms.auth), in this process: each kind's encode and decode
-    res["auth"] = {"hmac": codec_costs(run, key, number=1000),
-                   "ed25519": codec_costs(run, make_keyrings(2)[1], number=300)}
-    res.update({"benchmark": "comms", "messages": messages, "pings": pings,
-                "cores": os.cpu_count()})
-    return res
-
-
-def format_comms_table(r: dict) -> str:
-    """The comms benchmark as text."""
-    lines = [f"echo between two processes over Zenoh on loopback, {r['comms']['bytes']}-byte "
-             f"plan messages ({r['cores']} cores)",
-             f"{'path':>12} {'msgs/s':>10} {'RTT [ms]':>9}"]
-    for name in ("comms", "raw"):
-        lines.append(f"{name:>12} {r[name]['msgs_per_s']:>10.0f} {r[name]['rtt_ms']:>9.3f}")
-    lines.append(f"comms / raw: throughput {r['throughput_ratio']:.2f}, "
-                 f"round trip {r['rtt_ratio']:.2f} (the echo signs with HMAC)")
-    if "auth" in r:
-        h, e = r["auth"]["hmac"], r["auth"]["ed25519"]
-        lines.append("signing (comms.auth), per message in this process [us]: encode / decode, "
-                     "and bytes")
-        lines.append(f"{'kind':>14} {'hmac':>15} {'ed25519':>15} {'bytes':>11}")
-        for kind in h["encode_us"]:
-            lines.append(f"{kind:>14} {h['encode_us'][kind]:>7.1f} / {h['decode_us'][kind]:<5.1f}"
-                         f" {e['encode_us'][kind]:>7.1f} / {e['decode_us'][kind]:<5.1f} "
-                         f"{h['bytes'][kind]:>5} / {e['bytes'][kind]:<5}")
-    return "\n".join(lines)
-
-
-def bench_liveliness(kills: int = 20) -> dict:
-    """How fast a crash is noticed: SIGKILL to the token's DELETE (comms/zenoh_bench.py)."""
-    from analysis.orchestrator import free_port
-    from comms.codec import new_run
-    from comms.zenoh_bench import bench_liveliness as measure
-
-    return {"benchmark": "liveliness", "cores": os.cpu_count(),
-            "directions": measure(free_port, new_run()[0], kills)}
-
-
-def format_liveliness_table(r: dict) -> str:
-    """The liveliness benchmark as text."""
-    lines = [f"crash detection by Zenoh liveliness on loopback: SIGKILL to the token's DELETE "
-             f"({r['cores']} cores)",
-             f"{'direction':>34} {'kills':>6} {'median [ms]':>12} {'p95 [ms]':>9} "
-             f"{'max [ms]':>9}"]
-    for name, d in r["directions"].items():
-        lines.append(f"{name:>34} {d['kills']:>6} {d['median_ms']:>12.1f} {d['p95_ms']:>9.1f} "
-                     f"{d['max_ms']:>9.1f}")
-    return "\n".join(lines)
-
-
-def bench_run(teams: tuple[int, ...] = (2, 4, 8), steps: int = 40, seed: int = 0) -> dict:
-    """The default scenario end to end, over Zenoh (processes) and in memory (one process),
-    for each team size; wall time, overhead and sim-time / wall-time."""
-    import tempfile
-
-    from analysis.orchestrator import run_distributed
-    from analysis.run import run_team
-    from world.scenario import Scenario, with_overrides
-
-    rows = []
-    for m in teams:
-        sc = with_overrides(Scenario(), {"team.agents": m, "run.steps": steps, "seed": seed})
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            mem = run_team(sc, Path(tmp) / "memory")
-            t_mem = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            code, zen = run_distributed(sc, Path(tmp) / "zenoh", printer=lambda s: None)
-            t_zen = time.perf_counter() - t0
-            same = ((Path(tmp) / "memory" / "steps.jsonl").read_bytes()
-                    == (Path(tmp) / "zenoh" / "steps.jsonl").read_bytes())
-        if code != 0:
-            raise RuntimeError(f"the Zenoh run of {m} agents failed with exit code {code}")
-        sim = steps * sc.world.dt
-        rows.append({"agents": m, "steps": steps, "memory_s": t_mem, "zenoh_s": t_zen,
-                     "overhead_pct": 100 * (t_zen / t_mem - 1), "realtime_x_zenoh": sim / t_zen,
-                     "realtime_x_memory": sim / t_mem, "identical_logs": same,
-                     "startup_s_zenoh": zen["startup_s"], "loop_s_zenoh": zen["loop_s"],
-                     "loop_realtime_x_zenoh": sim / zen["loop_s"],
-                     "startup_s_memory": mem["startup_s"], "loop_s_memory": mem["loop_s"]})
-    return {"benchmark": "run", "rows": rows, "cores": os.cpu_count()}
-
-
-def format_run_table(r: dict) -> str:
-    """The end-to-end benchmark as text."""
-    lines = [f"default scenario end to end (greedy, bound, N = 3; {r['cores']} cores); "
-             f"x real time = simulated / wall time, start-up included",
-             f"{'M':>3} {'steps':>6} {'memory [s]':>11} {'zenoh [s]':>10} {'start-up [s]':>13} "
-             f"{'overhead':>9} {'x real time':>12} {'loop x':>7} {'same log':>9}"]
-    for row in r["rows"]:
-        lines.append(f"{row['agents']:>3} {row['steps']:>6} {row['memory_s']:>11.1f} "
-                     f"{row['zenoh_s']:>10.1f} {row['startup_s_zenoh']:>13.1f} "
-                     f"{row['overhead_pct']:>8.0f}% {row['realtime_x_zenoh']:>12.1f} "
-                     f"{row['loop_realtime_x_zenoh']:>7.1f} {row['identical_logs']!s:>9}")
-    return "\n".join(lines)
-
-
-def bench_study(study_file: str | Path = "studies/strategies.toml", runs: int = 12,
-                workers: tuple[int, ...] = (1, 2),
-                transports: tuple[str, ...] = ("memory", "zenoh")) -> dict:
-    """Study throughput: the first ``runs`` runs of a study (its order: every variant and
-    factor level of the first seeds), for each transport and worker count, into fresh
-    directories (nothing resumed); runs per hour, and the speed-up over one worker."""
-    import dataclasses
-    import tempfile
-
-    from analysis.study import load_study, run_study
-
-    study = load_study(study_file)
-    per_seed = max(1, len(study.runs()) // len(study.seeds))
-    seeds = study.seeds[:max(1, -(-runs // per_seed))]
-    small = dataclasses.replace(study, seeds=seeds)
-    n = len(small.runs())
-    rows = []
-    for transport in transports:
-        first = None
-        for w in workers:
-            with tempfile.TemporaryDirectory() as tmp:
-                t0 = time.perf_counter()
-                out = run_study(small, tmp, workers=w, transport=transport)
-                wall = time.perf_counter() - t0
-            failed = sum(r["status"] != "ok" for r in out)
-            first = first or wall
-            rows.append({"transport": transport, "workers": w, "runs": n, "failed": failed,
-                         "wall_s": wall, "runs_per_hour": 3600 * n / wall,
-                         "speedup": first / wall})
-    return {"benchmark": "study", "study": str(study_file), "name": study.name,
-            "seeds": seeds, "rows": rows, "cores": os.cpu_count()}
-
-
-def format_study_table(r: dict) -> str:
-    """The study benchmark as text."""
-    lines = [f"study {r['name']} ({r['study']}), seeds {r['seeds']}: {r['rows'][0]['runs']} "
-             f"runs per row ({r['cores']} cores)",
-             f"{'transport':>9} {'workers':>8} {'wall [s]':>9} {'runs/hour':>10} "
-             f"{'speed-up':>9} {'failed':>7}"]
-    for row in r["rows"]:
-        lines.append(f"{row['transport']:>9} {row['workers']:>8} {row['wall_s']:>9.1f} "
-                     f"{row['runs_per_hour']:>10.0f} {row['speedup']:>8.2f}x "
-                     f"{row['failed']:>7}")
     return "\n".join(lines)

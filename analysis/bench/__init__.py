@@ -1,0 +1,31 @@
+"""Benchmarks (never tests): each prints a table and can write JSON
+(``searchtrack bench NAME [--json FILE]``).
+
+- ``filter``: one step of the grid filter, compiled and NumPy (compute.py)
+- ``planner``: plan decision time against the horizon, the cost estimators (compute.py)
+- ``comms``: the comms layer against raw Zenoh between two processes, signing (comms.py)
+- ``liveliness``: how fast a crashed process is noticed (comms.py)
+- ``run``: the default scenario end to end, over Zenoh and in memory (runs.py)
+- ``study``: a study's runs per hour per transport and worker count (runs.py)
+
+common.py holds what they share (timing, :func:`write_json`).
+"""
+
+from analysis.bench.common import write_json
+from analysis.bench.comms import (
+    bench_comms,
+    bench_liveliness,
+    format_comms_table,
+    format_liveliness_table,
+)
+from analysis.bench.compute import (
+    bench_filter,
+    bench_planner,
+    format_filter_table,
+    format_planner_table,
+)
+from analysis.bench.runs import bench_run, bench_study, format_run_table, format_study_table
+
+__all__ = ["bench_comms", "bench_filter", "bench_liveliness", "bench_planner", "bench_run",
+           "bench_study", "format_comms_table", "format_filter_table", "format_liveliness_table",
+           "format_planner_table", "format_run_table", "format_study_table", "write_json"]
