@@ -52,9 +52,9 @@ class _Solver:
     """One step's two-agent plans by a strategy's own rounds
     (:func:`agents.strategies.base.run_rounds`), from one predicted belief and the poses."""
 
-    def __init__(self, planner, prior, poses, step, spec, rng) -> None:
-        self.planner, self.prior, self.poses = planner, prior, poses
-        self.step, self.spec, self.rng = step, spec, rng
+    def __init__(self, planners, prior, poses, step, rng) -> None:
+        self.planners, self.prior, self.poses = planners, prior, poses   # one per agent
+        self.step, self.rng = step, rng
         self.warm: dict[int, np.ndarray] = {}    # agent -> its latest plan's controls
 
     def __call__(self, strategy, passes: int = 1, alone: list[Plan] | None = None,
@@ -67,10 +67,10 @@ class _Solver:
             d = None
             for _ in range(passes):
                 keep = d.controls if d is not None else self.warm.get(j)
-                d = self.planner.plan(self.prior, self.poses[j], self.step, strategy.coupling,
-                                      visible, self.rng, keep=keep)
+                d = self.planners[j].plan(self.prior, self.poses[j], self.step,
+                                          strategy.coupling, visible, self.rng, keep=keep)
             self.warm[j] = d.controls
-            return _plan_msg(j, self.step, rnd, d, self.spec)
+            return _plan_msg(j, self.step, rnd, d, self.planners[j].spec)
 
         final = run_rounds(strategy, 2, self.step, plan, held=held)
         return [final[j] for j in range(2)]
@@ -87,8 +87,9 @@ def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
     run_team(scenario, None, progress=lines.append,
              belief_observer=lambda a, k, b: beliefs.__setitem__(k, b.copy()) if a == 0
              else None)
-    core = build_agent(scenario, 0, predictions=False)
-    planner, spec = core.planner, core.spec
+    # each agent's own planner: its sensor and platform (a team of different members)
+    planners = [build_agent(scenario, j, predictions=False).planner for j in range(2)]
+    planner = planners[0]
     rng = np.random.default_rng(np.random.SeedSequence([scenario.seed, 0xB0D]))
     w = coupling_weights(planner.steps, "per_step")
     rows = []
@@ -98,7 +99,7 @@ def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
         poses = [np.array(p) for p in lines[k]["poses"]]
         # each solution is its strategy's rounds; every decision is warm-started from the
         # agent's plan in the solution before, with the same generator
-        solve = _Solver(planner, prior, poses, k, spec, rng)
+        solve = _Solver(planners, prior, poses, k, rng)
         # the independent solution: each agent alone, given as many passes as full
         # cooperation gets (greedy's decision and its rounds)
         ind = solve(make_strategy("independent"), passes=rounds + 2)
@@ -111,7 +112,7 @@ def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
         pp = PredictedPrior.build(planner.grid, prior, planner.kernel, planner.steps)
         draws = planner.draws(rng, 1, planner.params.prediction_samples)["team"]
         own_draws = planner.draws(rng, 0, planner.params.prediction_samples)["own"]
-        t_ind, t_greedy, t_full = ([planner.track(poses[j], ds[j].controls[None])
+        t_ind, t_greedy, t_full = ([planners[j].track(poses[j], ds[j].controls[None])
                                     for j in range(2)] for ds in (ind, greedy, full))
         j_ind, j_greedy, j_full = (float(expected_entropy(pp, tr, draws).sum())
                                    for tr in (t_ind, t_greedy, t_full))

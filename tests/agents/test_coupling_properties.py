@@ -8,6 +8,7 @@ random noise, altitudes and miss probabilities.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -101,14 +102,20 @@ def scalar_cases(draw, disjoint: bool = False) -> Case:
 
 # --- 2-D: bearing sensors on a small grid ------------------------------------------------------
 
-def _bearing_view(draw, grid: Grid, near: np.ndarray | None = None) -> DiscretizedSensor:
-    """A random camera footprint; the UAV within 15 m of ``near`` if given."""
+def _uav_pose(draw, grid: Grid, near: np.ndarray | None) -> np.ndarray:
+    """A random UAV pose (3,) over the grid (or up to 10 m off it); within 15 m of ``near``
+    if given."""
     w, h = grid.nx * grid.cell, grid.ny * grid.cell
     if near is None:
         xy = [draw(st.floats(-10.0, w + 10.0)), draw(st.floats(-10.0, h + 10.0))]
     else:
         xy = [near[0] + draw(st.floats(-15.0, 15.0)), near[1] + draw(st.floats(-15.0, 15.0))]
-    pose = np.array([*xy, draw(st.floats(-math.pi, math.pi))])
+    return np.array([*xy, draw(st.floats(-math.pi, math.pi))])
+
+
+def _bearing_view(draw, grid: Grid, near: np.ndarray | None = None) -> DiscretizedSensor:
+    """A circular BearingSensor's view of a random camera footprint."""
+    pose = _uav_pose(draw, grid, near)
     corners = footprint_corners(pose, draw(st.floats(-0.35, 0.35)),
                                 draw(st.floats(12.0, 45.0)), FOV)
     sensor = BearingSensor(p_miss=draw(st.floats(0.0, 0.9)), sigma=draw(st.floats(0.05, 0.8)),
@@ -116,28 +123,9 @@ def _bearing_view(draw, grid: Grid, near: np.ndarray | None = None) -> Discretiz
     return DiscretizedSensor.from_sensor(sensor, pose, corners, grid.points)
 
 
-@st.composite
-def bearing_cases(draw) -> Case:
-    """Two BearingSensor views of random camera footprints on a grid of <= 16 x 16 cells,
-    the second UAV often close to the first (overlapping footprints)."""
-    grid = Grid(nx=draw(st.integers(6, 16)), ny=draw(st.integers(6, 16)), cell=CELL)
-    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    prior = _prior(draw(st.sampled_from(PRIOR_KINDS)), grid.points, grid.lo, grid.hi, rng)
-    centre = np.array([draw(st.floats(0.0, grid.nx * CELL)), draw(st.floats(0.0, grid.ny * CELL))])
-    s1 = _bearing_view(draw, grid, centre)
-    s2 = _bearing_view(draw, grid, centre if draw(st.booleans()) else None)
-    return Case(prior, s1, s2)
-
-
 def _range_view(draw, grid: Grid, near: np.ndarray | None = None) -> DiscretizedSensor:
-    """A RangeSensor's view of a random camera footprint (slant range from its altitude);
-    the UAV within 15 m of ``near`` if given."""
-    w, h = grid.nx * grid.cell, grid.ny * grid.cell
-    if near is None:
-        xy = [draw(st.floats(-10.0, w + 10.0)), draw(st.floats(-10.0, h + 10.0))]
-    else:
-        xy = [near[0] + draw(st.floats(-15.0, 15.0)), near[1] + draw(st.floats(-15.0, 15.0))]
-    pose = np.array([*xy, draw(st.floats(-math.pi, math.pi))])
+    """A RangeSensor's view of a random camera footprint (slant range from its altitude)."""
+    pose = _uav_pose(draw, grid, near)
     altitude = draw(st.floats(12.0, 45.0))
     corners = footprint_corners(pose, draw(st.floats(-0.35, 0.35)), altitude, FOV)
     sensor = RangeSensor(p_miss=draw(st.floats(0.0, 0.9)), sigma=draw(st.floats(0.5, 10.0)),
@@ -147,8 +135,9 @@ def _range_view(draw, grid: Grid, near: np.ndarray | None = None) -> Discretized
 
 @st.composite
 def mixed_cases(draw, kinds: tuple[str, str] = ("bearing", "range")) -> Case:
-    """Two views of sensors of the given kinds (in a random order) on a grid of <= 16 x 16
-    cells, the second UAV often close to the first."""
+    """Two views of sensors of the given kinds (in a random order) of random camera
+    footprints on a grid of <= 16 x 16 cells, the second UAV often close to the first
+    (overlapping footprints)."""
     grid = Grid(nx=draw(st.integers(6, 16)), ny=draw(st.integers(6, 16)), cell=CELL)
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     prior = _prior(draw(st.sampled_from(PRIOR_KINDS)), grid.points, grid.lo, grid.hi, rng)
@@ -160,6 +149,7 @@ def mixed_cases(draw, kinds: tuple[str, str] = ("bearing", "range")) -> Case:
     return Case(prior, s1, s2)
 
 
+bearing_cases = functools.partial(mixed_cases, ("bearing", "bearing"))
 any_case = st.one_of(scalar_cases(), bearing_cases(), mixed_cases(),
                      mixed_cases(("range", "range")))
 

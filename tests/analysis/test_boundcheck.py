@@ -40,3 +40,25 @@ def test_bound_check_needs_two_agents(tmp_path):
     run_team(with_overrides(Scenario(), {**SMALL, "team.agents": 3, "run.steps": 2}), tmp_path)
     with pytest.raises(ValueError, match="two agents"):
         bound_check(tmp_path)
+
+
+def test_bound_check_of_a_mixed_team_plans_each_agent_with_its_own_sensor(tmp_path,
+                                                                          monkeypatch):
+    """A bearing camera and a range sensor: each agent's decisions are made by its own
+    planner (its sensor model), and the bound holds at every checked step."""
+    from agents.planner import RecedingHorizonPlanner
+
+    kinds: set = set()
+    orig = RecedingHorizonPlanner.plan
+
+    def plan(self, *args, **kwargs):
+        kinds.add(type(self.sensor).__name__)
+        return orig(self, *args, **kwargs)
+
+    sc = with_overrides(Scenario(), {**SMALL, "team.strategy": "independent", "team.members": [
+        {"kind": "bearing"}, {"kind": "range", "sigma": 4.0}]})
+    run_team(sc, tmp_path)
+    monkeypatch.setattr(RecedingHorizonPlanner, "plan", plan)
+    res = bound_check(tmp_path)
+    assert kinds == {"BearingSensor", "RangeSensor"}
+    assert res["steps"] == SMALL["run.steps"] - 1 and res["fraction_within"] == 1.0

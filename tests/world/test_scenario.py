@@ -329,3 +329,13 @@ def test_bad_members_name_the_member_and_the_field(members, needles):
     with pytest.raises(ConfigError) as err:
         with_overrides(Scenario(), {"team.members": members})
     assert all(n in str(err.value) for n in needles), str(err.value)
+
+
+@pytest.mark.parametrize("path", sorted(DEFAULT_TOML.parent.glob("*.toml")),
+                         ids=lambda p: p.stem)
+def test_every_shipped_scenario_loads(path):
+    """Every scenario file in scenarios/ loads, and round-trips through its dump."""
+    s = load_scenario(path)
+    assert scenario_from_dict(tomllib.loads(dump_scenario(s))) == s
+    if path.stem == "mixed":
+        assert [m.kind for m in s.team.members] == ["bearing", "range"]
