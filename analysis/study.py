@@ -135,7 +135,9 @@ class Study:
         """Is this run one whose coupling bound is checked step by step?"""
         if not self.bound_check or scenario.team.agents != 2:
             return False
-        return combo.get("variant", scenario.team.strategy) == self.bound_check
+        if self.bound_check in self.variants:          # a variant's runs
+            return combo.get("variant") == self.bound_check
+        return scenario.team.strategy == self.bound_check   # a strategy's, in every variant
 
 
 # what was added after studies had been run, with the values that behave as before it

@@ -166,3 +166,12 @@ def test_bench_study_reports_runs_per_hour(tmp_path):
     assert "runs/hour" in res.stdout
     row = json.loads(out.read_text())["rows"][0]
     assert row["runs"] == 2 and row["failed"] == 0 and row["runs_per_hour"] > 0
+
+
+def test_bound_check_may_name_a_strategy_of_variants():
+    """With variants (e.g. sensor mixes), ``bound_check`` may name a strategy factor level:
+    the two-agent runs of that strategy are checked, in every variant."""
+    study = load_study(ROOT / "studies" / "mixed_teams.toml")
+    checked = {(c["variant"], c["team.strategy"]) for c, _, sc in study.runs()
+               if study.checks_bound(c, sc)}
+    assert checked == {(v, "independent") for v in ("bearing-2", "range-2", "mixed-2")}
