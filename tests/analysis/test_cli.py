@@ -172,3 +172,19 @@ def test_study_set_changes_the_base_and_refuses_a_factor(tmp_path, capsys):
     assert main(["study", str(smoke), "--out", str(tmp_path), "--set",
                  "team.strategy=full"]) == 2
     assert "--set team.strategy: a factor of this study" in capsys.readouterr().err
+
+
+def test_set_gives_a_team_of_different_members(tmp_path, capsys):
+    """``--set team.members=[...]`` (a TOML list of inline tables) makes a mixed team, the
+    run's config.toml lists its members; a bad member is refused by index and field."""
+    from world.scenario import load_scenario
+
+    out = tmp_path / "mixed"
+    assert main(["sim", "--steps", "2", "--out", str(out), "--set",
+                 'team.members=[{kind = "range", sigma = 4.0}, {speed = 25.0}]']) == 0
+    members = load_scenario(out / "config.toml").team.members
+    assert [(m.kind, m.sigma, m.speed) for m in members] == [("range", 4.0, 20.0),
+                                                             ("bearing", 0.05, 25.0)]
+    assert main(["sim", "--steps", "2", "--out", str(tmp_path / "bad"), "--set",
+                 'team.members=[{kind = "sonar"}, {}]']) == 2
+    assert "team.members[0].kind = 'sonar'" in capsys.readouterr().err
