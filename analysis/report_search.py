@@ -144,7 +144,44 @@ def search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) ->
                 for name in names if name != base)]
         fig = search_figure(d, gi, label, curves, anchors(rate, np.arange(0.0, horizon + 1)))
         lines += ["", f"![{label}]({fig})", ""]
+    if pair_on != "team.strategy" and "team.strategy" in others:
+        lines += _cooperation_within(d, ok, others, pair_on, hazards)
     return lines
+
+
+def _cooperation_within(d: Path, ok: list[dict], others: list[str], pair_on: str,
+                        hazards: dict[str, list[float]]) -> list[str]:
+    """When the sections pair the variants (``pair_on``) and the strategy is a factor: each
+    strategy's Rao-Blackwellised restricted detection time against ``independent`` within
+    each variant and combination of the other factors, paired on the seeds (95 % paired
+    bootstrap intervals, :func:`_rb_stats`)."""
+    rest = [f for f in others if f != "team.strategy"]
+    cells: dict[tuple, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    for r in ok:
+        cells[(*(r[f] for f in rest), r[pair_on])][r["team.strategy"]].append(r)
+    rows = []
+    for key, by in cells.items():
+        if "independent" not in by or len(by) < 2:
+            continue
+        horizon = max(num(r["search_s"]) for rs in by.values() for r in rs)
+        rb = _rb_stats(d, by, hazards, horizon, [])
+        if rb is None:
+            continue
+        label = ", ".join(f"{f} = {v}" for f, v in zip(rest, key[:-1], strict=True) if v != "")
+        for name in by:
+            if name != "independent":
+                delta = _interval(rb[name]["mean"] - rb["independent"]["mean"],
+                                  rb[name]["mean_boot"] - rb["independent"]["mean_boot"],
+                                  "+.1f")
+                rows.append(f"| {label or '-'} | {key[-1]} | {name} | {rb['n']} | {delta} |")
+    if not rows:
+        return []
+    return ["", "### Cooperation within each " + pair_on, "",
+            "Rao-Blackwellised restricted detection time of each strategy minus that of "
+            "`independent` agents of the same " + pair_on + " (same seeds; negative = "
+            "sooner; 95 % paired bootstrap intervals) [s]:", "",
+            f"| other factors | {pair_on} | team.strategy | n | Δ restricted mean [s] |",
+            "|---|---|---|---|---|", *rows, ""]
 
 
 def _interval(point: float, boot: np.ndarray, fmt: str) -> str:

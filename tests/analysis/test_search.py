@@ -237,3 +237,46 @@ def test_a_down_agent_neither_detects_nor_searches():
                                atol=1e-15)
     m = search_metrics(sc, lines)
     assert m["outside_fraction"] == 0.0 and m["blind_fraction"] == 0.0
+
+
+def test_search_report_pairs_the_strategies_within_each_variant(tmp_path):
+    """With variants (here: sensor kinds) and the strategy as a factor, the report adds each
+    strategy's Rao-Blackwellised detection time against independent agents of the same
+    variant, paired on the seeds."""
+    from analysis.report import write_report
+    from analysis.study import load_study, run_study
+
+    f = tmp_path / "s.toml"
+    f.write_text('''
+[study]
+name = "tiny_mixed_search"
+seeds = 2
+transport = "memory"
+search = true
+
+[base]
+"grid.width" = 300.0
+"grid.height" = 300.0
+"run.steps" = 20
+"run.predictions" = false
+"planner.budget" = 4
+"planner.samples" = 2
+"target.start" = "prior"
+
+[variants]
+bearing = { "sensor.kind" = "bearing" }
+mixed = { "team.members" = [{ kind = "bearing" }, { kind = "range" }] }
+
+[factors]
+"team.strategy" = ["independent", "greedy"]
+''')
+    rows = run_study(load_study(f), tmp_path / "out", workers=1)
+    assert all(r["status"] == "ok" for r in rows)
+    text = write_report(tmp_path / "out").read_text()
+    assert "### Cooperation within each variant" in text
+    section = text.split("### Cooperation within each variant", 1)[1].split("\n\n#", 1)[0]
+    table = [ln.split(" | ") for ln in section.splitlines() if ln.startswith("| - |")]
+    assert sorted((c[1], c[2], c[3]) for c in table) == [("bearing", "greedy", "2"),
+                                                         ("mixed", "greedy", "2")]
+    for c in table:                      # a signed number of seconds, maybe its interval
+        assert c[4][0] in "+-" and math.isfinite(float(c[4].split()[0]))
