@@ -37,14 +37,17 @@ def _new_figure(**kwargs) -> Figure:
     return Figure(**kwargs)
 
 
-def entropy_figure(d: Path, groups, factors, summary) -> str | None:
-    """:func:`build_entropy_figure` saved as ``report_entropy.png`` in ``d``; its name."""
-    fig = build_entropy_figure(groups, factors, summary)
+def _save(fig: Figure | None, d: Path, name: str, **kwargs) -> str | None:
+    """Save ``fig`` as ``d / name``; the name, or None when there is no figure."""
     if fig is None:
         return None
-    name = "report_entropy.png"
-    fig.savefig(d / name)
+    fig.savefig(d / name, **kwargs)
     return name
+
+
+def entropy_figure(d: Path, groups, factors, summary) -> str | None:
+    """:func:`build_entropy_figure` saved as ``report_entropy.png`` in ``d``; its name."""
+    return _save(build_entropy_figure(groups, factors, summary), d, "report_entropy.png")
 
 
 def build_entropy_figure(groups, factors, summary) -> Figure | None:
@@ -68,9 +71,7 @@ def build_entropy_figure(groups, factors, summary) -> Figure | None:
 
 def bound_figure(d: Path, steps) -> str:
     """:func:`build_bound_figure` saved as ``report_bound.png`` in ``d``; its name."""
-    name = "report_bound.png"
-    build_bound_figure(steps).savefig(d / name)
-    return name
+    return _save(build_bound_figure(steps), d, "report_bound.png")
 
 
 def build_bound_figure(steps) -> Figure:
@@ -124,9 +125,8 @@ def _series(rows: list[dict], cols: list[str]) -> dict[tuple, list[dict]]:
 
 def _line_figure(d: Path, rows: list[dict], x: str, series_cols: list[str], dname: str) -> str:
     """:func:`build_line_figure` saved in ``d``; its name."""
-    name = f"report_{(dname or 'sweep').replace(' ', '_')}.png"
-    build_line_figure(rows, x, series_cols, dname).savefig(d / name)
-    return name
+    return _save(build_line_figure(rows, x, series_cols, dname), d,
+                 f"report_{(dname or 'sweep').replace(' ', '_')}.png")
 
 
 def build_line_figure(rows: list[dict], x: str, series_cols: list[str], dname: str) -> Figure:
@@ -168,9 +168,8 @@ def build_line_figure(rows: list[dict], x: str, series_cols: list[str], dname: s
 def _map_figure(d: Path, rows: list[dict], swept: list[str], series_cols: list[str],
                 dname: str) -> str:
     """:func:`build_map_figure` saved in ``d``; its name."""
-    name = f"report_{(dname or 'map').replace(' ', '_')}.png"
-    build_map_figure(rows, swept, series_cols, dname).savefig(d / name)
-    return name
+    return _save(build_map_figure(rows, swept, series_cols, dname), d,
+                 f"report_{(dname or 'map').replace(' ', '_')}.png")
 
 
 def build_map_figure(rows: list[dict], swept: list[str], series_cols: list[str],
@@ -219,12 +218,7 @@ def build_map_figure(rows: list[dict], swept: list[str], series_cols: list[str],
 def paired_figure(d: Path, ok: list[dict], factors: list[str], pair_on: str) -> str | None:
     """:func:`build_paired_figure` saved as ``report_paired.png`` in ``d``; its name, or
     None if there is no such figure."""
-    fig = build_paired_figure(ok, factors, pair_on)
-    if fig is None:
-        return None
-    name = "report_paired.png"
-    fig.savefig(d / name)
-    return name
+    return _save(build_paired_figure(ok, factors, pair_on), d, "report_paired.png")
 
 
 def build_paired_figure(ok: list[dict], factors: list[str], pair_on: str) -> Figure | None:
@@ -274,9 +268,8 @@ def build_paired_figure(ok: list[dict], factors: list[str], pair_on: str) -> Fig
 def search_figure(d: Path, index: int, label: str, curves: dict, anchor: dict) -> str:
     """:func:`build_search_figure` saved as ``report_search_<index>.png`` in ``d``; its
     name."""
-    name = f"report_search_{index}.png"
-    build_search_figure(label, curves, anchor).savefig(d / name, bbox_inches="tight")
-    return name
+    return _save(build_search_figure(label, curves, anchor), d, f"report_search_{index}.png",
+                 bbox_inches="tight")
 
 
 def build_search_figure(label: str, curves: dict, anchor: dict) -> Figure:

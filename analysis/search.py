@@ -47,7 +47,7 @@ def sweep_rate(scenario) -> float:
     """``sum_j W_j V_j / A`` [1/s]: the fraction of the area an ideal sweep covers per second
     (``M W V / A`` for a team of equal platforms; W the footprint's level width)."""
     g = scenario.grid
-    if not scenario.team.members:
+    if not scenario.team.members:         # M W V / A as ever (the same bits as before)
         u = scenario.uav
         width = 2.0 * u.altitude * math.tan(0.5 * u.fov)
         return scenario.team.agents * width * u.speed / (g.width * g.height)

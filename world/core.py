@@ -114,6 +114,7 @@ class WorldCore:
         self.scenario = scenario
         self.n_agents = scenario.team.agents
         self.sensors = [make_sensor(scenario, j) for j in range(self.n_agents)]
+        self.speeds = team_speeds(scenario)
         self.motion = RandomWalk(scenario.target.q)
         g = scenario.grid
         self.lo = np.array([g.x0, g.y0])
@@ -163,7 +164,7 @@ class WorldCore:
         u = np.clip(u, -sc.uav.max_turn_rate, sc.uav.max_turn_rate)
         roll, corners = team_footprints(sc, self.poses, u)
         obs = {}
-        nxt = step_pose(self.poses, u, team_speeds(sc), sc.world.dt, sc.uav.max_turn_rate)
+        nxt = step_pose(self.poses, u, self.speeds, sc.world.dt, sc.uav.max_turn_rate)
         for j in range(self.n_agents):
             z = float(self.sensors[j].sample(self.poses[j], corners[j], self.target,
                                              self._sensor_rngs[j]))

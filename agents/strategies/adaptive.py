@@ -46,6 +46,7 @@ class AdaptiveCooperation(GreedySequential):
         self.to: tuple[int, ...] | None = None     # this step's recipients (None: step 0)
         self.next_to: tuple[int, ...] | None = None   # decided and announced a step ahead
         self.bounds: dict[int, float] = {}         # teammate -> its coupling bound [nats]
+        self._reach: dict[int, float] = {}         # teammate -> its footprint's reach [m]
 
     @staticmethod
     def default_recipients(agent: int, n_agents: int) -> tuple[int, ...]:
@@ -66,8 +67,7 @@ class AdaptiveCooperation(GreedySequential):
         return {"coordinate": list(self.to)}
 
     def recipients(self, core) -> tuple[int, ...]:
-        return self.to if self.to is not None else self.default_recipients(
-            core.id, core.scenario.team.agents)
+        return self.to                              # set by begin_step
 
     def sends_to(self, src, receiver, n_agents, announced, fresh) -> bool:
         if announced is None:
@@ -118,8 +118,9 @@ class AdaptiveCooperation(GreedySequential):
                 continue
             s, x, y = seen
             mate = sc.platform(i)            # the teammate's own platform: how far it gets
-            reach = max_reach(mate, sc.world.gravity)
-            half = mate.speed * dt * (step + 1 + np.arange(p.steps) - s) + reach     # (T,)
+            if i not in self._reach:
+                self._reach[i] = max_reach(mate, sc.world.gravity)
+            half = mate.speed * dt * (step + 1 + np.arange(p.steps) - s) + self._reach[i]
             regions = np.array([x, y]) + half[:, None, None] * _UNIT_SQUARE           # (T, 4, 2)
             bound = float(horizon_bound(prior, track, regions[None])[0] @ w)
             self.bounds[i] = bound

@@ -42,6 +42,7 @@ class StrategyEntry:
 
 
 _REGISTRY: dict[str, StrategyEntry] = {}
+_CLASSES: dict[str, type] = {}              # name -> class, once imported (or registered)
 
 
 def register(name: str, target: str | type, couplings: tuple[str, ...], summary: str = "",
@@ -59,8 +60,6 @@ def register(name: str, target: str | type, couplings: tuple[str, ...], summary:
     _REGISTRY[name] = e = StrategyEntry(name, target, tuple(couplings), summary)
     return e
 
-
-_CLASSES: dict[str, type] = {}
 
 register("independent", "agents.strategies.independent:Independent", ("individual",),
          "each agent optimises its own cost alone; estimates are still fused")

@@ -68,8 +68,7 @@ def test_a_mixed_team_runs_and_its_beliefs_agree(strategy, coupling):
 def test_a_mixed_run_is_a_function_of_its_config_and_seed():
     """Two runs of the same mixed scenario give the same log."""
     a, b = (run_team(_mixed(**{"run.steps": 8})).records for _ in range(2))
-    strip = [{k: v for k, v in r.items() if k != "wall"} for r in a]
-    assert strip == [{k: v for k, v in r.items() if k != "wall"} for r in b]
+    assert len(a) == 8 and a == b
 
 
 def test_each_agent_plans_with_its_own_model_and_a_teammate_with_its_announced_one():
