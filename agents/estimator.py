@@ -45,13 +45,14 @@ the cell centre, where the grid's p_detect is defined).
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from agents import kernels
-from agents.filter import entropy, predict, update
+from agents.filter import RoadWeights, entropy, predict, update
 from agents.grid import Grid
 from agents.horizon import (
     Draws,
@@ -63,7 +64,7 @@ from world.sensors import BearingSensor, RangeSensor
 from world.target import reflect_into
 
 __all__ = ["HorizonEstimator", "MonteCarloEstimator", "StratifiedEstimator", "expected_entropy",
-           "expected_entropy_reference"]
+           "expected_entropy_reference", "road_step"]
 
 
 # --- the estimators ---------------------------------------------------------------------------
@@ -107,7 +108,7 @@ class MonteCarloEstimator:
     def __call__(self, prior: PredictedPrior, tracks: list[SensorTrack],
                  draws: Draws) -> NDArray[np.float64]:
         return expected_entropy_reference(prior.grid, prior.belief, prior.kernel, tracks,
-                                          self.rng, self.samples)
+                                          self.rng, self.samples, road=prior.road)
 
 
 _SENSOR_ARRAYS: dict[tuple, tuple] = {}
@@ -186,18 +187,72 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
 
 # --- the reference -----------------------------------------------------------------------------
 
+def road_step(x: float, y: float, z0: float, z1: float, post: NDArray, kernel: NDArray,
+              x0: float, y0: float, cell: float) -> tuple[float, float]:
+    """One step of the street-constrained walk (Eq. 28 on streets) of a target at (x, y) [m]
+    on the cells of ``post`` (sy, sx), the street fraction m (south-west corner x0, y0 [m],
+    cells of side ``cell`` [m]); ``kernel`` (2r + 1,) the walk's 1-D kernel.
+
+    From the target's cell s it moves to cell d with the filter's transition probability
+    ``w[dy] w[dx] m_d / sum`` over the kernel's offsets (reflected at the borders, as
+    :func:`agents.filter.predict`), then lands uniformly inside d. The uniforms are
+    ``Phi(z0)``, ``Phi(z1)`` of two standard normals: the first picks d by inverse CDF and
+    what is left of it inside d's share places x, the second places y. A target with no
+    street within reach stays. The loop is :func:`agents.kernels._road_step`'s, operation for
+    operation.
+    """
+    sy, sx = post.shape
+    r = kernel.size // 2
+    inv_sqrt2 = 1.0 / math.sqrt(2.0)
+
+    def refl(i: int, n: int) -> int:
+        if 0 <= i < n:
+            return i
+        if n == 1:
+            return 0
+        i %= 2 * n
+        return 2 * n - 1 - i if i >= n else i
+
+    ix = min(max(math.floor((x - x0) / cell), 0), sx - 1)
+    iy = min(max(math.floor((y - y0) / cell), 0), sy - 1)
+    w = [float(v) for v in kernel]
+    taps = [(refl(iy + a - r, sy), refl(ix + b - r, sx), w[a] * w[b])
+            for a in range(2 * r + 1) for b in range(2 * r + 1)]
+    total = 0.0
+    for ry, rx, wab in taps:
+        total += wab * float(post[ry, rx])
+    if not total > 0.0:
+        return x, y
+    u = 0.5 * math.erfc(-z0 * inv_sqrt2) * total
+    acc, cy, cx, frac = 0.0, iy, ix, 0.5
+    for ry, rx, wab in taps:
+        v = wab * float(post[ry, rx])
+        if v > 0.0:
+            cy, cx = ry, rx
+            frac = min(max((u - acc) / v, 0.0), 1.0)
+            if acc + v > u:
+                break
+            acc += v
+    return x0 + (cx + frac) * cell, y0 + (cy + 0.5 * math.erfc(-z1 * inv_sqrt2)) * cell
+
+
 def expected_entropy_reference(grid: Grid, prior: NDArray, kernel: NDArray,
                                tracks: list[SensorTrack], rng: np.random.Generator,
-                               samples: int) -> NDArray[np.float64]:
+                               samples: int, road: RoadWeights | None = None
+                               ) -> NDArray[np.float64]:
     """The plain Monte-Carlo definition of the horizon's expected entropies (slow oracle).
 
     For each of ``samples`` draws: a target cell from the prior (uniform inside it), then for
     each step: every sensor samples its observation of the true position, the full-grid
     belief is updated with all likelihoods (Eq. 27, 29), its entropy recorded, then
-    predicted (Eq. 28) while the target walks. Loops over candidates and samples.
+    predicted (Eq. 28) while the target walks. Loops over candidates and samples. With
+    ``road`` (:class:`agents.filter.RoadWeights` on the grid) the belief is predicted on the
+    streets and the target walks the same street-constrained transition
+    (:func:`road_step`).
 
     Returns (C, T) mean entropies [nats].
     """
+    road = road if kernel.size > 1 else None
     t_steps = tracks[0].steps
     n_cand = max(tr.poses.shape[0] for tr in tracks)
     std = kernel_std(kernel) * grid.cell
@@ -210,8 +265,13 @@ def expected_entropy_reference(grid: Grid, prior: NDArray, kernel: NDArray,
             b = prior / prior.sum()
             for t in range(t_steps):
                 if t > 0:
-                    b = predict(b, kernel)
-                    x = reflect_into(x + std * rng.standard_normal(2), grid.lo, grid.hi)
+                    b = predict(b, kernel, road)
+                    if road is None:
+                        x = reflect_into(x + std * rng.standard_normal(2), grid.lo, grid.hi)
+                    else:
+                        z = rng.standard_normal(2)
+                        x = np.array(road_step(x[0], x[1], z[0], z[1], road.post, kernel,
+                                               grid.x0, grid.y0, grid.cell))
                 liks = []
                 for tr in tracks:
                     pose = tr.poses[min(c, tr.poses.shape[0] - 1), t]

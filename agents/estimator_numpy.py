@@ -19,7 +19,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.filter import entropy, predict, update
+from agents.estimator import road_step
+from agents.filter import RoadWeights, entropy, predict, update
 from agents.grid import Grid
 from agents.horizon import (
     _BRANCH_FLOOR,
@@ -48,21 +49,23 @@ class StratifiedNumpyEstimator:
 
 
 def build_prior_numpy(grid: Grid, prior: NDArray, kernel: NDArray,
-                      steps: int) -> PredictedPrior:
+                      steps: int, road: RoadWeights | None = None) -> PredictedPrior:
     """:meth:`PredictedPrior.build` in NumPy (scipy's convolution, cumulative sums)."""
     from agents.horizon import support_box
 
     rows, cols = support_box(prior, diffusion_pad(kernel, steps + 1))
     crop = prior[rows, cols] / prior[rows, cols].sum()
+    road = road if kernel.size > 1 else None
+    on_crop = None if road is None else road.crop(rows, cols)
     commons = [crop]
     for _ in range(1, steps):
-        commons.append(predict(commons[-1], kernel))
+        commons.append(predict(commons[-1], kernel, on_crop))
     plogp = [_plogp(c) for c in commons]
     return PredictedPrior(grid=grid, kernel=kernel, rows=rows, cols=cols,
                           commons=np.array(commons), whole=np.array([v.sum() for v in plogp]),
                           tables=np.array([_summed_area(v) for v in plogp]),
                           mass_tables=np.array([_summed_area(c) for c in commons]),
-                          belief=np.asarray(prior, dtype=float))
+                          belief=np.asarray(prior, dtype=float), road=road)
 
 
 def _plogp(p: NDArray) -> NDArray:
@@ -138,6 +141,12 @@ def expected_entropy_numpy(prior: PredictedPrior, tracks: list[SensorTrack],
     ix = ox[:, None] + np.arange(wx)                            # (C, wx)
     frame = {"cx": xs[ix][:, None, :], "cy": ys[iy][:, :, None],  # (C,1,wx), (C,wy,1)
              "x0": cx0 + ox * cell, "y0": cy0 + oy * cell, "size": (wy, wx)}
+    on_crop = prior.road_crop
+    if on_crop is not None:    # the street weights on each candidate's window (C, wy, wx)
+        win_road = RoadWeights(post=on_crop.post[iy[:, :, None], ix[:, None, :]],
+                               pre=on_crop.pre[iy[:, :, None], ix[:, None, :]])
+    else:
+        win_road = None
 
     out = np.zeros((n_cand, t_steps))
     spans = [tr.span for tr in tracks]
@@ -152,7 +161,7 @@ def expected_entropy_numpy(prior: PredictedPrior, tracks: list[SensorTrack],
     for t in range(t_steps):
         common = commons[t][iy[:, :, None], ix[:, None, :]]    # (C, wy, wx)
         if t > 0:
-            delta = predict(delta, kernel)
+            delta = predict(delta, kernel, win_road)
         q_minus = common + delta                                # P(x_t, ∅ before t)
         fields = []
         null_lik = np.ones_like(q_minus)
@@ -177,9 +186,22 @@ def expected_entropy_numpy(prior: PredictedPrior, tracks: list[SensorTrack],
 
         for br in branches:                                     # first detection before t
             bd = br["draws"]
-            br["pos"] = reflect_into(br["pos"] + br["step_std"] * bd.walk[br["t0"], t][None],
-                                     grid.lo, grid.hi)
-            br["belief"] = predict(br["belief"], kernel)
+            if on_crop is None:
+                br["pos"] = reflect_into(br["pos"] + br["step_std"] * bd.walk[br["t0"], t][None],
+                                         grid.lo, grid.hi)
+                br["belief"] = predict(br["belief"], kernel)
+            else:
+                walk = bd.walk[br["t0"], t]
+                pos = br["pos"]
+                for c in range(pos.shape[0]):
+                    for k in range(pos.shape[1]):
+                        pos[c, k] = road_step(pos[c, k, 0], pos[c, k, 1], walk[k, 0],
+                                              walk[k, 1], on_crop.post, kernel, cx0, cy0,
+                                              cell)
+                gather = br["gather"]
+                br_road = RoadWeights(post=gather(win_road.post)[:, None],
+                                      pre=gather(win_road.pre)[:, None])
+                br["belief"] = predict(br["belief"], kernel, br_road)
             _branch_observe(br, t, tracks, corners, poses, fields, bd, grid, out)
         # first detection at t, stratified by the first sensor f that detects (in index
         # order): P(x, ∅ before t, sensors < f miss, f detects); one window per candidate

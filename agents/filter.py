@@ -28,6 +28,8 @@ __all__ = [
     "BeliefCollapseError",
     "BoxLikelihood",
     "GridFilter",
+    "RoadWalk",
+    "RoadWeights",
     "cell_likelihood",
     "cell_likelihood_box",
     "covariance",
@@ -35,9 +37,11 @@ __all__ = [
     "map_cell",
     "mass_in",
     "mean",
+    "motion_weights",
     "normalize",
     "predict",
     "random_walk_kernel",
+    "road_arrays",
     "uniform_belief",
     "update",
 ]
@@ -179,7 +183,57 @@ def random_walk_kernel(q: float, cell: float, radius_sigmas: float = 3.0) -> NDA
     return kernel(0.5 * (lo + hi))
 
 
-def predict(p: ArrayLike, kernel: ArrayLike) -> NDArray[np.float64]:
+@dataclass(frozen=True, eq=False)
+class RoadWeights:
+    """The weights that restrict the random walk of Eq. 28 to the streets.
+
+    With ``m`` (ny, nx) the fraction of each cell that is street and K the walk's 2-D kernel,
+    the road-constrained transition moves a target from cell s to cell d with probability
+    ``P(d | s) = m_d K(d - s) / (K * m)_s``: the walk's step, conditioned on landing on a
+    street. Its Chapman-Kolmogorov sum is then one more convolution with the same kernel,
+
+    ``P(x_k) = m ⊙ K * (P(x_{k-1}) ⊘ (K * m))``   (Eq. 28 on streets),
+
+    exact because K is symmetric. ``post`` is m, ``pre`` is ``1 / (K * m)`` (0 where no street
+    is within the kernel's reach: mass there has nowhere to go). Both (ny, nx), C-contiguous.
+    """
+
+    post: NDArray[np.float64]
+    pre: NDArray[np.float64]
+
+    @classmethod
+    def build(cls, mask: ArrayLike, kernel: ArrayLike) -> RoadWeights:
+        """The weights of the street fraction ``mask`` (ny, nx) in [0, 1] for the walk's 1-D
+        kernel (2r + 1,); the convolution reflects at the borders, as :func:`predict`."""
+        m = np.ascontiguousarray(mask, dtype=float)
+        if m.ndim != 2 or not np.all((m >= 0) & (m <= 1)):
+            raise ValueError("a street mask is (ny, nx) with values in [0, 1]")
+        if not m.any():
+            raise ValueError("the street mask has no street cell")
+        norm = predict(m, kernel)
+        pre = np.divide(1.0, norm, out=np.zeros_like(norm), where=norm > 1e-12)
+        return cls(post=m, pre=np.ascontiguousarray(pre))
+
+    def crop(self, rows: slice, cols: slice) -> RoadWeights:
+        """The weights on a box of cells (contiguous copies)."""
+        return RoadWeights(post=np.ascontiguousarray(self.post[rows, cols]),
+                           pre=np.ascontiguousarray(self.pre[rows, cols]))
+
+    def arrays(self) -> tuple[NDArray, NDArray]:
+        """(pre, post) as the compiled kernels take them."""
+        return self.pre, self.post
+
+
+NO_ROAD = (np.zeros((0, 0)), np.zeros((0, 0)))   # the kernels' (pre, post) of a free walk
+
+
+def road_arrays(road: RoadWeights | None) -> tuple[NDArray, NDArray]:
+    """(pre, post) for the compiled kernels: the road's weights, or empty arrays (no road)."""
+    return NO_ROAD if road is None else road.arrays()
+
+
+def predict(p: ArrayLike, kernel: ArrayLike,
+            road: RoadWeights | None = None) -> NDArray[np.float64]:
     """Chapman-Kolmogorov prediction (Eq. 28) for a separable, symmetric transition kernel.
 
     ``P(x_k | z_{1:k-1}) = sum_{x_{k-1}} P(x_{k-1} | z_{1:k-1}) P(x_k | x_{k-1})``, computed as
@@ -190,9 +244,13 @@ def predict(p: ArrayLike, kernel: ArrayLike) -> NDArray[np.float64]:
     world's truth reflects the same way, :func:`world.target.reflect_into`). Mass is therefore
     conserved exactly, as long as the kernel is no wider than the grid.
 
+    With ``road`` the walk is confined to the streets (:class:`RoadWeights`):
+    ``road.post ⊙ K * (p ⊙ road.pre)``, which conserves the mass of a belief on the streets.
+
     Parameters
     ----------
     p : (..., ny, nx) belief. kernel : (2r + 1,) symmetric weights summing to 1.
+    road : the street weights on the same (ny, nx) cells, or None (a free walk).
 
     Returns
     -------
@@ -202,8 +260,13 @@ def predict(p: ArrayLike, kernel: ArrayLike) -> NDArray[np.float64]:
     kernel = np.asarray(kernel, dtype=float)
     if kernel.size == 1:
         return p * kernel[0]
+    if road is not None:
+        p = p * road.pre
     out = convolve1d(p, kernel, axis=-1, mode="reflect")
-    return convolve1d(out, kernel, axis=-2, mode="reflect", output=out)
+    out = convolve1d(out, kernel, axis=-2, mode="reflect", output=out)
+    if road is not None:
+        out *= road.post
+    return out
 
 
 def update(p: ArrayLike, likelihoods: Iterable[ArrayLike] | NDArray, *,
@@ -331,34 +394,72 @@ def mass_in(p: ArrayLike, mask: ArrayLike) -> NDArray[np.float64]:
     return np.where(mask, p, 0.0).sum(axis=(-2, -1))
 
 
+@dataclass(frozen=True, eq=False)
+class RoadWalk:
+    """The filter's model of a target on streets: the Gaussian random walk of variance ``q``
+    [m^2] per step per axis, conditioned on landing on a street (:class:`RoadWeights`).
+    ``mask`` (ny, nx): the fraction of each grid cell that is street, in [0, 1]."""
+
+    q: float
+    mask: NDArray[np.float64]
+
+
+def motion_weights(motion: MotionModel | RoadWalk,
+                   grid: Grid) -> tuple[NDArray, RoadWeights | None]:
+    """The filter's transition for a motion model: the walk's 1-D kernel (2r + 1,) and, for
+    a :class:`RoadWalk`, its street weights (None when the kernel is one cell wide: the
+    target then never leaves its cell)."""
+    if not isinstance(motion, RandomWalk | RoadWalk):
+        raise TypeError(f"the grid filter has no predictor for {type(motion).__name__}")
+    kernel = np.ascontiguousarray(random_walk_kernel(motion.q, grid.cell))
+    if not isinstance(motion, RoadWalk) or kernel.size == 1:
+        return kernel, None
+    if motion.mask.shape != grid.shape:
+        raise ValueError(f"street mask {motion.mask.shape} is not the grid's {grid.shape}")
+    return kernel, RoadWeights.build(motion.mask, kernel)
+
+
 class GridFilter:
     """Stateful recursive Bayes filter holding one belief (or a batch) on a grid.
 
     A thin shell around :func:`predict`, :func:`update` and the summaries: composition, not
-    flags — the motion model is a component (``motion=``).
+    flags — the motion model is a component (``motion=``: a :class:`RandomWalk`, or a
+    :class:`RoadWalk` for a target on streets, whose belief is cut to the streets).
     """
 
-    def __init__(self, grid: Grid, motion: MotionModel, belief: ArrayLike | None = None,
-                 on_collapse: str = "reset") -> None:
-        if not isinstance(motion, RandomWalk):
-            raise TypeError(f"the grid filter has no predictor for {type(motion).__name__}")
+    def __init__(self, grid: Grid, motion: MotionModel | RoadWalk,
+                 belief: ArrayLike | None = None, on_collapse: str = "reset") -> None:
         self.grid = grid
         self.motion = motion
-        self.kernel = np.ascontiguousarray(random_walk_kernel(motion.q, grid.cell))
+        self.kernel, self.road = motion_weights(motion, grid)
         self.on_collapse = on_collapse
         self.belief = uniform_belief(grid) if belief is None else normalize(belief)
         if self.belief.shape[-2:] != grid.shape:
             raise ValueError(f"belief shape {self.belief.shape} does not end in the grid's "
                              f"{grid.shape}")
+        if isinstance(motion, RoadWalk):
+            on_street = self.belief * motion.mask
+            if not np.all(on_street.sum(axis=(-2, -1)) > 0):
+                raise ValueError("the initial belief puts no probability on a street")
+            self.belief = normalize(on_street)
         self.collapses = 0
 
     def predict(self) -> NDArray[np.float64]:
         """Advance the belief one step (Eq. 28; compiled for a single belief, the same numbers
-        as :func:`predict`)."""
+        as :func:`predict`). On streets, mass the reset after a collapse left beyond the
+        streets' reach is dropped and the rest renormalised."""
         if self.belief.ndim == 2 and self.kernel.size > 1:
-            self.belief = kernels.predict(kernels.as_input(self.belief), self.kernel)
+            b = kernels.as_input(self.belief)
+            if self.road is None:
+                self.belief = kernels.predict(b, self.kernel)
+            else:
+                self.belief = kernels.predict_road(b, self.kernel, *self.road.arrays())
         else:
-            self.belief = predict(self.belief, self.kernel)
+            self.belief = predict(self.belief, self.kernel, self.road)
+        if self.road is not None:
+            total = self.belief.sum(axis=(-2, -1), keepdims=True)
+            if np.any(np.abs(total - 1.0) > 1e-9):
+                self.belief = self.belief / np.where(total > 0, total, 1.0)
         return self.belief
 
     def update(self, *likelihoods: ArrayLike) -> NDArray[np.bool_]:
@@ -392,8 +493,8 @@ class GridFilter:
         lik = kernels.as_input(likelihood)
         if self.belief.ndim == 2 and lik.shape == self.belief.shape:
             post, h, _ = kernels.predict_update_entropy(kernels.as_input(self.belief),
-                                                        self.kernel, lik,
-                                                        math.log(self.grid.cell_area))
+                                                        self.kernel, *road_arrays(self.road),
+                                                        lik, math.log(self.grid.cell_area))
             if math.isfinite(h):
                 self.belief = post
                 return h

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents import kernels
+from agents.filter import RoadWeights, road_arrays
 from agents.grid import Grid
 from world.sensors import Sensor
 
@@ -137,7 +138,9 @@ class PredictedPrior:
     ``P(x_{k+t} | z_{1:k-1})`` (sy, sx) on the crop (commons (T, sy, sx)), with its
     ``sum p log p`` (``whole`` (T,)) and summed-area tables (T, sy + 1, sx + 1) of ``p log p``
     (``tables``) and of ``p`` (``mass_tables``) for window sums; ``belief`` is the full prior
-    (ny, nx) it was cropped from.
+    (ny, nx) it was cropped from. ``road``: the street weights of the walk on the full grid
+    (:class:`agents.filter.RoadWeights`), or None for a free walk; ``road_crop`` the same on
+    the crop.
     """
 
     grid: Grid
@@ -149,19 +152,42 @@ class PredictedPrior:
     tables: NDArray
     mass_tables: NDArray
     belief: NDArray
+    road: RoadWeights | None = None
     _box_mass: dict = field(default_factory=dict, repr=False)   # cached derived values
 
     @classmethod
-    def build(cls, grid: Grid, prior: NDArray, kernel: NDArray, steps: int) -> PredictedPrior:
+    def build(cls, grid: Grid, prior: NDArray, kernel: NDArray, steps: int,
+              road: RoadWeights | None = None) -> PredictedPrior:
         """Crop ``prior`` (ny, nx) to its support padded by the diffusion over ``steps``, and
-        predict it over the horizon (Eq. 28; :func:`agents.kernels.build_prior`)."""
+        predict it over the horizon (Eq. 28, on the streets with ``road``;
+        :func:`agents.kernels.build_prior`)."""
         prior = np.asarray(prior, dtype=float)
         rows, cols = support_box(prior, diffusion_pad(kernel, steps + 1))
         crop = prior[rows, cols]
         crop = kernels.as_input(crop / crop.sum())
-        commons, whole, tables, mass = kernels.build_prior(crop, kernels.as_input(kernel), steps)
-        return cls(grid=grid, kernel=kernel, rows=rows, cols=cols, commons=commons,
-                   whole=whole, tables=tables, mass_tables=mass, belief=prior)
+        road = road if kernel.size > 1 else None
+        weights = road_arrays(None if road is None else road.crop(rows, cols))
+        commons, whole, tables, mass = kernels.build_prior(crop, kernels.as_input(kernel),
+                                                           *weights, steps)
+        out = cls(grid=grid, kernel=kernel, rows=rows, cols=cols, commons=commons,
+                  whole=whole, tables=tables, mass_tables=mass, belief=prior, road=road)
+        out._box_mass["road"] = weights
+        return out
+
+    @property
+    def road_crop(self) -> RoadWeights | None:
+        """The street weights on the crop (None for a free walk)."""
+        if self.road is None:
+            return None
+        pre, post = self.road_weights()
+        return RoadWeights(post=post, pre=pre)
+
+    def road_weights(self) -> tuple[NDArray, NDArray]:
+        """(pre, post) on the crop as the kernels take them ((0, 0) arrays for a free walk)."""
+        if "road" not in self._box_mass:
+            self._box_mass["road"] = road_arrays(
+                None if self.road is None else self.road.crop(self.rows, self.cols))
+        return self._box_mass["road"]
 
     def max_box_mass(self, t: int, by: int, bx: int) -> float:
         """The most probability any (by, bx)-cell box holds at step t (no observation): an
@@ -179,7 +205,7 @@ class PredictedPrior:
             x0c, y0c = self.origin
             self._box_mass["inputs"] = (
                 self.commons, self.whole, self.tables, c(self.xs), c(self.ys), x0c, y0c, g.cell,
-                math.log(g.cell_area), c(self.kernel), g.x0, g.y0,
+                math.log(g.cell_area), c(self.kernel), *self.road_weights(), g.x0, g.y0,
                 g.x0 + g.nx * g.cell, g.y0 + g.ny * g.cell, kernel_std(self.kernel) * g.cell)
         return self._box_mass["inputs"]
 

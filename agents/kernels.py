@@ -45,6 +45,7 @@ __all__ = [
     "nearest_max_cell",
     "plogp_sum",
     "predict",
+    "predict_road",
     "predict_update_entropy",
     "reach_weights",
     "track",
@@ -59,6 +60,7 @@ _SUM = {"cache": True, "error_model": "numpy", "nogil": True, "fastmath": {"reas
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+_INV_SQRT_2 = 1.0 / math.sqrt(2.0)
 _TINY = 1e-280          # as agents.filter: below this total the product is redone in log space
 _SHIFT = 1e-300         # p log(p + 1e-300): 0 log 0 = 0
 _BRANCH_FLOOR = 1e-12   # as agents.horizon
@@ -474,6 +476,76 @@ def _predict_box(src, dst, tmp, ext, r0, r1, c0, c1, ny, nx, w):
     return R0, R1, C0, C1
 
 
+@njit(**_INLINE)
+def _scale_box(a, wgt, oy, ox, r0, r1, c0, c1):
+    """``a[i, e] *= wgt[oy + i, ox + e]`` on the box [r0, r1) x [c0, c1): the street weights
+    of Eq. 28 on streets (:class:`agents.filter.RoadWeights`) on a window at (oy, ox) of
+    the array ``wgt`` holds them for."""
+    for i in range(r0, r1):
+        a_row = a[i]
+        g_row = wgt[oy + i]
+        for e in range(c0, c1):
+            a_row[e] = a_row[e] * g_row[ox + e]
+
+
+@njit(**_HELPER)
+def _road_step(x, y, z0, z1, post, w, x0, y0, cell):
+    """One step of the street-constrained walk (Eq. 28 on streets) of a sampled target at
+    (x, y) [m] on the cells of ``post`` (sy, sx) (the street fraction m; south-west corner
+    x0, y0 [m]): from its cell s to the cell d with probability ``w[dy] w[dx] m_d / sum``
+    over the kernel's (2r + 1)^2 offsets (reflected at the borders, as the prediction),
+    then uniformly inside d. The two uniforms are ``Phi(z0)``, ``Phi(z1)`` of standard
+    normals z0, z1: the first picks d by inverse CDF, and what is left of it inside d's share
+    places x; the second places y. A target with no street within reach stays. Returns the
+    new (x, y) [m] (:func:`agents.estimator.road_step`, the same to round-off)."""
+    sy, sx = post.shape
+    r = w.size // 2
+    ix = min(max(math.floor((x - x0) / cell), 0), sx - 1)
+    iy = min(max(math.floor((y - y0) / cell), 0), sy - 1)
+    total = 0.0
+    for a in range(2 * r + 1):
+        ry = _refl(iy + a - r, sy)
+        for b in range(2 * r + 1):
+            total += (w[a] * w[b]) * post[ry, _refl(ix + b - r, sx)]
+    if not total > 0.0:
+        return x, y
+    u = 0.5 * math.erfc(-z0 * _INV_SQRT_2) * total
+    acc = 0.0
+    cy, cx, frac = iy, ix, 0.5
+    for a in range(2 * r + 1):
+        ry = _refl(iy + a - r, sy)
+        for b in range(2 * r + 1):
+            rx = _refl(ix + b - r, sx)
+            v = (w[a] * w[b]) * post[ry, rx]
+            if v > 0.0:
+                cy, cx = ry, rx
+                frac = min(max((u - acc) / v, 0.0), 1.0)
+                if acc + v > u:
+                    return (x0 + (cx + frac) * cell,
+                            y0 + (cy + 0.5 * math.erfc(-z1 * _INV_SQRT_2)) * cell)
+                acc += v
+    return x0 + (cx + frac) * cell, y0 + (cy + 0.5 * math.erfc(-z1 * _INV_SQRT_2)) * cell
+
+
+@njit(**_JIT)
+def predict_road(p, w, pre, post):
+    """Eq. 28 on streets for one belief ``p`` (ny, nx): ``post ⊙ K * (p ⊙ pre)`` with the
+    street weights pre, post (ny, nx) (:class:`agents.filter.RoadWeights`), as
+    :func:`agents.filter.predict` with a road. Returns a new (ny, nx) array."""
+    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
+    ny, nx = p.shape
+    r = w.size // 2
+    src = p * pre
+    out = np.empty((ny, nx))
+    tmp = np.empty((ny, nx))
+    ext = np.empty(nx + 2 * r + 1)
+    lo = np.int64(0)   # not a literal: one compiled specialisation of the helper
+    _predict_box(src, out, tmp, ext, lo, ny, lo, nx, ny, nx, w)
+    _scale_box(out, post, lo, lo, lo, ny, lo, nx)
+    _flush_off(old)
+    return out
+
+
 @njit(**_JIT)
 def predict(p, w):
     """Chapman-Kolmogorov prediction (Eq. 28) of one belief ``p`` (ny, nx) with the separable,
@@ -513,25 +585,29 @@ def entropy(p, log_area):
 
 
 @njit(**_JIT)
-def predict_update_entropy(p, w, lik, log_area):
+def predict_update_entropy(p, w, pre, post, lik, log_area):
     """One filter step of a belief ``p`` (ny, nx): the prediction (Eq. 28, as
     :func:`predict`), the Bayes update by the likelihood ``lik`` (ny, nx) (Eq. 27) and the
     posterior's entropy (Eq. 1), fused: after the pass along x, each output row is predicted
     along y, multiplied and summed in one pass. Returns (posterior, entropy [nats], total).
     The entropy is ``-sum q log q / Z + log Z + log A`` of the unnormalised product q (the
     same, to round-off, as normalising first). A total below 1e-280 returns the unnormalised
-    product and NaN: the caller redoes the update in log space (:func:`agents.filter.update`)."""
+    product and NaN: the caller redoes the update in log space (:func:`agents.filter.update`).
+    On streets, pre and post (ny, nx) are the street weights (:class:`agents.filter.RoadWeights`;
+    (0, 0) arrays for a free walk)."""
     old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
     ny, nx = p.shape
     r = w.size // 2
-    post = np.empty((ny, nx))
+    road = pre.shape[0] > 0 and r > 0
+    out = np.empty((ny, nx))
     tmp = np.empty((ny, nx))
     ext = np.empty(nx + 2 * r + 1)
     buf = np.empty(nx)
     buf2 = np.empty(nx)
     if r > 0:
-        _row_pass(p, 0, ny, 0, nx, nx, ny, w, tmp, ext, 0, nx, 1.0)
-    pf = post.reshape(-1)
+        src = p * pre if road else p
+        _row_pass(src, 0, ny, 0, nx, nx, ny, w, tmp, ext, 0, nx, 1.0)
+    pf = out.reshape(-1)
     lf = lik.reshape(-1)
     un = _U(nx)
     z = 0.0
@@ -540,9 +616,13 @@ def predict_update_entropy(p, w, lik, log_area):
         b = _U(i * nx)
         if r > 0:
             _col_row(tmp, i, 0, nx, ny, w, pf, i * nx)
+            if road:
+                prow = post[i]
+                for e in range(nx):
+                    out[i, e] = out[i, e] * prow[e]
         else:
             for e in range(nx):
-                post[i, e] = p[i, e] * w[0]
+                out[i, e] = p[i, e] * w[0]
         for e in range(un):
             v = pf[b + e] * lf[b + e]
             pf[b + e] = v
@@ -552,12 +632,12 @@ def predict_update_entropy(p, w, lik, log_area):
         acc += _sum(buf2, nx)
     if not z > _TINY:
         _flush_off(old)
-        return post, math.nan, z
+        return out, math.nan, z
     inv = 1.0 / z
     for e in range(_U(ny * nx)):
         pf[e] = pf[e] * inv
     _flush_off(old)
-    return post, -acc / z + math.log(z) + log_area, z
+    return out, -acc / z + math.log(z) + log_area, z
 
 
 @njit(**_JIT)
@@ -688,24 +768,34 @@ def nearest_max_cell(field, px, py, xs, ys, rel):
 # --- the predicted prior of a decision ---------------------------------------------------------
 
 @njit(**_JIT)
-def build_prior(crop, w, steps):
+def build_prior(crop, w, pre, post, steps):
     """The no-observation beliefs over the horizon on a crop, and their tables.
 
-    crop (sy, sx) sums to one. Returns commons (T, sy, sx) (``commons[t]`` predicted t
-    steps, Eq. 28), whole (T,) ``sum p log p``, and summed-area tables (T, sy + 1, sx + 1)
-    of ``p log p`` and of ``p`` (cumulative sums along rows, then columns, as
-    ``a.cumsum(0).cumsum(1)``).
+    crop (sy, sx) sums to one; pre, post (sy, sx) the street weights on the crop (Eq. 28 on
+    streets; (0, 0) arrays for a free walk). Returns commons (T, sy, sx) (``commons[t]``
+    predicted t steps, Eq. 28), whole (T,) ``sum p log p``, and summed-area tables
+    (T, sy + 1, sx + 1) of ``p log p`` and of ``p`` (cumulative sums along rows, then
+    columns, as ``a.cumsum(0).cumsum(1)``).
     """
     old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
     sy, sx = crop.shape
     r = w.size // 2
+    road = pre.shape[0] > 0 and r > 0
     commons = np.empty((steps, sy, sx))
     commons[0] = crop
     tmp = np.empty((sy, sx))
+    src = np.empty((sy, sx))
     ext = np.empty(sx + 2 * r + 1)
     lo = np.int64(0)   # not a literal: one compiled specialisation of the helper
     for t in range(1, steps):
-        _predict_box(commons[t - 1], commons[t], tmp, ext, lo, sy, lo, sx, sy, sx, w)
+        if road:
+            for i in range(sy):
+                for e in range(sx):
+                    src[i, e] = commons[t - 1, i, e] * pre[i, e]
+            _predict_box(src, commons[t], tmp, ext, lo, sy, lo, sx, sy, sx, w)
+            _scale_box(commons[t], post, lo, lo, lo, sy, lo, sx)
+        else:
+            _predict_box(commons[t - 1], commons[t], tmp, ext, lo, sy, lo, sx, sy, sx, w)
     whole = np.empty(steps)
     tables = np.zeros((steps, sy + 1, sx + 1))
     mass = np.zeros((steps, sy + 1, sx + 1))
@@ -762,8 +852,8 @@ def _origin(lo, start, cell, pad, size, limit):
 
 
 @njit(**_JIT)
-def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area, w,
-                    lo_x, lo_y, hi_x, hi_y, step_std, kinds, p_miss, sigma, alt, circular,
+def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area, w, pre,
+                    post, lo_x, lo_y, hi_x, hi_y, step_std, kinds, p_miss, sigma, alt, circular,
                     poses, corners, d_cell, d_det, d_noise, d_walk, d_jitter, k_use, pad,
                     bpad):
     """Expected filtered entropy at each step of the horizon, per candidate (Eq. 3, 14-15;
@@ -780,7 +870,9 @@ def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area
 
     commons (T, sy, sx), whole (T,), tables (T, sy + 1, sx + 1): the decision's predicted
     prior on its crop (cell centres xs_c (sx,), ys_c (sy,), south-west corner x0c, y0c [m]).
-    w (2r + 1,) the walk's kernel; lo/hi the area's corners [m]; step_std the walk's std per
+    w (2r + 1,) the walk's kernel; pre, post (sy, sx) its street weights on the crop (Eq. 28
+    on streets, the sampled targets walking on the streets too, :func:`_road_step`; (0, 0)
+    arrays for a free walk); lo/hi the area's corners [m]; step_std the walk's std per
     step [m]. Per sensor j (M,): kinds (0 bearing, 1 range), p_miss, sigma, alt, circular.
     poses (M, C, T, 3), corners (M, C, T, 4, 2). Draws: d_cell (T, K), d_det and d_noise
     (T, T, K, M), d_walk (T, T, K, 2), d_jitter (T, K, 2); k_use (T,) samples per
@@ -792,6 +884,7 @@ def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area
     t_steps = poses.shape[2]
     sy, sx = commons.shape[1], commons.shape[2]
     r = w.size // 2
+    road = pre.shape[0] > 0 and r > 0
     k_max = d_cell.shape[1]
     out = np.zeros((n_cand, t_steps))
     # --- window sizes of every candidate (scratch is sized once for the largest) -------------
@@ -867,8 +960,12 @@ def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area
             binfo[b, 6] = 0
         for t in range(t_steps):
             if t > 0 and d0 < d1 and d2 < d3:
+                if road:
+                    _scale_box(delta, pre, oy, ox, d0, d1, d2, d3)
                 d0, d1, d2, d3 = _predict_box(delta, dnew, dtmp, ext, d0, d1, d2, d3, wy, wx,
                                               w)
+                if road:
+                    _scale_box(dnew, post, oy, ox, d0, d1, d2, d3)
                 for i in range(d0, d1):
                     for e in range(d2, d3):
                         delta[i, e] = dnew[i, e]
@@ -928,12 +1025,18 @@ def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area
                     continue
                 t0 = binfo[b, 0]
                 for k in range(binfo[b, 1]):
-                    bpos[b, k, 0] = _reflect_into(bpos[b, k, 0] + step_std * d_walk[t0, t, k, 0],
-                                                  lo_x, hi_x)
-                    bpos[b, k, 1] = _reflect_into(bpos[b, k, 1] + step_std * d_walk[t0, t, k, 1],
-                                                  lo_y, hi_y)
+                    if road:
+                        bpos[b, k, 0], bpos[b, k, 1] = _road_step(
+                            bpos[b, k, 0], bpos[b, k, 1], d_walk[t0, t, k, 0],
+                            d_walk[t0, t, k, 1], post, w, x0c, y0c, cell)
+                    else:
+                        bpos[b, k, 0] = _reflect_into(
+                            bpos[b, k, 0] + step_std * d_walk[t0, t, k, 0], lo_x, hi_x)
+                        bpos[b, k, 1] = _reflect_into(
+                            bpos[b, k, 1] + step_std * d_walk[t0, t, k, 1], lo_y, hi_y)
                     out[c, t] += _branch_step(b, k, t, t0, t0 == t, bel, bscale, pred, btmp,
-                                              ext, zero, sup, bpos, bdet, binfo, w, pdw, muw,
+                                              ext, zero, sup, bpos, bdet, binfo, w, road, pre,
+                                              post, oy, ox, pdw, muw,
                                               fbox, kinds, p_miss, sigma, alt, circular, poses,
                                               corners, c,
                                               d_det, d_noise, zlist, dlist, row, log_area,
@@ -994,8 +1097,8 @@ def horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area
                         else:
                             bdet[b, k, j] = False
                     out[c, t] += _branch_step(b, k, t, t, t == t, bel, bscale, pred, btmp, ext,
-                                              zero, sup,
-                                              bpos, bdet, binfo, w, pdw, muw, fbox, kinds,
+                                              zero, sup, bpos, bdet, binfo, w, road, pre, post,
+                                              oy, ox, pdw, muw, fbox, kinds,
                                               p_miss, sigma, alt, circular, poses, corners, c,
                                               d_det, d_noise, zlist, dlist, row, log_area,
                                               bweight, qm)
@@ -1052,8 +1155,9 @@ def _footprint_field(pdw, muw, fbox, t, j, corners, poses, c, kind, alt, pd_j, x
 
 @njit(**_HELPER)
 def _branch_step(b, k, t, t0, first, bel, bscale, pred, btmp, ext, zero, sup, bpos, bdet,
-                 binfo, w, pdw, muw, fbox, kinds, p_miss, sigma, alt, circular, poses, corners,
-                 c, d_det, d_noise, zlist, dlist, row, log_area, bweight, qm):
+                 binfo, w, road, pre, post, oy, ox, pdw, muw, fbox, kinds, p_miss, sigma, alt,
+                 circular, poses, corners, c, d_det, d_noise, zlist, dlist, row, log_area,
+                 bweight, qm):
     """One sample of branch b at step t: the predicted belief (its window copy of the ∅
     branch at the first detection), every sensor's observation of the sampled target, the
     posterior (Eq. 27-29); returns ``weight * H / K`` for ``out[c, t]``.
@@ -1062,7 +1166,10 @@ def _branch_step(b, k, t, t0, first, bel, bscale, pred, btmp, ext, zero, sup, bp
     prediction), and its entropy is ``-sum q log q / Z + log Z + log A``: the same numbers
     as normalising first, up to round-off, in one pass less. The prediction, the
     likelihoods and the sums are fused row by row over the cells that can be non-zero:
-    the predicted support, cut to every detecting sensor's footprint."""
+    the predicted support, cut to every detecting sensor's footprint. On streets (``road``)
+    the belief is weighted by ``pre`` before the prediction (in place: it is overwritten by
+    the posterior) and each predicted row by ``post``, on the branch window at crop cell
+    (oy + by0, ox + bx0)."""
     n_sens = pdw.shape[1]
     by0, bx0, by_n, bx_n = binfo[b, 2], binfo[b, 3], binfo[b, 4], binfo[b, 5]
     kb = binfo[b, 1]
@@ -1111,6 +1218,9 @@ def _branch_step(b, k, t, t0, first, bel, bscale, pred, btmp, ext, zero, sup, bp
     acc = 0.0
     pf = pred.reshape(-1)
     p_stride = pred.shape[1]
+    gy, gx = oy + by0, ox + bx0      # the branch window's first crop cell
+    if road and not first:
+        _scale_box(belief, pre, gy, gx, s0, s1, s2, s3)
     if r0 < r1 and c0 < c1:
         if not first:   # the prediction along x of the rows the support holds
             if r == 0:
@@ -1137,6 +1247,10 @@ def _branch_step(b, k, t, t0, first, bel, bscale, pred, btmp, ext, zero, sup, bp
                     pred[i, e] = btmp[i, e] if s0 <= i < s1 else 0.0
             else:
                 _col_row(btmp, i, c0, c1, by_n, w, pf, i * p_stride + c0)
+                if road:
+                    prow = post[gy + i]
+                    for e in range(unc):
+                        pf[pb + e] = pf[pb + e] * prow[gx + c0 + e]
             for j in range(n_sens):
                 fb = _U(((t * n_sens + j) * wy_m + wi) * wx_m + bx0 + c0)
                 if dlist[j]:
@@ -1187,6 +1301,8 @@ def _branch_step(b, k, t, t0, first, bel, bscale, pred, btmp, ext, zero, sup, bp
         else:
             _row_pass(belief, s0, s1, s2, s3, bx_n, by_n, w, btmp, ext, q2, q3, bscale[b, k])
             _col_pass(btmp, q0, q1, q2, q3, by_n, w, pred)
+            if road:
+                _scale_box(pred, post, gy, gx, q0, q1, q2, q3)
         r0, r1, c0, c1, h = _branch_log_space(t, belief, pred, by0, bx0, by_n, bx_n, pdw,
                                               muw, sigma, circular, zlist, dlist, log_area,
                                               q0, q1, q2, q3)
@@ -1761,12 +1877,13 @@ def _warm_group(group: int) -> None:
     mass[:, 1:, 1:] = p.cumsum(0).cumsum(1)
     if "predict" in names:
         predict(p, w)
+        predict_road(p, w, p, p)
         entropy(p, 0.0)
         cell_likelihood_box(0, 0.1, 0.05, 100.0, True, 0.3, np.array([2.0, 2.0, 0.0]), sq,
                             xs, xs, 1.0, 2)
         track(np.array([3.0, 3.0, 0.0]), np.zeros((2, 2)), 1.0, 1.0, 0.2, 9.81, 2.0, 0.7)
         nearest_max_cell(p, 1.0, 1.0, xs, xs, 1e-9)
-        build_prior(p, w, 2)
+        build_prior(p, w, np.zeros((0, 0)), np.zeros((0, 0)), 2)
         max_box_sum(mass[0], 2, 2)
         horizon_bound(commons, xs, xs, 0.0, 0.0, 1.0, poses, corners, corners[:1], 0, 0.1,
                       0.05, 100.0, np.array([1.0, 0.5]), 16, 0.1)
@@ -1775,7 +1892,8 @@ def _warm_group(group: int) -> None:
         reach_weights(np.ascontiguousarray(poses[:, -1]), xs, xs, 20.0, 2.0, 30.0)
     if "horizon_entropy" in names:
         one = np.ones(1)
-        horizon_entropy(commons, whole, tables, xs, xs, 0.0, 0.0, 1.0, 0.0, w, 0.0, 0.0, 6.0,
+        horizon_entropy(commons, whole, tables, xs, xs, 0.0, 0.0, 1.0, 0.0, w, np.zeros((0, 0)),
+                        np.zeros((0, 0)), 0.0, 0.0, 6.0,
                         6.0, 0.5, np.zeros(1, np.int64), one * 0.1, one * 0.05, one * 100.0,
                         np.ones(1, np.bool_), poses[None], corners[None], np.full((2, 1), 0.5),
                         np.full((2, 2, 1, 1), 0.5), np.zeros((2, 2, 1, 1)),
