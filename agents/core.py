@@ -22,14 +22,14 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.filter import BoxLikelihood, GridFilter, cell_likelihood_box
+from agents.filter import BoxLikelihood, GridFilter, cell_likelihood_box, filter_motion
 from agents.planner import Decision, RecedingHorizonPlanner
 from agents.strategies.base import CooperationStrategy
 from comms.messages import Control, Likelihood, Observation, Plan, SensorSpec
 from world.footprint import footprint_corners
 from world.scenario import Scenario
 from world.sensors import sensor_from_spec
-from world.target import RandomWalk, prior_belief
+from world.target import prior_belief
 
 __all__ = ["AgentCore"]
 
@@ -48,7 +48,7 @@ class AgentCore:
         self.planner = RecedingHorizonPlanner.from_scenario(scenario, sensor=sensor, spec=spec,
                                                             agent=agent)
         self.grid = self.planner.grid
-        self.filter = GridFilter(self.grid, RandomWalk(scenario.target.q), self.initial_belief())
+        self.filter = GridFilter(self.grid, filter_motion(scenario), self.initial_belief())
         self.predictions_enabled = predictions
         self.pose: NDArray | None = None
         self.step = 0

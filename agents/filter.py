@@ -22,6 +22,7 @@ from scipy.ndimage import convolve1d
 from agents import kernels
 from agents.grid import Grid
 from world.sensors import BearingSensor, RangeSensor
+from world.streets import street_mask
 from world.target import MotionModel, RandomWalk
 
 __all__ = [
@@ -34,6 +35,7 @@ __all__ = [
     "cell_likelihood_box",
     "covariance",
     "entropy",
+    "filter_motion",
     "map_cell",
     "mass_in",
     "mean",
@@ -402,6 +404,17 @@ class RoadWalk:
 
     q: float
     mask: NDArray[np.float64]
+
+
+def filter_motion(scenario) -> RandomWalk | RoadWalk:
+    """The motion model the agents' filter and planner apply in a scenario: on streets
+    (``target.model = "streets"``) the random walk of variance ``target.q`` confined to the
+    street map's cells (:func:`world.streets.street_mask`), unless ``target.filter_model =
+    "random_walk"`` has them assume the free walk; else the free walk."""
+    t = scenario.target
+    if t.model == "streets" and t.filter_model == "truth":
+        return RoadWalk(t.q, street_mask(scenario))
+    return RandomWalk(t.q)
 
 
 def motion_weights(motion: MotionModel | RoadWalk,

@@ -50,7 +50,7 @@ from scipy.ndimage import uniform_filter
 from agents import kernels
 from agents.bound import coupling_weights, horizon_bound
 from agents.estimator import HorizonEstimator, StratifiedEstimator
-from agents.filter import random_walk_kernel
+from agents.filter import RoadWeights, filter_motion, motion_weights, predict
 from agents.grid import Grid
 from agents.horizon import Draws, PredictedPrior, SensorTrack
 from agents.strategies.registry import COUPLINGS
@@ -182,9 +182,11 @@ class RecedingHorizonPlanner:
 
     def __init__(self, grid: Grid, kernel: NDArray, sensor: Sensor, spec: SensorSpec,
                  uav: UAVParams, world: WorldParams, params: PlannerParams,
-                 estimator: HorizonEstimator | None = None) -> None:
+                 estimator: HorizonEstimator | None = None,
+                 road: RoadWeights | None = None) -> None:
         self.grid = grid
         self.kernel = np.ascontiguousarray(kernel, dtype=float)
+        self.road = road if self.kernel.size > 1 else None   # street weights (Eq. 28 on streets)
         self.sensor = sensor
         self.spec = spec
         self.uav = uav
@@ -201,16 +203,18 @@ class RecedingHorizonPlanner:
                       kernel: NDArray | None = None, sensor: Sensor | None = None,
                       spec: SensorSpec | None = None, agent: int = 0) -> RecedingHorizonPlanner:
         """The planner of agent ``agent`` of ``scenario``: the one way a planner is built from
-        a scenario (its grid, the target's random-walk kernel, Eq. 28, the agent's sensor and
-        platform); ``params``, ``kernel``, ``sensor`` and ``spec`` replace the scenario's
-        where given."""
+        a scenario (its grid, the motion model the filter applies, Eq. 28, on streets or not
+        (:func:`agents.filter.filter_motion`), the agent's sensor and platform); ``params``,
+        ``kernel`` (a free walk's), ``sensor`` and ``spec`` replace the scenario's where
+        given."""
         grid = Grid.from_params(scenario.grid)
+        road = None
         if kernel is None:
-            kernel = random_walk_kernel(scenario.target.q, grid.cell)
+            kernel, road = motion_weights(filter_motion(scenario), grid)
         planner = cls(grid, kernel, make_sensor(scenario, agent) if sensor is None else sensor,
                       sensor_spec(scenario, agent) if spec is None else spec,
                       scenario.platform(agent), scenario.world,
-                      scenario.planner if params is None else params)
+                      scenario.planner if params is None else params, road=road)
         planner.fastest = max(scenario.platform(j).speed for j in range(scenario.team.agents))
         return planner
 
@@ -249,8 +253,18 @@ class RecedingHorizonPlanner:
         place)."""
         if self._prior is None or self._prior[0] is not belief:
             self._prior = (belief, PredictedPrior.build(self.grid, belief, self.kernel,
-                                                        self.steps))
+                                                        self.steps, road=self.road))
         return self._prior[1]
+
+    def predict(self, belief: NDArray) -> NDArray:
+        """``belief`` (ny, nx) predicted one step with the filter's motion model (Eq. 28, on
+        the streets when the planner has them; compiled)."""
+        b = kernels.as_input(belief)
+        if self.kernel.size == 1:
+            return predict(b, self.kernel)
+        if self.road is None:
+            return kernels.predict(b, self.kernel)
+        return kernels.predict_road(b, self.kernel, *self.road.arrays())
 
     def candidates(self, pose: NDArray, belief: NDArray,
                    previous: NDArray | None) -> NDArray:

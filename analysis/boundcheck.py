@@ -95,7 +95,7 @@ def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
     rows = []
     for line in lines[:-1:max(1, every)]:
         k = line["step"] + 1
-        prior = predict(beliefs[k - 1], planner.kernel)
+        prior = predict(beliefs[k - 1], planner.kernel, planner.road)
         poses = [np.array(p) for p in lines[k]["poses"]]
         # each solution is its strategy's rounds; every decision is warm-started from the
         # agent's plan in the solution before, with the same generator
@@ -109,7 +109,8 @@ def bound_check(run_dir: str | Path, rounds: int = 2, every: int = 1) -> dict:
         # from the greedy plans (held as the plans of the step before)
         full = solve(make_strategy("full", "joint", max_rounds=rounds),
                      held={j: dataclasses.replace(p, step=k - 1) for j, p in enumerate(greedy)})
-        pp = PredictedPrior.build(planner.grid, prior, planner.kernel, planner.steps)
+        pp = PredictedPrior.build(planner.grid, prior, planner.kernel, planner.steps,
+                                  road=planner.road)
         draws = planner.draws(rng, 1, planner.params.prediction_samples)["team"]
         own_draws = planner.draws(rng, 0, planner.params.prediction_samples)["own"]
         t_ind, t_greedy, t_full = ([planners[j].track(poses[j], ds[j].controls[None])

@@ -150,7 +150,18 @@ _ADDED = {("planner", "outside_cost"): lambda v: v == 0.0,
           ("faults", "cut_a"): lambda v: v == -1, ("faults", "cut_b"): lambda v: v == -1,
           ("faults", "cut_at"): lambda v: v == 1, ("faults", "cut_steps"): lambda v: v == 10,
           ("faults", None): lambda v: v["agent"] < 0 and "cut_a" not in v,
-          ("team", "members"): lambda v: not v}
+          ("team", "members"): lambda v: not v,
+          ("target", "filter_model"): lambda v: v == "truth",
+          ("target", "street_spacing"): lambda v: v == 200.0,
+          ("target", "street_width"): lambda v: v == 10.0,
+          ("target", "speed"): lambda v: v == 5.0, ("target", "speed_std"): lambda v: v == 1.0,
+          ("target", "turn_straight"): lambda v: v == 0.5,
+          ("target", "turn_left"): lambda v: v == 0.2,
+          ("target", "turn_right"): lambda v: v == 0.2,
+          ("target", "turn_back"): lambda v: v == 0.1,
+          ("target", "stop_prob"): lambda v: v == 0.01,
+          ("target", "stop_time"): lambda v: v == 20.0,
+          ("target", "streets"): lambda v: not v}
 
 
 def config_hash(scenario: Scenario) -> str:

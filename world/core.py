@@ -3,8 +3,8 @@
 ``reset(seed)`` returns each agent's start pose; ``step(controls)`` takes every agent's turn
 rate u_k, sets the rolls (Eq. 25), computes the footprints at the current poses, samples each
 sensor's observation z_k of the true target (Eq. 26), then advances the UAVs (Eq. 24) and the
-target (random walk) to step k + 1, and returns the observations. The truth never leaves the
-core except through :meth:`truth`, for logging.
+target (a random walk, or a vehicle on streets) to step k + 1, and returns the observations.
+The truth never leaves the core except through :meth:`truth`, for logging.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from world.footprint import view_footprints
 from world.kinematics import step_pose
 from world.scenario import Scenario
 from world.sensors import Sensor, sensor_from_spec
+from world.streets import street_mask, street_target
 from world.target import RandomWalk, draw_from_prior, prior_belief
 
 __all__ = ["RunSeeds", "WorldCore", "make_sensor", "sensor_spec", "start_poses",
@@ -116,6 +117,8 @@ class WorldCore:
         self.sensors = [make_sensor(scenario, j) for j in range(self.n_agents)]
         self.speeds = team_speeds(scenario)
         self.motion = RandomWalk(scenario.target.q)
+        # a vehicle on the street map (target.model = "streets"), else the random walk
+        self.vehicle = street_target(scenario) if scenario.target.model == "streets" else None
         g = scenario.grid
         self.lo = np.array([g.x0, g.y0])
         self.hi = np.array([g.x0 + g.width, g.y0 + g.height])
@@ -137,10 +140,17 @@ class WorldCore:
             g = self.scenario.grid
             xs = g.x0 + (np.arange(g.nx) + 0.5) * g.cell
             ys = g.y0 + (np.arange(g.ny) + 0.5) * g.cell
-            self.target = draw_from_prior(prior_belief(t, xs, ys), g.x0, g.y0, g.cell,
-                                          self._target_rng)
+            prior = prior_belief(t, xs, ys)
+            if self.vehicle is not None:       # the agents' prior is cut to the streets
+                prior = prior * street_mask(self.scenario)
+            self.target = draw_from_prior(prior, g.x0, g.y0, g.cell, self._target_rng)
+        elif self.vehicle is not None:         # uniformly along the streets
+            edge, along = self.vehicle.network.sample(self._target_rng)
+            self.target = self.vehicle.network.point(edge, along)
         else:
             self.target = self.lo + (self.hi - self.lo) * self._target_rng.random(2)
+        if self.vehicle is not None:           # on the nearest street, heading either way
+            self.target = self.vehicle.reset(self.target, self._target_rng)
         self.poses = start_poses(self.scenario)
         self.step_index = 0
         return {j: self.poses[j].copy() for j in range(self.n_agents)}
@@ -171,7 +181,10 @@ class WorldCore:
             obs[j] = Observation(step=self.step_index, agent=j, pose=self.poses[j].copy(),
                                  roll=float(roll[j]), z=z, next_pose=nxt[j].copy())
         self.poses = nxt
-        self.target = self.motion.sample(self.target, self._target_rng, self.lo, self.hi)
+        if self.vehicle is not None:
+            self.target = self.vehicle.step(self._target_rng)
+        else:
+            self.target = self.motion.sample(self.target, self._target_rng, self.lo, self.hi)
         self.step_index += 1
         return obs
 

@@ -34,6 +34,7 @@ __all__ = [
     "RunParams",
     "Scenario",
     "SensorParams",
+    "StreetParams",
     "TargetParams",
     "TeamParams",
     "UAVParams",
@@ -219,12 +220,56 @@ class SensorParams(_Section):
 
 
 @dataclass(frozen=True)
+class StreetParams(_Section):
+    """One straight street of the map (``[[target.streets]]``, its centre line from
+    (x0, y0) to (x1, y1)); streets are joined wherever they cross or touch."""
+
+    _path: typing.ClassVar[str] = "target.streets"
+    x0: float = _f(0.0, "m", "x of one end of the centre line")
+    y0: float = _f(0.0, "m", "y of one end of the centre line")
+    x1: float = _f(0.0, "m", "x of the other end")
+    y1: float = _f(0.0, "m", "y of the other end")
+
+    def _check(self) -> None:
+        if math.hypot(self.x1 - self.x0, self.y1 - self.y0) <= 1e-6:
+            raise ConfigError(f"target.streets.x1, y1 = ({self.x1!r}, {self.y1!r}) m: the "
+                              f"street from ({self.x0!r}, {self.y0!r}) m has no length")
+
+
+@dataclass(frozen=True)
 class TargetParams(_Section):
-    """Target motion model."""
+    """Target motion model: the truth's, and the one the agents' filter assumes."""
 
     _path: typing.ClassVar[str] = "target"
-    model: str = _f("random_walk", "", "motion model", choices=("random_walk",))
-    q: float = _f(10.0, "m^2", "random-walk variance per step per axis", lo=0.0)
+    model: str = _f("random_walk", "", "the true motion: a Gaussian random walk, or a vehicle "
+                    "driving on a street map (the [[target.streets]], or a grid of streets)",
+                    choices=("random_walk", "streets"))
+    filter_model: str = _f("truth", "", "the motion the agents' filter and planner assume: "
+                           "the truth's (streets: the random walk confined to the streets), or "
+                           "the free random walk whatever the truth", choices=("truth",
+                                                                                "random_walk"))
+    q: float = _f(10.0, "m^2", "random-walk variance per step per axis (the filter's, on "
+                  "streets too)", lo=0.0)
+    street_spacing: float = _f(200.0, "m", "streets: without [[target.streets]], streets run "
+                               "east-west and north-south this far apart, the first half of "
+                               "it in from the west and south edges", lo=0.0, lo_open=True)
+    street_width: float = _f(10.0, "m", "streets: width of every street", lo=0.0,
+                             lo_open=True)
+    speed: float = _f(5.0, "m/s", "streets: the vehicle's mean speed", lo=0.0, hi=100.0)
+    speed_std: float = _f(1.0, "m/s", "streets: std of its speed, drawn afresh each step",
+                          lo=0.0)
+    turn_straight: float = _f(0.5, "", "streets: at a crossing, P(straight on), renormalised "
+                              "over the ways the crossing has", lo=0.0, hi=1.0)
+    turn_left: float = _f(0.2, "", "streets: at a crossing, P(turn left)", lo=0.0, hi=1.0)
+    turn_right: float = _f(0.2, "", "streets: at a crossing, P(turn right)", lo=0.0, hi=1.0)
+    turn_back: float = _f(0.1, "", "streets: at a crossing, P(U-turn); at a dead end it "
+                          "always turns back", lo=0.0, hi=1.0)
+    stop_prob: float = _f(0.01, "", "streets: probability per step that a moving vehicle "
+                          "stops", lo=0.0, hi=1.0)
+    stop_time: float = _f(20.0, "s", "streets: mean duration of a stop", lo=0.0)
+    streets: tuple[StreetParams, ...] = field(
+        default=(), metadata={"doc": "streets: the street map ([[target.streets]], centre "
+                              "lines); none: the grid of target.street_spacing"})
     start: str = _f("random", "", "initial position: drawn uniformly in the area, fixed, or "
                     "drawn from the agents' prior (cell by its probability, then uniformly in it)",
                     choices=("random", "fixed", "prior"))
@@ -241,6 +286,15 @@ class TargetParams(_Section):
     prior_spread: float = _f(300.0, "m", "prior = hypotheses: distance of the three Gaussians' "
                              "centres from the last known position, at 90, 210 and 330 degrees",
                              lo=0.0)
+
+    def _check(self) -> None:
+        turns = (self.turn_straight, self.turn_left, self.turn_right, self.turn_back)
+        if abs(sum(turns) - 1.0) > 1e-9:
+            raise ConfigError(f"target.turn_straight + turn_left + turn_right + turn_back = "
+                              f"{sum(turns)!r}: the four turn probabilities must sum to 1")
+        if self.model != "streets" and self.streets:
+            raise ConfigError(f"target.streets: {len(self.streets)} streets mean nothing with "
+                              f"target.model = {self.model!r} (set target.model = 'streets')")
 
 
 @dataclass(frozen=True)
@@ -477,6 +531,25 @@ class Scenario:
         return MemberParams(kind=s.kind, p_miss=s.p_miss, sigma=s.sigma, fov=u.fov,
                             altitude=u.altitude, speed=u.speed)
 
+    def _check_streets(self) -> None:
+        """The street map lies in the area and has a street (target.model = 'streets')."""
+        g, t = self.grid, self.target
+        x1, y1 = g.x0 + g.width, g.y0 + g.height
+        for j, st in enumerate(t.streets):
+            for x, y in ((st.x0, st.y0), (st.x1, st.y1)):
+                if not (g.x0 <= x <= x1 and g.y0 <= y <= y1):
+                    raise ConfigError(f"target.streets[{j}]: the end ({x!r}, {y!r}) m lies "
+                                      f"outside the area [{g.x0:g}, {x1:g}] x [{g.y0:g}, "
+                                      f"{y1:g}]")
+        if not t.streets and t.street_spacing / 2 >= min(g.width, g.height):
+            raise ConfigError(f"target.street_spacing = {t.street_spacing!r} m: no street of "
+                              f"the grid fits in the area ({g.width:g} m x {g.height:g} m); "
+                              f"give a smaller spacing or [[target.streets]]")
+        if t.street_width < g.cell / 4:
+            raise ConfigError(f"target.street_width = {t.street_width!r} m: must be at least "
+                              f"a quarter of grid.cell = {g.cell!r} m, or the filter's street "
+                              f"cells miss the street")
+
     def __post_init__(self) -> None:
         _check_value("seed", self.seed, int, {"lo": 0, "hi": 2**63 - 1})
         # The footprint is bounded only if the tilted pyramid stays below the horizon:
@@ -491,6 +564,8 @@ class Scenario:
             raise ConfigError(f"target.prior_x, target.prior_y = ({t.prior_x!r}, {t.prior_y!r})"
                               f" m: the last known position must lie in the area "
                               f"[{g.x0:g}, {g.x0 + g.width:g}] x [{g.y0:g}, {g.y0 + g.height:g}]")
+        if t.model == "streets":
+            self._check_streets()
         if self.faults.agent >= self.team.agents:
             raise ConfigError(f"faults.agent = {self.faults.agent!r}: must be -1 (no fault) or "
                               f"an agent of the team, 0 .. {self.team.agents - 1}")

@@ -22,7 +22,6 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from agents import kernels
 from agents.bound import coupling_weights, horizon_bound
 from agents.horizon import PredictedPrior
 from agents.strategies.greedy import GreedySequential
@@ -107,8 +106,8 @@ class AdaptiveCooperation(GreedySequential):
         controls = core.own_plan.controls
         shifted = np.r_[controls[1:], controls[-1:]]
         track = p.track(next_pose, shifted[None])
-        ahead = kernels.predict(kernels.as_input(core.filter.belief), p.kernel)
-        prior = PredictedPrior.build(core.grid, ahead, p.kernel, p.steps)
+        ahead = p.predict(core.filter.belief)
+        prior = PredictedPrior.build(core.grid, ahead, p.kernel, p.steps, road=p.road)
         w = coupling_weights(p.steps, p.params.coupling_extension)
         out = []
         for i in later:

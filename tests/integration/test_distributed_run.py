@@ -176,3 +176,20 @@ def test_a_mixed_team_over_zenoh_gives_the_memory_run(tmp_path):
     run_team(sc, tmp_path / "memory")
     mem = (tmp_path / "memory" / "steps.jsonl").read_bytes()
     assert mem and (tmp_path / "zenoh" / "steps.jsonl").read_bytes() == mem
+
+
+def test_a_vehicle_on_streets_over_zenoh_gives_the_memory_run(tmp_path):
+    """A target driving a street map (target.model = 'streets', two crossing streets given
+    as [[target.streets]]), the agents filtering and planning on the streets, over lossy
+    links: the agent processes write exactly the in-process run's steps.jsonl."""
+    sc = _scenario(**{**LOSSY, "run.steps": 6, "target.model": "streets", "target.q": 25.0,
+                      "target.streets": [{"x0": 0.0, "y0": 150.0, "x1": 300.0, "y1": 150.0},
+                                         {"x0": 150.0, "y0": 0.0, "x1": 150.0, "y1": 300.0}]})
+    code, _, printed = _distributed(sc, tmp_path / "zenoh")
+    assert code == 0, "\n".join(printed) + "\n" + _logs(tmp_path / "zenoh")
+    run_team(sc, tmp_path / "memory")
+    mem = (tmp_path / "memory" / "steps.jsonl").read_bytes()
+    assert mem and (tmp_path / "zenoh" / "steps.jsonl").read_bytes() == mem
+    for line in mem.decode().splitlines():
+        x, y = json.loads(line)["target"]
+        assert min(abs(x - 150.0), abs(y - 150.0)) < 1e-9      # on a centre line

@@ -339,3 +339,44 @@ def test_every_shipped_scenario_loads(path):
     assert scenario_from_dict(tomllib.loads(dump_scenario(s))) == s
     if path.stem == "mixed":
         assert [m.kind for m in s.team.members] == ["bearing", "range"]
+
+
+# --- targets on streets ---------------------------------------------------------------------
+
+STREETS = {"model": "streets",
+           "streets": [{"x0": 0.0, "y0": 100.0, "x1": 1000.0, "y1": 100.0},
+                       {"x0": 500.0, "y0": 0.0, "x1": 500.0, "y1": 1000.0}]}
+
+
+def test_a_street_map_round_trips_and_keeps_old_hashes():
+    """[[target.streets]] dump and load back equal; a scenario that leaves every street
+    field at its default hashes as before the fields existed (its studies resume)."""
+    from analysis.study import config_hash
+
+    s = scenario_from_dict({"target": {**STREETS, "speed": 8.0, "turn_back": 0.0,
+                                       "turn_straight": 0.6}})
+    assert scenario_from_dict(tomllib.loads(dump_scenario(s))) == s
+    assert "[[target.streets]]" in dump_scenario(s)
+    assert [(st.x0, st.y1) for st in s.target.streets] == [(0.0, 100.0), (500.0, 1000.0)]
+    assert config_hash(Scenario()) == "bfd2014c92af"     # the hash before streets existed
+    assert config_hash(s) != config_hash(Scenario())
+
+
+@pytest.mark.parametrize(("target", "needles"), [
+    ({"turn_left": 0.5}, ["turn_straight + turn_left", "1.3", "sum to 1"]),
+    ({"streets": STREETS["streets"]}, ["target.streets", "target.model = 'random_walk'"]),
+    ({"model": "streets", "streets": [{"x0": 1.0, "x1": 1.0}]},
+     ["target.streets[0].x1", "no length"]),
+    ({"model": "streets", "streets": [{"x0": 0.0, "x1": 1200.0}]},
+     ["target.streets[0]", "(1200.0, 0.0)", "outside the area"]),
+    ({"model": "streets", "street_spacing": 2500.0}, ["target.street_spacing", "2500.0",
+                                                      "no street"]),
+    ({"model": "streets", "street_width": 1.0}, ["target.street_width", "1.0", "grid.cell"]),
+    ({"filter_model": "kalman"}, ["target.filter_model", "'kalman'", "'truth'"]),
+    ({"model": "streets", "speed": -1.0}, ["target.speed", "-1.0"]),
+], ids=["turns-sum", "streets-without-model", "no-length", "outside", "spacing", "width",
+        "filter-model", "speed"])
+def test_bad_street_values_name_the_field(target, needles):
+    with pytest.raises(ConfigError) as err:
+        scenario_from_dict({"target": target})
+    assert all(n in str(err.value) for n in needles), str(err.value)
