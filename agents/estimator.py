@@ -37,10 +37,15 @@ own footprints), so a candidate's cost is a pure function of the predicted prior
 and the draws, whatever else shares its batch: the planner may evaluate candidates in any
 grouping, or ahead of time, and get the same numbers.
 
+On streets (``prior.road``, :class:`agents.filter.RoadWeights`) every prediction is the
+street-constrained one (Eq. 28 on streets) and the sampled targets walk the same transition
+from cell to cell (:func:`road_step`), in the estimators and the reference alike.
+
 All return the per-step expected entropies ``(C, N + 1)``; ``J`` is their sum. In all the
-true target moves continuously; the stratified estimator draws its cell at the first
-detection from the grid belief and its place in the cell uniformly (detection is decided at
-the cell centre, where the grid's p_detect is defined).
+true target moves continuously (on streets: from cell to cell, uniformly inside each); the
+stratified estimator draws its cell at the first detection from the grid belief and its
+place in the cell uniformly (detection is decided at the cell centre, where the grid's
+p_detect is defined).
 """
 
 from __future__ import annotations

@@ -6,6 +6,7 @@ Subcommands:
   world / agent                the process shells that `run` starts
   figures coupling --out DIR   the paper's Fig. 4 and 5 (I and Î for two scalar sensors)
   figures planner --out DIR    Fig. 1, 3, 6-8 and the prediction-accuracy table
+  figures streets --out DIR    a belief spreading along the streets vs the true vehicles
   bench filter [--json FILE]   speed of the grid filter step
   bench planner [--json FILE]  time per plan decision by horizon, speed-up, memory
   bench comms | run | study    comms layer vs raw Zenoh; whole runs; study throughput
@@ -306,6 +307,35 @@ def _cmd_figures_planner(args: argparse.Namespace) -> int:
     return 0
 
 
+_STREETS = Path(__file__).resolve().parents[1] / "scenarios" / "streets.toml"
+
+
+def _cmd_figures_streets(args: argparse.Namespace) -> int:
+    from analysis.street_figures import write_street_figures
+
+    if args.wide_q < 0:
+        raise ConfigError(f"--wide-q = {args.wide_q!r} m^2: must be >= 0 (0: no wider walk)")
+    if args.filter_seeds < 0:
+        raise ConfigError(f"--filter-seeds = {args.filter_seeds!r}: must be >= 0")
+    res = write_street_figures(load_scenario(args.scenario), args.out, vehicles=args.vehicles,
+                               wide_q=args.wide_q or None)
+    print(f"{'t [s]':>6} " + " ".join(f"{name + ' in 95 %':>24}" for name in res["scores"]))
+    for i, t in enumerate(res["times"]):
+        print(f"{t * res['dt']:6g} " + " ".join(f"{100 * sc['in_95'][i]:23.1f}%"
+                                               for sc in res["scores"].values()))
+    print(f"wrote {args.out / 'streets_spread.png'} and streets_spread.json")
+    if args.filter_seeds:
+        import json
+
+        from analysis.street_filters import compare_filters, format_table
+
+        result = compare_filters(load_scenario(args.scenario), seeds=range(args.filter_seeds))
+        print(format_table(result))
+        (args.out / "street_filters.json").write_text(json.dumps(result, indent=1) + "\n")
+        print(f"wrote {args.out / 'street_filters.json'}")
+    return 0
+
+
 # bench name -> (function, table formatter, keyword arguments from the options)
 _BENCHES = {
     "filter": ("bench_filter", "format_filter_table",
@@ -434,6 +464,22 @@ def _add_figures(sub) -> None:
     planner.add_argument("--steps", type=_positive_int, default=40,
                          help="steps of each Fig. 6-8 run (default: 40)")
     planner.set_defaults(func=_cmd_figures_planner)
+    streets = fsub.add_parser("streets", help="a belief spreading along the streets after a "
+                              "sighting, against the true vehicles (streets_spread.png)")
+    streets.add_argument("--scenario", type=Path, default=_STREETS,
+                         help="the street scenario (default: scenarios/streets.toml)")
+    streets.add_argument("--out", type=Path, default=Path("results/streets"),
+                         help="output directory (default: results/streets)")
+    streets.add_argument("--vehicles", type=_positive_int, default=2000,
+                         help="simulated true vehicles (default: 2000)")
+    streets.add_argument("--wide-q", type=float, default=400.0,
+                         help="variance per step [m^2] of the wider walk on the streets "
+                         "shown too (default: 400; 0: leave it out)")
+    streets.add_argument("--filter-seeds", type=int, default=0, metavar="N",
+                         help="also replay N seeds of team runs through the street filter, "
+                         "the free walk and a particle filter of the true vehicle model "
+                         "(street_filters.json; about 12 s a seed; default: 0, skip)")
+    streets.set_defaults(func=_cmd_figures_streets)
 
 
 def _add_scenario_options(cmd) -> None:

@@ -3,11 +3,12 @@
 A run is a function of its config and seed, so the replay re-runs ``RUN/config.toml`` in
 memory (same code, same seeds: the same run, which it checks step by step against
 ``RUN/steps.jsonl``) and draws, per step, agent 0's belief as a heat map, the UAV tracks and
-footprints, the target, and the team messages in flight at mid-step (sent, not yet delivered:
-a line from where the sender was to where the receiver was, dashed for plans, solid for
-likelihoods) and the ones the links lost that step (a red cross at the sender).
-:func:`replay_figure` gives one frame as a ``matplotlib.figure.Figure``. Figures are built
-without pyplot, so the caller's backend is left alone.
+footprints, the target (on streets, the street map's centre lines too), and the team
+messages in flight at mid-step (sent, not yet delivered: a line from where the sender was
+to where the receiver was, dashed for plans, solid for likelihoods) and the ones the links
+lost that step (a red cross at the sender). :func:`replay_figure` gives one frame as a
+``matplotlib.figure.Figure``. Figures are built without pyplot, so the caller's backend is
+left alone.
 """
 
 from __future__ import annotations
@@ -87,6 +88,12 @@ def _draw(ax, scenario, lines: list[dict], beliefs: dict[int, np.ndarray],
     poses = np.array([r["poses"] for r in lines[:k + 1]])
     _, corners = team_footprints(scenario, np.array(line["poses"]),
                                  np.array(line["controls"]))
+    if scenario.target.model == "streets":     # the street map's centre lines
+        from world.streets import street_network
+
+        net = street_network(scenario)
+        for a, b_ in net.edges:
+            ax.plot(*zip(net.nodes[a], net.nodes[b_], strict=True), color="0.75", lw=0.4)
     for j in range(poses.shape[1]):
         ax.plot(poses[:, j, 0], poses[:, j, 1], "w-", lw=1)
         ax.fill(corners[j][:, 0], corners[j][:, 1], color=f"C{j + 1}", alpha=0.4)

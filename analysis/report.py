@@ -70,6 +70,9 @@ def write_report(study_dir: str | Path) -> Path:
         lines += ["", "## Failed runs", "", "| run | seed | error |", "|---|---|---|"]
         lines += [f"| {r['run']} | {r['seed']} | {r['error']} |" for r in failed]
     pair_on = "variant" if "variant" in factors else "team.strategy"
+    declared = list(meta.get("factors", {}))
+    if pair_on not in factors and len(declared) == 1 and declared[0] in factors:
+        pair_on = declared[0]          # a study of one other factor (in each design)
     if pair_on in factors:
         lines += _paired(ok, factors, pair_on)
         levels = {r[pair_on] for r in ok}
@@ -103,7 +106,7 @@ def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy",
     levels = sorted({r[pair_on] for r in ok})
     if base is None:
         base = "independent" if "independent" in levels else levels[0]
-    label = "variant" if pair_on == "variant" else "strategy"
+    label = {"variant": "variant", "team.strategy": "strategy"}.get(pair_on, pair_on)
     lines = ["", f"## Paired differences against `{base}` (same seeds; negative = better)",
              "", "| " + " | ".join([*others, label, "n", "Δ mean entropy", "Δ rmse",
                                     "Δ bytes sent"]) + " |", "|" + "---|" * (len(others) + 5)]

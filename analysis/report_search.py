@@ -41,7 +41,7 @@ def search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) ->
     others = [f for f in factors if f not in (pair_on,)]
     groups: dict[tuple, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
     for r in ok:
-        groups[tuple(r[f] for f in others)][r[pair_on]].append(r)
+        groups[tuple(r[f] for f in others)][r.get(pair_on, "all")].append(r)
     hazards = _hazards(d)
     lines = ["", "## Search: time to the first detection", "",
              "P(detected by t) with 95 % Wilson intervals; the restricted mean is E[min(T, run "

@@ -37,7 +37,7 @@ from world.footprint import inside_footprint
 
 __all__ = ["PASS_WINDOW", "REDUNDANCY_WINDOW", "anchors", "detection_curve",
            "detection_hazards", "footprints", "hazard_curve", "restricted_mean",
-           "search_metrics", "wilson"]
+           "search_metrics", "vehicle_hazards", "wilson"]
 
 REDUNDANCY_WINDOW = 60.0   # ground covered this recently is searched again [s]
 PASS_WINDOW = 10.0         # a UAV's own footprints this recent are its current pass [s]
@@ -128,6 +128,8 @@ def detection_hazards(scenario, lines: list[dict],
     from world.core import make_sensor
     from world.target import RandomWalk, prior_belief
 
+    if scenario.target.model == "streets":
+        return vehicle_hazards(scenario, lines, corners)
     t = scenario.target
     grid = Grid.from_params(scenario.grid)
     filt = GridFilter(grid, RandomWalk(t.q), prior_belief(t, grid.xs, grid.ys))
@@ -149,6 +151,48 @@ def detection_hazards(scenario, lines: list[dict],
             break
         filt.belief = post / z
         filt.predict()
+    return np.array(out)
+
+
+def vehicle_hazards(scenario, lines: list[dict], corners: list[NDArray] | None = None,
+                    vehicles: int = 1000) -> NDArray[np.float64]:
+    """:func:`detection_hazards` for a vehicle on streets (target.model = "streets"), whose
+    motion no grid convolution describes: ``vehicles`` simulated vehicles of the truth's
+    model (:class:`world.streets.StreetTarget`), started as the world starts the truth
+    (:func:`world.core.start_sampler`), weighted by their probability of having gone unseen
+    so far; ``h_k = Σ_i w_i P(seen_k | x_i) / Σ_i w_i``. A Monte-Carlo estimate of the same
+    conditional probability (unbiased given the path; its spread shrinks as 1/sqrt(vehicles)
+    and averages out over runs), from a generator of the run's seed, so a report is
+    reproducible. (K',), as :func:`detection_hazards`. About 3 s per 100 steps (1000
+    vehicles, 2-core development machine)."""
+    from world.core import start_sampler
+    from world.streets import street_target
+
+    rng = np.random.default_rng([scenario.seed, 0x4A2A])
+    fleet = [street_target(scenario) for _ in range(vehicles)]
+    start = start_sampler(scenario, fleet[0])
+    for v in fleet:
+        start(rng, vehicle=v)
+    p_det = np.array([1.0 - scenario.sensor_of(j).p_miss for j in range(scenario.team.agents)])
+    corners = footprints(scenario, lines) if corners is None else corners
+    w = np.ones(vehicles)
+    out = []
+    for line, fp in zip(lines, corners, strict=True):
+        pos = np.array([v.position for v in fleet])                     # (n, 2)
+        miss = np.ones(vehicles)
+        down = set(line.get("down", ()))
+        for j in range(len(line["poses"])):
+            if j not in down:
+                miss *= 1.0 - p_det[j] * inside_footprint(fp[j], pos[:, 0], pos[:, 1])
+        total = w.sum()
+        h = 1.0 - float((w * miss).sum() / total) if total > 0 else 0.0
+        out.append(min(max(h, 0.0), 1.0))
+        if any(a["detected"] for a in line["agents"]) or total <= 0.0:
+            break
+        w = w * miss
+        w /= max(w.sum(), 1e-300)
+        for v in fleet:
+            v.step(rng)
     return np.array(out)
 
 

@@ -20,7 +20,7 @@ from world.sensors import Sensor, sensor_from_spec
 from world.streets import street_mask, street_target
 from world.target import RandomWalk, draw_from_prior, prior_belief
 
-__all__ = ["RunSeeds", "WorldCore", "make_sensor", "sensor_spec", "start_poses",
+__all__ = ["RunSeeds", "WorldCore", "make_sensor", "sensor_spec", "start_poses", "start_sampler",
            "team_footprints", "team_speeds"]
 
 
@@ -108,6 +108,49 @@ def start_poses(scenario: Scenario) -> NDArray[np.float64]:
     return np.stack([xs, np.full(m, g.y0 + team.start_y), np.full(m, team.start_heading)], -1)
 
 
+def start_sampler(scenario: Scenario, vehicle=None):
+    """The draw of the target's start for a scenario's ``[target]``: a function of a
+    generator returning the start (2,) [m] (the prior computed once, so that many starts are
+    cheap):
+
+    - ``fixed``: (start_x, start_y); ``prior``: from the agents' prior (a cell by its
+      probability, then uniformly in it; on streets the prior cut to the street cells);
+      ``random``: uniform in the area, or on streets uniform along the street map;
+    - with a ``vehicle`` (:class:`world.streets.StreetTarget`, target.model = "streets")
+      the vehicle is then put on the nearest street point, heading either way
+      (:meth:`~world.streets.StreetTarget.reset`), and the start is its position; the
+      function's ``vehicle=`` places another vehicle of the same map instead.
+    """
+    t, g = scenario.target, scenario.grid
+    lo = np.array([g.x0, g.y0])
+    hi = np.array([g.x0 + g.width, g.y0 + g.height])
+    prior = None
+    if t.start == "prior":
+        xs = g.x0 + (np.arange(g.nx) + 0.5) * g.cell
+        ys = g.y0 + (np.arange(g.ny) + 0.5) * g.cell
+        prior = prior_belief(t, xs, ys)
+        if vehicle is not None:          # the agents' prior is cut to the streets
+            prior = prior * street_mask(scenario)
+
+    default = vehicle
+
+    def draw(rng: np.random.Generator, vehicle=default) -> NDArray[np.float64]:
+        if t.start == "fixed":
+            xy = np.array([t.start_x, t.start_y], dtype=float)
+        elif prior is not None:
+            xy = draw_from_prior(prior, g.x0, g.y0, g.cell, rng)
+        elif vehicle is not None:        # uniformly along the streets
+            edge, along = vehicle.network.sample(rng)
+            xy = vehicle.network.point(edge, along)
+        else:
+            xy = lo + (hi - lo) * rng.random(2)
+        if vehicle is not None:          # on the nearest street, heading either way
+            xy = vehicle.reset(xy, rng)
+        return xy
+
+    return draw
+
+
 class WorldCore:
     """Truth and sensing of one run."""
 
@@ -119,6 +162,7 @@ class WorldCore:
         self.motion = RandomWalk(scenario.target.q)
         # a vehicle on the street map (target.model = "streets"), else the random walk
         self.vehicle = street_target(scenario) if scenario.target.model == "streets" else None
+        self._start = start_sampler(scenario, self.vehicle)
         g = scenario.grid
         self.lo = np.array([g.x0, g.y0])
         self.hi = np.array([g.x0 + g.width, g.y0 + g.height])
@@ -133,24 +177,7 @@ class WorldCore:
         self._seeds = RunSeeds(seed, self.n_agents)
         self._target_rng = self._seeds.target()
         self._sensor_rngs = [self._seeds.sensor(j) for j in range(self.n_agents)]
-        t = self.scenario.target
-        if t.start == "fixed":
-            self.target = np.array([t.start_x, t.start_y], dtype=float)
-        elif t.start == "prior":
-            g = self.scenario.grid
-            xs = g.x0 + (np.arange(g.nx) + 0.5) * g.cell
-            ys = g.y0 + (np.arange(g.ny) + 0.5) * g.cell
-            prior = prior_belief(t, xs, ys)
-            if self.vehicle is not None:       # the agents' prior is cut to the streets
-                prior = prior * street_mask(self.scenario)
-            self.target = draw_from_prior(prior, g.x0, g.y0, g.cell, self._target_rng)
-        elif self.vehicle is not None:         # uniformly along the streets
-            edge, along = self.vehicle.network.sample(self._target_rng)
-            self.target = self.vehicle.network.point(edge, along)
-        else:
-            self.target = self.lo + (self.hi - self.lo) * self._target_rng.random(2)
-        if self.vehicle is not None:           # on the nearest street, heading either way
-            self.target = self.vehicle.reset(self.target, self._target_rng)
+        self.target = self._start(self._target_rng)
         self.poses = start_poses(self.scenario)
         self.step_index = 0
         return {j: self.poses[j].copy() for j in range(self.n_agents)}

@@ -1,8 +1,10 @@
 """Target motion models.
 
 A motion model moves true target positions (for the world) and describes the transition
-density (for the agents' predict step, Eq. 28). Only the Gaussian random walk exists now; a
-structured model (a street grid) implements the same interface.
+density (for the agents' predict step, Eq. 28): here the Gaussian random walk. A vehicle on a
+street map, which carries state of its own (its street, direction, speed, stops), is
+:class:`world.streets.StreetTarget`; the agents' model of it is
+:class:`agents.filter.RoadWalk`.
 """
 
 from __future__ import annotations

@@ -280,3 +280,33 @@ mixed = { "team.members" = [{ kind = "bearing" }, { kind = "range" }] }
                                                          ("mixed", "greedy", "2")]
     for c in table:                      # a signed number of seconds, maybe its interval
         assert c[4][0] in "+-" and math.isfinite(float(c[4].split()[0]))
+
+
+def test_hazards_of_a_vehicle_on_streets_simulate_the_true_model():
+    """On streets the hazards come from simulated vehicles of the truth's model: a footprint
+    over the whole area with P_miss = 0 sees every vehicle (h = 1), footprints off the area
+    none (h = 0); with real footprints, 1000 and 4000 vehicles agree within their noise, and
+    the hazards are a function of the run's seed."""
+    from analysis.api import run_team as run_in_memory
+    from analysis.search import vehicle_hazards
+
+    sc = with_overrides(Scenario(), {"target.model": "streets", "target.start": "prior",
+                                     "sensor.p_miss": 0.0, "seed": 5})
+    whole = np.array([[-10.0, -10.0], [1010.0, -10.0], [1010.0, 1010.0], [-10.0, 1010.0]])
+    far = whole + 5000.0
+    lines = [{"poses": [[0.0, 0.0, 0.0]] * 2, "controls": [0.0, 0.0],
+              "agents": [{"detected": []}, {"detected": []}]} for _ in range(5)]
+    assert vehicle_hazards(sc, lines[:1], [np.stack([whole, far])]).tolist() == [1.0]
+    np.testing.assert_array_equal(vehicle_hazards(sc, lines, [np.stack([far, far])] * 5),
+                                  np.zeros(5))
+    sc = with_overrides(sc, {"run.steps": 40, "planner.budget": 4, "planner.samples": 2,
+                             "run.predictions": False, "sensor.p_miss": 0.1})
+    run = run_in_memory(sc)
+    a = vehicle_hazards(sc, run.records)
+    b = vehicle_hazards(sc, run.records, vehicles=4000)
+    assert len(a) == len(b) and np.all((a >= 0) & (a <= 1))
+    k = len(a)
+    assert abs(a.sum() - b.sum()) < 4 * math.sqrt(max(b.sum(), 0.01) / 1000) + 0.01
+    np.testing.assert_array_equal(a, vehicle_hazards(sc, run.records))
+    if run.summary["first_detection_step"] is not None:
+        assert k == run.summary["first_detection_step"] + 1
