@@ -16,7 +16,9 @@ component's variance by ``h^2 / 6`` (h = sigma / 4: 1 %), the only approximation
 ``tests/agents/test_bound.py`` checks it against the exact function. For bearing sensors
 the same computation is compiled (:func:`agents.kernels.horizon_bound`, the noise convolution
 taken directly on the nodes, each candidate's windows sized for its own footprints; tested
-against :func:`horizon_bound_numpy` to round-off); other sensors take the NumPy path.
+against :func:`horizon_bound_numpy` to round-off); range sensors take the exact bound on the
+footprint's cells (:func:`_bound_exact`), compiled as well
+(:func:`agents.kernels.horizon_bound_range`, tested against it to round-off).
 
 Extension over the horizon (tested against the ``joint`` estimate): the coupling term of
 Eq. 5 sums, over the horizon's steps i, the redundancy of the observation *sequences* up to
@@ -41,10 +43,15 @@ from numpy.typing import NDArray
 from scipy.special import rel_entr
 
 from agents import kernels
-from agents.coupling import DiscretizedSensor, most_informative_bound, noise_entropy
+from agents.coupling import (
+    _PAD_SIGMAS,
+    DiscretizedSensor,
+    most_informative_bound,
+    noise_entropy,
+)
 from agents.horizon import PredictedPrior, SensorTrack
 from world.footprint import inside_footprint
-from world.sensors import BearingSensor, gaussian_density
+from world.sensors import BearingSensor, RangeSensor, gaussian_density
 
 __all__ = ["coupling_weights", "horizon_bound", "horizon_bound_numpy"]
 
@@ -92,15 +99,15 @@ def horizon_bound(prior: PredictedPrior, track: SensorTrack, regions: NDArray,
 
     Compiled for bearing sensors (:func:`agents.kernels.horizon_bound`: each candidate's
     windows sized for its own footprints, the noise convolution taken directly on the nodes
-    instead of by FFT; the same numbers as :func:`horizon_bound_numpy` to round-off), the
-    NumPy path otherwise. Shapes as :func:`horizon_bound_numpy`.
+    instead of by FFT) and range sensors (:func:`agents.kernels.horizon_bound_range`, the
+    exact bound of the NumPy path), both the same numbers as :func:`horizon_bound_numpy` to
+    round-off; the NumPy path for other sensors. Shapes as :func:`horizon_bound_numpy`.
     """
     s = track.sensor
     nodes = _noise_nodes(float(s.sigma), float(points_per_sigma)) \
         if isinstance(s, BearingSensor) else None
-    if nodes is None:
+    if nodes is None and not isinstance(s, RangeSensor):
         return horizon_bound_numpy(prior, track, regions, points_per_sigma)
-    kern, k_nodes, h_noise = nodes
     t_steps = track.steps
     regions = np.asarray(regions, dtype=float)
     n_cand = max(track.poses.shape[0], regions.shape[0])
@@ -110,6 +117,13 @@ def horizon_bound(prior: PredictedPrior, track: SensorTrack, regions: NDArray,
     if regions.shape[0] != 1:
         regions = np.broadcast_to(regions, (n_cand, t_steps, 4, 2))
     x0, y0 = prior.origin
+    if isinstance(s, RangeSensor):    # the exact bound of _bound_exact, compiled
+        return kernels.horizon_bound_range(prior.commons, c(prior.xs), c(prior.ys), x0, y0,
+                                           prior.grid.cell, poses, corners, c(regions),
+                                           float(s.p_miss), float(s.sigma),
+                                           float(s.altitude), float(points_per_sigma),
+                                           _PAD_SIGMAS)
+    kern, k_nodes, h_noise = nodes
     return kernels.horizon_bound(prior.commons, c(prior.xs), c(prior.ys), x0, y0,
                                  prior.grid.cell, poses, corners, c(regions), 0,
                                  float(s.p_miss), float(s.sigma), 0.0, kern, k_nodes, h_noise)

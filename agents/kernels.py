@@ -39,6 +39,7 @@ __all__ = [
     "cell_likelihood_box",
     "entropy",
     "horizon_bound",
+    "horizon_bound_range",
     "horizon_entropy",
     "horizon_reach",
     "max_box_sum",
@@ -1781,6 +1782,171 @@ def horizon_bound(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions, 
     return out
 
 
+@njit(**_JIT)
+def horizon_bound_range(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions, p_miss,
+                        sigma, alt, pps, pad_sigmas):
+    """Per-step most informative bounds ``Î(z^perfect_t; z^track_t)`` (Eq. 21-23) [nats] for
+    a range sensor at altitude ``alt`` [m] (the slant range, noise ``sigma`` [m]): the exact
+    bound of :func:`agents.coupling.most_informative_bound` on the footprint's cells plus the
+    two aggregate cells (the perfect sensor's region outside the footprint, and neither), as
+    :func:`agents.bound.horizon_bound_numpy` computes it for non-circular sensors: the same
+    quadrature (nodes ``sigma / pps`` apart from the smallest mean range minus
+    ``pad_sigmas`` sigma to the largest plus as many), the same numbers to round-off.
+
+    commons (T, sy, sx) the predicted prior on its crop; poses (C, T, 3), corners
+    (C, T, 4, 2) the range sensor's views; regions (R, T, 4, 2), R = 1 or C, the perfect
+    sensor's footprints. Each candidate's windows are sized for its own footprints. Returns
+    (C, T).
+    """
+    old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
+    n_cand, t_steps = poses.shape[0], poses.shape[1]
+    n_reg = regions.shape[0]
+    sy, sx = commons.shape[1], commons.shape[2]
+    p_det = 1.0 - p_miss
+    inv = 1.0 / sigma
+    norm = inv * _INV_SQRT_2PI
+    h_step = sigma / pps
+    out = np.zeros((n_cand, t_steps))
+    cap = 2                     # the most footprint-window cells of any view, + 2 aggregates
+    for c in range(n_cand):
+        for t in range(t_steps):
+            cn = corners[c, t]
+            fx0, fy0, fx1, fy1 = np.inf, np.inf, -np.inf, -np.inf
+            for q in range(4):
+                fx0, fx1 = min(fx0, cn[q, 0]), max(fx1, cn[q, 0])
+                fy0, fy1 = min(fy0, cn[q, 1]), max(fy1, cn[q, 1])
+            f = min(math.ceil(max(fx1 - fx0, fy1 - fy0) / cell) + 2, max(sy, sx))
+            cap = max(cap, min(f, sy) * min(f, sx) + 2)
+    cw = np.zeros(cap)          # the cells' weights: footprint cells, then the two aggregates
+    cpd = np.zeros(cap)
+    cmu = np.zeros(cap)
+    creg = np.zeros(cap, np.bool_)
+    dens = np.zeros((cap, 1))    # (cells, nodes): each cell's noise density, grown as needed
+    g = np.zeros(1)
+    lg = np.zeros(1)
+    fo = np.zeros(1)
+    for c in range(n_cand):
+        for t in range(t_steps):
+            com = commons[t]
+            reg = regions[c if n_reg > 1 else 0, t]
+            w1 = _region_mass(com, xs_c, ys_c, x0c, y0c, cell, reg)
+            cn = corners[c, t]
+            fx0, fy0, fx1, fy1 = np.inf, np.inf, -np.inf, -np.inf
+            for q in range(4):
+                fx0, fx1 = min(fx0, cn[q, 0]), max(fx1, cn[q, 0])
+                fy0, fy1 = min(fy0, cn[q, 1]), max(fy1, cn[q, 1])
+            f = min(math.ceil(max(fx1 - fx0, fy1 - fy0) / cell) + 2, max(sy, sx))
+            fy, fx = min(f, sy), min(f, sx)
+            oy = min(max(math.floor((fy0 - y0c) / cell), 0), sy - fy)
+            ox = min(max(math.floor((fx0 - x0c) / cell), 0), sx - fx)
+            px, py = poses[c, t, 0], poses[c, t, 1]
+            n = 0
+            in_fp = 0.0
+            in_both = 0.0
+            for i in range(oy, oy + fy):
+                for e in range(ox, ox + fx):
+                    x, y = xs_c[e], ys_c[i]
+                    if not _inside(cn, x, y):
+                        continue
+                    v = com[i, e]
+                    r1 = _inside(reg, x, y)
+                    in_fp += v
+                    if r1:
+                        in_both += v
+                    cw[n] = v
+                    cpd[n] = p_det
+                    dx, dy = x - px, y - py
+                    cmu[n] = math.sqrt(dx * dx + dy * dy + alt * alt)
+                    creg[n] = r1
+                    n += 1
+            cw[n], cpd[n], cmu[n], creg[n] = max(w1 - in_both, 0.0), 0.0, 0.0, True
+            cw[n + 1] = max(1.0 - in_fp - cw[n], 0.0)
+            cpd[n + 1], cmu[n + 1], creg[n + 1] = 0.0, 0.0, False
+            m = n + 2
+            total = 0.0
+            for k in range(m):
+                total += cw[k]
+            for k in range(m):
+                cw[k] = cw[k] / total
+            # the marginal of z: P(∅) and the detection density on the nodes
+            p_null = 0.0
+            lo, hi = np.inf, -np.inf
+            for k in range(m):
+                p_null += cw[k] * (1.0 - cpd[k])
+                if cw[k] * cpd[k] > 0.0:
+                    lo, hi = min(lo, cmu[k]), max(hi, cmu[k])
+            res = 0.0
+            k_nodes = 0
+            dz = 0.0
+            if lo <= hi:
+                lo -= pad_sigmas * sigma
+                hi += pad_sigmas * sigma
+                k_nodes = max(2, math.ceil((hi - lo) / h_step) + 1)
+                dz = (hi - lo) / (k_nodes - 1)
+            if k_nodes > dens.shape[1]:
+                dens = np.zeros((cap, k_nodes))
+                g = np.zeros(k_nodes)
+                lg = np.zeros(k_nodes)
+                fo = np.zeros(k_nodes)
+            # each cell's noise density on the nodes (computed once), and the marginal g
+            for j in range(k_nodes):
+                g[j] = 0.0
+                fo[j] = 0.0
+            for k in range(m):
+                if cpd[k] > 0.0:
+                    a = cw[k] * cpd[k]
+                    row = dens[k]
+                    for j in range(k_nodes):
+                        r = (lo + j * dz - cmu[k]) * inv
+                        v = norm * _exp(-0.5 * (r * r))
+                        row[j] = v
+                        g[j] += v * a
+            for j in range(k_nodes):
+                lg[j] = _log(g[j]) if g[j] > 0.0 else 0.0
+            # the cells of the perfect sensor's region: w KL(P(z | x_c) || P(z)), the
+            # detection part sum f (log f - log g) with log f = log(norm p_d) - r^2 / 2
+            p_out = 0.0
+            null_out = 0.0
+            for k in range(m):
+                if not creg[k]:
+                    p_out += cw[k]
+                    continue
+                if not cw[k] > 0.0:
+                    continue
+                kl = _rel_entr(1.0 - cpd[k], p_null)
+                if cpd[k] > 0.0:
+                    acc = 0.0
+                    row = dens[k]
+                    base = math.log(norm * cpd[k])
+                    for j in range(k_nodes):
+                        fv = row[j] * cpd[k]
+                        if fv > 1e-300:
+                            r = (lo + j * dz - cmu[k]) * inv
+                            acc += fv * ((base - 0.5 * (r * r)) - lg[j])
+                    kl += dz * acc
+                res += cw[k] * kl
+            # outside it: P(x ∉ R1) KL(P(z | x ∉ R1) || P(z))
+            if p_out > 0.0:
+                for k in range(m):
+                    if not creg[k]:
+                        wo = cw[k] / p_out
+                        null_out += wo * (1.0 - cpd[k])
+                        a = wo * cpd[k]
+                        if a > 0.0:
+                            row = dens[k]
+                            for j in range(k_nodes):
+                                fo[j] += row[j] * a
+                res += p_out * _rel_entr(null_out, p_null)
+                acc = 0.0
+                for j in range(k_nodes):
+                    if fo[j] > 1e-300:
+                        acc += _rel_entr(fo[j], g[j])
+                res += p_out * dz * acc
+            out[c, t] = res
+    _flush_off(old)
+    return out
+
+
 @njit(**_HELPER)
 def _region_mass(com, xs_c, ys_c, x0c, y0c, cell, reg):
     """Probability of ``com`` inside the quadrilateral ``reg`` (cell centres)."""
@@ -1820,7 +1986,8 @@ def as_input(a) -> np.ndarray:
 # on first use.)
 _GROUPS = (("horizon_entropy",),
            ("predict", "entropy", "cell_likelihood_box", "track", "nearest_max_cell",
-            "build_prior", "max_box_sum", "horizon_bound", "horizon_reach", "reach_weights"))
+            "build_prior", "max_box_sum", "horizon_bound", "horizon_bound_range", "horizon_reach",
+            "reach_weights"))
 
 
 def _lock_path(group: int) -> str:
@@ -1887,6 +2054,8 @@ def _warm_group(group: int) -> None:
         max_box_sum(mass[0], 2, 2)
         horizon_bound(commons, xs, xs, 0.0, 0.0, 1.0, poses, corners, corners[:1], 0, 0.1,
                       0.05, 100.0, np.array([1.0, 0.5]), 16, 0.1)
+        horizon_bound_range(commons, xs, xs, 0.0, 0.0, 1.0, poses, corners, corners[:1], 0.1,
+                            5.0, 100.0, 4.0, 9.0)
         horizon_reach(p, p, 0.0, 0.0, 1.0, 0.0, 0.0, 6.0, 6.0, poses, corners, 0.1, 20.0, 0.2,
                       2.0, 30.0, 1.0, np.zeros((1, 2)))
         reach_weights(np.ascontiguousarray(poses[:, -1]), xs, xs, 20.0, 2.0, 30.0)

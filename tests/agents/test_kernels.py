@@ -332,10 +332,24 @@ def test_horizon_bound_kernel_matches_numpy(other_x, prior_name, blob, make_trac
                                horizon_bound_numpy(pp, own, per_cand), rtol=1e-10, atol=1e-12)
 
 
-def test_horizon_bound_range_sensor_uses_numpy(blob, make_track, paper_grid, paper_kernel):
-    """A range sensor has no compiled bound: the NumPy path answers."""
-    pp = PredictedPrior.build(paper_grid, PRIORS["tracking"](blob, paper_grid), paper_kernel, 3)
-    own = make_track(RANGE, (100.0, 60.0, NORTH), _candidates(3, 3, seed=2))
-    other = make_track(BEARING, (120.0, 70.0, NORTH), np.zeros((1, 3)))
-    np.testing.assert_array_equal(horizon_bound(pp, own, other.corners),
-                                  horizon_bound_numpy(pp, own, other.corners))
+@pytest.mark.parametrize(("other_x", "prior_name"),
+                         [(120.0, "tracking"), (190.0, "tracking"), (110.0, "search"),
+                          (60.0, "edge")],
+                         ids=["overlap-20m", "disjoint", "search", "edge"])
+def test_horizon_bound_range_kernel_matches_numpy(other_x, prior_name, blob, make_track,
+                                                  paper_grid, paper_kernel):
+    """A range sensor's compiled bound (the exact bound on its footprint's cells,
+    kernels.horizon_bound_range) equals the NumPy path's (_bound_exact) to 1e-10, against
+    one region for all candidates and one per candidate, with a bearing or a range teammate
+    (only its footprint enters)."""
+    pp = PredictedPrior.build(paper_grid, PRIORS[prior_name](blob, paper_grid), paper_kernel, 4)
+    own = make_track(RANGE, (100.0, 60.0, NORTH), _candidates(4, 4, seed=2))
+    for mate in (BEARING, RANGE):
+        other = make_track(mate, (other_x, 70.0, NORTH), np.zeros((1, 4)))
+        fast = horizon_bound(pp, own, other.corners)
+        assert np.all(np.isfinite(fast)) and np.all(fast >= 0)
+        np.testing.assert_allclose(fast, horizon_bound_numpy(pp, own, other.corners),
+                                   rtol=1e-10, atol=1e-12)
+    per_cand = own.corners + np.array([other_x - 100.0, 10.0])
+    np.testing.assert_allclose(horizon_bound(pp, own, per_cand),
+                               horizon_bound_numpy(pp, own, per_cand), rtol=1e-10, atol=1e-12)
