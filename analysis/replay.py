@@ -25,7 +25,7 @@ from world.scenario import load_scenario
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-__all__ = ["in_flight", "replay", "replay_figure"]
+__all__ = ["ReplayMismatch", "in_flight", "replay", "replay_figure"]
 
 
 class ReplayMismatch(RuntimeError):

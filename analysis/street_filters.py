@@ -40,6 +40,7 @@ from scipy import stats
 
 from agents.filter import GridFilter, RoadWalk, cell_likelihood_box
 from agents.grid import Grid
+from analysis.replay import ReplayMismatch
 from world.core import WorldCore, team_footprints
 from world.scenario import Scenario, with_overrides
 from world.streets import StreetTarget, street_mask, street_target
@@ -104,7 +105,7 @@ def replay_observations(scenario: Scenario, records: list[dict]) -> Observations
 
     Raises
     ------
-    AssertionError
+    analysis.replay.ReplayMismatch
         If a logged step number, truth (target or poses) or detection flag differs from the
         re-simulation: the log and the replay are misaligned.
     """
@@ -114,12 +115,15 @@ def replay_observations(scenario: Scenario, records: list[dict]) -> Observations
     m = world.n_agents
     truth, poses, corners, zs = [], [], [], []
     for k, rec in enumerate(records):
-        assert rec["step"] == k, f"log line {k} is step {rec['step']}"
+        if rec["step"] != k:
+            raise ReplayMismatch(f"log line {k} is step {rec['step']}")
         target = np.array(rec["target"], dtype=float)
         logged_poses = np.array(rec["poses"], dtype=float)
-        assert np.array_equal(world.target, target), (
-            f"step {k}: re-simulated target {world.target} != logged {target}")
-        assert np.array_equal(world.poses, logged_poses), f"step {k}: UAV poses differ"
+        if not np.array_equal(world.target, target):
+            raise ReplayMismatch(f"step {k}: re-simulated target {world.target} != logged "
+                                 f"{target}")
+        if not np.array_equal(world.poses, logged_poses):
+            raise ReplayMismatch(f"step {k}: UAV poses differ")
         u = np.clip(np.array(rec["controls"], dtype=float), -sc.uav.max_turn_rate,
                     sc.uav.max_turn_rate)
         _, c = team_footprints(sc, world.poses, u)
@@ -131,9 +135,10 @@ def replay_observations(scenario: Scenario, records: list[dict]) -> Observations
         zs.append(z)
         for a in rec["agents"]:          # what each agent fused says which z were detections
             for j in a.get("fused", []):
-                assert (j in a["detected"]) == (not math.isnan(z[j])), (
-                    f"step {k}: agent {a['agent']}'s log and the replay disagree on whether "
-                    f"UAV {j} detected")
+                if (j in a["detected"]) != (not math.isnan(z[j])):
+                    raise ReplayMismatch(
+                        f"step {k}: agent {a['agent']}'s log and the replay disagree on "
+                        f"whether UAV {j} detected")
     z_all = np.array(zs).reshape(len(records), m)
     hit = np.flatnonzero(~np.all(np.isnan(z_all), axis=1))
     return Observations(np.array(truth).reshape(-1, 2), np.array(poses).reshape(-1, m, 3),

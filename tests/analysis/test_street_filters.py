@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from analysis.api import run_team
+from analysis.replay import ReplayMismatch
 from analysis.street_filters import (
     FILTERS,
     METRICS,
@@ -65,7 +66,7 @@ def test_replay_catches_a_misaligned_log(run_small):
     recs = copy.deepcopy(run.records)
     for k in range(len(recs) - 1):
         recs[k]["controls"] = run.records[k + 1]["controls"]
-    with pytest.raises(AssertionError, match="step"):
+    with pytest.raises(ReplayMismatch, match="step"):
         replay_observations(sc, recs)
 
 
