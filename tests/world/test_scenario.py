@@ -339,6 +339,11 @@ def test_every_shipped_scenario_loads(path):
     assert scenario_from_dict(tomllib.loads(dump_scenario(s))) == s
     if path.stem == "mixed":
         assert [m.kind for m in s.team.members] == ["bearing", "range"]
+    if path.stem == "streets_town":      # 7 streets, joined into one network with a loop
+        from world.streets import street_network
+
+        net = street_network(s)
+        assert len(s.target.streets) == 7 and len(net.edges) == len(net.nodes) == 14
 
 
 # --- targets on streets ---------------------------------------------------------------------
