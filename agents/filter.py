@@ -42,6 +42,7 @@ __all__ = [
     "motion_weights",
     "normalize",
     "predict",
+    "predict_fast",
     "random_walk_kernel",
     "road_arrays",
     "uniform_belief",
@@ -271,6 +272,20 @@ def predict(p: ArrayLike, kernel: ArrayLike,
     return out
 
 
+def predict_fast(p: ArrayLike, kernel: NDArray,
+                 road: RoadWeights | None = None) -> NDArray[np.float64]:
+    """:func:`predict`, compiled for one belief (ny, nx) (:func:`agents.kernels.predict`,
+    :func:`agents.kernels.predict_road`: the same numbers), NumPy for a batch or a
+    one-cell kernel. ``kernel`` (2r + 1,) C-contiguous."""
+    p = np.asarray(p, dtype=float)
+    if p.ndim != 2 or kernel.size == 1:
+        return predict(p, kernel, road)
+    b = kernels.as_input(p)
+    if road is None:
+        return kernels.predict(b, kernel)
+    return kernels.predict_road(b, kernel, *road.arrays())
+
+
 def update(p: ArrayLike, likelihoods: Iterable[ArrayLike] | NDArray, *,
            on_collapse: str = "reset") -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Bayes update with the product of independent likelihoods (Eq. 27 with Eq. 29).
@@ -461,14 +476,7 @@ class GridFilter:
         """Advance the belief one step (Eq. 28; compiled for a single belief, the same numbers
         as :func:`predict`). On streets, mass the reset after a collapse left beyond the
         streets' reach is dropped and the rest renormalised."""
-        if self.belief.ndim == 2 and self.kernel.size > 1:
-            b = kernels.as_input(self.belief)
-            if self.road is None:
-                self.belief = kernels.predict(b, self.kernel)
-            else:
-                self.belief = kernels.predict_road(b, self.kernel, *self.road.arrays())
-        else:
-            self.belief = predict(self.belief, self.kernel, self.road)
+        self.belief = predict_fast(self.belief, self.kernel, self.road)
         if self.road is not None:
             total = self.belief.sum(axis=(-2, -1), keepdims=True)
             if np.any(np.abs(total - 1.0) > 1e-9):

@@ -1665,14 +1665,7 @@ def horizon_bound(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions, 
             else:
                 w1 = w1_shared
             cn = corners[c, t]
-            fx0, fy0, fx1, fy1 = np.inf, np.inf, -np.inf, -np.inf
-            for q in range(4):
-                fx0, fx1 = min(fx0, cn[q, 0]), max(fx1, cn[q, 0])
-                fy0, fy1 = min(fy0, cn[q, 1]), max(fy1, cn[q, 1])
-            f = min(math.ceil(max(fx1 - fx0, fy1 - fy0) / cell) + 2, fmax)
-            fy, fx = min(f, sy), min(f, sx)
-            oy = min(max(math.floor((fy0 - y0c) / cell), 0), sy - fy)
-            ox = min(max(math.floor((fx0 - x0c) / cell), 0), sx - fx)
+            oy, ox, fy, fx = _quad_window(cn, x0c, y0c, cell, sy, sx)
             px, py = poses[c, t, 0], poses[c, t, 1]
             for i in range(k_nodes):
                 hist[i] = 0.0
@@ -1810,13 +1803,12 @@ def horizon_bound_range(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, reg
     cap = 2                     # the most footprint-window cells of any view, + 2 aggregates
     for c in range(n_cand):
         for t in range(t_steps):
-            cn = corners[c, t]
-            fx0, fy0, fx1, fy1 = np.inf, np.inf, -np.inf, -np.inf
-            for q in range(4):
-                fx0, fx1 = min(fx0, cn[q, 0]), max(fx1, cn[q, 0])
-                fy0, fy1 = min(fy0, cn[q, 1]), max(fy1, cn[q, 1])
-            f = min(math.ceil(max(fx1 - fx0, fy1 - fy0) / cell) + 2, max(sy, sx))
-            cap = max(cap, min(f, sy) * min(f, sx) + 2)
+            _, _, fy, fx = _quad_window(corners[c, t], x0c, y0c, cell, sy, sx)
+            cap = max(cap, fy * fx + 2)
+    w1s = np.full(t_steps, -1.0)  # one region for all candidates: its mass once per step
+    if n_reg == 1:
+        for t in range(t_steps):
+            w1s[t] = _region_mass(commons[t], xs_c, ys_c, x0c, y0c, cell, regions[0, t])
     cw = np.zeros(cap)          # the cells' weights: footprint cells, then the two aggregates
     cpd = np.zeros(cap)
     cmu = np.zeros(cap)
@@ -1829,16 +1821,9 @@ def horizon_bound_range(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, reg
         for t in range(t_steps):
             com = commons[t]
             reg = regions[c if n_reg > 1 else 0, t]
-            w1 = _region_mass(com, xs_c, ys_c, x0c, y0c, cell, reg)
+            w1 = w1s[t] if n_reg == 1 else _region_mass(com, xs_c, ys_c, x0c, y0c, cell, reg)
             cn = corners[c, t]
-            fx0, fy0, fx1, fy1 = np.inf, np.inf, -np.inf, -np.inf
-            for q in range(4):
-                fx0, fx1 = min(fx0, cn[q, 0]), max(fx1, cn[q, 0])
-                fy0, fy1 = min(fy0, cn[q, 1]), max(fy1, cn[q, 1])
-            f = min(math.ceil(max(fx1 - fx0, fy1 - fy0) / cell) + 2, max(sy, sx))
-            fy, fx = min(f, sy), min(f, sx)
-            oy = min(max(math.floor((fy0 - y0c) / cell), 0), sy - fy)
-            ox = min(max(math.floor((fx0 - x0c) / cell), 0), sx - fx)
+            oy, ox, fy, fx = _quad_window(cn, x0c, y0c, cell, sy, sx)
             px, py = poses[c, t, 0], poses[c, t, 1]
             n = 0
             in_fp = 0.0
@@ -1947,18 +1932,27 @@ def horizon_bound_range(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, reg
     return out
 
 
-@njit(**_HELPER)
-def _region_mass(com, xs_c, ys_c, x0c, y0c, cell, reg):
-    """Probability of ``com`` inside the quadrilateral ``reg`` (cell centres)."""
-    sy, sx = com.shape
+@njit(**_INLINE)
+def _quad_window(quad, x0c, y0c, cell, sy, sx):
+    """The window (oy, ox, fy, fx) of crop cells that holds the quadrilateral ``quad``
+    (4, 2) [m]: its bounding square's side in cells plus 2, from the cell of its south-west
+    corner, clipped into the (sy, sx) crop (south-west corner x0c, y0c [m])."""
     fx0, fy0, fx1, fy1 = np.inf, np.inf, -np.inf, -np.inf
     for q in range(4):
-        fx0, fx1 = min(fx0, reg[q, 0]), max(fx1, reg[q, 0])
-        fy0, fy1 = min(fy0, reg[q, 1]), max(fy1, reg[q, 1])
+        fx0, fx1 = min(fx0, quad[q, 0]), max(fx1, quad[q, 0])
+        fy0, fy1 = min(fy0, quad[q, 1]), max(fy1, quad[q, 1])
     f = min(math.ceil(max(fx1 - fx0, fy1 - fy0) / cell) + 2, max(sy, sx))
     fy, fx = min(f, sy), min(f, sx)
     oy = min(max(math.floor((fy0 - y0c) / cell), 0), sy - fy)
     ox = min(max(math.floor((fx0 - x0c) / cell), 0), sx - fx)
+    return oy, ox, fy, fx
+
+
+@njit(**_HELPER)
+def _region_mass(com, xs_c, ys_c, x0c, y0c, cell, reg):
+    """Probability of ``com`` inside the quadrilateral ``reg`` (cell centres)."""
+    sy, sx = com.shape
+    oy, ox, fy, fx = _quad_window(reg, x0c, y0c, cell, sy, sx)
     s = 0.0
     for i in range(oy, oy + fy):
         for e in range(ox, ox + fx):

@@ -50,7 +50,7 @@ from scipy.ndimage import uniform_filter
 from agents import kernels
 from agents.bound import coupling_weights, horizon_bound
 from agents.estimator import HorizonEstimator, StratifiedEstimator
-from agents.filter import RoadWeights, filter_motion, motion_weights, predict
+from agents.filter import RoadWeights, filter_motion, motion_weights, predict_fast
 from agents.grid import Grid
 from agents.horizon import Draws, PredictedPrior, SensorTrack
 from agents.strategies.registry import COUPLINGS
@@ -258,13 +258,8 @@ class RecedingHorizonPlanner:
 
     def predict(self, belief: NDArray) -> NDArray:
         """``belief`` (ny, nx) predicted one step with the filter's motion model (Eq. 28, on
-        the streets when the planner has them; compiled)."""
-        b = kernels.as_input(belief)
-        if self.kernel.size == 1:
-            return predict(b, self.kernel)
-        if self.road is None:
-            return kernels.predict(b, self.kernel)
-        return kernels.predict_road(b, self.kernel, *self.road.arrays())
+        the streets when the planner has them; compiled: :func:`agents.filter.predict_fast`)."""
+        return predict_fast(belief, self.kernel, self.road)
 
     def candidates(self, pose: NDArray, belief: NDArray,
                    previous: NDArray | None) -> NDArray:

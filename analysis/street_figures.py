@@ -87,7 +87,7 @@ def spread(scenario: Scenario, xy=(400.0, 500.0), sigma0: float = 10.0,
     fleet = []
     pos = np.empty((vehicles, steps + 1, 2))
     for i in range(vehicles):
-        v = street_target(sc)
+        v = street_target(sc, net)
         p0 = draw_from_prior(prior, grid.x0, grid.y0, grid.cell, rng)
         pos[i, 0] = v.reset(p0, rng)
         fleet.append(v)

@@ -649,10 +649,12 @@ def street_mask(scenario) -> NDArray[np.float64]:
     return street_network(scenario).mask(xs, ys, cell=g.cell)
 
 
-def street_target(scenario) -> StreetTarget:
+def street_target(scenario, network: StreetNetwork | None = None) -> StreetTarget:
     """The scenario's vehicle on its street map (``[target]``'s speed, turn and stop
-    parameters; the world's time step)."""
+    parameters; the world's time step); ``network``: the map if already built, so that a
+    fleet of vehicles shares one map (and its cache of turn options)."""
     t = scenario.target
-    return StreetTarget(street_network(scenario), t.speed, t.speed_std,
+    network = street_network(scenario) if network is None else network
+    return StreetTarget(network, t.speed, t.speed_std,
                         (t.turn_straight, t.turn_left, t.turn_right, t.turn_back), t.stop_prob,
                         t.stop_time, scenario.world.dt)

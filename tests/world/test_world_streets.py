@@ -62,8 +62,8 @@ def test_a_street_run_is_a_function_of_its_seed():
     for _ in range(50):
         oa, ob = a.step({0: 0.1, 1: -0.1}), b.step({0: 0.1, 1: -0.1})
         assert np.array_equal(a.target, b.target)
-        assert [o.z for o in oa.values()] == [o.z for o in ob.values()] or all(
-            np.isnan(o.z) for o in oa.values())
+        assert np.array_equal([o.z for o in oa.values()], [o.z for o in ob.values()],
+                              equal_nan=True)
 
 
 def test_the_mask_covers_the_map():
