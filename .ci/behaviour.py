@@ -1,0 +1,94 @@
+"""Behaviour digests: the sha256 of ``steps.jsonl`` of a fixed list of runs.
+
+A refactoring must not change what the team does. This script runs the list below (every
+strategy and coupling, bearing, range and mixed teams, streets, a fault, limited links, one
+run over Zenoh) and prints each run's digest; ``--write FILE`` stores them, ``--check FILE``
+compares against stored ones and exits 1 naming every run whose log differs.
+
+    .venv/bin/python .ci/behaviour.py --check .ci/behaviour.json     # about 4 min on 2 cores
+
+The digests are those of one machine kind (x86-64, the pinned versions of constraints.txt);
+the compiled kernels' arithmetic is pinned to be the same on every such machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+RUNS: dict[str, list[str]] = {
+    "default": ["sim", "--steps", "60"],
+    "full": ["sim", "--strategy", "full", "--steps", "40"],
+    "full3": ["sim", "--agents", "3", "--strategy", "full", "--steps", "25"],
+    "adaptive": ["sim", "--strategy", "adaptive", "--agents", "3", "--steps", "40"],
+    "independent": ["sim", "--strategy", "independent", "--steps", "40"],
+    "joint": ["sim", "--coupling", "joint", "--steps", "30"],
+    "lawnmower": ["sim", "--strategy", "lawnmower", "--steps", "40"],
+    "pursuit": ["sim", "--strategy", "pursuit", "--steps", "40"],
+    "range": ["sim", "--set", "sensor.kind=range", "--steps", "40"],
+    "mixed": ["sim", "--scenario", "scenarios/mixed.toml", "--steps", "40"],
+    "mixed_adaptive": ["sim", "--scenario", "scenarios/mixed.toml", "--strategy", "adaptive",
+                       "--steps", "40"],
+    "streets": ["sim", "--scenario", "scenarios/streets.toml", "--steps", "60"],
+    "reach": ["sim", "--set", "planner.terminal=reach", "--set", "target.start=prior",
+              "--steps", "40"],
+    "faults": ["sim", "--set", "faults.agent=1", "--set", "faults.kill_at=10",
+               "--set", "faults.down=10", "--steps", "40"],
+    "links": ["sim", "--latency", "0.7", "--loss", "0.1", "--bandwidth", "2000",
+              "--steps", "40"],
+    "full_links": ["sim", "--strategy", "full", "--latency", "0.5", "--bandwidth", "1000",
+                   "--steps", "30"],
+    "zenoh": ["run", "--transport", "zenoh", "--steps", "30"],
+}
+
+
+def run_one(name: str, args: list[str], root: Path) -> tuple[str, str, float]:
+    exe = Path(sys.executable).with_name("searchtrack")
+    out = root / name
+    t0 = time.perf_counter()
+    proc = subprocess.run([str(exe), *args, "--out", str(out)], capture_output=True,
+                          text=True, cwd=Path(__file__).resolve().parent.parent)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        return name, f"FAILED ({proc.returncode}): {proc.stderr.strip()[-400:]}", wall
+    digest = hashlib.sha256((out / "steps.jsonl").read_bytes()).hexdigest()
+    return name, digest, wall
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--write", type=Path, help="store the digests in this JSON file")
+    ap.add_argument("--check", type=Path, help="compare against the digests in this file")
+    ap.add_argument("--only", nargs="*", help="run only these names")
+    ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2))
+    a = ap.parse_args()
+    names = a.only or list(RUNS)
+    with tempfile.TemporaryDirectory(prefix="searchtrack-behaviour-") as tmp, \
+            ThreadPoolExecutor(a.jobs) as pool:
+        results = list(pool.map(lambda n: run_one(n, RUNS[n], Path(tmp)), names))
+    digests = {n: d for n, d, _ in results}
+    expected = json.loads(a.check.read_text()) if a.check else {}
+    bad = 0
+    for n, d, wall in results:
+        status = ""
+        if a.check:
+            status = "same" if expected.get(n) == d else "DIFFERS"
+            bad += status != "same"
+        print(f"{n:16s} {d[:64]:64s} {wall:6.1f} s {status}")
+    if a.write:
+        a.write.write_text(json.dumps(digests, indent=1) + "\n")
+    if any(d.startswith("FAILED") for d in digests.values()):
+        return 2
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
