@@ -53,7 +53,10 @@ from agents.horizon import PredictedPrior, SensorTrack
 from world.footprint import inside_footprint
 from world.sensors import BearingSensor, RangeSensor, gaussian_density
 
-__all__ = ["coupling_weights", "horizon_bound", "horizon_bound_numpy"]
+__all__ = ["coupling_weights", "horizon_bound", "horizon_bound_numpy", "reachable_bound"]
+
+# corners of the square [-1, 1]^2, counter-clockwise (footprint order)
+_UNIT_SQUARE = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
 
 
 def coupling_weights(steps: int, extension: str = "per_step") -> NDArray[np.float64]:
@@ -127,6 +130,20 @@ def horizon_bound(prior: PredictedPrior, track: SensorTrack, regions: NDArray,
     return kernels.horizon_bound(prior.commons, c(prior.xs), c(prior.ys), x0, y0,
                                  prior.grid.cell, poses, corners, c(regions), 0,
                                  float(s.p_miss), float(s.sigma), 0.0, kern, k_nodes, h_noise)
+
+
+def reachable_bound(prior: PredictedPrior, track: SensorTrack, centre: NDArray,
+                    half_sides: NDArray, weights: NDArray) -> float:
+    """The bound ``sum_t w_t Î_t`` [nats] on the coupling of ``track`` (one plan, (1, T))
+    with *any* plan of a teammate that can see at most the square of half-side
+    ``half_sides[t]`` (T,) [m] around ``centre`` (2,) [m] at step t (Eq. 21-23 with the
+    teammate taken as the perfect sensor on the whole square). A perfect sensor on a larger
+    region is more informative (its report on a smaller region is a function of its report
+    on the larger), so this bounds the coupling whatever the teammate plans inside it;
+    ``weights`` (T,): :func:`coupling_weights`. Used by adaptive cooperation to decide whom
+    to coordinate with."""
+    regions = np.asarray(centre, dtype=float) + half_sides[:, None, None] * _UNIT_SQUARE
+    return float(horizon_bound(prior, track, regions[None])[0] @ weights)
 
 
 def horizon_bound_numpy(prior: PredictedPrior, track: SensorTrack, regions: NDArray,

@@ -18,15 +18,10 @@ toward the most likely cell) — then refines the best by coordinate search (eac
 ±delta, delta halving when no move helps) until the evaluation budget is spent. All
 evaluations of one decision share common random numbers.
 
-One decision's shared work lives in a :class:`DecisionContext`: the predicted prior (built
-once per belief), the common random numbers, the candidate set and every individual cost
-``J_q`` evaluated so far. ``J_q`` of a candidate does not depend on the teammates' plans, nor
-(the estimator computes each candidate on its own) on which candidates share its batch, so a
-context can evaluate ahead of time: an agent that waits for the plans of the agents before it
-(greedy) evaluates its candidate set and the individual-only refinement path meanwhile
-(:meth:`DecisionContext.speculate`), and when the plans arrive only adds their coupling and
-evaluates the moves that path did not reach. The decision is the same, whatever was
-evaluated ahead of time.
+The costs are components (:mod:`agents.costs`), composed into the one objective a
+decision minimises (:func:`agents.costs.compose`); the optimiser is a component too
+(:class:`agents.optimiser.CoordinateSearch`); one decision's shared work (predicted prior,
+common random numbers, memo of individual costs) is a :class:`agents.decision.DecisionContext`.
 
 A UAV whose ground position is outside the area sees none of it over a horizon of a few
 steps (a U-turn takes pi / psi_dot_max = 16 s), so no candidate is better than another and the
@@ -37,11 +32,8 @@ the same proportional control toward the centre of the most probable footprint-s
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,11 +41,13 @@ from scipy.ndimage import uniform_filter
 
 from agents import kernels
 from agents.bound import coupling_weights, horizon_bound
+from agents.costs import Composition, Objective, check_coupling, compose
+from agents.decision import Decision, DecisionContext
 from agents.estimator import HorizonEstimator, StratifiedEstimator
 from agents.filter import RoadWeights, filter_motion, motion_weights, predict_fast
 from agents.grid import Grid
 from agents.horizon import Draws, PredictedPrior, SensorTrack
-from agents.strategies.registry import COUPLINGS
+from agents.optimiser import CoordinateSearch, Optimiser, minimise
 from comms.messages import Plan, SensorSpec
 from world.core import make_sensor, sensor_spec
 from world.footprint import footprint_corners
@@ -61,119 +55,7 @@ from world.kinematics import roll_angle, wrap_angle
 from world.scenario import PlannerParams, Scenario, UAVParams, WorldParams
 from world.sensors import Sensor, sensor_from_spec
 
-__all__ = ["Decision", "DecisionContext", "RecedingHorizonPlanner"]
-
-
-@dataclass(frozen=True, eq=False)
-class Decision:
-    """The outcome of one plan decision."""
-
-    controls: NDArray            # (T,) chosen turn rates [rad/s]
-    poses: NDArray               # (T, 3) poses of the T observations
-    corners: NDArray             # (T, 4, 2) footprints
-    objective: float             # value of the minimised objective [nats]
-    individual_cost: float       # J_q of the chosen plan [nats]
-    evaluations: int             # cost evaluations spent
-    seconds: float               # wall time of the decision
-
-
-class DecisionContext:
-    """The shared work of one plan decision (module docstring).
-
-    Holds the predicted prior, the own sensor's common random numbers (drawn from the agent's
-    generator when the context is made), the candidate set, and a memo of the individual
-    costs ``J_q`` per step (T,) of every control sequence evaluated, keyed by its bytes.
-    """
-
-    def __init__(self, planner: RecedingHorizonPlanner, belief: NDArray, pose: NDArray,
-                 rng: np.random.Generator, previous: NDArray | None = None,
-                 start: NDArray | None = None, keep: NDArray | None = None,
-                 reuse: DecisionContext | None = None) -> None:
-        self.planner = planner
-        self.belief = belief
-        self.pose = np.asarray(pose, dtype=float)
-        self.rng = rng
-        self.prior = planner.prior(belief)
-        t = planner.steps
-        if reuse is not None and (reuse.planner is not planner or reuse.belief is not belief
-                                  or not np.array_equal(reuse.pose, self.pose)):
-            raise ValueError("a decision context is reused only for the same planner, belief "
-                             "and pose (a later plan round of the same step)")
-        umax = planner.uav.max_turn_rate
-        if reuse is not None:
-            # a later plan round of the same step: the same common random numbers, so the
-            # individual costs evaluated in the earlier round are the same numbers, shared
-            self.k, self.own_draws = reuse.k, reuse.own_draws
-            self._memo: dict[bytes, NDArray] = reuse._memo
-            self._reach: dict[bytes, float] = reuse._reach
-            cands = reuse.base_cands
-        else:
-            self.k = max(1, round(planner.params.samples / t))
-            self.own_draws = Draws.draw(rng, t, self.k, 1)
-            self._memo = {}
-            self._reach = {}
-            cands = (planner.candidates(self.pose, belief, previous) if start is None
-                     else np.atleast_2d(np.asarray(start, dtype=float)))
-        self.base_cands = cands        # (C, T) before ``keep``
-        if keep is not None:
-            keep = np.clip(np.asarray(keep, float)[None], -umax, umax)
-            cands = np.concatenate([keep, cands[~np.all(cands == keep, axis=1)]])
-        self.cands = np.ascontiguousarray(cands[:planner.params.budget])
-        self._spec: Iterator | None = None
-        self.speculated = 0          # evaluations made ahead of time
-
-    def individual(self, controls: NDArray) -> NDArray[np.float64]:
-        """``J_q`` per step (C, T) [nats] of candidate controls (C, T), from the memo where
-        they were evaluated before (the same numbers: a candidate's cost does not depend on
-        its batch)."""
-        controls = np.ascontiguousarray(controls, dtype=float)
-        keys = [row.tobytes() for row in controls]
-        todo = [i for i, key in enumerate(keys) if key not in self._memo]
-        if todo:
-            p = self.planner
-            track = p.track(self.pose, controls[todo])
-            values = p.estimator(self.prior, [track], self.own_draws)
-            for i, v in zip(todo, values, strict=True):
-                self._memo[keys[i]] = v
-        return np.array([self._memo[key] for key in keys])
-
-    def reach(self, controls: NDArray, claim: NDArray) -> NDArray[np.float64]:
-        """The probability each candidate (C,) can sweep after the horizon, less what
-        teammates claim (:meth:`RecedingHorizonPlanner.horizon_reach`), memoised per
-        candidate and claim field."""
-        controls = np.ascontiguousarray(controls, dtype=float)
-        tag = hashlib.sha1(np.ascontiguousarray(claim).tobytes()).digest()
-        keys = [tag + row.tobytes() for row in controls]
-        todo = [i for i, key in enumerate(keys) if key not in self._reach]
-        if todo:
-            values = self.planner.horizon_reach(
-                self.prior, self.planner.track(self.pose, controls[todo]), claim)
-            for i, v in zip(todo, values, strict=True):
-                self._reach[keys[i]] = float(v)
-        return np.array([self._reach[key] for key in keys])
-
-    def speculate(self) -> bool:
-        """Evaluate one more batch of the individual-only search (the candidate set first,
-        then the coordinate refinement ``plan`` would make with no coupling), for later
-        lookups; False when that search is over."""
-        if self._spec is None:
-            p = self.planner
-            kappa = p.terminal_weight(self.prior)
-
-            claim = p.claims(self.prior, []) if kappa > 0 else None
-
-            def value(c):   # what plan() would minimise with nobody's plan known
-                v = self.individual(c).sum(axis=1)
-                return v - kappa * self.reach(c, claim) if kappa > 0 else v
-
-            self._spec = p._search(self, value, True)
-        before = len(self._memo)
-        try:
-            next(self._spec)
-        except StopIteration:
-            return False
-        self.speculated += len(self._memo) - before
-        return True
+__all__ = ["Decision", "RecedingHorizonPlanner"]
 
 
 class RecedingHorizonPlanner:
@@ -183,7 +65,8 @@ class RecedingHorizonPlanner:
     def __init__(self, grid: Grid, kernel: NDArray, sensor: Sensor, spec: SensorSpec,
                  uav: UAVParams, world: WorldParams, params: PlannerParams,
                  estimator: HorizonEstimator | None = None,
-                 road: RoadWeights | None = None) -> None:
+                 road: RoadWeights | None = None, optimiser: Optimiser | None = None,
+                 extra_costs: tuple[str, ...] = ()) -> None:
         self.grid = grid
         self.kernel = np.ascontiguousarray(kernel, dtype=float)
         self.road = road if self.kernel.size > 1 else None   # street weights (Eq. 28 on streets)
@@ -194,6 +77,9 @@ class RecedingHorizonPlanner:
         self.world = world
         self.params = params
         self.estimator = estimator if estimator is not None else StratifiedEstimator()
+        self.optimiser = (optimiser if optimiser is not None
+                          else CoordinateSearch(params.budget, uav.max_turn_rate))
+        self.composition = Composition(params.outside_cost, tuple(extra_costs))
         self.steps = params.horizon + 1
         self._spans: dict[tuple[float, float], float] = {}
         self._prior: tuple[NDArray, PredictedPrior] | None = None
@@ -289,7 +175,12 @@ class RecedingHorizonPlanner:
     def steps_outside(self, pose: NDArray, controls: NDArray) -> NDArray[np.float64]:
         """(C,) how many of the T poses of each candidate (C, T) from ``pose`` lie outside
         the area (the UAV's ground position)."""
-        poses = self.track(pose, controls).poses                       # (C, T, 3)
+        return self.outside(self.track(pose, controls))
+
+    def outside(self, track: SensorTrack) -> NDArray[np.float64]:
+        """(C,) how many of the T poses of each of ``track``'s candidates lie outside the
+        area (the UAV's ground position)."""
+        poses = track.poses                                            # (C, T, 3)
         lo, hi = self.grid.lo, self.grid.hi
         out = ((poses[..., 0] < lo[0]) | (poses[..., 0] > hi[0])
                | (poses[..., 1] < lo[1]) | (poses[..., 1] > hi[1]))
@@ -331,36 +222,18 @@ class RecedingHorizonPlanner:
         return out
 
     # --- the objective ----------------------------------------------------------------------------
-    def objective(self, prior: PredictedPrior, own: SensorTrack, coupling: str,
-                  others: list[tuple[SensorTrack, NDArray]], draws: dict) -> dict:
-        """Objective values (C,) and their parts for candidate tracks ``own``.
-
-        others : (track (1, T) of a teammate's planned views, its corners (1, T, 4, 2)).
-        draws : {"own": Draws for 1 sensor, "team": Draws for 1 + len(others)}.
-        """
-        if coupling not in COUPLINGS:
-            raise ValueError(f"coupling must be one of {COUPLINGS}, got {coupling!r}")
-        parts: dict = {}
-        if coupling == "joint" and others:
-            team = self.estimator(prior, [own] + [o[0] for o in others], draws["team"])
-            parts["joint"] = team.sum(axis=1)
-            parts["value"] = parts["joint"]
-            return parts
-        ind = self.estimator(prior, [own], draws["own"])
-        parts["individual"] = ind.sum(axis=1)
-        value = parts["individual"]
-        if coupling == "bound" and others:
-            coup = self.coupling(prior, own, others)
-            parts["coupling"] = coup
-            value = value + coup
-        parts["value"] = value
-        return parts
-
-    def coupling(self, prior: PredictedPrior, own: SensorTrack,
-                 others: list[tuple[SensorTrack, NDArray]]) -> NDArray[np.float64]:
-        """The bound coupling term ``sum_m sum_t w_t Î_t(z^m; z^q)`` (C,) [nats] (Eq. 9, 23)."""
-        w = coupling_weights(self.steps, self.params.coupling_extension)
-        return sum(horizon_bound(prior, own, corners) @ w for _, corners in others)
+    def objective(self, ctx: DecisionContext, coupling: str, plans: list[Plan] = (),
+                  step: int = 0, rng: np.random.Generator | None = None) -> Objective:
+        """The objective a decision on ``ctx`` minimises with ``coupling`` against the
+        teammates' plans ``plans`` (aligned to ``step``) (:func:`agents.costs.compose`):
+        the one that :meth:`plan` optimises, for tests, figures and predictions alike. The
+        team's common random numbers are drawn from ``ctx.rng`` (with any coupling, so
+        that the generator's stream does not depend on it), or from ``rng``."""
+        check_coupling(coupling)
+        others = self.teammate_views(plans, step) if coupling != "individual" else []
+        team_draws = Draws.draw(ctx.rng if rng is None else rng, self.steps, ctx.k,
+                                1 + len(others))
+        return compose(ctx, coupling, others, team_draws)
 
     # --- the value beyond the horizon (planner.terminal = "reach") -----------------------------
     def terminal_weight(self, prior: PredictedPrior) -> float:
@@ -443,54 +316,7 @@ class RecedingHorizonPlanner:
                                       corners[None], span), corners[None]))
         return views
 
-    # --- the optimiser ----------------------------------------------------------------------------
-    @staticmethod
-    def _tie(value: float) -> float:
-        """Cost differences below this are round-off, not information [nats]."""
-        return 1e-9 * max(1.0, abs(value))
-
-    def _first_best(self, values: NDArray) -> int:
-        """Index of the first value within round-off of the minimum (stable tie-break)."""
-        low = float(np.min(values))
-        return int(np.flatnonzero(values <= low + self._tie(low))[0])
-
-    def _search(self, ctx: DecisionContext, value: Callable[[NDArray], NDArray],
-                refine: bool) -> Iterator[tuple]:
-        """The optimiser, one evaluated batch per step of the iterator: the candidate set,
-        then coordinate refinement of the best (each turn rate ±delta, delta halving when no
-        move helps) until the budget is spent. Yields (best controls (T,), its value, its
-        index in its batch, the batch, evaluations used) after each batch."""
-        budget = self.params.budget
-        umax = self.uav.max_turn_rate
-        cands = ctx.cands
-        values = value(cands)
-        used = len(cands)
-        i = self._first_best(values)         # the seed wins ties
-        best, best_v = cands[i].copy(), float(values[i])
-        yield best, best_v, i, cands, used
-        delta = 0.5 * umax
-        while refine and used + 2 <= budget and delta > 1e-3 * umax:
-            moves = []
-            for t in range(self.steps):
-                for sgn in (-1.0, 1.0):
-                    c = best.copy()
-                    c[t] = np.clip(c[t] + sgn * delta, -umax, umax)
-                    if c[t] != best[t]:
-                        moves.append(c)
-            moves = moves[:budget - used]
-            if not moves:
-                break
-            moves = np.array(moves)
-            vals = value(moves)
-            used += len(moves)
-            j = self._first_best(vals)
-            if vals[j] < best_v - self._tie(best_v):
-                best, best_v = moves[j].copy(), float(vals[j])
-                yield best, best_v, j, moves, used
-            else:
-                delta *= 0.5
-                yield best, best_v, None, moves, used
-
+    # --- the decision -----------------------------------------------------------------------------
     def begin(self, belief: NDArray, pose: NDArray, rng: np.random.Generator,
               previous: NDArray | None = None, start: NDArray | None = None,
               keep: NDArray | None = None,
@@ -520,43 +346,16 @@ class RecedingHorizonPlanner:
         decision is the same as without it.
         """
         t0 = time.perf_counter()
-        if coupling not in COUPLINGS:
-            raise ValueError(f"coupling must be one of {COUPLINGS}, got {coupling!r}")
+        check_coupling(coupling)
         ctx = context if context is not None else self.begin(belief, pose, rng, previous,
                                                              start, keep)
-        others = self.teammate_views(plans, step) if coupling != "individual" else []
-        team_draws = Draws.draw(rng, self.steps, ctx.k, 1 + len(others))
-        prior = ctx.prior
-        kappa = self.terminal_weight(prior)
-        claim = self.claims(prior, others) if kappa > 0 else None
-        if coupling == "joint" and others:
-            def entropies(controls):
-                own = self.track(ctx.pose, controls)
-                return self.estimator(prior, [own] + [o[0] for o in others],
-                                      team_draws).sum(axis=1)
-        elif coupling == "bound" and others:
-            def entropies(controls):
-                return (ctx.individual(controls).sum(axis=1)
-                        + self.coupling(prior, self.track(ctx.pose, controls), others))
-        else:
-            def entropies(controls):
-                return ctx.individual(controls).sum(axis=1)
-
-        outside = self.params.outside_cost
-
-        def value(controls):   # the terminal value beyond the horizon is subtracted
-            v = entropies(controls)
-            if kappa > 0:
-                v = v - kappa * ctx.reach(controls, claim)
-            if outside > 0 and kappa > 0:   # while searching (tracking may cross the edge)
-                v = v + outside * self.steps_outside(ctx.pose, controls)
-            return v
-        *_, (best, best_v, _, _, used) = self._search(ctx, value, refine)
-        track = self.track(ctx.pose, best[None])
-        best_ind = float(ctx.individual(best[None])[0].sum())
-        return Decision(controls=best, poses=track.poses[0], corners=track.corners[0],
-                        objective=best_v, individual_cost=best_ind,
-                        evaluations=used, seconds=time.perf_counter() - t0)
+        objective = self.objective(ctx, coupling, plans, step, rng)
+        best = minimise(self.optimiser, ctx, lambda c: objective(ctx, c), refine)
+        track = self.track(ctx.pose, best.best[None])
+        best_ind = float(ctx.individual(best.best[None])[0].sum())
+        return Decision(controls=best.best, poses=track.poses[0], corners=track.corners[0],
+                        objective=best.value, individual_cost=best_ind,
+                        evaluations=best.used, seconds=time.perf_counter() - t0)
 
     def follow(self, pose: NDArray, controls: NDArray) -> Decision:
         """The decision of a baseline that flies ``controls`` (T,) from ``pose`` (3,) as they

@@ -23,10 +23,12 @@ import heapq
 import os
 import time
 from collections.abc import Callable
+from typing import ClassVar
 
 import numpy as np
 
 from agents.core import AgentCore
+from agents.rounds import RoundProtocol, play_rounds
 from comms.base import Endpoint, host_id, process_dead
 from comms.links import Link, LinkLimits
 from comms.messages import (
@@ -77,7 +79,6 @@ class AgentRuntime:
         self.dt = sc.world.dt
         self.steps = sc.run.steps
         self.strategy = core.strategy
-        self.rounds = self.strategy.round_cap(self.m)
         self.links = {a: Link(limits, seed, a, self.id, cut=cut_window(sc, a, self.id))
                       for a in range(self.m) if a != self.id}
         self.has_cut = any(link.cut is not None for link in self.links.values())
@@ -151,87 +152,123 @@ class AgentRuntime:
                                  f"{self.partition_wait:.0f} s")
 
     def _pump(self, timeout: float) -> bool:
-        """Receive and file one message; False if none came within ``timeout``."""
+        """Receive one message and hand it to the handler of its kind; False if none came
+        within ``timeout``. (Malformed or unauthenticated bytes never get here: the endpoint
+        drops and counts them.)"""
         self._watch()
         env = self.ep.recv(timeout)
         if env is None:
             return False
-        msg = env.msg
-        if isinstance(msg, Plan | Likelihood):
-            src = env.src
-            if not isinstance(src, int) or src not in self.links or msg.agent != src:
-                self.ep.rejected += 1
-                self.ep.reasons["team message from a non-agent or a forged agent id"] += 1
-                return True
-            if self.outages.down(src, msg.step) or msg.step < self.start_step:
-                # sent by a process about to be killed, or before this agent's restart
-                self.ep.reasons["team message of a down agent's step or before the restart"] \
-                    += 1
-                return True
-            if isinstance(msg, Plan):
-                self.plans_sent[(msg.step, msg.round, src)] = msg.moved
-            else:
-                self.liks_sent.add((msg.step, src))
-                if msg.coordinate is not None:
-                    self.announced.setdefault(msg.step + 1, {})[src] = msg.coordinate
-            if env.seq <= self.last_seq.get(src, -1):
-                self.ep.reasons["team message out of order"] += 1
-            self.last_seq[src] = env.seq
-            # the receiver's position when the message was sent (not when it got here)
-            here = self.pose_at.get(int(env.time // self.dt), self.pose)
-            mine = None if here is None else (float(here[0]), float(here[1]))
-            link = self.links[src]
-            lost, far, cut = link.lost, link.out_of_range, link.cut_count
-            at = link.admit(env.time, env.size, env.pos, mine)
-            if at is not None:
-                heapq.heappush(self.held, (at, src, env.seq, msg))
-                self.admissions.append((env.time, env.size, "ok", at - env.time))
-                kind = "ok"
-            else:
-                kind = ("lost" if link.lost > lost else "out_of_range"
-                        if link.out_of_range > far else "cut" if link.cut_count > cut
-                        else "dropped")
-                self.admissions.append((env.time, env.size, kind, 0.0))
-            if self.message_observer is not None:
-                self.message_observer({"src": src, "dst": self.id, "msg": msg.KIND,
-                                       "sent": env.time, "delivered": at, "outcome": kind,
-                                       "from": env.pos, "to": mine})
-        elif isinstance(msg, Observation):
-            if msg.agent == self.id and env.src == "world":
-                self.observations[msg.step] = msg
-        elif isinstance(msg, Start):
-            if env.src == "world":
-                self.start = msg
-        elif isinstance(msg, Rejoin):
-            if env.src == "world":
-                self.rejoined[msg.agent] = msg.step
-                self.outages.back_at(msg.agent, msg.step)
-                self.outages.donors[(msg.agent, msg.step)] = msg.donor   # the world's choice
-                self.last_seq.pop(msg.agent, None)     # a new process counts from 0
-                if msg.agent == self.id and (msg.step == self.start_step
-                                             or (self.resync and self.rejoin is None)):
-                    self.rejoin = msg
-        elif isinstance(msg, Down):
-            if env.src == "world":
-                if msg.agent == self.id:
-                    raise RunAborted(f"agent {self.id}: declared down by the world from step "
-                                     f"{msg.step}")
-                self.outages.crash(msg.agent, msg.step)
-        elif isinstance(msg, BeliefRequest):
-            if (isinstance(env.src, int) and env.src == msg.agent
-                    and (msg.agent, msg.step) in self.outages.donates_to(self.id)):
-                self.requests.add((msg.agent, msg.step))
-                self._serve_requests()
-        elif isinstance(msg, BeliefState):
-            if (msg.step == self.start_step and self.start_step > 0
-                    and env.src == self.outages.donor(self.id, msg.step) == msg.agent
-                    and msg.belief.shape == self.core.filter.belief.shape):
-                self.belief_state = msg
-        elif isinstance(msg, Shutdown):
-            if env.src == "world" and msg.reason == "done":
-                raise RunComplete(f"agent {self.id}: the world ended the run")
-            raise RunAborted(f"agent {self.id}: shut down by the world ({msg.reason})")
+        handler = self._HANDLERS.get(type(env.msg))
+        if handler is not None:
+            handler(self, env)
         return True
+
+    def _drop(self, reason: str) -> None:
+        self.ep.reasons[reason] += 1
+
+    def _on_team(self, env) -> None:
+        """A teammate's Plan or Likelihood: checked (a real agent, not down, not from before
+        this agent's restart), noted as sent (the step clock reads every sent message,
+        lost or not), then through the link model (:mod:`comms.links`) into the queue of
+        messages held until their simulated delivery time."""
+        msg, src = env.msg, env.src
+        if not isinstance(src, int) or src not in self.links or msg.agent != src:
+            self.ep.rejected += 1
+            return self._drop("team message from a non-agent or a forged agent id")
+        if self.outages.down(src, msg.step) or msg.step < self.start_step:
+            # sent by a process about to be killed, or before this agent's restart
+            return self._drop("team message of a down agent's step or before the restart")
+        if isinstance(msg, Plan):
+            self.plans_sent[(msg.step, msg.round, src)] = msg.moved
+        else:
+            self.liks_sent.add((msg.step, src))
+            if msg.coordinate is not None:
+                self.announced.setdefault(msg.step + 1, {})[src] = msg.coordinate
+        if env.seq <= self.last_seq.get(src, -1):
+            self._drop("team message out of order")
+        self.last_seq[src] = env.seq
+        self._admit(env)
+
+    def _admit(self, env) -> None:
+        """The link from the sender decides the message's fate: delivered at a simulated
+        time (queued), or lost, out of range or cut (counted, filed by its send time)."""
+        src = env.src
+        # the receiver's position when the message was sent (not when it got here)
+        here = self.pose_at.get(int(env.time // self.dt), self.pose)
+        mine = None if here is None else (float(here[0]), float(here[1]))
+        link = self.links[src]
+        lost, far, cut = link.lost, link.out_of_range, link.cut_count
+        at = link.admit(env.time, env.size, env.pos, mine)
+        if at is not None:
+            heapq.heappush(self.held, (at, src, env.seq, env.msg))
+            self.admissions.append((env.time, env.size, "ok", at - env.time))
+            kind = "ok"
+        else:
+            kind = ("lost" if link.lost > lost else "out_of_range"
+                    if link.out_of_range > far else "cut" if link.cut_count > cut
+                    else "dropped")
+            self.admissions.append((env.time, env.size, kind, 0.0))
+        if self.message_observer is not None:
+            self.message_observer({"src": src, "dst": self.id, "msg": env.msg.KIND,
+                                   "sent": env.time, "delivered": at, "outcome": kind,
+                                   "from": env.pos, "to": mine})
+
+    def _on_observation(self, env) -> None:
+        if env.msg.agent == self.id and env.src == "world":
+            self.observations[env.msg.step] = env.msg
+
+    def _on_start(self, env) -> None:
+        if env.src == "world":
+            self.start = env.msg
+
+    def _on_rejoin(self, env) -> None:
+        """The world says an agent plans again from a step (its pose, its donor)."""
+        msg = env.msg
+        if env.src != "world":
+            return
+        self.rejoined[msg.agent] = msg.step
+        self.outages.back_at(msg.agent, msg.step)
+        self.outages.donors[(msg.agent, msg.step)] = msg.donor   # the world's choice
+        self.last_seq.pop(msg.agent, None)     # a new process counts from 0
+        if msg.agent == self.id and (msg.step == self.start_step
+                                     or (self.resync and self.rejoin is None)):
+            self.rejoin = msg
+
+    def _on_down(self, env) -> None:
+        msg = env.msg
+        if env.src != "world":
+            return
+        if msg.agent == self.id:
+            raise RunAborted(f"agent {self.id}: declared down by the world from step "
+                             f"{msg.step}")
+        self.outages.crash(msg.agent, msg.step)
+
+    def _on_belief_request(self, env) -> None:
+        """A restarted teammate asks this agent, its donor, for its belief."""
+        msg = env.msg
+        if (isinstance(env.src, int) and env.src == msg.agent
+                and (msg.agent, msg.step) in self.outages.donates_to(self.id)):
+            self.requests.add((msg.agent, msg.step))
+            self._serve_requests()
+
+    def _on_belief_state(self, env) -> None:
+        msg = env.msg
+        if (msg.step == self.start_step and self.start_step > 0
+                and env.src == self.outages.donor(self.id, msg.step) == msg.agent
+                and msg.belief.shape == self.core.filter.belief.shape):
+            self.belief_state = msg
+
+    def _on_shutdown(self, env) -> None:
+        if env.src == "world" and env.msg.reason == "done":
+            raise RunComplete(f"agent {self.id}: the world ended the run")
+        raise RunAborted(f"agent {self.id}: shut down by the world ({env.msg.reason})")
+
+    #: the handler of each message kind an agent takes
+    _HANDLERS: ClassVar[dict[type, Callable]] = {
+        Plan: _on_team, Likelihood: _on_team, Observation: _on_observation, Start: _on_start,
+        Rejoin: _on_rejoin, Down: _on_down, BeliefRequest: _on_belief_request,
+        BeliefState: _on_belief_state, Shutdown: _on_shutdown}
 
     def _serve_requests(self) -> None:
         """Send each restarted teammate that asked for it the belief kept for its rejoin
@@ -295,7 +332,7 @@ class AgentRuntime:
     def _send_plan(self, plan: Plan, t: float) -> None:
         """Send a plan to the strategy's recipients: to the team in one message when they
         are all the teammates, to each otherwise (none: the plan stays here)."""
-        to = self.strategy.recipients(self.core)
+        to = self.strategy.recipients(self.core.view())
         if not to:
             return
         if set(to) == set(self.links):
@@ -391,26 +428,26 @@ class AgentRuntime:
         self.ahead_s = 0.0
         self.pose_at[k] = self.pose
         self.announced.pop(k - 1, None)
-        planners = []
-        rnd = 0
-        while True:
-            t_r = t0 + 0.5 * dt * rnd / self.rounds
+        protocol = RoundProtocol(self.strategy, m)
+
+        def play(rnd: int) -> bool:
+            """Round ``rnd``: deliver what is due, plan if named, send, wait for the plans
+            sent to this agent; did any plan move?"""
+            t_r = protocol.time(t0, dt, rnd)
             self._deliver_until(t_r, before=(k, rnd))
-            planners = [a for a in range(m)
-                        if not down(a, k) and self.strategy.plans_in_round(a, m, rnd)]
-            plan = core.plan_round(k, rnd)
-            if plan is not None:
-                self._send_plan(plan, t_r)
+            planners = protocol.planners(rnd, lambda a: down(a, k))
+            if self.id in planners:
+                self._send_plan(core.plan_round(k, rnd), t_r)
             changed = self.id in planners and core.moved_last_round()
-            others = [a for a in planners if a != self.id and self._sends_to_me(k, a)]
+            others = protocol.waits_for(self.id, planners, lambda a: self._sends_to_me(k, a))
             if others:
-                self._wait(lambda r=rnd, o=others: all((k, r, a) in self.plans_sent
-                                                       or down(a, k) for a in o),
+                self._wait(lambda: all((k, rnd, a) in self.plans_sent or down(a, k)
+                                       for a in others),
                            f"the plans of round {rnd} of step {k}")
                 changed |= any(self.plans_sent.get((k, rnd, a), False) for a in others)
-            if self.strategy.done(m, rnd, changed):
-                break
-            rnd += 1
+            return changed
+
+        play_rounds(protocol, play)
         t_obs = t0 + 0.5 * dt
         self._send("world", core.control(k), t_obs)
         core.account(k)

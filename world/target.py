@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["MotionModel", "RandomWalk", "draw_from_prior", "prior_belief", "reflect_into"]
+__all__ = ["MotionModel", "RandomWalk", "draw_from_prior", "initial_belief", "prior_belief",
+           "reflect_into"]
 
 
 def reflect_into(xy: NDArray[np.float64], lo: ArrayLike, hi: ArrayLike) -> NDArray[np.float64]:
@@ -61,6 +62,17 @@ class RandomWalk(MotionModel):
         if lo is not None and hi is not None:
             out = reflect_into(out, lo, hi)
         return out
+
+
+def initial_belief(target, xs: ArrayLike, ys: ArrayLike) -> NDArray[np.float64]:
+    """The agents' belief P(x_0) (ny, nx) before any observation: exactly ``1 / (nx ny)`` in
+    every cell for a ``uniform`` prior (a search), else :func:`prior_belief` (tracking a
+    known start, ``target.prior = "gaussian"`` with ``target.start = "fixed"``, or a search
+    prior around a last known position)."""
+    if target.prior == "uniform":
+        nx, ny = len(np.asarray(xs)), len(np.asarray(ys))
+        return np.full((ny, nx), 1.0 / (nx * ny))
+    return prior_belief(target, xs, ys)
 
 
 def prior_belief(target, xs: ArrayLike, ys: ArrayLike, true_start=None) -> NDArray[np.float64]:

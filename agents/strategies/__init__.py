@@ -15,10 +15,12 @@ __all__ = ["AdaptiveCooperation", "Baseline", "CooperationStrategy", "FullCooper
 _WHERE = {"AdaptiveCooperation": "adaptive", "Baseline": "base", "CooperationStrategy": "base",
           "FullCooperation": "full", "GreedySequential": "greedy",
           "Independent": "independent", "Lawnmower": "lawnmower", "Pursuit": "pursuit",
-          "Solo": "base", "run_rounds": "base"}
+          "Solo": "base"}
 
 
 def __getattr__(name: str):
+    if name == "run_rounds":
+        return importlib.import_module("agents.rounds").run_rounds
     if name in _WHERE:
         return getattr(importlib.import_module(f"agents.strategies.{_WHERE[name]}"), name)
     raise AttributeError(f"module 'agents.strategies' has no attribute {name!r}")

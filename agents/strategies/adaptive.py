@@ -22,16 +22,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.bound import coupling_weights, horizon_bound
-from agents.horizon import PredictedPrior
+from agents.bound import coupling_weights, reachable_bound
 from agents.strategies.greedy import GreedySequential
+from agents.view import AgentView
 from comms.messages import Plan
 from world.footprint import max_reach
 
 __all__ = ["AdaptiveCooperation"]
-
-# corners of the square [-1, 1]^2, counter-clockwise (footprint order)
-_UNIT_SQUARE = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
 
 
 class AdaptiveCooperation(GreedySequential):
@@ -58,14 +55,14 @@ class AdaptiveCooperation(GreedySequential):
         # coordinating is not a prediction of what it will do
         return [plans[a] for a in sorted(plans) if a < agent and plans[a].step == step]
 
-    def begin_step(self, core) -> dict:
+    def begin_step(self, view: AgentView) -> dict:
         if self.next_to is not None:
             self.to = self.next_to
         if self.to is None:
-            self.to = self.default_recipients(core.id, core.scenario.team.agents)
+            self.to = self.default_recipients(view.id, view.n_agents)
         return {"coordinate": list(self.to)}
 
-    def recipients(self, core) -> tuple[int, ...]:
+    def recipients(self, view: AgentView) -> tuple[int, ...]:
         return self.to                              # set by begin_step
 
     def sends_to(self, src, receiver, n_agents, announced, fresh) -> bool:
@@ -73,45 +70,43 @@ class AdaptiveCooperation(GreedySequential):
             announced = self.default_recipients(src, n_agents) if fresh else ()
         return receiver in announced
 
-    def announce(self, core, obs) -> tuple[int, ...]:
-        self.next_to = self.coordination_set(core, obs.step, obs.next_pose)
+    def announce(self, view: AgentView, obs) -> tuple[int, ...]:
+        self.next_to = self.coordination_set(view, obs.step, obs.next_pose)
         return self.next_to
 
-    def record(self, core) -> dict:
+    def record(self, view: AgentView) -> dict:
         return {"coordination_bounds": {str(a): round(b, 9)
                                         for a, b in sorted(self.bounds.items())}}
 
-    def coordination_set(self, core, step: int, next_pose: NDArray) -> tuple[int, ...]:
-        """The later teammates ``core``'s agent will send its step ``step + 1`` plans to:
-        those whose coupling with its plan can exceed ``planner.coordination_threshold``.
+    def coordination_set(self, view: AgentView, step: int,
+                         next_pose: NDArray) -> tuple[int, ...]:
+        """The later teammates the agent will send its step ``step + 1`` plans to: those
+        whose coupling with its plan can exceed ``planner.coordination_threshold``.
 
-        For teammate i, last seen at (x_i, y_i) at step s (``core.last_seen``), the bound is
-        ``sum_t Î_t`` (Eq. 21-23, per-step extension) with i the perfect sensor on the square
+        For teammate i, last seen at (x_i, y_i) at step s (``view.last_seen``), the bound is
+        :func:`agents.bound.reachable_bound` (Eq. 21-23, per-step extension) on the square
         of half-side ``V dt (step + 1 + t - s) + reach`` [m] around (x_i, y_i) (V and reach
         of i's own platform), which holds every footprint i can have at step + 1 + t, and
         this agent's sensor along its current plan shifted to step + 1 from ``next_pose``
         (3,), on the belief predicted to step + 1 without the step's observations (module
-        docstring). A teammate never heard from is
-        coordinated with. Returns the recipients (sorted); the bounds [nats] are kept for
-        the log.
+        docstring). A teammate never heard from is coordinated with. Returns the recipients
+        (sorted); the bounds [nats] are kept for the log.
         """
-        sc = core.scenario
-        m = sc.team.agents
-        later = list(range(core.id + 1, m))
+        sc = view.scenario
+        later = list(range(view.id + 1, view.n_agents))
         self.bounds = {}
-        if not later or core.own_plan is None:
+        if not later or view.own_plan is None:
             return tuple(later)
-        p = core.planner
+        p = view.planner
         dt = sc.world.dt
-        controls = core.own_plan.controls
+        controls = view.own_plan.controls
         shifted = np.r_[controls[1:], controls[-1:]]
         track = p.track(next_pose, shifted[None])
-        ahead = p.predict(core.filter.belief)
-        prior = PredictedPrior.build(core.grid, ahead, p.kernel, p.steps, road=p.road)
+        prior = p.prior(p.predict(view.belief))
         w = coupling_weights(p.steps, p.params.coupling_extension)
         out = []
         for i in later:
-            seen = core.last_seen.get(i)
+            seen = view.last_seen.get(i)
             if seen is None:
                 out.append(i)
                 continue
@@ -120,9 +115,7 @@ class AdaptiveCooperation(GreedySequential):
             if i not in self._reach:
                 self._reach[i] = max_reach(mate, sc.world.gravity)
             half = mate.speed * dt * (step + 1 + np.arange(p.steps) - s) + self._reach[i]
-            regions = np.array([x, y]) + half[:, None, None] * _UNIT_SQUARE           # (T, 4, 2)
-            bound = float(horizon_bound(prior, track, regions[None])[0] @ w)
-            self.bounds[i] = bound
+            self.bounds[i] = bound = reachable_bound(prior, track, np.array([x, y]), half, w)
             if bound >= p.params.coordination_threshold:
                 out.append(i)
         return tuple(out)

@@ -1,15 +1,17 @@
 """The contract of a cooperation strategy.
 
 A strategy decides everything that differs between ways of cooperating; the agent core
-(:mod:`agents.core`) and its runtime (:mod:`agents.runtime`) only ask it:
+(:mod:`agents.core`) and its runtime (:mod:`agents.runtime`) only ask it, and it sees an
+agent only as a frozen :class:`agents.view.AgentView`, never the core:
 
 - **rounds**: how many plan rounds a step can hold (:meth:`~CooperationStrategy.round_cap`),
   who plans in round r (:meth:`~CooperationStrategy.plans_in_round`), against which of the
   plans an agent holds (:meth:`~CooperationStrategy.visible`), and when planning is over
-  (:meth:`~CooperationStrategy.done`);
-- **the decision**: the plan an agent makes in a round (:meth:`~CooperationStrategy.decide`:
-  an expected-entropy optimisation by default, a fixed policy for a baseline), and whether
-  it can start it before its round (:meth:`~CooperationStrategy.plans_ahead`);
+  (:meth:`~CooperationStrategy.done`); :mod:`agents.rounds` plays them;
+- **the decision**: a turn-rate policy to fly as it is, or None to optimise the agent's
+  expected-entropy objective with the strategy's coupling (:meth:`~CooperationStrategy.policy`;
+  a :class:`Baseline` flies its policy), and whether the agent can start its decision before
+  its round (:meth:`~CooperationStrategy.plans_ahead`);
 - **messages**: who gets an agent's plan (:meth:`~CooperationStrategy.recipients`), whether a
   teammate's plan is to be waited for (:meth:`~CooperationStrategy.sends_to`), and what an
   agent announces with its likelihood (:meth:`~CooperationStrategy.announce`);
@@ -18,26 +20,20 @@ A strategy decides everything that differs between ways of cooperating; the agen
 
 An agent sees only the messages it was sent, so the same strategy runs unchanged whether the
 agents share a process or talk over a network. Every agent has its own strategy object, which
-may keep state (e.g. the adaptive strategy's recipients). :func:`run_rounds` plays one step's
-rounds in one process, as the runtimes do over a network (used by
-:mod:`analysis.boundcheck`).
+may keep state (e.g. the adaptive strategy's recipients).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from comms.messages import Plan
-
-if TYPE_CHECKING:  # pragma: no cover
-    from agents.core import AgentCore
-    from agents.planner import Decision
-    from comms.messages import Observation
+from agents.rounds import run_rounds
+from agents.view import AgentView
+from comms.messages import Observation, Plan
 
 __all__ = ["Baseline", "CooperationStrategy", "Solo", "run_rounds"]
 
@@ -80,23 +76,23 @@ class CooperationStrategy(ABC):
         return old is None or bool(np.max(np.abs(np.asarray(old) - new)) > self.change_tol)
 
     # --- the decision ----------------------------------------------------------------------
-    def decide(self, core: AgentCore, step: int, rnd: int, visible: list[Plan]) -> Decision:
-        """The plan ``core``'s agent makes in round ``rnd`` against ``visible``: by default
-        the receding-horizon optimisation of its cost with this strategy's coupling
-        (:meth:`agents.core.AgentCore.optimise`)."""
-        return core.optimise(step, rnd, visible)
+    def policy(self, view: AgentView) -> NDArray | None:
+        """The turn rates (T,) [rad/s] the agent flies as they are, or None (the default) to
+        optimise its objective with this strategy's coupling against the visible plans
+        (:class:`agents.decision.Decider`)."""
+        return None
 
-    def plans_ahead(self, core: AgentCore) -> bool:
+    def plans_ahead(self, view: AgentView) -> bool:
         """May the agent open its decision before its round, while it waits for the plans it
         needs? Yes when it plans in a later round only and its individual costs do not
         depend on those plans (any coupling but ``joint``)."""
-        first = self.first_round(core.id, core.scenario.team.agents)
+        first = self.first_round(view.id, view.n_agents)
         return first is not None and first > 0 and self.coupling != "joint"
 
     # --- messages --------------------------------------------------------------------------
-    def recipients(self, core: AgentCore) -> tuple[int, ...]:
-        """The teammates ``core``'s plan of this step goes to (every one by default)."""
-        return tuple(a for a in range(core.scenario.team.agents) if a != core.id)
+    def recipients(self, view: AgentView) -> tuple[int, ...]:
+        """The teammates the agent's plan of this step goes to (every one by default)."""
+        return tuple(a for a in range(view.n_agents) if a != view.id)
 
     def sends_to(self, src: int, receiver: int, n_agents: int,
                  announced: tuple[int, ...] | None, fresh: bool) -> bool:
@@ -106,17 +102,17 @@ class CooperationStrategy(ABC):
         its rejoin after an outage)."""
         return True
 
-    def announce(self, core: AgentCore, obs: Observation) -> tuple[int, ...] | None:
+    def announce(self, view: AgentView, obs: Observation) -> tuple[int, ...] | None:
         """What the agent tells the team with its likelihood of step k about its plans of
         step k + 1 (``Likelihood.coordinate``: their recipients), or None."""
         return None
 
     # --- the log ---------------------------------------------------------------------------
-    def begin_step(self, core: AgentCore) -> dict:
+    def begin_step(self, view: AgentView) -> dict:
         """Fields this strategy adds to the agent's step record at the start of a step."""
         return {}
 
-    def record(self, core: AgentCore) -> dict:
+    def record(self, view: AgentView) -> dict:
         """Fields this strategy adds to the agent's step record at its end."""
         return {}
 
@@ -136,7 +132,7 @@ class Solo(CooperationStrategy):
     def done(self, n_agents: int, rnd: int, changed: bool) -> bool:
         return True
 
-    def recipients(self, core: AgentCore) -> tuple[int, ...]:
+    def recipients(self, view: AgentView) -> tuple[int, ...]:
         return ()
 
     def sends_to(self, src, receiver, n_agents, announced, fresh) -> bool:
@@ -147,39 +143,8 @@ class Baseline(Solo):
     """A solo policy flown as it is: no expected entropy is evaluated (pursuit, lawnmower)."""
 
     @abstractmethod
-    def policy(self, core: AgentCore) -> NDArray:
-        """The turn rates (T,) [rad/s] the agent of ``core`` flies from its pose."""
+    def policy(self, view: AgentView) -> NDArray:
+        """The turn rates (T,) [rad/s] the agent flies from its pose."""
 
-    def decide(self, core: AgentCore, step: int, rnd: int, visible: list[Plan]) -> Decision:
-        return core.planner.follow(core.pose, self.policy(core))
-
-    def plans_ahead(self, core: AgentCore) -> bool:
+    def plans_ahead(self, view: AgentView) -> bool:
         return False
-
-
-def run_rounds(strategy: CooperationStrategy, n_agents: int, step: int,
-               plan: Callable[[int, int, list[Plan]], Plan],
-               held: dict[int, Plan] | None = None) -> dict[int, Plan]:
-    """Play one step's plan rounds in one process, every message delivered at once.
-
-    ``plan(agent, rnd, visible)`` makes an agent's Plan of a round; ``held``: the plans the
-    agents hold when the step starts (e.g. the previous step's). The rounds are the
-    runtime's (:meth:`agents.runtime.AgentRuntime.step`): in round r every agent the
-    strategy names plans against what it holds from the rounds before, and the round's plans
-    are delivered after it. Returns every agent's final plan (agent -> Plan; only the agents
-    that planned).
-    """
-    plans = dict(held or {})
-    final: dict[int, Plan] = {}
-    rnd = 0
-    while True:
-        new = {a: plan(a, rnd, strategy.visible(a, step, rnd,
-                                                {b: p for b, p in plans.items() if b != a}))
-               for a in range(n_agents) if strategy.plans_in_round(a, n_agents, rnd)}
-        changed = any(strategy.moved(final[a].controls if a in final else None, p.controls)
-                      for a, p in new.items())
-        plans.update(new)
-        final.update(new)
-        if strategy.done(n_agents, rnd, changed) or rnd + 1 >= strategy.round_cap(n_agents):
-            return final
-        rnd += 1

@@ -111,30 +111,30 @@ class Lawnmower(Baseline):
         self.path: NDArray | None = None
         self.progress = 0           # index of the path point the UAV has reached
 
-    def _build(self, core) -> None:
-        sc = core.scenario
-        g, u, m = sc.grid, sc.platform(core.id), sc.team.agents
+    def _build(self, view) -> None:
+        sc = view.scenario
+        g, u, m = sc.grid, sc.platform(view.id), sc.team.agents
         width = 2.0 * u.altitude * math.tan(0.5 * u.fov)
         radius = u.speed / u.max_turn_rate
         strip = g.width / m
-        lo = g.x0 + core.id * strip
+        lo = g.x0 + view.id * strip
         # start at the leg nearest the UAV, heading the way it heads
-        legs, order = sweep_legs(lo, lo + strip, width, 2.0 * radius, float(core.pose[0]))
-        north = math.sin(core.pose[2]) >= 0.0
+        legs, order = sweep_legs(lo, lo + strip, width, 2.0 * radius, float(view.pose[0]))
+        north = math.sin(view.pose[2]) >= 0.0
         self.path = sweep_path(legs, order, g.y0 + width / 2, g.y0 + g.height - width / 2,
                                radius, north_first=north)
         self.progress = 0
 
-    def policy(self, core) -> NDArray:
+    def policy(self, view) -> NDArray:
         """Turn rates (T,) that follow the sweep from the UAV's pose over the horizon."""
         if self.path is None:
-            self._build(core)
-        sc = core.scenario
-        u, dt = sc.platform(core.id), sc.world.dt
-        pose = np.asarray(core.pose, dtype=float).copy()
+            self._build(view)
+        sc = view.scenario
+        u, dt = sc.platform(view.id), sc.world.dt
+        pose = np.asarray(view.pose, dtype=float).copy()
         self.progress = self._advance(pose, self.progress)
         idx = self.progress
-        out = np.zeros(core.planner.steps)
+        out = np.zeros(view.planner.steps)
         for t in range(out.size):
             idx = self._advance(pose, idx)
             target = self.path[(idx + round(_LOOKAHEAD / _STEP)) % len(self.path)]

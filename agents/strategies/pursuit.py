@@ -15,6 +15,6 @@ class Pursuit(Baseline):
 
     name = "pursuit"
 
-    def policy(self, core) -> NDArray:
+    def policy(self, view) -> NDArray:
         """The proportional seed toward the most likely cell (T,) [rad/s]."""
-        return core.planner.proportional_seed(core.pose, core.filter.belief)
+        return view.planner.proportional_seed(view.pose, view.belief)
