@@ -87,12 +87,14 @@ class RecedingHorizonPlanner:
     @classmethod
     def from_scenario(cls, scenario: Scenario, params: PlannerParams | None = None,
                       kernel: NDArray | None = None, sensor: Sensor | None = None,
-                      spec: SensorSpec | None = None, agent: int = 0) -> RecedingHorizonPlanner:
+                      spec: SensorSpec | None = None, agent: int = 0,
+                      extra_costs: tuple[str, ...] = ()) -> RecedingHorizonPlanner:
         """The planner of agent ``agent`` of ``scenario``: the one way a planner is built from
         a scenario (its grid, the motion model the filter applies, Eq. 28, on streets or not
         (:func:`agents.filter.filter_motion`), the agent's sensor and platform); ``params``,
         ``kernel`` (a free walk's), ``sensor`` and ``spec`` replace the scenario's where
-        given."""
+        given; ``extra_costs``: registered cost terms (:func:`agents.costs.register_cost`)
+        added to every objective."""
         grid = Grid.from_params(scenario.grid)
         road = None
         if kernel is None:
@@ -100,7 +102,8 @@ class RecedingHorizonPlanner:
         planner = cls(grid, kernel, make_sensor(scenario, agent) if sensor is None else sensor,
                       sensor_spec(scenario, agent) if spec is None else spec,
                       scenario.platform(agent), scenario.world,
-                      scenario.planner if params is None else params, road=road)
+                      scenario.planner if params is None else params, road=road,
+                      extra_costs=extra_costs)
         planner.fastest = max(scenario.platform(j).speed for j in range(scenario.team.agents))
         return planner
 

@@ -116,8 +116,6 @@ def fig3(out: Path, seed: int = 3) -> dict:
     """The two symmetric locally optimal plans around a stationary target, and the cost of
     constant-turn plans showing the locally worst straight path between them: writes
     ``fig3_local_optima.png`` (:func:`fig3_figure`), returns the plans and costs."""
-    from agents.horizon import PredictedPrior
-
     planner, belief, pose, target = fig3_setup()
     umax = planner.uav.max_turn_rate
     t_steps = planner.steps
@@ -126,12 +124,11 @@ def fig3(out: Path, seed: int = 3) -> dict:
         d = planner.plan(belief, pose, 0, "individual", [], np.random.default_rng(seed),
                          start=np.full((1, t_steps), sgn * 0.1 * umax))
         res[name] = d
-    prior = PredictedPrior.build(planner.grid, belief, planner.kernel, t_steps)
-    draws = planner.draws(np.random.default_rng(seed), 0)
+    # the objective the decisions minimise, on their own common random numbers
+    ctx = planner.begin(belief, pose, np.random.default_rng(seed))
     rates = np.linspace(-umax, umax, 41)
     family = np.repeat(rates[:, None], t_steps, axis=1)
-    costs = planner.objective(prior, planner.track(pose, family), "individual", [],
-                              draws)["value"]
+    costs = planner.objective(ctx, "individual")(ctx, family)
     fig3_figure(planner, pose, target, res, rates, costs).savefig(out / "fig3_local_optima.png")
     return {name: {"controls": d.controls.tolist(), "cost": d.objective}
             for name, d in res.items()} | {"straight_cost": float(costs[len(rates) // 2])}

@@ -58,7 +58,7 @@ def decision():
     core.last_seen[1] = seen
     next_pose = rollout(pose, dec.controls[:1], sc.uav.speed, sc.world.dt,
                         sc.uav.max_turn_rate)[0]
-    core.strategy.coordination_set(core, 0, next_pose)
+    core.strategy.coordination_set(core.view(), 0, next_pose)
     return core, next_pose, seen
 
 
@@ -92,7 +92,7 @@ def test_decision_bound_is_positive_when_the_teammate_is_near(decision):
     near = core.strategy.bounds[1]
     assert near > 0.1
     core.last_seen[1] = (-1, 290.0, 290.0)
-    core.strategy.coordination_set(core, 0, next_pose)
+    core.strategy.coordination_set(core.view(), 0, next_pose)
     far = core.strategy.bounds[1]
     assert far < near
 

@@ -128,11 +128,11 @@ def test_objective_rejects_unknown_coupling():
     sc = _scenario()
     planner = _planner(sc)
     belief = _blob(planner.grid, 150.0, 140.0, 20.0)
-    prior = PredictedPrior.build(planner.grid, belief, planner.kernel, planner.steps)
-    track = planner.track(np.array([150.0, 80.0, NORTH]), np.zeros((1, planner.steps)))
-    with pytest.raises(ValueError, match="coupling"):
-        planner.objective(prior, track, "telepathy", [], planner.draws(
-            np.random.default_rng(0), 0))
+    ctx = planner.begin(belief, np.array([150.0, 80.0, NORTH]), np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"coupling must be one of .* got 'telepathy'"):
+        planner.objective(ctx, "telepathy")
+    with pytest.raises(ValueError, match=r"coupling must be one of .* got 'telepathy'"):
+        planner.plan(belief, ctx.pose, 0, "telepathy", [], np.random.default_rng(0))
 
 
 def test_bound_objective_is_individual_plus_nonnegative_coupling():
@@ -142,15 +142,14 @@ def test_bound_objective_is_individual_plus_nonnegative_coupling():
     belief = _blob(planner.grid, 150.0, 140.0, 20.0)
     pose = np.array([135.0, 90.0, NORTH])
     mate = _teammate_plan(planner, belief, (165.0, 90.0, NORTH), [0.0] * 4)
-    views = planner.teammate_views([mate], 0)
-    prior = PredictedPrior.build(planner.grid, belief, planner.kernel, planner.steps)
-    draws = planner.draws(np.random.default_rng(1), 1)
-    track = planner.track(pose, np.array([[0.0] * 4, [0.2] * 4, [-0.2] * 4]))
-    bound = planner.objective(prior, track, "bound", views, draws)
-    alone = planner.objective(prior, track, "individual", [], draws)
-    np.testing.assert_allclose(bound["individual"], alone["value"])
+    ctx = planner.begin(belief, pose, np.random.default_rng(1))
+    controls = np.array([[0.0] * 4, [0.2] * 4, [-0.2] * 4])
+    bound = planner.objective(ctx, "bound", [mate], 0).parts(ctx, controls)
+    alone = planner.objective(ctx, "individual", [mate], 0).parts(ctx, controls)
+    assert list(alone) == ["individual", "value"]          # the teammate ignored
+    np.testing.assert_array_equal(bound["individual"], alone["value"])
     assert np.all(bound["coupling"] > 0)
-    np.testing.assert_allclose(bound["value"], bound["individual"] + bound["coupling"])
+    np.testing.assert_array_equal(bound["value"], bound["individual"] + bound["coupling"])
 
 
 # --- Fig. 3: two symmetric locally optimal paths around a stationary target ----------------
@@ -176,12 +175,11 @@ def test_fig3_left_and_right_seeds_give_mirror_plans(distance, horizon):
     assert left.controls[0] > 0 > right.controls[0]
     assert np.all(left.controls >= 0) and np.all(right.controls <= 0)
     np.testing.assert_allclose(left.controls, -right.controls, atol=0.05 + 1e-9)
-    # the three plans on the decision's own common random numbers
-    draws = planner.draws(np.random.default_rng(seed), 0)
-    prior = PredictedPrior.build(planner.grid, belief, planner.kernel, steps)
+    # the three plans on the decision's own common random numbers, by the objective the
+    # decisions minimised
+    ctx = planner.begin(belief, pose, np.random.default_rng(seed))
     plans = np.array([left.controls, right.controls, np.zeros(steps)])
-    cost = planner.objective(prior, planner.track(pose, plans), "individual", [],
-                             draws)["value"]
+    cost = planner.objective(ctx, "individual")(ctx, plans)
     np.testing.assert_allclose(cost[:2], [left.objective, right.objective], rtol=1e-9)
     assert cost[0] < cost[2] - 0.1
     assert cost[1] < cost[2] - 0.1
