@@ -260,7 +260,10 @@ class AgentRuntime:
             self.belief_state = msg
 
     def _on_shutdown(self, env) -> None:
-        if env.src == "world" and env.msg.reason == "done":
+        """Only the world ends a run: a Shutdown from anyone else is dropped and counted."""
+        if env.src != "world":
+            return self._drop("shutdown from a sender that is not the world")
+        if env.msg.reason == "done":
             raise RunComplete(f"agent {self.id}: the world ended the run")
         raise RunAborted(f"agent {self.id}: shut down by the world ({env.msg.reason})")
 
