@@ -2,8 +2,11 @@
 
 A :class:`StreetNetwork` is an undirected graph of straight street centre lines (nodes at
 intersections and street ends, one edge per street piece between two nodes) with a common
-street width. A :class:`StreetTarget` is a vehicle driving along those centre lines: a noisy
-speed, random stops, and a turn choice at every node (straight / left / right / back).
+street width. A :class:`StreetFleet` is N vehicles driving along those centre lines, vectorised
+over the vehicles: a noisy speed, random stops, and a turn choice at every node (straight /
+left / right / back, :class:`TurnTable`). The world's truth, :class:`StreetTarget`, is a fleet
+of one; a particle filter of the true model (:class:`agents.particles.StreetParticles`) is a
+fleet of N.
 
 Everything random draws from the ``numpy.random.Generator`` passed in, so a seed fixes the
 trajectory exactly.
@@ -17,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["TURNS", "StreetNetwork", "StreetTarget", "street_mask", "street_network",
-           "street_target"]
+__all__ = ["TURNS", "StreetFleet", "StreetNetwork", "StreetTarget", "TurnTable", "street_mask",
+           "street_network", "street_target"]
 
 TURNS = ("straight", "left", "right", "back")
 """The turn classes at a node, in the order of :class:`StreetTarget`'s ``turn``."""
@@ -142,12 +145,16 @@ class StreetNetwork:
         object.__setattr__(self, "nodes", nodes)
         object.__setattr__(self, "edges", edges)
         object.__setattr__(self, "width", width)
+        starts = nodes[edges[:, 0]]
+        starts.setflags(write=False)
+        object.__setattr__(self, "_a", starts)
         object.__setattr__(self, "_vec", vec)
         object.__setattr__(self, "_len", lengths)
         object.__setattr__(self, "_cum", np.cumsum(lengths))
         object.__setattr__(self, "_inc", inc)
         object.__setattr__(self, "_ptr", ptr)
         object.__setattr__(self, "_turn_cache", {})
+        object.__setattr__(self, "_tables", {})
 
     # ---------------------------------------------------------------- construction
     @classmethod
@@ -369,6 +376,11 @@ class StreetNetwork:
             inside[iy0[k]:iy1[k], ix0[k]:ix1[k]] |= d2 <= r2
         return inside.reshape(len(ys), sub, len(xs), sub).mean(axis=(1, 3))
 
+    @property
+    def edge_starts(self) -> NDArray[np.float64]:
+        """(e, 2) position of each edge's node ``edges[:, 0]`` [m] (read-only)."""
+        return self._a
+
     def nearest(self, xy: ArrayLike) -> tuple[int, float]:
         """The point of the network closest to ``xy`` (2,) [m].
 
@@ -380,17 +392,38 @@ class StreetNetwork:
         xy = np.asarray(xy, dtype=float).reshape(2)
         if not np.all(np.isfinite(xy)):
             raise ValueError(f"nearest needs a finite point, got {xy}")
-        a = self.nodes[self.edges[:, 0]]
-        t = np.clip(((xy - a) * self._vec).sum(axis=1) / self._len**2, 0.0, 1.0)
-        d2 = ((a + t[:, None] * self._vec - xy) ** 2).sum(axis=1)
-        e = int(np.argmin(d2))
-        return e, float(t[e] * self._len[e])
+        edge, along = self.nearest_points(xy[None])
+        return int(edge[0]), float(along[0])
+
+    def nearest_points(self, xy: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """:meth:`nearest` of each of the points (P, 2) [m], the same numbers: edge (P,),
+        along (P,) [m] (in chunks of about 2^18 point-edge pairs)."""
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        edge = np.empty(len(xy), dtype=np.int64)
+        along = np.empty(len(xy))
+        a, vec, length = self._a, self._vec, self._len
+        chunk = max(1, 2**18 // len(length))
+        for i in range(0, len(xy), chunk):
+            p = xy[i:i + chunk, None, :]                               # (P, 1, 2)
+            t = np.clip(((p - a) * vec).sum(axis=-1) / length**2, 0.0, 1.0)   # (P, e)
+            d2 = ((a + t[..., None] * vec - p) ** 2).sum(axis=-1)
+            e = np.argmin(d2, axis=1)
+            edge[i:i + chunk] = e
+            along[i:i + chunk] = t[np.arange(len(e)), e] * length[e]
+        return edge, along
 
     def point(self, edge: int, s: float) -> NDArray[np.float64]:
         """(2,) position [m] at distance ``s`` [m] (in ``[0, edge length]``) along ``edge``
         from its node ``edges[edge, 0]``."""
         a = self.nodes[self.edges[edge, 0]]
         return a + (s / self._len[edge]) * self._vec[edge]
+
+    def points(self, edge: ArrayLike, along: ArrayLike) -> NDArray[np.float64]:
+        """:meth:`point` of many: edges (N,) and distances along them (N,) [m] -> (N, 2) [m],
+        the same numbers."""
+        e = np.asarray(edge, dtype=np.int64)
+        return self._a[e] + (np.asarray(along, dtype=float) / self._len[e])[:, None] \
+            * self._vec[e]
 
     def sample(self, rng: np.random.Generator) -> tuple[int, float]:
         """A point uniform over the network's length: ``(edge, s)``, s [m] from the edge's
@@ -438,9 +471,116 @@ class StreetNetwork:
         self._turn_cache[key] = out
         return out
 
+    def turn_table(self, turn: ArrayLike) -> TurnTable:
+        """The onward choices of every directed edge under the turn probabilities ``turn``
+        (4,) (:data:`TURNS` order), as arrays for a fleet (:class:`TurnTable`); built once per
+        ``turn`` and kept, so that vehicles of one model share it."""
+        p = tuple(float(x) for x in np.asarray(turn, dtype=float).ravel())
+        hit = self._tables.get(p)
+        if hit is None:
+            hit = self._tables[p] = TurnTable.build(self, p)
+        return hit
 
-class StreetTarget:
-    """A vehicle that drives along the street centre lines.
+
+@dataclass(frozen=True, eq=False)
+class TurnTable:
+    """The turn rule of :class:`StreetFleet` for every directed edge, as arrays.
+
+    A directed edge is ``d = 2 edge + (0 travelling from node 0 to node 1, 1 back)``; D = 2e.
+    At its end a vehicle takes a turn class by the turn probabilities renormalised over the
+    classes present (one uniform, only when more than one class has a positive probability),
+    then an edge uniformly within the class (one integer, only when it holds more than one);
+    back when no present class has a positive probability (back always exists, so a dead end
+    turns back).
+
+    Attributes
+    ----------
+    live : (D,) int64
+        Number of present classes with a positive probability.
+    classes : (D, 5) int64
+        Those classes in :data:`TURNS` order, padded with the last one (3, back, when none).
+    bounds : (D, 5) float64
+        Their running sums of probability (the unnormalised bounds the uniform is compared
+        with), padded with +inf.
+    total : (D,)
+        The sum of the probabilities of the present classes (the uniform's scale).
+    sizes : (D, 4) int64
+        Number of onward edges in each class.
+    onward : (D, 4, G) int64
+        The onward directed edges of each class, ascending edge index, padded.
+    """
+
+    live: NDArray[np.int64]
+    classes: NDArray[np.int64]
+    bounds: NDArray[np.float64]
+    total: NDArray[np.float64]
+    sizes: NDArray[np.int64]
+    onward: NDArray[np.int64]
+
+    @classmethod
+    def build(cls, network: StreetNetwork, turn: tuple[float, ...]) -> TurnTable:
+        """The table of ``network`` under ``turn`` (4 probabilities); the sums are taken in
+        the order a single vehicle takes them, so a fleet of one draws the same turns."""
+        D = 2 * len(network.edges)
+        opts = [network.turn_options(d // 2, d % 2 == 0) for d in range(D)]
+        width = max(len(group) for o in opts for group in o)
+        live = np.zeros(D, dtype=np.int64)
+        classes = np.full((D, 5), 3, dtype=np.int64)
+        bounds = np.full((D, 5), np.inf)
+        total = np.zeros(D)
+        sizes = np.zeros((D, 4), dtype=np.int64)
+        onward = np.zeros((D, 4, width), dtype=np.int64)
+        for d, o in enumerate(opts):
+            w = [turn[k] if o[k] else 0.0 for k in range(4)]
+            ks = [k for k in range(4) if w[k] > 0.0]
+            acc = 0.0
+            for i, k in enumerate(ks):
+                acc += w[k]
+                classes[d, i], bounds[d, i] = k, acc
+            if ks:
+                classes[d, len(ks):] = ks[-1]
+            live[d], total[d] = len(ks), sum(w)
+            for k, group in enumerate(o):
+                ids = [2 * e + (0 if f else 1) for e, f in group]
+                sizes[d, k] = len(ids)
+                if ids:
+                    onward[d, k, :len(ids)] = ids
+                    onward[d, k, len(ids):] = ids[-1]
+        for arr in (live, classes, bounds, total, sizes, onward):
+            arr.setflags(write=False)
+        return cls(live, classes, bounds, total, sizes, onward)
+
+    def choose(self, d: NDArray[np.int64], rng: np.random.Generator) -> NDArray[np.int64]:
+        """The onward directed edge at the end of each directed edge ``d`` (n,): first the
+        uniforms of the vehicles with more than one live class (in order), then the integers
+        of those whose class holds more than one edge."""
+        k = self.classes[d, 0]
+        pick = np.flatnonzero(self.live[d] > 1)
+        if pick.size:
+            dp = d[pick]
+            x = rng.random(pick.size) * self.total[dp]
+            k[pick] = self.classes[dp, np.argmax(x[:, None] < self.bounds[dp], axis=1)]
+        out = self.onward[d, k, 0]
+        size = self.sizes[d, k]
+        many = np.flatnonzero(size > 1)
+        if many.size:
+            out[many] = self.onward[d[many], k[many], rng.integers(0, size[many])]
+        return out
+
+
+def _check(name: str, value: float, low: float, high: float = math.inf,
+           strict: bool = False) -> float:
+    """``value`` as a float, ValueError naming ``name`` unless finite and in range."""
+    v = float(value)
+    if not math.isfinite(v) or v < low or v > high or (strict and v == low):
+        rel = ">" if strict else ">="
+        rng = f"{rel} {low:g}" + ("" if high == math.inf else f" and <= {high:g}")
+        raise ValueError(f"{name} must be finite and {rng}, got {value}")
+    return v
+
+
+class StreetFleet:
+    """N vehicles that drive along the street centre lines, vectorised over the vehicles.
 
     Parameters
     ----------
@@ -459,6 +599,151 @@ class StreetTarget:
         ``max(1, stop_time / dt)``.
     dt : float
         Time step [s], > 0.
+    n : int
+        Number of vehicles, >= 1.
+
+    State (after :meth:`place`), all (N,): ``edge`` int64, ``along`` [m] from the edge's node
+    ``edges[edge, 0]``, ``forward`` bool (travelling from node 0 to node 1), ``stop_left``
+    int64 (steps of a stop still to stand), ``stopped`` bool (the last step left it standing);
+    ``xy`` (N, 2) positions [m]. The arrays may be written (a particle filter resamples and
+    sets them); :meth:`place` and :meth:`select` keep them consistent.
+
+    Notes
+    -----
+    One :meth:`step` draws, in order: a uniform per moving vehicle for the stop decision
+    (only when ``stop_prob > 0``); the geometric stop lengths of those that stop; a normal
+    per vehicle that drives (only when ``speed_std > 0``); then, node by node, the turn draws
+    of the vehicles that pass a node (:meth:`TurnTable.choose`). Vehicles inside a stop draw
+    nothing. For one vehicle this is the order of a single vehicle stepping alone; for N it
+    is another order, so vehicle i of a fleet is not the lone vehicle of the same seed.
+    """
+
+    def __init__(self, network: StreetNetwork, speed: float, speed_std: float,
+                 turn: ArrayLike, stop_prob: float, stop_time: float, dt: float,
+                 n: int = 1) -> None:
+        self.network = network
+        self.speed = _check("speed", speed, 0.0)
+        self.speed_std = _check("speed_std", speed_std, 0.0)
+        self.stop_prob = _check("stop_prob", stop_prob, 0.0, 1.0)
+        self.stop_time = _check("stop_time", stop_time, 0.0)
+        self.dt = _check("dt", dt, 0.0, strict=True)
+        p = np.asarray(turn, dtype=float).ravel()
+        if p.shape != (4,):
+            raise ValueError(f"turn needs 4 probabilities {TURNS}, got {p.size}")
+        if not np.all(np.isfinite(p)):
+            raise ValueError(f"turn probabilities must be finite, got {p.tolist()}")
+        if np.any(p < 0.0):
+            k = int(np.argmax(p < 0.0))
+            raise ValueError(f"turn probability {TURNS[k]!r} is negative: {p[k]}")
+        if abs(p.sum() - 1.0) > 1e-9:
+            raise ValueError(f"turn probabilities must sum to 1, got {p.sum()} "
+                             f"({dict(zip(TURNS, p.tolist(), strict=True))})")
+        if int(n) < 1:
+            raise ValueError(f"a fleet needs at least one vehicle, got {n}")
+        self.turn = p
+        self.n = int(n)
+        self.stop_p = 1.0 / max(1.0, self.stop_time / self.dt)    # geometric parameter
+        self.table = network.turn_table(p)
+        self._all = np.arange(self.n)
+        self._lengths = network.edge_lengths
+        self.placed = False
+        self.edge = np.zeros(self.n, dtype=np.int64)
+        self.along = np.zeros(self.n)
+        self.forward = np.ones(self.n, dtype=bool)
+        self.stop_left = np.zeros(self.n, dtype=np.int64)
+        self.stopped = np.zeros(self.n, dtype=bool)
+        self.xy = np.full((self.n, 2), np.nan)
+
+    def spawn(self, n: int) -> StreetFleet:
+        """A fleet of ``n`` vehicles of this model on the same map (sharing its turn table),
+        not yet placed."""
+        return StreetFleet(self.network, self.speed, self.speed_std, self.turn,
+                           self.stop_prob, self.stop_time, self.dt, n)
+
+    # ---------------------------------------------------------------- state
+    def place(self, edge: ArrayLike, along: ArrayLike, forward: ArrayLike) -> NDArray:
+        """Put the vehicles at ``edge`` (N,), ``along`` (N,) [m], heading ``forward`` (N,),
+        none in a stop; returns the positions :attr:`xy` (N, 2) [m]."""
+        self.edge = np.array(edge, dtype=np.int64).reshape(self.n)
+        self.along = np.array(along, dtype=float).reshape(self.n)
+        self.forward = np.array(forward, dtype=bool).reshape(self.n)
+        self.stop_left = np.zeros(self.n, dtype=np.int64)
+        self.stopped = np.zeros(self.n, dtype=bool)
+        self.xy = self.network.points(self.edge, self.along)
+        self.placed = True
+        return self.xy
+
+    def select(self, keep: ArrayLike) -> None:
+        """Replace the vehicles by the vehicles ``keep`` (N,) indices (resampling)."""
+        keep = np.asarray(keep, dtype=np.intp).reshape(self.n)
+        for name in ("edge", "along", "forward", "stop_left", "stopped", "xy"):
+            setattr(self, name, getattr(self, name)[keep])
+
+    def _require(self) -> None:
+        if not self.placed:
+            raise RuntimeError(f"{type(self).__name__} has no state yet: place or reset it "
+                               "first")
+
+    # ---------------------------------------------------------------- motion
+    def step(self, rng: np.random.Generator) -> NDArray[np.float64]:
+        """Advance every vehicle one step ``dt`` (draws: class Notes); returns :attr:`xy`
+        (N, 2) [m] (the fleet's array)."""
+        self._require()
+        standing = self.stop_left > 0
+        self.stopped = standing
+        if standing.any():
+            self.stop_left[standing] -= 1
+            idx = np.flatnonzero(~standing)
+        else:
+            idx = self._all
+        if self.stop_prob > 0.0 and idx.size:
+            stop = rng.random(idx.size) < self.stop_prob
+            if stop.any():
+                start = idx[stop]
+                self.stop_left[start] = rng.geometric(self.stop_p, start.size) - 1
+                standing[start] = True
+                idx = idx[~stop]
+        if idx.size:
+            if self.speed_std > 0.0:
+                v = np.maximum(self.speed + self.speed_std * rng.standard_normal(idx.size),
+                               0.0)
+            else:
+                v = np.full(idx.size, max(0.0, self.speed))
+            self._drive(idx, v * self.dt, rng)
+        return self.xy
+
+    def _drive(self, idx: NDArray[np.intp], dist: NDArray[np.float64],
+               rng: np.random.Generator) -> None:
+        """Move vehicles ``idx`` by ``dist`` (len(idx),) [m] along the network, choosing the
+        onward edge at each node passed (:meth:`TurnTable.choose`), the leftover distance
+        carried onto it."""
+        lengths = self._lengths
+        e, s, f = self.edge[idx], self.along[idx], self.forward[idx]
+        L = lengths[e]
+        to_go = np.where(f, L - s, s)
+        over = np.flatnonzero(dist > to_go)
+        if over.size:                          # some pass a node: follow them node by node
+            todo = over
+            while todo.size:
+                dist[todo] -= to_go[todo]
+                nxt = self.table.choose(2 * e[todo] + (~f[todo]).astype(np.int64), rng)
+                e[todo] = nxt // 2
+                f[todo] = ff = nxt % 2 == 0
+                L[todo] = lt = lengths[e[todo]]
+                s[todo] = np.where(ff, 0.0, lt)
+                to_go[todo] = lt                # a whole edge ahead
+                todo = todo[dist[todo] > lt]
+            self.edge[idx], self.forward[idx] = e, f
+        self.along[idx] = s = np.minimum(np.maximum(np.where(f, s + dist, s - dist), 0.0), L)
+        self.xy[idx] = self.network.points(e, s)
+
+
+class StreetTarget:
+    """A vehicle that drives along the street centre lines: a :class:`StreetFleet` of one
+    (:attr:`fleet`), with its state as scalars.
+
+    Parameters: those of :class:`StreetFleet` but ``n`` (kept as attributes: ``network``,
+    ``speed``, ``speed_std``, ``turn`` (4,), ``stop_prob``, ``stop_time``, ``dt``).
 
     Notes
     -----
@@ -471,88 +756,48 @@ class StreetTarget:
 
     def __init__(self, network: StreetNetwork, speed: float, speed_std: float,
                  turn: ArrayLike, stop_prob: float, stop_time: float, dt: float) -> None:
-        self.network = network
-        self.speed = self._check("speed", speed, 0.0)
-        self.speed_std = self._check("speed_std", speed_std, 0.0)
-        self.stop_prob = self._check("stop_prob", stop_prob, 0.0, 1.0)
-        self.stop_time = self._check("stop_time", stop_time, 0.0)
-        self.dt = self._check("dt", dt, 0.0, strict=True)
-        p = np.asarray(turn, dtype=float).ravel()
-        if p.shape != (4,):
-            raise ValueError(f"turn needs 4 probabilities {TURNS}, got {p.size}")
-        if not np.all(np.isfinite(p)):
-            raise ValueError(f"turn probabilities must be finite, got {p.tolist()}")
-        if np.any(p < 0.0):
-            k = int(np.argmax(p < 0.0))
-            raise ValueError(f"turn probability {TURNS[k]!r} is negative: {p[k]}")
-        if abs(p.sum() - 1.0) > 1e-9:
-            raise ValueError(f"turn probabilities must sum to 1, got {p.sum()} "
-                             f"({dict(zip(TURNS, p.tolist(), strict=True))})")
-        self.turn = p
-        self._stop_p = 1.0 / max(1.0, self.stop_time / self.dt)   # geometric parameter
-        self._edge: int | None = None
-        self._s = 0.0
-        self._fwd = True
-        self._stop_left = 0
-        self._stopped = False
-        self._xy = np.full(2, np.nan)
-
-    @staticmethod
-    def _check(name: str, value: float, low: float, high: float = math.inf,
-               strict: bool = False) -> float:
-        """``value`` as a float, ValueError naming ``name`` unless finite and in range."""
-        v = float(value)
-        if not math.isfinite(v) or v < low or v > high or (strict and v == low):
-            rel = ">" if strict else ">="
-            rng = f"{rel} {low:g}" + ("" if high == math.inf else f" and <= {high:g}")
-            raise ValueError(f"{name} must be finite and {rng}, got {value}")
-        return v
+        self.fleet = f = StreetFleet(network, speed, speed_std, turn, stop_prob, stop_time,
+                                     dt, 1)
+        self.network, self.speed, self.speed_std, self.turn = f.network, f.speed, \
+            f.speed_std, f.turn
+        self.stop_prob, self.stop_time, self.dt = f.stop_prob, f.stop_time, f.dt
 
     # ---------------------------------------------------------------- state
     @property
     def position(self) -> NDArray[np.float64]:
         """(2,) current position [m] (a copy)."""
-        self._require()
-        return self._xy.copy()
+        self.fleet._require()
+        return self.fleet.xy[0].copy()
 
     @property
     def heading(self) -> float:
         """Direction of travel along the current edge [rad], in (-pi, pi]."""
-        self._require()
-        v = self.network._vec[self._edge]
-        h = math.atan2(v[1], v[0]) if self._fwd else math.atan2(-v[1], -v[0])
+        v = self.network._vec[self.edge]
+        h = math.atan2(v[1], v[0]) if self.forward else math.atan2(-v[1], -v[0])
         return math.pi if h == -math.pi else h
 
     @property
     def stopped(self) -> bool:
         """Whether the last step (or reset) left the target standing in a stop."""
-        return self._stopped
+        return bool(self.fleet.stopped[0])
 
     @property
     def edge(self) -> int:
         """Index of the edge the target is on."""
-        self._require()
-        return self._edge
+        self.fleet._require()
+        return int(self.fleet.edge[0])
 
     @property
     def along(self) -> float:
         """Distance [m] along :attr:`edge` from its node ``edges[edge, 0]``."""
-        self._require()
-        return self._s
+        self.fleet._require()
+        return float(self.fleet.along[0])
 
     @property
     def forward(self) -> bool:
         """Whether the target travels from ``edges[edge, 0]`` to ``edges[edge, 1]``."""
-        self._require()
-        return self._fwd
-
-    def _require(self) -> None:
-        if self._edge is None:
-            raise RuntimeError("StreetTarget has no state yet: call reset() first")
-
-    def _place(self) -> NDArray[np.float64]:
-        self._xy = self.network.point(self._edge, self._s)
-        return self._xy.copy()
+        self.fleet._require()
+        return bool(self.fleet.forward[0])
 
     # ---------------------------------------------------------------- motion
     def reset(self, xy: ArrayLike, rng: np.random.Generator) -> NDArray[np.float64]:
@@ -561,67 +806,12 @@ class StreetTarget:
 
         Returns the position (2,) [m].
         """
-        self._edge, self._s = self.network.nearest(xy)
-        self._fwd = bool(rng.random() < 0.5)
-        self._stop_left = 0
-        self._stopped = False
-        return self._place()
+        edge, along = self.network.nearest(xy)
+        return self.fleet.place([edge], [along], [rng.random() < 0.5])[0].copy()
 
     def step(self, rng: np.random.Generator) -> NDArray[np.float64]:
         """Advance one step ``dt``; returns the new position (2,) [m]."""
-        self._require()
-        if self._stop_left > 0:
-            self._stop_left -= 1
-            self._stopped = True
-            return self._xy.copy()
-        if self.stop_prob > 0.0 and rng.random() < self.stop_prob:
-            self._stop_left = int(rng.geometric(self._stop_p)) - 1
-            self._stopped = True
-            return self._xy.copy()
-        self._stopped = False
-        v = self.speed + self.speed_std * rng.standard_normal() if self.speed_std > 0.0 \
-            else self.speed
-        self._drive(max(0.0, v) * self.dt, rng)
-        return self._place()
-
-    def _drive(self, dist: float, rng: np.random.Generator) -> None:
-        """Move ``dist`` [m] along the network, choosing the onward edge at each node."""
-        lengths = self.network._len
-        e, s, fwd = self._edge, self._s, self._fwd
-        while True:
-            L = float(lengths[e])
-            to_go = L - s if fwd else s
-            if dist <= to_go:
-                s = min(max(s + dist if fwd else s - dist, 0.0), L)
-                break
-            dist -= to_go
-            e, fwd = self._choose(e, fwd, rng)
-            s = 0.0 if fwd else float(lengths[e])
-        self._edge, self._s, self._fwd = e, s, fwd
-
-    def _choose(self, edge: int, fwd: bool, rng: np.random.Generator) -> tuple[int, bool]:
-        """The directed edge taken on at the end of ``(edge, fwd)``: a turn class by ``turn``
-        renormalised over the classes present, then an edge uniformly within it; back when
-        every present class has probability zero (back always exists, so a dead end turns
-        back)."""
-        opts = self.network.turn_options(edge, fwd)
-        w = [self.turn[k] if opts[k] else 0.0 for k in range(4)]
-        live = [k for k in range(4) if w[k] > 0.0]
-        if not live:
-            return opts[3][0]
-        if len(live) == 1:
-            k = live[0]
-        else:
-            x = rng.random() * sum(w)
-            k = live[-1]
-            acc = 0.0
-            for c in live:
-                acc += w[c]
-                if x < acc:
-                    k = c
-                    break
-        group = opts[k]
-        return group[int(rng.integers(len(group)))] if len(group) > 1 else group[0]
+        return self.fleet.step(rng)[0].copy()
 
 
 # --- from a scenario ---------------------------------------------------------------------------
