@@ -158,28 +158,32 @@ def vehicle_hazards(scenario, lines: list[dict], corners: list[NDArray] | None =
                     vehicles: int = 1000) -> NDArray[np.float64]:
     """:func:`detection_hazards` for a vehicle on streets (target.model = "streets"), whose
     motion no grid convolution describes: ``vehicles`` simulated vehicles of the truth's
-    model (:class:`world.streets.StreetTarget`), started as the world starts the truth
-    (:func:`world.core.start_sampler`), weighted by their probability of having gone unseen
+    model, started each as the world starts the truth (:func:`world.core.start_sampler`),
+    then driven as one fleet (:class:`world.streets.StreetFleet`), weighted by their
+    probability of having gone unseen
     so far; ``h_k = Σ_i w_i P(seen_k | x_i) / Σ_i w_i``. A Monte-Carlo estimate of the same
     conditional probability (unbiased given the path; its spread shrinks as 1/sqrt(vehicles)
     and averages out over runs), from a generator of the run's seed, so a report is
-    reproducible. (K',), as :func:`detection_hazards`. About 0.75 s per 100 steps (1000
-    vehicles sharing one street map, 2-core development machine)."""
+    reproducible. (K',), as :func:`detection_hazards`. About 0.7 s per 100 steps with 1000
+    vehicles (2-core development machine), most of it drawing the starts."""
     from world.core import start_sampler
     from world.streets import street_target
 
     rng = np.random.default_rng([scenario.seed, 0x4A2A])
-    first = street_target(scenario)
-    fleet = [first] + [street_target(scenario, first.network) for _ in range(vehicles - 1)]
-    start = start_sampler(scenario, fleet[0])
-    for v in fleet:
-        start(rng, vehicle=v)
+    one = street_target(scenario)
+    start = start_sampler(scenario, one)
+    starts = []
+    for _ in range(vehicles):                 # each start drawn as the world draws its truth
+        start(rng)
+        starts.append((one.edge, one.along, one.forward))
+    fleet = one.fleet.spawn(vehicles)         # then driven as one vectorised fleet
+    fleet.place(*zip(*starts, strict=True))
     p_det = np.array([1.0 - scenario.sensor_of(j).p_miss for j in range(scenario.team.agents)])
     corners = footprints(scenario, lines) if corners is None else corners
     w = np.ones(vehicles)
     out = []
     for line, fp in zip(lines, corners, strict=True):
-        pos = np.array([v.position for v in fleet])                     # (n, 2)
+        pos = fleet.xy                                                  # (n, 2)
         miss = np.ones(vehicles)
         down = set(line.get("down", ()))
         for j in range(len(line["poses"])):
@@ -192,8 +196,7 @@ def vehicle_hazards(scenario, lines: list[dict], corners: list[NDArray] | None =
             break
         w = w * miss
         w /= max(w.sum(), 1e-300)
-        for v in fleet:
-            v.step(rng)
+        fleet.step(rng)
     return np.array(out)
 
 
