@@ -12,7 +12,7 @@ Every function here broadcasts over the leading batch axes.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.ndimage import convolve1d
 
 from agents import kernels
+from agents.bayes import Measurement
 from agents.grid import Grid
 from world.sensors import BearingSensor, RangeSensor
 from world.streets import street_mask
@@ -448,7 +449,8 @@ def motion_weights(motion: MotionModel | RoadWalk,
 
 
 class GridFilter:
-    """Stateful recursive Bayes filter holding one belief (or a batch) on a grid.
+    """Stateful recursive Bayes filter holding one belief (or a batch) on a grid; for one
+    belief it meets the :class:`agents.bayes.BayesFilter` contract (:meth:`fuse`).
 
     A thin shell around :func:`predict`, :func:`update` and the summaries: composition, not
     flags — the motion model is a component (``motion=``: a :class:`RandomWalk`, or a
@@ -545,3 +547,12 @@ class GridFilter:
     def mass_in(self, mask: ArrayLike) -> NDArray[np.float64]:
         """Probability inside the masked cells."""
         return mass_in(self.belief, mask)
+
+    def fuse(self, measurements: Sequence[Measurement]) -> bool:
+        """Fuse a step's measurements (the :class:`agents.bayes.BayesFilter` contract):
+        :meth:`update_boxes` with each one's cell-averaged likelihood
+        (:func:`cell_likelihood_box`, Eq. 29), in order (Eq. 27). Returns the collapse
+        flag."""
+        return self.update_boxes([cell_likelihood_box(m.sensor, float(m.z), m.pose,
+                                                      m.corners, self.grid)
+                                  for m in measurements])

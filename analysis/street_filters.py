@@ -9,15 +9,16 @@ team runs through three filters and scores each against the truth:
 - ``"streets"``: the grid filter with :class:`~agents.filter.RoadWalk` (what the agents run);
 - ``"random_walk"``: the grid filter with the free :class:`~world.target.RandomWalk`;
 - ``"truth_model"``: a particle filter whose particles drive the streets by the vehicle's own
-  rules (:class:`StreetParticles`), the (approximately) exact Bayes filter of the true
-  model: the reference.
+  rules (:class:`agents.particles.StreetParticles`), the (approximately) exact Bayes filter
+  of the true model: the reference.
 
-A run's world is a function of its seed and the controls applied, so re-simulating it with
-the logged controls gives the very observations the agents had (:func:`replay_observations`
-checks the re-simulated truth against the log). Every filter fuses every UAV's observation of
-a step (the step's likelihoods, in agent order), is scored against the truth observed at that
-step, then predicts to the next step, as the agents do (:meth:`agents.core.AgentCore.
-finish_step`).
+The filters live in ``agents/``; this module only replays and scores them, through their
+common contract (:class:`agents.bayes.BayesFilter`). A run's world is a function of its seed
+and the controls applied, so re-simulating it with the logged controls gives the very
+observations the agents had (:func:`replay_observations` checks the re-simulated truth
+against the log). Every filter fuses every UAV's measurement of a step (in agent order), is
+scored against the truth observed at that step, then predicts to the next step, as the
+agents do (:meth:`agents.core.AgentCore.finish_step`).
 
 Usage::
 
@@ -38,15 +39,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 
-from agents.filter import GridFilter, RoadWalk, cell_likelihood_box
+from agents.bayes import BayesFilter, measurements
+from agents.filter import GridFilter, RoadWalk
 from agents.grid import Grid
+from agents.particles import StreetParticles
 from analysis.replay import ReplayMismatch
 from world.core import WorldCore, team_footprints
 from world.scenario import Scenario, with_overrides
-from world.streets import StreetTarget, street_mask, street_target
+from world.streets import street_mask, street_target
 from world.target import RandomWalk, prior_belief
 
-__all__ = ["FILTERS", "METRICS", "PARTICLES", "PHASES", "Observations", "StreetParticles",
+__all__ = ["FILTERS", "METRICS", "PARTICLES", "PHASES", "Observations",
+           "StreetParticles",         # agents.particles', kept importable from here
            "agents_prior", "compare_filters", "compare_seed", "format_table", "hpd_region",
            "replay_observations", "score_filters"]
 
@@ -69,9 +73,6 @@ cell: with too few, empty cells drop out and the region shrinks. On scenarios/st
 79 thousand m^2 at 2000, 8000, 16000, 32000, 64000 particles (search coverage 0.49-0.75 at
 2000, 0.94-1.0 from 32000 on) and the tracking region 1020, 1060, 1130, 1145, 1150 m^2 (seed
 0): at 32000 both are within about 1-2 % of 64000, at about 3 s per 300-step run."""
-
-_SMEAR = 4          # points across the street width per particle when binning (smear=True)
-_RECOVER = 20       # fresh prior draws per particle when every particle lost its weight
 
 
 # --- the observations of a run -----------------------------------------------------------------
@@ -155,284 +156,6 @@ def agents_prior(scenario: Scenario, grid: Grid) -> NDArray[np.float64]:
     return prior_belief(t, grid.xs, grid.ys)
 
 
-# --- the true-model particle filter ------------------------------------------------------------
-
-class StreetParticles:
-    """A particle filter of a vehicle on a street map, the particles driving by the vehicle's
-    own rules (:class:`world.streets.StreetTarget`), vectorised over the particles.
-
-    Each particle's state: ``edge`` (N,) int, ``along`` (N,) [m] from the edge's node 0,
-    ``forward`` (N,) bool, ``stop_left`` (N,) int (steps of a stop still to stand);
-    ``w`` (N,) its normalised weight; ``xy`` (N, 2) its position [m]. One step of
-    :meth:`predict` draws per particle what ``StreetTarget.step`` draws (the stop decision,
-    the stop length or the speed, the turn at each node passed) from the same distributions,
-    though not in the same order, so a single particle is not the world's trajectory for the
-    same seed.
-
-    Parameters
-    ----------
-    target : StreetTarget
-        The vehicle model (network, speed [m/s], speed_std [m/s], turn probabilities,
-        stop_prob, stop_time [s], dt [s]).
-    n : int
-        Number of particles.
-    rng : numpy.random.Generator
-        Every draw of the filter.
-    """
-
-    def __init__(self, target: StreetTarget, n: int, rng: np.random.Generator) -> None:
-        if n < 1:
-            raise ValueError(f"need at least one particle, got {n}")
-        self.target = target
-        self.network = net = target.network
-        self.n = int(n)
-        self.rng = rng
-        self._a = net.nodes[net.edges[:, 0]]                       # (E, 2) [m]
-        self._vec = net.edge_vectors()                              # (E, 2) [m]
-        self._len = np.asarray(net.edge_lengths, dtype=float)       # (E,) [m]
-        self._normal = np.stack([-self._vec[:, 1], self._vec[:, 0]], 1) / self._len[:, None]
-        self._stop_p = 1.0 / max(1.0, target.stop_time / target.dt)
-        self._next, self._cum = self._turn_table()
-        self.edge = np.zeros(self.n, dtype=np.int64)
-        self.along = np.zeros(self.n)
-        self.forward = np.ones(self.n, dtype=bool)
-        self.stop_left = np.zeros(self.n, dtype=np.int64)
-        self.w = np.full(self.n, 1.0 / self.n)
-        self.xy = self.positions(self.edge, self.along)
-        off = ((np.arange(_SMEAR) + 0.5) / _SMEAR - 0.5) * net.width    # across the street
-        self._smear = off[None, :, None] * self._normal[:, None, :]    # (E, _SMEAR, 2) [m]
-        self.prior: NDArray | None = None
-        self.grid: Grid | None = None
-        self.resamples = 0
-        self.collapses = 0
-
-    # ---------------------------------------------------------------- set-up
-    def _turn_table(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-        """Onward choices of each directed edge ``d = 2 edge + (0 forward, 1 back)``: the next
-        directed edges (2E, K) and their cumulative probabilities (2E, K), last entry 1,
-        by :meth:`StreetTarget._choose`'s rule (a class by the turn probabilities
-        renormalised over the classes present, then an edge uniformly within it; back when
-        no present class has a positive probability)."""
-        net, turn = self.network, self.target.turn
-        rows = []
-        for d in range(2 * len(net.edges)):
-            opts = net.turn_options(d // 2, d % 2 == 0)
-            w = [turn[k] if opts[k] else 0.0 for k in range(4)]
-            tot = sum(w)
-            if tot <= 0.0:
-                e, f = opts[3][0]
-                rows.append([(2 * e + (0 if f else 1), 1.0)])
-                continue
-            rows.append([(2 * e + (0 if f else 1), w[k] / tot / len(opts[k]))
-                         for k in range(4) if w[k] > 0.0 for e, f in opts[k]])
-        width = max(len(r) for r in rows)
-        nxt = np.zeros((len(rows), width), dtype=np.int64)
-        cum = np.ones((len(rows), width))
-        for d, r in enumerate(rows):
-            ids = [x[0] for x in r]
-            nxt[d, :len(r)] = ids
-            nxt[d, len(r):] = ids[-1]
-            cum[d, :len(r)] = np.cumsum([x[1] for x in r])
-            cum[d, len(r) - 1:] = 1.0
-        return nxt, cum
-
-    def snap(self, xy: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-        """The network points nearest positions (P, 2) [m] (vectorised
-        :meth:`StreetNetwork.nearest`, the lowest edge on a tie): edge (P,), along (P,) [m]."""
-        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
-        edge = np.empty(len(xy), dtype=np.int64)
-        along = np.empty(len(xy))
-        chunk = max(1, 2**18 // len(self._len))                    # (chunk, E) at a time
-        for i in range(0, len(xy), chunk):
-            rel = xy[i:i + chunk, None, :] - self._a[None]          # (P, E, 2)
-            t = np.clip((rel * self._vec).sum(-1) / self._len**2, 0.0, 1.0)
-            d2 = ((rel - t[..., None] * self._vec) ** 2).sum(-1)
-            e = np.argmin(d2, axis=1)
-            edge[i:i + chunk] = e
-            along[i:i + chunk] = t[np.arange(len(e)), e] * self._len[e]
-        return edge, along
-
-    def draw(self, n: int) -> tuple[NDArray, NDArray, NDArray]:
-        """``n`` states from the initial distribution, as the world draws the truth from the
-        agents' prior (``target.start = "prior"``, :meth:`WorldCore.reset`): a cell by the
-        prior cut to the streets, uniformly inside it, snapped to the nearest street point,
-        heading either way. Returns edge (n,), along (n,) [m], forward (n,)."""
-        if self.prior is None or self.grid is None:
-            raise RuntimeError("call reset(prior, grid) first")
-        g = self.grid
-        flat = self.prior.ravel()
-        cum = np.cumsum(flat / flat.sum())
-        idx = np.minimum(np.searchsorted(cum, self.rng.random(n), side="right"), flat.size - 1)
-        iy, ix = np.divmod(idx, g.nx)
-        u = self.rng.random((n, 2))
-        xy = np.stack([g.x0 + (ix + u[:, 0]) * g.cell, g.y0 + (iy + u[:, 1]) * g.cell], 1)
-        edge, along = self.snap(xy)
-        return edge, along, self.rng.random(n) < 0.5
-
-    def reset(self, prior: ArrayLike, grid: Grid) -> None:
-        """Draw the particles from ``prior`` (ny, nx) (the agents' belief at step 0, any
-        normalisation) cut to the streets of ``grid``: see :meth:`draw`; equal weights."""
-        self.grid = grid
-        mask = self.network.mask(grid.xs, grid.ys, cell=grid.cell)
-        p = np.asarray(prior, dtype=float) * mask
-        if not p.sum() > 0:
-            raise ValueError("the prior puts no probability on a street")
-        self.prior = p
-        self.edge, self.along, self.forward = self.draw(self.n)
-        self.stop_left = np.zeros(self.n, dtype=np.int64)
-        self.w = np.full(self.n, 1.0 / self.n)
-        self.xy = self.positions(self.edge, self.along)
-
-    # ---------------------------------------------------------------- state
-    def positions(self, edge: NDArray | None = None, along: NDArray | None = None) -> NDArray:
-        """(N, 2) positions on the centre lines [m] of the particles (a fresh array; the
-        filter keeps the current ones in :attr:`xy`) or of the given states."""
-        e = self.edge if edge is None else edge
-        s = self.along if along is None else along
-        return self._a[e] + (s / self._len[e])[:, None] * self._vec[e]
-
-    @property
-    def logw(self) -> NDArray[np.float64]:
-        """(N,) log of the normalised weights :attr:`w`."""
-        with np.errstate(divide="ignore"):
-            return np.log(self.w)
-
-    def ess(self) -> float:
-        """Effective sample size ``1 / sum w^2``."""
-        return float(1.0 / np.dot(self.w, self.w))
-
-    def mean(self) -> NDArray[np.float64]:
-        """(2,) weighted mean position [m]."""
-        return self.w @ self.xy
-
-    def cell_mass(self, grid: Grid, smear: bool = True) -> NDArray[np.float64]:
-        """The particles' probability binned on the grid's cells, (ny * nx,) flat.
-
-        ``smear``: each particle's weight is spread over ``_SMEAR`` points evenly across the
-        street's width (perpendicular to its edge), as the grid filters spread a street over
-        all of its cells; without it the mass sits on the centre line, which for streets on
-        cell borders fills one of the two cell columns a street covers."""
-        w, pos = self.w, self.xy
-        if smear:
-            pos = (pos[:, None, :] + self._smear[self.edge]).reshape(-1, 2)
-            w = np.repeat(w * (1.0 / _SMEAR), _SMEAR)
-        ix = np.clip(np.floor((pos[:, 0] - grid.x0) / grid.cell), 0, grid.nx - 1)
-        iy = np.clip(np.floor((pos[:, 1] - grid.y0) / grid.cell), 0, grid.ny - 1)
-        flat = (iy * grid.nx + ix).astype(np.intp)
-        return np.bincount(flat, weights=w, minlength=grid.nx * grid.ny)
-
-    # ---------------------------------------------------------------- filter
-    def predict(self) -> None:
-        """Advance every particle one step ``dt`` by :meth:`StreetTarget.step`'s rules."""
-        t, rng = self.target, self.rng
-        moving = self.stop_left == 0
-        self.stop_left[~moving] -= 1
-        idx = np.flatnonzero(moving)
-        if t.stop_prob > 0.0 and idx.size:
-            stop = rng.random(idx.size) < t.stop_prob
-            starting = idx[stop]
-            self.stop_left[starting] = rng.geometric(self._stop_p, starting.size) - 1
-            idx = idx[~stop]
-        if not idx.size:
-            return
-        v = t.speed + t.speed_std * rng.standard_normal(idx.size) if t.speed_std > 0.0 \
-            else np.full(idx.size, t.speed)
-        self._drive(idx, np.maximum(v, 0.0) * t.dt)
-
-    def _drive(self, idx: NDArray[np.intp], dist: NDArray[np.float64]) -> None:
-        """Move particles ``idx`` by ``dist`` (len(idx),) [m] along the network, choosing the
-        onward edge at each node passed."""
-        e, s, f = self.edge[idx], self.along[idx], self.forward[idx]
-        dist = dist.copy()
-        todo = np.arange(idx.size)
-        while todo.size:
-            ee, ss, ff, dd = e[todo], s[todo], f[todo], dist[todo]
-            L = self._len[ee]
-            to_go = np.where(ff, L - ss, ss)
-            fin = dd <= to_go
-            s[todo[fin]] = np.clip(np.where(ff[fin], ss[fin] + dd[fin], ss[fin] - dd[fin]),
-                                   0.0, L[fin])
-            go, on = todo[~fin], ~fin
-            dist[go] = dd[on] - to_go[on]
-            d = 2 * ee[on] + (~ff[on]).astype(np.int64)
-            pick = np.argmax(self.rng.random(go.size)[:, None] < self._cum[d], axis=1)
-            nxt = self._next[d, pick]
-            e[go] = nxt // 2
-            f[go] = nxt % 2 == 0
-            s[go] = np.where(f[go], 0.0, self._len[e[go]])
-            todo = go
-        self.edge[idx], self.along[idx], self.forward[idx] = e, s, f
-        self.xy[idx] = self.positions(e, s)
-
-    def _loglik(self, sensors, z, poses, corners, xy) -> NDArray[np.float64]:
-        """Sum over the UAVs of ``log P(z_j | x)`` at positions xy (P, 2) -> (P,).
-
-        ``sensor.likelihood`` is evaluated on the points in the footprint's bounding box
-        only: outside it nothing is detected, so P(no detection) = 1 and a detection has
-        likelihood 0 there, as ``sensor.likelihood`` itself gives."""
-        out = np.zeros(len(xy))
-        with np.errstate(divide="ignore"):
-            for j, sensor in enumerate(sensors):
-                c = np.asarray(corners[j], dtype=float)
-                lo, hi = c.min(axis=0), c.max(axis=0)
-                near = np.flatnonzero((xy[:, 0] >= lo[0]) & (xy[:, 0] <= hi[0])
-                                      & (xy[:, 1] >= lo[1]) & (xy[:, 1] <= hi[1]))
-                if math.isnan(z[j]):
-                    out[near] += np.log(sensor.likelihood(z[j], poses[j], c, xy[near]))
-                else:
-                    far = np.ones(len(xy), dtype=bool)
-                    far[near] = False
-                    out[far] = -np.inf
-                    out[near] += np.log(sensor.likelihood(z[j], poses[j], c, xy[near]))
-        return out
-
-    def update(self, sensors, z: ArrayLike, poses: ArrayLike, corners: ArrayLike) -> bool:
-        """Multiply the weights by every UAV's likelihood ``sensor.likelihood`` of this
-        step's observations z (M,) at poses (M, 3) with footprints (M, 4, 2); then resample
-        (systematic) when the effective sample size falls below N/2.
-
-        If no particle keeps any weight (a detection where none lies), the set is redrawn
-        from the initial distribution (``_RECOVER`` N candidates) weighted by this step's
-        likelihoods; if none of those fits either, the observation is ignored. Returns
-        whether that happened (counted in :attr:`collapses`)."""
-        z = np.asarray(z, dtype=float)
-        logw = self.logw + self._loglik(sensors, z, poses, corners, self.xy)
-        top = logw.max()
-        collapsed = not np.isfinite(top)
-        if collapsed:
-            self.collapses += 1
-            e, s, f = self.draw(_RECOVER * self.n)
-            ll = self._loglik(sensors, z, poses, corners, self.positions(e, s))
-            if np.isfinite(ll.max()):
-                w = np.exp(ll - ll.max())
-                keep = self._systematic(w / w.sum())
-                self.edge, self.along, self.forward = e[keep], s[keep], f[keep]
-                self.stop_left = np.zeros(self.n, dtype=np.int64)
-                self.xy = self.positions(self.edge, self.along)
-            self.w = np.full(self.n, 1.0 / self.n)
-            return True
-        w = np.exp(logw - top)
-        self.w = w / w.sum()
-        return False
-
-    def _systematic(self, w: NDArray[np.float64]) -> NDArray[np.intp]:
-        """N indices drawn by systematic resampling of the normalised weights w."""
-        u = (self.rng.random() + np.arange(self.n)) / self.n
-        return np.minimum(np.searchsorted(np.cumsum(w), u, side="right"), len(w) - 1)
-
-    def resample_if_needed(self) -> bool:
-        """Systematic resampling when the effective sample size is below N/2; returns
-        whether it resampled."""
-        if self.ess() >= 0.5 * self.n:
-            return False
-        keep = self._systematic(self.w)
-        self.edge, self.along, self.xy = self.edge[keep], self.along[keep], self.xy[keep]
-        self.forward, self.stop_left = self.forward[keep], self.stop_left[keep]
-        self.w = np.full(self.n, 1.0 / self.n)
-        self.resamples += 1
-        return True
-
-
 # --- scoring -----------------------------------------------------------------------------------
 
 def hpd_region(p: ArrayLike, truth_cell: int, level: float = 0.95) -> tuple[float, int]:
@@ -459,53 +182,47 @@ def hpd_region(p: ArrayLike, truth_cell: int, level: float = 0.95) -> tuple[floa
 def score_filters(scenario: Scenario, obs: Observations, particles: int = PARTICLES,
                   rng: np.random.Generator | None = None, level: float = 0.95,
                   smear: bool = True) -> dict:
-    """Run the three filters over a run's observations and score them at every step.
+    """Run the three filters (:data:`FILTERS`, each an :class:`agents.bayes.BayesFilter`)
+    over a run's observations and score them at every step.
 
-    Each step k: fuse every UAV's observation of step k (in agent order), score the posterior
-    against ``obs.truth[k]``, then predict to k + 1 (the agents' order).
+    Each step k: fuse every UAV's measurement of step k (in agent order), score the
+    posterior against ``obs.truth[k]``, then predict to k + 1 (the agents' order).
 
     Returns ``{filter: {"error_m": (K,) distance of the posterior mean from the truth [m],
     "coverage": (K,) truth in the ``level`` region (fractional on ties), "area_m2": (K,)
-    that region's area [m^2], "entropy": (K,) posterior entropy [nats] (grid filters only)},
-    "particles": {"resamples", "collapses", "ess_mean"}}``.
+    that region's area [m^2], "entropy": (K,) posterior entropy [nats] (of the binned
+    particles for the particle filter)}, "particles": {"resamples", "collapses",
+    "ess_mean"}}``.
     """
     sc = scenario
     rng = np.random.default_rng([sc.seed, 7]) if rng is None else rng
     grid = Grid.from_params(sc.grid)
     prior = agents_prior(sc, grid)
-    world = WorldCore(sc)                              # its measurement models only
-    sensors = world.sensors
-    grids = {"streets": GridFilter(grid, RoadWalk(sc.target.q, street_mask(sc)), prior),
-             "random_walk": GridFilter(grid, RandomWalk(sc.target.q), prior)}
-    pf = StreetParticles(street_target(sc), particles, rng)
+    sensors = WorldCore(sc).sensors                    # the world's measurement models
+    pf = StreetParticles(street_target(sc), particles, rng, smear=smear)
     pf.reset(prior, grid)
-    K, M = obs.z.shape
-    out = {name: {"error_m": np.empty(K), "coverage": np.empty(K), "area_m2": np.empty(K)}
+    filters: dict[str, BayesFilter] = {
+        "streets": GridFilter(grid, RoadWalk(sc.target.q, street_mask(sc)), prior),
+        "random_walk": GridFilter(grid, RandomWalk(sc.target.q), prior),
+        "truth_model": pf}
+    K = len(obs.z)
+    out = {name: {key: np.empty(K) for key in ("error_m", "coverage", "area_m2", "entropy")}
            for name in FILTERS}
-    for name in grids:
-        out[name]["entropy"] = np.empty(K)
     truth_cells = grid.cell_of(obs.truth)
     truth_flat = truth_cells[:, 0] * grid.nx + truth_cells[:, 1]
     ess = np.empty(K)
     for k in range(K):
-        z, poses, corners = obs.z[k], obs.poses[k], obs.corners[k]
-        for name, f in grids.items():
-            f.update_boxes([cell_likelihood_box(sensors[j], float(z[j]), poses[j],
-                                                corners[j], grid) for j in range(M)])
+        ms = measurements(sensors, obs.z[k], obs.poses[k], obs.corners[k])
+        for name, f in filters.items():
+            f.fuse(ms)
             o = out[name]
             o["entropy"][k] = float(f.entropy())
             o["error_m"][k] = math.dist(f.mean(), obs.truth[k])
             cov, cells = hpd_region(f.belief, int(truth_flat[k]), level)
             o["coverage"][k], o["area_m2"][k] = cov, cells * grid.cell_area
+            if f is pf:
+                ess[k] = pf.ess()
             f.predict()
-        pf.update(sensors, z, poses, corners)
-        ess[k] = pf.ess()
-        o = out["truth_model"]
-        o["error_m"][k] = math.dist(pf.mean(), obs.truth[k])
-        cov, cells = hpd_region(pf.cell_mass(grid, smear), int(truth_flat[k]), level)
-        o["coverage"][k], o["area_m2"][k] = cov, cells * grid.cell_area
-        pf.resample_if_needed()
-        pf.predict()
     out["particles"] = {"resamples": pf.resamples, "collapses": pf.collapses,
                         "ess_mean": float(ess.mean()) if K else math.nan}
     return out
@@ -591,7 +308,8 @@ def compare_filters(scenario: Scenario, seeds: Iterable[int], particles: int = P
     level : float
         Probability of the highest-probability region scored (0.95).
     smear : bool
-        Bin the particles across the street width (:meth:`StreetParticles.cell_mass`).
+        Bin the particles across the street width
+        (:meth:`agents.particles.StreetParticles.cell_mass`).
 
     Returns
     -------

@@ -1,5 +1,5 @@
 """analysis/street_filters.py: the replayed observations are the run's, the true-model
-particle filter drives the streets, and the agents' street filter is reproduced exactly."""
+particle filter locks on, and the agents' street filter is reproduced exactly."""
 
 from __future__ import annotations
 
@@ -16,7 +16,6 @@ from analysis.street_filters import (
     FILTERS,
     METRICS,
     PHASES,
-    StreetParticles,
     compare_filters,
     compare_seed,
     format_table,
@@ -25,7 +24,6 @@ from analysis.street_filters import (
     score_filters,
 )
 from world.scenario import load_scenario, with_overrides
-from world.streets import TURNS, StreetNetwork, street_target
 
 SMALL = {"grid.width": 300.0, "grid.height": 300.0, "target.street_spacing": 100.0,
          "run.steps": 25, "planner.budget": 6, "planner.samples": 4, "team.start_y": 60.0,
@@ -80,59 +78,6 @@ def test_streets_filter_is_the_agents_belief(run_small):
                                                  sc.team.agents, axis=1), rtol=0, atol=1e-9)
     # the free walk is a different filter: it must not match
     assert np.max(np.abs(scores["random_walk"]["entropy"] - logged[:, 0])) > 0.1
-
-
-def test_particles_stay_on_the_centre_lines():
-    """After many steps every particle lies on its edge's centre line, within the edge."""
-    sc = small()
-    target = street_target(sc)
-    pf = StreetParticles(target, 3000, np.random.default_rng([0, 7]))
-    from agents.grid import Grid
-
-    grid = Grid.from_params(sc.grid)
-    pf.reset(np.ones(grid.shape), grid)
-    net = target.network
-    lengths = net.edge_lengths
-    for _ in range(60):
-        pf.predict()
-        assert np.all((pf.along >= 0.0) & (pf.along <= lengths[pf.edge]))
-    xy = pf.positions()
-    edge, along = pf.snap(xy)
-    np.testing.assert_allclose(pf.positions(edge, along), xy, atol=1e-9)
-    # every position is on a street of the 100 m grid: x or y is a centre line
-    on_x = np.isclose(np.mod(xy[:, 0] - 50.0, 100.0), 0.0, atol=1e-9)
-    on_y = np.isclose(np.mod(xy[:, 1] - 50.0, 100.0), 0.0, atol=1e-9)
-    assert np.all(on_x | on_y)
-    assert pf.stop_left.max() > 0          # some are standing in a stop
-
-
-def test_particles_move_like_the_vehicle():
-    """One step from mid-edge moves the speed's distance; at a crossing the turn classes
-    come out in the turn probabilities (the turn table follows StreetTarget's rule)."""
-    net = StreetNetwork.grid([0.0, 0.0], [300.0, 300.0], 100.0, 10.0)
-    from world.streets import StreetTarget
-
-    target = StreetTarget(net, 5.0, 1.0, (0.5, 0.2, 0.2, 0.1), 0.0, 20.0, 1.0)
-    n = 40000
-    pf = StreetParticles(target, n, np.random.default_rng(1))
-    centre = np.flatnonzero(net.degree() == 4)[0]
-    e = int(np.flatnonzero(net.edges[:, 1] == centre)[0])   # an edge into a crossing
-    length = net.edge_lengths[e]
-    pf.edge[:] = e
-    pf.forward[:] = True
-    pf.along[:] = 0.5 * length
-    pf.predict()
-    moved = pf.along - 0.5 * length
-    assert abs(moved.mean() - 5.0) < 0.05 and abs(moved.std() - 1.0) < 0.05
-    pf.along[:] = length - 0.01                                  # just before the crossing
-    pf.edge[:] = e
-    pf.forward[:] = True
-    pf.predict()
-    opts = net.turn_options(e, True)
-    frac = [np.mean([(int(a), bool(b)) in opts[k] for a, b in zip(pf.edge, pf.forward,
-                                                                   strict=True)])
-            for k in range(4)]
-    np.testing.assert_allclose(frac, target.turn, atol=0.01, err_msg=str(TURNS))
 
 
 def test_particle_filter_locks_on_with_no_misses():

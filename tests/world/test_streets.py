@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from world.streets import TURNS, StreetNetwork, StreetTarget
+from world.streets import TURNS, StreetFleet, StreetNetwork, StreetTarget
 
 BOX_LO = np.array([0.0, 0.0])
 BOX_HI = np.array([1000.0, 1000.0])
@@ -502,6 +502,109 @@ def test_determinism():
     a, b, c = run(17), run(17), run(18)
     assert_array_equal(a, b)
     assert not np.array_equal(a, c)
+
+
+class _LoneVehicle:
+    """The slow, obvious oracle of one vehicle: the rule of StreetTarget's Notes written as a
+    scalar loop (one draw at a time), for the fleet of one to be checked against."""
+
+    def __init__(self, net, speed, speed_std, turn, stop_prob, stop_time, dt):
+        self.net, self.speed, self.std, self.turn = net, speed, speed_std, list(turn)
+        self.p, self.dt = stop_prob, dt
+        self.geo = 1.0 / max(1.0, stop_time / dt)
+        self.left = 0
+
+    def reset(self, xy, rng):
+        self.e, self.s = self.net.nearest(xy)
+        self.f = bool(rng.random() < 0.5)
+        self.left = 0
+
+    def step(self, rng):
+        if self.left > 0:
+            self.left -= 1
+            return
+        if self.p > 0.0 and rng.random() < self.p:
+            self.left = int(rng.geometric(self.geo)) - 1
+            return
+        v = self.speed + self.std * rng.standard_normal() if self.std > 0.0 else self.speed
+        dist = max(0.0, v) * self.dt
+        while True:
+            L = float(self.net.edge_lengths[self.e])
+            to_go = L - self.s if self.f else self.s
+            if dist <= to_go:
+                self.s = min(max(self.s + dist if self.f else self.s - dist, 0.0), L)
+                return
+            dist -= to_go
+            opts = self.net.turn_options(self.e, self.f)
+            w = [self.turn[k] if opts[k] else 0.0 for k in range(4)]
+            live = [k for k in range(4) if w[k] > 0.0]
+            k = 3 if not live else live[0]
+            if len(live) > 1:
+                x, acc, k = rng.random() * sum(w), 0.0, live[-1]
+                for c in live:
+                    acc += w[c]
+                    if x < acc:
+                        k = c
+                        break
+            group = opts[k]
+            self.e, self.f = group[int(rng.integers(len(group)))] if len(group) > 1 \
+                else group[0]
+            self.s = 0.0 if self.f else float(self.net.edge_lengths[self.e])
+
+
+@pytest.mark.parametrize("stop_prob", [0.0, 0.05])
+def test_fleet_of_one_draws_as_the_lone_vehicle_rule(stop_prob):
+    """StreetTarget (a StreetFleet of one) takes the same draws in the same order as the
+    scalar rule of its Notes: equal states at every step and an equal generator after
+    1500 steps over oblique crossings, T-junctions and dead ends (classes of two edges)."""
+    segs = np.array([[0, 0, 500, 500], [0, 500, 500, 0], [0, 250, 500, 250],
+                     [250, 0, 250, 500], [100, 0, 400, 450], [60, 300, 60, 420]], dtype=float)
+    net = StreetNetwork.from_segments(segs, 6.0)
+    args = (net, 14.0, 6.0, (0.4, 0.25, 0.25, 0.1), stop_prob, 3.0, 1.0)
+    tgt, lone = StreetTarget(*args), _LoneVehicle(*args)
+    ra, rb = np.random.default_rng(21), np.random.default_rng(21)
+    tgt.reset([260.0, 130.0], ra)
+    lone.reset([260.0, 130.0], rb)
+    turns = 0
+    for _ in range(1500):
+        e0 = tgt.edge
+        xy = tgt.step(ra)
+        lone.step(rb)
+        assert (tgt.edge, tgt.along, tgt.forward) == (lone.e, lone.s, lone.f)
+        assert_array_equal(xy, net.point(lone.e, lone.s))
+        turns += tgt.edge != e0
+    assert turns > 40
+    assert ra.bit_generator.state == rb.bit_generator.state
+
+
+def test_fleet_drives_each_vehicle_as_a_lone_one():
+    """Without randomness (no speed noise, no stops, straight on where it is unique, back
+    at dead ends) a fleet of N moves every vehicle exactly as N lone vehicles; it draws
+    nothing, and a stop left to stand is stood."""
+    net = _grid()
+    args = (net, 37.0, 0.0, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 1.0)
+    rng = np.random.default_rng(3)
+    starts = rng.uniform(0.0, 1000.0, (40, 2))
+    lone = [StreetTarget(*args) for _ in starts]
+    fwd = [v.reset(xy, rng) is not None and v.forward for v, xy in zip(lone, starts,
+                                                                        strict=True)]
+    fleet = StreetFleet(*args, n=len(starts))
+    fleet.place([v.edge for v in lone], [v.along for v in lone], fwd)
+    state = rng.bit_generator.state
+    for _ in range(200):
+        xy = fleet.step(rng)
+        assert_array_equal(xy, [v.step(rng) for v in lone])
+    assert rng.bit_generator.state == state
+    fleet.stop_left[:5] = 2
+    before = fleet.xy.copy()
+    for k in range(3):
+        fleet.step(rng)
+        assert np.array_equal(fleet.stopped[:5], [k < 2] * 5)
+        assert np.array_equal(np.any(fleet.xy[:5] != before[:5], axis=1), [k == 2] * 5)
+    with pytest.raises(RuntimeError, match="place"):
+        StreetFleet(*args, n=2).step(rng)
+    with pytest.raises(ValueError, match="at least one vehicle"):
+        StreetFleet(*args, n=0)
 
 
 @pytest.mark.parametrize(("turn", "match"), [
