@@ -376,11 +376,6 @@ class StreetNetwork:
             inside[iy0[k]:iy1[k], ix0[k]:ix1[k]] |= d2 <= r2
         return inside.reshape(len(ys), sub, len(xs), sub).mean(axis=(1, 3))
 
-    @property
-    def edge_starts(self) -> NDArray[np.float64]:
-        """(e, 2) position of each edge's node ``edges[:, 0]`` [m] (read-only)."""
-        return self._a
-
     def nearest(self, xy: ArrayLike) -> tuple[int, float]:
         """The point of the network closest to ``xy`` (2,) [m].
 
@@ -490,24 +485,14 @@ class TurnTable:
     At its end a vehicle takes a turn class by the turn probabilities renormalised over the
     classes present (one uniform, only when more than one class has a positive probability),
     then an edge uniformly within the class (one integer, only when it holds more than one);
-    back when no present class has a positive probability (back always exists, so a dead end
-    turns back).
+    back when no present class has a positive probability (so a dead end turns back).
 
-    Attributes
-    ----------
-    live : (D,) int64
-        Number of present classes with a positive probability.
-    classes : (D, 5) int64
-        Those classes in :data:`TURNS` order, padded with the last one (3, back, when none).
-    bounds : (D, 5) float64
-        Their running sums of probability (the unnormalised bounds the uniform is compared
-        with), padded with +inf.
-    total : (D,)
-        The sum of the probabilities of the present classes (the uniform's scale).
-    sizes : (D, 4) int64
-        Number of onward edges in each class.
-    onward : (D, 4, G) int64
-        The onward directed edges of each class, ascending edge index, padded.
+    Attributes (D rows): ``live`` (D,) the number of present classes with a positive
+    probability; ``classes`` (D, 5) those classes in :data:`TURNS` order, padded with the last
+    (3, back, when none); ``bounds`` (D, 5) their running sums of probability, which the
+    scaled uniform is compared with, padded with +inf; ``total`` (D,) the sum over the present
+    classes (the uniform's scale); ``sizes`` (D, 4) the number of onward edges per class;
+    ``onward`` (D, 4, G) those directed edges, ascending edge index, padded.
     """
 
     live: NDArray[np.int64]
@@ -582,34 +567,19 @@ def _check(name: str, value: float, low: float, high: float = math.inf,
 class StreetFleet:
     """N vehicles that drive along the street centre lines, vectorised over the vehicles.
 
-    Parameters
-    ----------
-    network : StreetNetwork
-    speed : float
-        Mean speed while moving [m/s], >= 0.
-    speed_std : float
-        Standard deviation of the speed, drawn afresh each step [m/s], >= 0.
-    turn : (4,) probabilities
-        Of the turn classes :data:`TURNS` (straight, left, right, back) at a node; >= 0,
-        summing to 1.
-    stop_prob : float
-        Probability per moving step of starting a stop instead of moving, in [0, 1].
-    stop_time : float
-        Mean stop duration [s], >= 0; a stop lasts a geometric number of steps with mean
-        ``max(1, stop_time / dt)``.
-    dt : float
-        Time step [s], > 0.
-    n : int
-        Number of vehicles, >= 1.
+    Parameters: ``network`` (:class:`StreetNetwork`); ``speed``, the mean speed while moving
+    [m/s], >= 0; ``speed_std``, its standard deviation, drawn afresh each step [m/s], >= 0;
+    ``turn`` (4,), the probabilities of the turn classes :data:`TURNS` at a node, >= 0,
+    summing to 1; ``stop_prob``, the probability per moving step of starting a stop instead
+    of moving, in [0, 1]; ``stop_time``, the mean stop duration [s], >= 0 (a stop lasts a
+    geometric number of steps with mean ``max(1, stop_time / dt)``); ``dt``, the time step
+    [s], > 0; ``n``, the number of vehicles, >= 1.
 
     State (after :meth:`place`), all (N,): ``edge`` int64, ``along`` [m] from the edge's node
     ``edges[edge, 0]``, ``forward`` bool (travelling from node 0 to node 1), ``stop_left``
     int64 (steps of a stop still to stand), ``stopped`` bool (the last step left it standing);
-    ``xy`` (N, 2) positions [m]. The arrays may be written (a particle filter resamples and
-    sets them); :meth:`place` and :meth:`select` keep them consistent.
+    ``xy`` (N, 2) positions [m]; :meth:`place` and :meth:`select` keep them consistent.
 
-    Notes
-    -----
     One :meth:`step` draws, in order: a uniform per moving vehicle for the stop decision
     (only when ``stop_prob > 0``); the geometric stop lengths of those that stop; a normal
     per vehicle that drives (only when ``speed_std > 0``); then, node by node, the turn draws
@@ -740,13 +710,10 @@ class StreetFleet:
 
 class StreetTarget:
     """A vehicle that drives along the street centre lines: a :class:`StreetFleet` of one
-    (:attr:`fleet`), with its state as scalars.
+    (:attr:`fleet`), its state as scalars. Parameters: the fleet's but ``n`` (kept as
+    attributes ``network``, ``speed``, ``speed_std``, ``turn`` (4,), ``stop_prob``,
+    ``stop_time``, ``dt``).
 
-    Parameters: those of :class:`StreetFleet` but ``n`` (kept as attributes: ``network``,
-    ``speed``, ``speed_std``, ``turn`` (4,), ``stop_prob``, ``stop_time``, ``dt``).
-
-    Notes
-    -----
     Per moving step the random draws are, in order: one uniform for the stop decision (only
     when ``stop_prob > 0``), then either the geometric stop length or one normal for the
     speed, then at each node passed a uniform for the turn class (only when more than one
@@ -758,11 +725,10 @@ class StreetTarget:
                  turn: ArrayLike, stop_prob: float, stop_time: float, dt: float) -> None:
         self.fleet = f = StreetFleet(network, speed, speed_std, turn, stop_prob, stop_time,
                                      dt, 1)
-        self.network, self.speed, self.speed_std, self.turn = f.network, f.speed, \
-            f.speed_std, f.turn
+        self.network, self.speed, self.speed_std, self.turn = (f.network, f.speed,
+                                                               f.speed_std, f.turn)
         self.stop_prob, self.stop_time, self.dt = f.stop_prob, f.stop_time, f.dt
 
-    # ---------------------------------------------------------------- state
     @property
     def position(self) -> NDArray[np.float64]:
         """(2,) current position [m] (a copy)."""
@@ -799,13 +765,10 @@ class StreetTarget:
         self.fleet._require()
         return bool(self.fleet.forward[0])
 
-    # ---------------------------------------------------------------- motion
     def reset(self, xy: ArrayLike, rng: np.random.Generator) -> NDArray[np.float64]:
         """Put the target on the network point nearest ``xy`` (2,) [m], heading along that
-        edge in a random direction (one ``rng.random()`` draw), not stopped.
-
-        Returns the position (2,) [m].
-        """
+        edge in a random direction (one ``rng.random()`` draw), not stopped. Returns the
+        position (2,) [m]."""
         edge, along = self.network.nearest(xy)
         return self.fleet.place([edge], [along], [rng.random() < 0.5])[0].copy()
 
