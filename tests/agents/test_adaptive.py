@@ -15,22 +15,24 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from small_scenarios import small_scenario
 
 from agents.bound import coupling_weights, horizon_bound
 from agents.filter import predict
 from agents.horizon import PredictedPrior
 from analysis.run import build_agent, run_team
 from world.kinematics import rollout
-from world.scenario import Scenario, with_overrides
-
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 6, "planner.budget": 6,
-         "planner.samples": 2, "target.start": "fixed", "target.start_x": 150.0,
-         "target.start_y": 150.0, "target.prior": "gaussian", "team.start_y": 90.0,
-         "team.spacing": 60.0, "run.predictions": False}
+from world.scenario import Scenario
 
 
 def _scenario(**kw) -> Scenario:
-    return with_overrides(Scenario(), {**SMALL, **kw})
+    """The small scenario for six steps over a Gaussian prior around the target, the UAVs
+    60 m apart 90 m north (within reach of each other's footprints), 2 sampled histories,
+    no predicted costs."""
+    return small_scenario({"run.steps": 6, "planner.samples": 2, "target.prior": "gaussian",
+                           "team.start_y": 90.0, "team.spacing": 60.0,
+                           "run.predictions": False, **kw},
+                          defaults=("planner.prediction_samples",))
 
 
 def _run(**kw) -> tuple[dict, list[dict]]:
@@ -135,7 +137,7 @@ def test_lossy_delayed_links_give_a_complete_repeatable_run():
           "comms.latency": 1.3, "planner.coordination_threshold": 0.5, "seed": 4}
     _, a = _run(**kw)
     _, b = _run(**kw)
-    assert len(a) == SMALL["run.steps"]
+    assert len(a) == _scenario(**kw).run.steps == 6
 
     def content(lines):  # the log lines without their wall-clock timings
         return [{k: v for k, v in x.items() if k != "_timing"} for x in lines]

@@ -10,23 +10,26 @@ import math
 
 import numpy as np
 import pytest
+from small_scenarios import small_scenario
 
 from analysis.api import run_team
 from analysis.run import build_agent
 from comms.messages import Plan
 from world.core import WorldCore, sensor_spec
-from world.scenario import Scenario, with_overrides
+from world.scenario import Scenario
 from world.sensors import BearingSensor, RangeSensor
 
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "planner.budget": 6, "planner.samples": 4,
-         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
-         "target.prior": "gaussian", "team.start_y": 110.0, "team.spacing": 40.0,
-         "run.predictions": False}
 MIXED = [{"kind": "bearing"}, {"kind": "range", "sigma": 4.0, "altitude": 150.0, "speed": 25.0}]
 
 
 def _mixed(**overrides) -> Scenario:
-    return with_overrides(Scenario(), {**SMALL, "team.members": MIXED, **overrides})
+    """The small scenario flown by a bearing UAV and a range UAV 40 m apart, 110 m north,
+    over a Gaussian prior around the target; the default run length (each test sets its
+    own) and predicted costs off."""
+    return small_scenario({"team.members": MIXED, "target.prior": "gaussian",
+                           "team.start_y": 110.0, "team.spacing": 40.0,
+                           "run.predictions": False, **overrides},
+                          defaults=("run.steps", "planner.prediction_samples"))
 
 
 def test_the_world_senses_and_flies_each_uav_with_its_own_sensor_and_platform():

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from small_scenarios import small_overrides
 
 from agents.strategies import registry
 from analysis.api import run_team
@@ -18,9 +19,10 @@ from analysis.cli import build_parser
 from world.scenario import ConfigError, Scenario, with_overrides
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "STRATEGIES.md"
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
-         "planner.samples": 2, "target.start": "fixed", "target.start_x": 150.0,
-         "target.start_y": 150.0, "team.start_y": 60.0, "run.predictions": False}
+# the small scenario with 2 sampled histories, no predicted costs, the UAVs starting at one
+# point (the default spacing)
+LEADER = small_overrides({"planner.samples": 2, "run.predictions": False},
+                         defaults=("team.spacing", "planner.prediction_samples"))
 
 
 def _blocks() -> list[str]:
@@ -56,7 +58,7 @@ def test_a_registered_strategy_runs_a_team(leader):
     """Four agents under the page's strategy: the leader plans in round 0 against nothing,
     every follower in round 1 against the leader's plan of the step; only the leader's
     plans travel (one to each follower per step, besides the likelihoods)."""
-    sc = with_overrides(Scenario(), {**SMALL, "team.agents": 4, "team.strategy": "leader"})
+    sc = with_overrides(Scenario(), {**LEADER, "team.agents": 4, "team.strategy": "leader"})
     assert sc.team.coupling == "bound"                      # the strategy's default
     run = run_team(sc)
     m, steps = 4, sc.run.steps
@@ -106,7 +108,7 @@ def test_a_registered_strategy_in_a_study_in_this_process(leader, tmp_path):
     time (a notebook's) is a level of a study like any other."""
     from analysis.api import run_study
 
-    body = "\n".join(f'"{k}" = {json.dumps(v)}' for k, v in SMALL.items())   # TOML values
+    body = "\n".join(f'"{k}" = {json.dumps(v)}' for k, v in LEADER.items())   # TOML values
     (tmp_path / "leader.toml").write_text(
         '[study]\nname = "leader"\nseeds = 1\ntransport = "memory"\n\n[base]\n' + body
         + '\n"team.agents" = 3\n\n[factors]\n"team.strategy" = ["greedy", "leader"]\n')

@@ -6,21 +6,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from small_scenarios import small_scenario
 
 from analysis.run import build_agent
 from comms.messages import Likelihood
 from world.core import WorldCore
-from world.scenario import Scenario, with_overrides
+from world.scenario import Scenario
 
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
-         "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 3,
-         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
-         "team.start_y": 60.0, "team.spacing": 80.0}
 STEPS = 10
 
 
 def _scenario(**kw) -> Scenario:
-    return with_overrides(Scenario(), {**SMALL, **kw})
+    """The small scenario with three agents: two teammates whose likelihoods come late."""
+    return small_scenario({"team.agents": 3, **kw})
 
 
 def _world_observations(sc: Scenario, steps: int, seed: int = 0) -> list[dict]:

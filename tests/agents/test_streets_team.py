@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from small_scenarios import small_scenario
 
 from agents.filter import RoadWalk
 from analysis.api import run_team
@@ -13,16 +14,16 @@ from analysis.run import build_agent
 from world.scenario import Scenario, load_scenario, with_overrides
 from world.streets import street_mask
 
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "planner.budget": 6, "planner.samples": 4,
-         "team.start_y": 60.0, "team.spacing": 80.0, "run.predictions": False,
-         "target.model": "streets", "target.q": 25.0, "target.street_spacing": 100.0,
-         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
-         "target.prior": "lkp", "target.prior_x": 150.0, "target.prior_y": 150.0,
-         "target.prior_std": 40.0}
-
 
 def _streets(**overrides) -> Scenario:
-    return with_overrides(Scenario(), {**SMALL, **overrides})
+    """The small scenario with a vehicle on a street grid 100 m apart (q = 25 m^2), searched
+    from a last known position at the centre (40 m std); the default run length (each run
+    sets its own) and predicted costs off."""
+    return small_scenario({"run.predictions": False, "target.model": "streets",
+                           "target.q": 25.0, "target.street_spacing": 100.0,
+                           "target.prior": "lkp", "target.prior_x": 150.0,
+                           "target.prior_y": 150.0, "target.prior_std": 40.0, **overrides},
+                          defaults=("run.steps", "planner.prediction_samples"))
 
 
 def test_the_agents_filter_and_plan_on_the_streets():

@@ -5,23 +5,22 @@ from __future__ import annotations
 import json
 
 import pytest
+from small_scenarios import small_scenario
 
 from analysis.boundcheck import bound_check
 from analysis.run import run_team
-from world.scenario import Scenario, with_overrides
 
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
-         "planner.samples": 4, "planner.prediction_samples": 8, "target.start": "fixed",
-         "target.start_x": 150.0, "target.start_y": 150.0, "target.prior": "gaussian",
-         "team.start_y": 90.0, "team.spacing": 40.0}
+# a Gaussian prior around the target, the UAVs 40 m apart 90 m north: coupled from step 0
+CLOSE = {"target.prior": "gaussian", "team.start_y": 90.0, "team.spacing": 40.0}
 
 
 def test_bound_check_reports_every_step(tmp_path):
     """Every checked step has both costs, the gap, the bound (>= 0) and a verdict that
     matches gap <= bound; the summary is written as JSON."""
-    run_team(with_overrides(Scenario(), SMALL), tmp_path)
+    sc = small_scenario(CLOSE)
+    run_team(sc, tmp_path)
     res = bound_check(tmp_path)
-    assert res["steps"] == SMALL["run.steps"] - 1
+    assert res["steps"] == sc.run.steps - 1 == 3
     for r in res["rows"]:
         assert r["gap"] == pytest.approx(r["J_independent"] - r["J_full"])
         assert r["bound"] >= -1e-9
@@ -37,7 +36,7 @@ def test_bound_check_reports_every_step(tmp_path):
 
 def test_bound_check_needs_two_agents(tmp_path):
     """A team of three is refused with the reason."""
-    run_team(with_overrides(Scenario(), {**SMALL, "team.agents": 3, "run.steps": 2}), tmp_path)
+    run_team(small_scenario({**CLOSE, "team.agents": 3, "run.steps": 2}), tmp_path)
     with pytest.raises(ValueError, match="two agents"):
         bound_check(tmp_path)
 
@@ -55,10 +54,10 @@ def test_bound_check_of_a_mixed_team_plans_each_agent_with_its_own_sensor(tmp_pa
         kinds.add(type(self.sensor).__name__)
         return orig(self, *args, **kwargs)
 
-    sc = with_overrides(Scenario(), {**SMALL, "team.strategy": "independent", "team.members": [
+    sc = small_scenario({**CLOSE, "team.strategy": "independent", "team.members": [
         {"kind": "bearing"}, {"kind": "range", "sigma": 4.0}]})
     run_team(sc, tmp_path)
     monkeypatch.setattr(RecedingHorizonPlanner, "plan", plan)
     res = bound_check(tmp_path)
     assert kinds == {"BearingSensor", "RangeSensor"}
-    assert res["steps"] == SMALL["run.steps"] - 1 and res["fraction_within"] == 1.0
+    assert res["steps"] == sc.run.steps - 1 and res["fraction_within"] == 1.0

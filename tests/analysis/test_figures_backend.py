@@ -14,17 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from small_scenarios import small_scenario
 
 from analysis.run import run_team
-from world.scenario import Scenario, with_overrides
 
 ROOT = Path(__file__).resolve().parents[2]
-
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
-         "planner.samples": 4, "planner.prediction_samples": 4, "target.start": "fixed",
-         "target.start_x": 150.0, "target.start_y": 150.0, "target.prior": "gaussian",
-         "team.start_y": 60.0, "team.spacing": 80.0, "comms.latency": 1.5, "comms.loss": 0.3,
-         "seed": 2}
 
 HEADLINE = ("mean_entropy", "final_entropy", "rmse", "in_view_fraction", "bytes_sent",
             "plan_ms_per_step")
@@ -124,7 +118,10 @@ def test_figures_keep_the_callers_backend_and_never_import_pyplot(tmp_path):
     """In a fresh interpreter with the svg backend selected, the figure functions write
     their files, return Figures where they return one, leave the backend as it was and
     never import pyplot."""
-    run_team(with_overrides(Scenario(), SMALL), tmp_path / "run")
+    # a Gaussian prior and lossy, delayed links: every figure has something to draw
+    run_team(small_scenario({"planner.prediction_samples": 4, "target.prior": "gaussian",
+                             "comms.latency": 1.5, "comms.loss": 0.3, "seed": 2}),
+             tmp_path / "run")
     _study(tmp_path / "A", {"team.strategy": ["independent", "greedy"],
                             "comms.latency": [0.0, 2.0]}, bound=True)
     _study(tmp_path / "B", {"comms.latency": [0.0, 2.0], "comms.bandwidth": [0.0, 100.0]})

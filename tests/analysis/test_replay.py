@@ -5,22 +5,20 @@ from __future__ import annotations
 import json
 
 import pytest
+from small_scenarios import small_scenario
 
 from analysis.replay import ReplayMismatch, replay
 from analysis.run import run_team
-from world.scenario import Scenario, with_overrides
 
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
-         "planner.samples": 4, "planner.prediction_samples": 4, "target.start": "fixed",
-         "target.start_x": 150.0, "target.start_y": 150.0, "target.prior": "gaussian",
-         "team.start_y": 60.0, "team.spacing": 80.0}
+# a Gaussian prior around the target: a belief the frames show
+REPLAYED = {"planner.prediction_samples": 4, "target.prior": "gaussian"}
 
 
 def test_replay_writes_one_frame_per_step(tmp_path):
     """The GIF has a frame per step (every = 1) and is a real GIF."""
     from PIL import Image
 
-    run_team(with_overrides(Scenario(), SMALL), tmp_path / "run")
+    run_team(small_scenario(REPLAYED), tmp_path / "run")
     gif = tmp_path / "run.gif"
     assert replay(tmp_path / "run", gif) == 4
     with Image.open(gif) as im:
@@ -29,7 +27,7 @@ def test_replay_writes_one_frame_per_step(tmp_path):
 
 def test_replay_refuses_a_log_it_cannot_reproduce(tmp_path):
     """A tampered steps.jsonl is detected: the re-run differs, ReplayMismatch names it."""
-    run_team(with_overrides(Scenario(), SMALL), tmp_path / "run")
+    run_team(small_scenario(REPLAYED), tmp_path / "run")
     log = tmp_path / "run" / "steps.jsonl"
     lines = [json.loads(x) for x in log.read_text().splitlines()]
     lines[2]["target"][0] += 1.0
@@ -44,8 +42,8 @@ def test_messages_in_flight_follow_the_link_model(tmp_path):
     reported in the step that sent them, and the replay draws them."""
     from analysis.replay import in_flight
 
-    sc = with_overrides(Scenario(), {**SMALL, "run.steps": 5, "comms.latency": 1.5,
-                                     "comms.loss": 0.3, "seed": 2})
+    sc = small_scenario({**REPLAYED, "run.steps": 5, "comms.latency": 1.5, "comms.loss": 0.3,
+                         "seed": 2})
     messages: list[dict] = []
     run_team(sc, tmp_path / "run", message_observer=messages.append)
     ok = [m for m in messages if m["outcome"] == "ok"]

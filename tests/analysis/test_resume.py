@@ -8,21 +8,24 @@ import shutil
 from pathlib import Path
 
 import pytest
+from small_scenarios import small_scenario
 
 from analysis.cli import main
 from analysis.orchestrator import prepare_resume
 from analysis.run import run_team
 from world.runtime import RESUME_LOG, WorldAborted
-from world.scenario import ConfigError, Scenario, with_overrides
+from world.scenario import ConfigError
 
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 30, "planner.budget": 4,
-         "planner.samples": 2, "run.predictions": False}
+# 30 steps of a cheap run: the target drawn at random, the default team layout
+SC = small_scenario({"run.steps": 30, "planner.budget": 4, "planner.samples": 2,
+                     "run.predictions": False},
+                    defaults=("target", "team", "planner.prediction_samples"))
 
 
 @pytest.fixture(scope="module")
 def whole(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("whole")
-    run_team(with_overrides(Scenario(), SMALL), out, plot=False)
+    run_team(SC, out, plot=False)
     return out
 
 

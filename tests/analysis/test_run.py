@@ -7,19 +7,20 @@ import json
 import math
 
 import pytest
+from small_scenarios import small_scenario
 
 from analysis.run import run_team
-from world.scenario import ConfigError, Scenario, load_scenario, with_overrides
+from world.scenario import ConfigError, Scenario, load_scenario
 
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 3, "planner.budget": 6,
-         "planner.samples": 2, "team.agents": 2, "target.start": "fixed",
-         "target.start_x": 150.0, "target.start_y": 150.0, "team.start_y": 60.0,
-         "planner.max_rounds": 2}
 TIMING = ("plan_s", "predict_s")
 
 
 def _scenario(**overrides) -> Scenario:
-    return with_overrides(Scenario(), {**SMALL, **overrides})
+    """The small scenario for three steps, 2 sampled histories, at most 2 rounds; the UAVs
+    start at one point (the default spacing)."""
+    return small_scenario({"run.steps": 3, "planner.samples": 2, "planner.max_rounds": 2,
+                           **overrides},
+                          defaults=("team.spacing", "planner.prediction_samples"))
 
 
 def _records(path) -> list[dict]:

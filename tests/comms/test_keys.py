@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+from small_scenarios import small_scenario
 
 import analysis.run as run_module
 from analysis.run import run_team
@@ -17,12 +18,13 @@ from comms.codec import MessageError, decode, encode, new_run
 from comms.keys import Keyring, make_keyrings
 from comms.memory import MemoryNetwork
 from comms.messages import Control, Likelihood, Plan, SensorSpec
-from world.scenario import Scenario, with_overrides
 
 SPEC = SensorSpec("bearing", 0.1, 0.05, 100.0, math.pi / 4)
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 6, "planner.budget": 4,
-         "planner.samples": 2, "run.predictions": False, "team.agents": 2,
-         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0}
+# six steps with a cheaper planner and no predicted costs; the UAVs start at one point (the
+# default team layout)
+SC = small_scenario({"run.steps": 6, "planner.budget": 4, "planner.samples": 2,
+                     "run.predictions": False},
+                    defaults=("team", "planner.prediction_samples"))
 
 
 def _lik(agent: int, step: int = 0) -> Likelihood:
@@ -105,9 +107,8 @@ def test_fuzzed_and_replayed_messages_into_a_live_run_change_nothing(tmp_path, m
     """Every node's queue of a live in-process run gets mutated copies of messages the run's
     members really signed (and a replay of genuine ones, already taken): 0 crashes, every one
     rejected and counted with a reason, and the log, beliefs included, is the clean run's."""
-    sc = with_overrides(Scenario(), SMALL)
-    assert sc.comms.auth == "ed25519"
-    run_team(sc, tmp_path / "clean", plot=False)
+    assert SC.comms.auth == "ed25519"
+    run_team(SC, tmp_path / "clean", plot=False)
     injected: dict = {}
     rng = np.random.default_rng(11)
 
@@ -128,7 +129,7 @@ def test_fuzzed_and_replayed_messages_into_a_live_run_change_nothing(tmp_path, m
                 injected[node] = len(bad)
 
     monkeypatch.setattr(run_module, "MemoryNetwork", Flooded)
-    summary = run_team(sc, tmp_path / "flooded", plot=False)
+    summary = run_team(SC, tmp_path / "flooded", plot=False)
     assert sum(injected.values()) >= count - len(injected)
     assert summary["rejected"] == sum(injected.values())
     assert (tmp_path / "flooded" / "steps.jsonl").read_bytes() == \
@@ -139,8 +140,7 @@ def test_captured_messages_replayed_later_are_rejected(tmp_path, monkeypatch):
     """A spy copies the team messages of the first steps as they are sent and replays them
     into every agent's queue later in the run: each copy is refused as already taken and the
     log is the clean run's."""
-    sc = with_overrides(Scenario(), SMALL)
-    run_team(sc, tmp_path / "clean", plot=False)
+    run_team(SC, tmp_path / "clean", plot=False)
     captured: list[bytes] = []
     counts = {"replayed": 0}
 
@@ -163,7 +163,7 @@ def test_captured_messages_replayed_later_are_rejected(tmp_path, monkeypatch):
             return ep
 
     monkeypatch.setattr(run_module, "MemoryNetwork", Spied)
-    summary = run_team(sc, tmp_path / "spied", plot=False)
+    summary = run_team(SC, tmp_path / "spied", plot=False)
     assert counts["replayed"] > 0
     assert summary["rejected"] == counts["replayed"] > 0
     assert (tmp_path / "spied" / "steps.jsonl").read_bytes() == \

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+from small_scenarios import small_scenario
 
 import analysis.run as run_module
 from analysis.orchestrator import run_distributed
@@ -19,20 +20,17 @@ from analysis.run import run_team
 from comms.codec import encode, new_run
 from comms.memory import MemoryNetwork
 from comms.messages import Likelihood, Plan, SensorSpec
-from world.scenario import Scenario, with_overrides
+from world.scenario import Scenario
 
 pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
 
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
-         "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
-         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
-         "team.start_y": 60.0, "team.spacing": 80.0,
-         "comms.auth": "hmac"}   # messages forged with the shared key (Ed25519: test_keys.py)
 SPEC = SensorSpec("bearing", 0.1, 0.05, 100.0, math.pi / 4)
 
 
 def _scenario(**kw) -> Scenario:
-    return with_overrides(Scenario(), {**SMALL, **kw})
+    """The small scenario signed with one shared HMAC key, so that the tests can forge
+    messages with it (Ed25519: test_keys.py)."""
+    return small_scenario({"comms.auth": "hmac", **kw})
 
 
 def _lik(agent: int) -> Likelihood:

@@ -7,24 +7,21 @@ from __future__ import annotations
 import json
 
 import pytest
+from small_scenarios import small_scenario
 
 from analysis.cli import main
 from analysis.run import run_team
-from world.scenario import Scenario, dump_scenario, load_scenario, with_overrides
+from world.scenario import dump_scenario, load_scenario
 
 pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
-
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
-         "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
-         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
-         "team.start_y": 60.0, "team.spacing": 80.0, "comms.latency": 1.5, "comms.loss": 0.2,
-         "seed": 3}
 
 
 @pytest.fixture
 def scenario_file(tmp_path):
     path = tmp_path / "scenario.toml"
-    path.write_text(dump_scenario(with_overrides(Scenario(), SMALL)))
+    # links that delay and lose messages, for the command line's link options to replace
+    sc = small_scenario({"comms.latency": 1.5, "comms.loss": 0.2, "seed": 3})
+    path.write_text(dump_scenario(sc))
     return path
 
 

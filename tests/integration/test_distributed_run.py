@@ -10,17 +10,14 @@ import os
 from pathlib import Path
 
 import pytest
+from small_scenarios import small_scenario
 
 from analysis.orchestrator import run_distributed
 from analysis.run import run_team
-from world.scenario import Scenario, load_scenario, with_overrides
+from world.scenario import Scenario, load_scenario
 
 pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
 
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,
-         "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
-         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
-         "team.start_y": 60.0, "team.spacing": 80.0}
 # every link limit at once: latency, jitter, a bandwidth queue, loss, and a range about the
 # UAVs' distance (some messages in range, some not)
 LOSSY = {"comms.latency": 1.5, "comms.loss": 0.2, "comms.jitter": 0.3,
@@ -29,10 +26,6 @@ RUN_TIMEOUT = 40.0    # wall-clock cap of one small run [s]; a healthy one takes
 SUMMARY_KEYS = {"steps", "agents", "strategy", "coupling", "transport", "agent_pids", "wall_s",
                 "sim_s", "startup_s", "loop_s", "mean_entropy", "final_entropy", "rmse",
                 "bytes_sent", "messages_dropped"}
-
-
-def _scenario(**kw) -> Scenario:
-    return with_overrides(Scenario(), {**SMALL, **kw})
 
 
 def _logs(out: Path) -> str:
@@ -54,7 +47,7 @@ STRATEGIES = ["independent", "greedy", "full", "adaptive"]
 
 def _strategy_scenario(strategy: str) -> Scenario:
     extra = {"planner.max_rounds": 3} if strategy == "full" else {}
-    return _scenario(**{**LOSSY, "team.strategy": strategy, **extra})
+    return small_scenario({**LOSSY, "team.strategy": strategy, **extra})
 
 
 @pytest.fixture(scope="module")
@@ -152,8 +145,8 @@ def test_zenoh_run_ended_after_the_detection_equals_memory(tmp_path, strategy):
     detection, every process exits 0 and none is left, and the log is the in-memory run's."""
     import psutil
 
-    sc = _scenario(**{"team.strategy": strategy, "run.steps": 60,
-                      "run.stop_after_detection": 2, "target.start_y": 140.0})
+    sc = small_scenario({"team.strategy": strategy, "run.steps": 60,
+                         "run.stop_after_detection": 2, "target.start_y": 140.0})
     code, summary, printed = _distributed(sc, tmp_path / "zenoh")
     assert code == 0, "\n".join(printed) + "\n" + _logs(tmp_path / "zenoh")
     memory = run_team(sc, tmp_path / "memory")
@@ -169,7 +162,7 @@ def test_a_mixed_team_over_zenoh_gives_the_memory_run(tmp_path):
     """A team of a bearing camera and a range sensor on a faster, higher UAV
     ([[team.members]]), greedy with the footprint bound, over lossy links: the agent
     processes write exactly the in-process run's steps.jsonl."""
-    sc = _scenario(**{**LOSSY, "team.members": [
+    sc = small_scenario({**LOSSY, "team.members": [
         {"kind": "bearing"}, {"kind": "range", "sigma": 4.0, "altitude": 150.0, "speed": 25.0}]})
     code, _, printed = _distributed(sc, tmp_path / "zenoh")
     assert code == 0, "\n".join(printed) + "\n" + _logs(tmp_path / "zenoh")
@@ -182,9 +175,10 @@ def test_a_vehicle_on_streets_over_zenoh_gives_the_memory_run(tmp_path):
     """A target driving a street map (target.model = 'streets', two crossing streets given
     as [[target.streets]]), the agents filtering and planning on the streets, over lossy
     links: the agent processes write exactly the in-process run's steps.jsonl."""
-    sc = _scenario(**{**LOSSY, "run.steps": 6, "target.model": "streets", "target.q": 25.0,
-                      "target.streets": [{"x0": 0.0, "y0": 150.0, "x1": 300.0, "y1": 150.0},
-                                         {"x0": 150.0, "y0": 0.0, "x1": 150.0, "y1": 300.0}]})
+    sc = small_scenario({**LOSSY, "run.steps": 6, "target.model": "streets", "target.q": 25.0,
+                         "target.streets": [
+                             {"x0": 0.0, "y0": 150.0, "x1": 300.0, "y1": 150.0},
+                             {"x0": 150.0, "y0": 0.0, "x1": 150.0, "y1": 300.0}]})
     code, _, printed = _distributed(sc, tmp_path / "zenoh")
     assert code == 0, "\n".join(printed) + "\n" + _logs(tmp_path / "zenoh")
     run_team(sc, tmp_path / "memory")

@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 import pytest
+from small_scenarios import small_overrides, small_scenario
 
 from analysis.orchestrator import run_distributed
 from analysis.run import run_team
@@ -19,9 +20,15 @@ from world.scenario import ConfigError, Scenario, with_overrides
 
 pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
 
-SMALL = {"grid.width": 400.0, "grid.height": 400.0, "run.steps": 16, "planner.budget": 4,
-         "planner.samples": 2, "run.predictions": False, "team.agents": 3,
-         "faults.agent": 1, "faults.kill_at": 5, "faults.down": 4}
+# three agents for 16 steps on a 400 m x 400 m area, the target and the team's layout the
+# default ones (the target drawn at random, the UAVs starting at one point), a cheaper
+# planner and no predicted costs
+TEAM = small_overrides({"grid.width": 400.0, "grid.height": 400.0, "run.steps": 16,
+                        "planner.budget": 4, "planner.samples": 2, "run.predictions": False,
+                        "team.agents": 3},
+                       defaults=("target", "team", "planner.prediction_samples"))
+# agent 1 down for steps 5 .. 8
+FAULT = {"faults.agent": 1, "faults.kill_at": 5, "faults.down": 4}
 RUN_TIMEOUT = 60.0
 
 
@@ -37,7 +44,7 @@ def test_an_agent_down_and_back_in_one_process(tmp_path, strategy):
     plans again (its record says ``rejoined``) with its donor's belief (the same entropy as
     the team's, not the prior's); the summary lists the outage and the restart; a repeat
     writes the same bytes."""
-    sc = with_overrides(Scenario(), {**SMALL, "team.strategy": strategy})
+    sc = with_overrides(Scenario(), {**TEAM, **FAULT, "team.strategy": strategy})
     summary = run_team(sc, tmp_path / "a", plot=False, wait_timeout=30.0)
     lines = _lines(tmp_path / "a")
     assert [ln["step"] for ln in lines] == list(range(16))
@@ -61,7 +68,7 @@ def test_an_agent_down_and_back_in_one_process(tmp_path, strategy):
 
 def test_an_agent_that_never_comes_back(tmp_path):
     """Down until after the run's end: the rest of the team finishes the run."""
-    sc = with_overrides(Scenario(), {**SMALL, "faults.down": 100})
+    sc = with_overrides(Scenario(), {**TEAM, **FAULT, "faults.down": 100})
     summary = run_team(sc, tmp_path, plot=False, wait_timeout=30.0)
     assert summary["steps"] == 16 and summary["restarts"] == []
     assert summary["outages"] == [{"agent": 1, "from": 5, "to": 16}]
@@ -71,7 +78,7 @@ def test_killed_process_restarted_over_zenoh_equals_memory(tmp_path, processes):
     """The orchestrator SIGKILLs agent 1's process after step 4 and starts another that
     rejoins at step 9: the run completes (exit 0), processes.json names the restart, the
     killed process is gone, and steps.jsonl equals the in-memory run's byte for byte."""
-    sc = with_overrides(Scenario(), {**SMALL, "team.strategy": "greedy"})
+    sc = with_overrides(Scenario(), {**TEAM, **FAULT, "team.strategy": "greedy"})
     printed: list[str] = []
     code, summary = run_distributed(sc, tmp_path / "zenoh", timeout=RUN_TIMEOUT,
                                     printer=printed.append, plot=False)
@@ -92,14 +99,14 @@ def test_killed_process_restarted_over_zenoh_equals_memory(tmp_path, processes):
 def test_fault_schedule_and_its_validation():
     """The schedule every process reads; a fault naming an agent outside the team is refused
     naming the field, its value and what is allowed."""
-    o = Outages.of(with_overrides(Scenario(), {**SMALL}))
+    o = Outages.of(with_overrides(Scenario(), {**TEAM, **FAULT}))
     assert [o.down(1, k) for k in (4, 5, 8, 9)] == [False, True, True, False]
     assert o.live(6) == [0, 2] and o.rejoins(1) == 9 and o.rejoins(0) is None
     assert o.donor(1) == 0 and o.donates_to(0) == [(1, 9)] and o.donates_to(2) == []
     assert Outages.of(Scenario()).live(3) == [0, 1]
     with pytest.raises(ConfigError, match=r"faults.agent = 3: must be -1 \(no fault\) or an "
                                           r"agent of the team, 0 .. 2"):
-        with_overrides(Scenario(), {**SMALL, "faults.agent": 3})
+        with_overrides(Scenario(), {**TEAM, **FAULT, "faults.agent": 3})
     with pytest.raises(ConfigError, match=r"faults\.kill_at = 0"):
         with_overrides(Scenario(), {"faults.kill_at": 0})
     assert loiter_control([0.1, -0.2], 4, 5, 0.2) == pytest.approx(-0.2)
@@ -110,12 +117,12 @@ def test_fault_schedule_and_its_validation():
 def test_a_run_that_ends_while_an_agent_is_down(tmp_path):
     """run.stop_after_detection ends the run before the killed agent is back: its restarted
     runtime, still waiting for its rejoin, ends with the run instead of failing it."""
-    sc = with_overrides(Scenario(), {
-        "grid.width": 300.0, "grid.height": 300.0, "run.steps": 40, "planner.budget": 4,
-        "planner.samples": 2, "run.predictions": False, "team.agents": 2,
-        "target.start": "fixed", "target.start_x": 120.0, "target.start_y": 140.0,
-        "team.start_y": 60.0, "team.spacing": 60.0, "run.stop_after_detection": 2,
-        "faults.agent": 1, "faults.kill_at": 1, "faults.down": 20})
+    sc = small_scenario({"run.steps": 40, "planner.budget": 4, "planner.samples": 2,
+                         "run.predictions": False, "team.agents": 2,
+                         "target.start_x": 120.0, "target.start_y": 140.0,
+                         "team.spacing": 60.0, "run.stop_after_detection": 2,
+                         "faults.agent": 1, "faults.kill_at": 1, "faults.down": 20},
+                        defaults=("planner.prediction_samples",))
     summary = run_team(sc, tmp_path, plot=False, wait_timeout=30.0)
     assert summary["first_detection_step"] is not None
     assert summary["steps"] == summary["first_detection_step"] + 3 < 40
@@ -126,10 +133,9 @@ def test_a_cut_link_loses_what_is_sent_while_it_is_cut(tmp_path):
     """``faults.cut_a/cut_b``: every message between agents 0 and 1 sent in steps 5 .. 8 is
     lost (outcome ``cut``, counted in the records' ``comms.cut``), nothing else is; the run
     is as reproducible as any other, in one process and over Zenoh byte for byte."""
-    sc = with_overrides(Scenario(), {
-        **{k: v for k, v in SMALL.items() if not k.startswith("faults.")},
-        "team.strategy": "greedy", "faults.cut_a": 1, "faults.cut_b": 0,
-        "faults.cut_at": 5, "faults.cut_steps": 4})
+    sc = with_overrides(Scenario(), {**TEAM, "team.strategy": "greedy", "faults.cut_a": 1,
+                                     "faults.cut_b": 0, "faults.cut_at": 5,
+                                     "faults.cut_steps": 4})
     seen: list[dict] = []
     run_team(sc, tmp_path / "a", plot=False, wait_timeout=30.0, message_observer=seen.append)
     for m in seen:

@@ -9,22 +9,19 @@ import math
 import threading
 
 import pytest
+from small_scenarios import small_scenario
 
 from agents.core import AgentCore
 from analysis.run import run_team
 from comms.messages import Likelihood, Plan
-from world.scenario import Scenario, with_overrides
+from world.scenario import Scenario
 
 pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
 
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 6, "planner.budget": 6,
-         "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
-         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
-         "team.start_y": 60.0, "team.spacing": 80.0, "team.strategy": "greedy"}
-
 
 def _scenario(**kw) -> Scenario:
-    return with_overrides(Scenario(), {**SMALL, **kw})
+    """The small scenario for six steps, greedy (the send times LAGS is written for)."""
+    return small_scenario({"run.steps": 6, "team.strategy": "greedy", **kw})
 
 
 def _records(path) -> list[dict]:

@@ -10,6 +10,7 @@ import threading
 
 import pytest
 import zenoh
+from small_scenarios import small_scenario
 
 from agents.runtime import AgentRuntime
 from analysis.orchestrator import free_port
@@ -18,20 +19,14 @@ from comms.codec import new_run
 from comms.zenoh_transport import ZenohEndpoint, make_config
 from world.core import WorldCore
 from world.runtime import WorldAborted, WorldRuntime
-from world.scenario import Scenario, with_overrides
 
 pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
-
-SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 2, "planner.budget": 6,
-         "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 1,
-         "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
-         "team.start_y": 60.0}
 
 
 def test_agent_that_says_hello_before_the_world_subscribes_still_joins(tmp_path, wait_for):
     """An agent whose hello went out before the world's endpoint existed is still taken into
     the run: the world gets its hello (or a repeat of it) and the run completes."""
-    sc = with_overrides(Scenario(), SMALL)
+    sc = small_scenario({"run.steps": 2, "team.agents": 1}, defaults=("team.spacing",))
     run, key = new_run()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = zenoh.open(make_config("router", listen=[endpoint]))
