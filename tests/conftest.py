@@ -3,6 +3,13 @@
 Markers (registered in pyproject.toml): ``processes`` for tests that start OS processes or
 open Zenoh sessions, ``slow`` for tests that take more than about 10 s on a 2-core machine.
 ``make test-fast`` runs the rest; ``make test`` and CI run everything.
+
+The small scenario most tests run is one definition in ``tests/small_scenarios.py``
+(``small_scenario({...})``, each test's differences named where it builds its scenario):
+plain functions rather than fixtures, since tests build scenarios at import time, in
+``parametrize`` lists and in Hypothesis strategies. This file's directory is on
+``sys.path`` (pytest puts the root conftest's directory there), so test modules import it
+as ``from small_scenarios import small_scenario``.
 """
 
 from __future__ import annotations
