@@ -125,9 +125,10 @@ def test_unreachable_threshold_sends_no_plans_after_the_first_step():
                              "planner.coordination_threshold": 1e9})
     assert a_sum["messages_sent"] == i_sum["messages_sent"] + (m - 1)
     assert all(a["coordinate"] == [] for x in a_lines[1:] for a in x["agents"])
+    # at step 0 both later teammates (60 m and 120 m away) are within reach, so their
+    # bounds are positive, and below the threshold: that is why no plan goes to them
     bounds = a_lines[0]["agents"][0]["coordination_bounds"]
-    assert set(bounds) == {"1", "2"} and all(np.isfinite(v) and v >= 0 for v in
-                                             bounds.values())
+    assert set(bounds) == {"1", "2"} and all(0.0 < v < 1e9 for v in bounds.values())
 
 
 def test_lossy_delayed_links_give_a_complete_repeatable_run():

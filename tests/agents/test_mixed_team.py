@@ -45,7 +45,7 @@ def test_the_world_senses_and_flies_each_uav_with_its_own_sensor_and_platform():
     obs = world.step({0: 0.0, 1: 0.0})
     assert isinstance(world.sensors[0], BearingSensor)
     assert isinstance(world.sensors[1], RangeSensor) and world.sensors[1].altitude == 150.0
-    assert -math.pi <= obs[0].z <= math.pi
+    assert abs(obs[0].z) < 5 * sc.team.members[0].sigma            # atan2(0, 0) = 0 + noise
     assert abs(obs[1].z - 150.0) < 5.0                              # slant range ~ altitude
     moved = np.hypot(*(np.array([o.next_pose[:2] - o.pose[:2] for o in obs.values()]).T))
     np.testing.assert_allclose(moved, [20.0, 25.0])

@@ -87,7 +87,8 @@ def test_registry_is_the_one_list():
     for name in names:
         s = registry.make_strategy(name)
         assert s.name == name and s.coupling == registry.entry(name).default_coupling
-        with_overrides(Scenario(), {"team.strategy": name})        # each loads
+        sc = with_overrides(Scenario(), {"team.strategy": name})   # its default coupling
+        assert (sc.team.strategy, sc.team.coupling) == (name, s.coupling)
     with pytest.raises(ConfigError, match=r"team.strategy = 'anarchy'.*'lawnmower'"):
         with_overrides(Scenario(), {"team.strategy": "anarchy"})
     with pytest.raises(SystemExit):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from small_scenarios import small_scenario
 
@@ -16,7 +17,8 @@ CLOSE = {"target.prior": "gaussian", "team.start_y": 90.0, "team.spacing": 40.0}
 
 def test_bound_check_reports_every_step(tmp_path):
     """Every checked step has both costs, the gap, the bound (>= 0) and a verdict that
-    matches gap <= bound; the summary is written as JSON."""
+    matches gap <= bound; on this run the bound holds at every step, for the independent
+    and for the greedy team; the summary is written as JSON."""
     sc = small_scenario(CLOSE)
     run_team(sc, tmp_path)
     res = bound_check(tmp_path)
@@ -27,9 +29,10 @@ def test_bound_check_reports_every_step(tmp_path):
         assert r["within"] == (r["gap"] <= r["bound"] + 1e-9)
         assert r["gap_greedy"] == pytest.approx(r["J_greedy"] - r["J_full"])
         assert r["within_greedy"] == (r["gap_greedy"] <= r["bound"] + 1e-9)
-    assert 0.0 <= res["fraction_within"] <= 1.0
-    assert 0.0 <= res["fraction_within_greedy"] <= 1.0
-    assert all(not (r["within"] and r["within_greedy"]) for r in res["failures"])
+    rows = res["rows"]
+    assert res["fraction_within"] == np.mean([r["within"] for r in rows]) == 1.0
+    assert res["fraction_within_greedy"] == np.mean([r["within_greedy"] for r in rows]) == 1.0
+    assert res["failures"] == []
     saved = json.loads((tmp_path / "bound_check.json").read_text())
     assert saved["fraction_within"] == res["fraction_within"]
 

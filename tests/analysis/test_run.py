@@ -106,7 +106,15 @@ def test_every_strategy_and_coupling_runs(tmp_path, strategy, coupling):
     records = _records(tmp_path / "steps.jsonl")
     assert summary["steps"] == len(records) == sc.run.steps
     assert summary["strategy"] == strategy and summary["coupling"] == coupling
-    assert math.isfinite(summary["mean_entropy"]) and math.isfinite(summary["rmse"])
+    # the headline figures are the log's: the rms distance of the agents' means to the
+    # target, under the area's diagonal (both lie in it); the mean entropy, under the
+    # uniform belief's log(area) (every step fuses at least the agent's own observation)
+    err = [math.dist(a["mean"], r["target"]) for r in records for a in r["agents"]]
+    assert summary["rmse"] == pytest.approx(math.sqrt(sum(e * e for e in err) / len(err)))
+    assert summary["rmse"] < math.hypot(sc.grid.width, sc.grid.height)
+    entropy = [sum(a["entropy"] for a in r["agents"]) / len(r["agents"]) for r in records]
+    assert summary["mean_entropy"] == pytest.approx(sum(entropy) / len(entropy))
+    assert summary["mean_entropy"] < math.log(sc.grid.width * sc.grid.height)
     likelihoods = sc.run.steps * sc.team.agents * (sc.team.agents - 1)
     if strategy == "independent":
         assert summary["messages_delivered"] == likelihoods                 # no plans on the bus

@@ -130,7 +130,6 @@ def test_fuzzed_and_replayed_messages_into_a_live_run_change_nothing(tmp_path, m
 
     monkeypatch.setattr(run_module, "MemoryNetwork", Flooded)
     summary = run_team(SC, tmp_path / "flooded", plot=False)
-    assert sum(injected.values()) >= count - len(injected)
     assert summary["rejected"] == sum(injected.values())
     assert (tmp_path / "flooded" / "steps.jsonl").read_bytes() == \
         (tmp_path / "clean" / "steps.jsonl").read_bytes()

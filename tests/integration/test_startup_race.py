@@ -43,8 +43,8 @@ def test_agent_that_says_hello_before_the_world_subscribes_still_joins(tmp_path,
 
     thread = threading.Thread(target=agent_main, daemon=True)
     thread.start()
+    # the hello is out, nobody listened yet
     wait_for(lambda: agent_ep.sent_msgs, 10.0, "the agent's first hello")
-    assert agent_ep.sent_msgs >= 1          # the hello is out, nobody listened yet
     world_ep = ZenohEndpoint("world", run, key, make_config("client", connect=[endpoint]))
     world = WorldRuntime(WorldCore(sc), world_ep, tmp_path, wait_timeout=8.0)
     lines, failure = [], None
