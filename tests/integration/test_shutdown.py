@@ -12,16 +12,14 @@ import sys
 from pathlib import Path
 
 import pytest
+from small_scenarios import small_scenario
 
-from world.scenario import Scenario, dump_scenario, with_overrides
+from world.scenario import dump_scenario
 
 pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback
 
 REPO = Path(__file__).resolve().parents[2]
-LONG = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 100_000, "planner.budget": 6,
-        "planner.samples": 4, "planner.prediction_samples": 8, "team.agents": 2,
-        "target.start": "fixed", "target.start_x": 150.0, "target.start_y": 150.0,
-        "team.start_y": 60.0, "team.spacing": 80.0}
+LONG = small_scenario({"run.steps": 100_000})   # the small run, too long to end by itself
 START_LIMIT = 45.0     # wall-clock wait for the first steps of the run [s]
 
 
@@ -48,7 +46,7 @@ def started_run(tmp_path, request, processes, wait_for):
     at the end."""
     extra = list(getattr(request, "param", []))
     scenario = tmp_path / "scenario.toml"
-    scenario.write_text(dump_scenario(with_overrides(Scenario(), LONG)))
+    scenario.write_text(dump_scenario(LONG))
     out = tmp_path / "run"
     console = tmp_path / "console.txt"
     with console.open("w") as fh:
@@ -169,7 +167,7 @@ def test_timeout_stops_the_run_with_code_4(tmp_path, processes):
     writes no summary, ends every process, and leaves a readable log."""
     from analysis.orchestrator import EXIT_TIMEOUT, run_distributed
 
-    sc = with_overrides(Scenario(), LONG)
+    sc = LONG
     out = tmp_path / "run"
     printed: list[str] = []
     code, summary = run_distributed(sc, out, timeout=4.0, printer=printed.append)
