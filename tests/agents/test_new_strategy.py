@@ -1,6 +1,7 @@
 """A new strategy is one file and one registration: the example of docs/STRATEGIES.md, taken
 from the page as it is, registered and run in a team; the core and the runtime are not
-touched. Also: the registry is the one list the scenario and the command line read."""
+touched. Also: the registry is the one list the scenario and the command line read (the
+registry's own unit tests: test_registry.py)."""
 
 from __future__ import annotations
 
@@ -93,15 +94,6 @@ def test_registry_is_the_one_list():
         with_overrides(Scenario(), {"team.strategy": "anarchy"})
     with pytest.raises(SystemExit):
         build_parser().parse_args(["sim", "--strategy", "anarchy"])
-
-
-def test_register_refuses_bad_entries():
-    """A duplicate name, or a coupling that is not one, is refused by name."""
-    with pytest.raises(ValueError, match="'greedy' is registered already"):
-        registry.register("greedy", "x:Y", ("bound",))
-    with pytest.raises(ValueError, match="couplings"):
-        registry.register("new", "x:Y", ("telepathy",))
-    assert "new" not in registry.strategy_names()
 
 
 def test_a_registered_strategy_in_a_study_in_this_process(leader, tmp_path):
