@@ -18,12 +18,14 @@ import pytest
 from small_scenarios import small_scenario
 
 from agents.filter import GridFilter, cell_likelihood_box, filter_motion
+from agents.rounds import RoundProtocol
 from analysis.run import build_agent
 from comms.messages import Control, Likelihood, Observation, Plan, Start
 from world.core import WorldCore
 from world.footprint import footprint_corners
 from world.scenario import Scenario
 from world.sensors import sensor_from_spec
+from world.target import initial_belief
 
 NORTH = math.pi / 2
 
@@ -81,11 +83,14 @@ def test_no_control_before_a_plan():
         core.control(0)
 
 
-def test_plan_round_plans_only_in_the_strategys_rounds():
-    """Greedy: agent 1 of two makes no plan in round 0 and plans in round 1."""
+def test_the_core_plans_in_the_rounds_the_protocol_names_it_for():
+    """Greedy: the round protocol names agent 1 of two for round 1, not round 0; asked in
+    round 1, its core plans that round's Plan."""
     core = _core(_scenario(**{"team.strategy": "greedy"}), agent=1)
+    protocol = RoundProtocol(core.strategy, 2)
+    assert protocol.planners(0) == [0] and protocol.planners(1) == [1]
     core.begin_step(0, np.array([190.0, 60.0, NORTH]))
-    assert core.plan_round(0, 0) is None and core.own_plan is None
+    assert core.own_plan is None
     plan = core.plan_round(0, 1)
     assert (plan.agent, plan.round) == (1, 1) and core.own_plan is plan
 
@@ -115,7 +120,7 @@ def test_an_unknown_message_is_counted_and_dropped():
     for msg in (Control(step=0, agent=1, u=0.1), Start(poses=np.zeros((2, 3))), "hello"):
         core.receive(msg)
     assert core.rejected == 3
-    assert core.plans == {} and core.likelihoods == {} and core.last_seen == {}
+    assert core.plans == {} and core.fusion.held == {} and core.last_seen == {}
 
 
 # --- fusion --------------------------------------------------------------------------------------
@@ -136,7 +141,8 @@ def _drive(core, obs: list[dict[int, Observation]], deliver: dict[int, list[Like
 def _by_hand(sc: Scenario, core, obs, fused: list[list[Observation]]):
     """The belief predicted past the last step by fusing, at each step k, the observations
     ``fused[k]`` in agent order with a fresh GridFilter (Eq. 27-29)."""
-    f = GridFilter(core.grid, filter_motion(sc), core.initial_belief())
+    f = GridFilter(core.grid, filter_motion(sc),
+                   initial_belief(sc.target, core.grid.xs, core.grid.ys))
     for at_k in fused:
         boxes = []
         for o in sorted(at_k, key=lambda o: o.agent):
@@ -182,7 +188,7 @@ def test_a_likelihood_older_than_the_window_is_counted_and_not_fused():
     _drive(never, obs, {**on_time, 4: [mate[4], mate[2]]})
     assert core.too_old == 1 and records[-1]["too_old"] == 1
     assert core.late_fused == 1                              # the one of step 2
-    assert 1 not in core.likelihoods
+    assert 1 not in core.fusion.held
     np.testing.assert_array_equal(core.filter.belief, never.filter.belief)
 
 

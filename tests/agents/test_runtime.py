@@ -6,7 +6,8 @@ analysis/run.py wires it), checked by what the runtime files and the reasons it 
 - a team message of a step its sender is down at (or before this agent's restart) is
   dropped;
 - a team message numbered below an earlier one of its sender is counted out of order;
-- observations, Down and Shutdown count only from the world; Shutdown ends the agent
+- observations, Down and Shutdown count only from the world (a teammate's Shutdown is
+  dropped and counted); Shutdown ends the agent
   (RunComplete when the world is done, RunAborted otherwise), and so does a Down naming it.
 """
 
@@ -159,6 +160,19 @@ def test_shutdown_by_the_world_ends_the_agent():
             as err:
         bus.take()
     assert not isinstance(err.value, RunComplete)
+
+
+def test_a_teammates_shutdown_is_dropped_and_counted():
+    """Only the world ends a run: a (signed, well-formed) Shutdown from a teammate is
+    dropped with its reason, and the agent goes on."""
+    bus = Bus(_scenario())
+    bus.send(1, Shutdown(reason="done"))
+    bus.send(2, Shutdown(reason="stop"))
+    assert bus.take() and bus.take()
+    assert bus.rt.ep.reasons["shutdown from a sender that is not the world"] == 2
+    bus.send("world", Shutdown(reason="done"))
+    with pytest.raises(RunComplete):
+        bus.take()
 
 
 def test_down_for_itself_aborts_for_a_teammate_marks_it_down():

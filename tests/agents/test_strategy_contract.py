@@ -163,7 +163,7 @@ def test_an_agent_waits_for_exactly_the_plans_sent_to_it(name, m):
     sc, world, cores = _team(name, m)
     for core in cores:
         core.begin_step(0, world.poses[core.id])
-        to = core.strategy.recipients(core)
+        to = core.strategy.recipients(core.view())
         assert core.id not in to and len(set(to)) == len(to) and set(to) <= set(range(m))
         assert set(to) == _waits_for(core.strategy, core.id, m, None, fresh=True)
     for core in cores:                      # each agent's own decision of its first round
@@ -174,12 +174,12 @@ def test_an_agent_waits_for_exactly_the_plans_sent_to_it(name, m):
     for core in cores:
         core.finish_step(0)
         core.begin_step(1, obs[core.id].next_pose)
-        to = core.strategy.recipients(core)
+        to = core.strategy.recipients(core.view())
         assert set(to) == _waits_for(core.strategy, core.id, m, announced[core.id],
                                      fresh=False)
     restarted = build_agent(sc, m - 1, predictions=False, restart=3)
     restarted.begin_step(3, world.poses[m - 1])
-    assert set(restarted.strategy.recipients(restarted)) == _waits_for(
+    assert set(restarted.strategy.recipients(restarted.view())) == _waits_for(
         restarted.strategy, m - 1, m, None, fresh=True)
 
 
