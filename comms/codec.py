@@ -124,8 +124,8 @@ _ARR_HEADS: dict[tuple, bytes] = {}             # shape -> {"d": "<f8", "s": sha
 _STRUCT_BYTES: dict[int, tuple] = {}            # id(record) -> (record, its packed map)
 _PREFIXES: dict[tuple, bytes] = {}              # (kind, run) -> map header, "v", "k", "run", "src"
 _SCALARS = (str, float, int, bool)
-_BY_CLASS = {k.cls: k for k in KINDS}
-_BY_NAME = {k.name: k for k in KINDS}
+_BY_CLASS: dict[type, Any] = {}                # message class -> its schema (see _install)
+_BY_NAME: dict[str, Any] = {}                   # kind -> its schema
 
 
 def _packer():
@@ -173,8 +173,7 @@ def _struct_part(s, pk, kind):
     return packed
 
 
-_WRITERS = {k.cls: derive.writer(k, {"_arr_bytes": _arr_bytes, "_struct_part": _struct_part})
-            for k in KINDS}
+_WRITERS: dict[type, Any] = {}                 # message class -> its writer (derive.writer)
 
 
 def _kind_of(msg):
@@ -302,10 +301,9 @@ def _decode_checked(env, run: str, size: int) -> Envelope:
 
 _FAST = sys.byteorder == "little"   # arrays are read as native float64 in place
 _new = object.__new__
-_NAN = math.nan
 _INF = math.inf
 _num = derive.num
-_FAST_BODIES = {k.name: derive.map_reader(k) for k in KINDS if k.fast == "map"}
+_FAST_BODIES: dict[str, Any] = {}              # kind -> its map reader (derive.map_reader)
 
 
 def _decode_fast(env, run: str, size: int) -> Envelope | None:
@@ -460,9 +458,8 @@ def _envelope(msg, src_g: bytes, seq_g: bytes, t_g: bytes, px, py, size: int):
     return out
 
 
-_BYTE_KINDS = [k for k in KINDS if k.fast == "bytes"]
-_BYTE_READERS = {k.name: derive.byte_reader(k, {"_envelope": _envelope, "_struct_of": _struct_of,
-                                                "_caches": _RECORDS}) for k in _BYTE_KINDS}
+_BYTE_KINDS: list = []                          # the schemas of the byte path's kinds
+_BYTE_READERS: dict[str, Any] = {}              # kind -> its byte reader (derive.byte_reader)
 
 
 def _claimed_src(packed: bytes):
@@ -533,3 +530,25 @@ def decode(data: bytes, key: bytes, run: str) -> Envelope:
         if out is not None:
             return out
     return _decode_checked(env, run, size)
+
+
+# --- the kinds ---------------------------------------------------------------------------------
+
+def _install(kinds: tuple) -> None:
+    """Derive every path of ``kinds`` (comms/schema.py) and make them the codec's: the one
+    place a kind's schema enters the codec (called with schema.KINDS on import)."""
+    env = {"_envelope": _envelope, "_struct_of": _struct_of, "_caches": _RECORDS}
+    for table in (_BY_CLASS, _BY_NAME, _WRITERS, _FAST_BODIES, _BYTE_READERS, _TABLES):
+        table.clear()
+    _BYTE_KINDS.clear()
+    for k in kinds:
+        _BY_CLASS[k.cls] = _BY_NAME[k.name] = k
+        _WRITERS[k.cls] = derive.writer(k, {"_arr_bytes": _arr_bytes, "_struct_part": _struct_part})
+        if k.fast == "map":
+            _FAST_BODIES[k.name] = derive.map_reader(k)
+        elif k.fast == "bytes":
+            _BYTE_KINDS.append(k)
+            _BYTE_READERS[k.name] = derive.byte_reader(k, env)
+
+
+_install(KINDS)
