@@ -46,7 +46,7 @@ import numpy as np
 
 from comms import derive
 from comms.messages import SCHEMA_VERSION
-from comms.schema import KINDS, MAX_HORIZON, MAX_INT, MessageError, need
+from comms.schema import KINDS, MAX_HORIZON, MAX_INT, Float, Int, MessageError, need
 
 __all__ = ["Envelope", "MessageError", "decode", "encode", "new_run"]
 
@@ -240,20 +240,7 @@ def encode(msg, key: bytes, run: str, src: int | str, seq: int, time: float,
 
 # --- decoding: the checking path (names the first fault) -----------------------------------
 
-def _int(body: dict, name: str, lo: int = 0, hi: int = _MAX_INT) -> int:
-    v = body.get(name)
-    _need(isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi,
-          f"{name} = {v!r}: must be an integer in [{lo}, {hi}]")
-    return v
-
-
-def _float(body: dict, name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
-    v = body.get(name)
-    _need(isinstance(v, int | float) and not isinstance(v, bool), f"{name} = {v!r}: must be a "
-          f"number")
-    v = float(v)
-    _need(math.isfinite(v) and lo <= v <= hi, f"{name} = {v!r}: must be finite, in [{lo}, {hi}]")
-    return v
+_SEQ, _TIME = Int("seq"), Float("t", 0.0)     # the envelope's checked fields
 
 
 def _decode_body(kind, b: dict):
@@ -272,8 +259,8 @@ def _decode_checked(env, run: str, size: int) -> Envelope:
     src = env.get("src")
     _need(src == "world" or (isinstance(src, int) and not isinstance(src, bool)
                              and 0 <= src < 4096), f"src = {src!r}")
-    seq = _int(env, "seq")
-    t = _float(env, "t", 0.0)
+    seq = _SEQ.check(env, {})
+    t = _TIME.check(env, {})
     pos = env.get("pos")
     if pos is not None:
         _need(isinstance(pos, list) and len(pos) == 2

@@ -47,7 +47,7 @@ from comms.schema import (
 )
 
 __all__ = ["arr_head", "bin_head", "byte_pattern", "byte_reader", "compile_source",
-           "map_reader", "writer"]
+           "horizon_locator", "map_reader", "writer"]
 
 _packb = msgpack.Packer(use_bin_type=True).pack
 _F8 = np.dtype("<f8")

@@ -1,4 +1,5 @@
-"""The messages of a run: frozen, versioned types (one schema module).
+"""The messages of a run: frozen, versioned types; their wire form (each field's key, type and
+bounds) is declared in comms/schema.py, so a new field is an attribute here and a line there.
 
 Arrays are numpy float64 with the shapes given; angles in rad, positions in m. An observation
 ``z`` is a float, NaN meaning z = ∅ (no detection).
