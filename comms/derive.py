@@ -33,6 +33,7 @@ import numpy as np
 
 from comms.schema import (
     HORIZON,
+    MAX_AGENTS,
     MAX_HORIZON,
     Array,
     Bool,
@@ -97,27 +98,6 @@ def finite(raw: bytes) -> bool:
     return bool(np.isfinite(_frombuffer(raw, _F8)).all())
 
 
-def map_array(v, dims: tuple, heading: bool = False, probabilities: bool = False):
-    """The array of an unpacked array map if its checks hold (see Array.check), else None."""
-    s = v["s"]
-    raw = v["b"]
-    if not (v["d"] == "<f8" and type(s) is list and len(s) == len(dims) and type(raw) is bytes):
-        return None
-    n = 1
-    for d, w in zip(s, dims, strict=True):
-        if type(d) is not int or d < 0 or (w is not None and d != w):
-            return None
-        n *= d
-    if len(raw) != 8 * n or not finite(raw):
-        return None
-    a = _ndarray(tuple(s), _F8, bytearray(raw))
-    if heading and not -_PI_TOL <= a[2] <= _PI_TOL:
-        return None
-    if probabilities and not (n > 0 and bool((a >= 0.0).all())):
-        return None
-    return a
-
-
 _BAD = object()     # a list of ids that fails its checks
 
 
@@ -152,8 +132,8 @@ def compile_source(src: str, name: str, env: dict):
     """The function ``name`` defined by ``src`` in a namespace of ``env`` (and this module's
     helpers)."""
     ns = {"_new": object.__new__, "_NAN": math.nan, "_INF": math.inf, "_F8": _F8,
-          "_ndarray": _ndarray, "_uint": uint, "_num": num, "_finite": finite,
-          "_map_array": map_array, "_map_ids": map_ids, "_BAD": _BAD, "_pose_of": pose_of,
+          "_ndarray": _ndarray, "_PI_TOL": _PI_TOL, "_uint": uint, "_num": num, "_finite": finite,
+          "_map_ids": map_ids, "_BAD": _BAD, "_pose_of": pose_of,
           "_unpack_d": struct.Struct(">d").unpack, "_unpackb": msgpack.unpackb, **env}
     exec(compile(src, f"<schema of {name}>", "exec"), ns)   # the source is built above
     return ns[name]
@@ -245,17 +225,9 @@ def _map_lines(kind: Kind) -> tuple[list, list]:
             lines.append(f"    {v} = b[{key}]")
             conds.append(f"{v} in {f.options!r}")
         elif isinstance(f, Array):
-            dims = ", ".join("t" if w == HORIZON and horizon else repr(None if w == HORIZON
-                                                                       else w)
-                             for w in f.shape)
-            lines.append(f"    {v} = _map_array(b[{key}], ({dims},), {f.heading}, "
-                         f"{f.probabilities})")
+            lines += _map_array_lines(i, f, horizon)
             conds.append(f"{v} is not None")
-            if HORIZON in f.shape and not horizon:
-                axis = f.shape.index(HORIZON)
-                lines.append(f"    t = -1 if {v} is None else {v}.shape[{axis}]")
-                conds.append(f"1 <= t <= {MAX_HORIZON}")
-                horizon = True
+            horizon = horizon or HORIZON in f.shape
         elif isinstance(f, Ids):
             get = f"b.get({key})" if f.optional else f"b.get({key}, [])"
             lines.append(f"    {v} = {get}")
@@ -274,6 +246,40 @@ def _map_lines(kind: Kind) -> tuple[list, list]:
         else:
             raise TypeError(f"{f.name}: a field of unknown type {type(f).__name__}")
     return lines, conds
+
+
+def _map_array_lines(i: int, f: Array, horizon: bool) -> list:
+    """Source lines setting v<i> to the array of body ``b``'s map ``f.name`` if its checks hold
+    (see Array.check), else None; a first horizon axis sets t, a later one must equal it."""
+    v, n = f"v{i}", [f"n{i}_{k}" for k in range(len(f.shape))]
+    tests = []
+    for d, w in zip(n, f.shape, strict=True):
+        if w is None:
+            tests.append(f"type({d}) is int and {d} >= 0")
+        elif w != HORIZON:
+            tests.append(f"type({d}) is int and {d} == {w}")
+        elif horizon:
+            tests.append(f"type({d}) is int and {d} == t")
+        else:
+            tests.append(f"type({d}) is int and 1 <= {d} <= {MAX_HORIZON}")
+    size = " * ".join(["8", *n])
+    tests += [f"len(r{i}) == {size}", f"_finite(r{i})"]
+    out = [f"    a{i} = b[{f.name!r}]", f"    s{i} = a{i}['s']", f"    r{i} = a{i}['b']",
+           f"    {v} = None",
+           f"    if (a{i}['d'] == '<f8' and type(s{i}) is list and len(s{i}) == {len(n)}"
+           f" and type(r{i}) is bytes):",
+           f"        {', '.join(n)}, = s{i}",
+           "        if " + " and ".join(tests) + ":",
+           f"            {v} = _ndarray(({', '.join(n)},), _F8, bytearray(r{i}))"]
+    if f.heading:
+        out.append(f"            if not -_PI_TOL <= {v}[2] <= _PI_TOL:")
+        out.append(f"                {v} = None")
+    if f.probabilities:
+        out.append(f"            if not ({v}.size > 0 and bool(({v} >= 0.0).all())):")
+        out.append(f"                {v} = None")
+    if HORIZON in f.shape and not horizon:
+        out.append(f"    t = -1 if {v} is None else {n[f.shape.index(HORIZON)]}")
+    return out
 
 
 def _build(kind: Kind, indent: str) -> list:
@@ -382,11 +388,14 @@ def byte_reader(kind: Kind, env: dict):
             lines.append(f"    {v} = _CACHE_{f.name}.get({g}) or _struct_of({g}, "
                          f"_CACHE_{f.name}, _nested_{f.name}, _KIND_{f.name})")
             conds.append(f"{v} is not None")
-        else:   # optional ids
+        else:   # optional ids: a list of unsigned integers (the pattern says)
+            distinct = f" or len(set({v})) != len({v})" if f.distinct else ""
             lines += [f"    {v} = None", f"    if {g} is not None:",
                       f"        {v} = _unpackb({g})",
-                      f"        {v} = _map_ids({v}, {f.distinct})",
-                      f"        if {v} is _BAD:", "            return None"]
+                      f"        if len({v}) > {MAX_AGENTS}{distinct}:", "            return None",
+                      f"        for a in {v}:", f"            if a >= {MAX_AGENTS}:",
+                      "                return None",
+                      f"        {v} = tuple({v})"]
     if plain:   # one finite test and one copy: the arrays are disjoint views of it
         for i0, f0 in plain:
             if HORIZON in f0.shape:
