@@ -46,7 +46,7 @@ import numpy as np
 
 from comms import derive
 from comms.messages import SCHEMA_VERSION
-from comms.schema import KINDS, MAX_HORIZON, MAX_INT, Float, Int, MessageError, need
+from comms.schema import KINDS, MAX_HORIZON, MAX_INT, Float, Int, MessageError, array_map, need
 
 __all__ = ["Envelope", "MessageError", "decode", "encode", "new_run"]
 
@@ -133,13 +133,8 @@ def _packer():
     return pack
 
 
-def _arr(a) -> dict:
-    a = np.ascontiguousarray(a, dtype="<f8")
-    return {"d": "<f8", "s": list(a.shape), "b": a.tobytes()}
-
-
 def _arr_bytes(a, pk) -> bytes:
-    """The packed array map of ``a`` (see _arr)."""
+    """The packed array map of ``a`` (schema.array_map)."""
     if type(a) is _ndarray and a.dtype is _F8:
         shape = a.shape
         head = _ARR_HEADS.get(shape)
@@ -151,7 +146,7 @@ def _arr_bytes(a, pk) -> bytes:
                 _ARR_HEADS.clear()
             _ARR_HEADS[shape] = head
             return head + a.tobytes()
-    return pk(_arr(a))
+    return pk(array_map(a))
 
 
 def _struct_part(s, pk, kind):

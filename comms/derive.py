@@ -45,9 +45,10 @@ from comms.schema import (
     Map,
     Nested,
     Str,
+    array_map,
 )
 
-__all__ = ["arr_head", "bin_head", "byte_pattern", "byte_reader", "compile_source",
+__all__ = ["arr_head", "byte_pattern", "byte_reader", "compile_source",
            "horizon_locator", "map_reader", "writer"]
 
 _packb = msgpack.Packer(use_bin_type=True).pack
@@ -65,19 +66,11 @@ _UBIAS = (0, 0, 0xCC << 8, 0xCD << 16, 0, 0xCE << 32, 0, 0, 0, 0xCF << 64)  # by
 _from_bytes = int.from_bytes
 
 
-def bin_head(n: int) -> bytes:
-    """The msgpack header of a bin object of ``n`` bytes."""
-    if n < 0x100:
-        return bytes((0xC4, n))
-    if n < 0x10000:
-        return bytes((0xC5, n >> 8, n & 0xFF))
-    return b"\xc6" + n.to_bytes(4, "big")
-
-
 def arr_head(shape: tuple) -> bytes:
-    """The packed array map of a float64 array of ``shape``, up to its raw bytes."""
-    n = 8 * math.prod(shape)
-    return b"\x83\xa1d\xa3<f8\xa1s" + _packb(list(shape)) + b"\xa1b" + bin_head(n)
+    """The packed array map (schema.array_map) of a float64 array of ``shape``, up to its raw
+    bytes."""
+    full = _packb(array_map(np.zeros(shape)))
+    return full[:len(full) - 8 * math.prod(shape)]
 
 
 def uint(g: bytes) -> int:
@@ -339,7 +332,8 @@ def horizon_locator(kind: Kind) -> bytes | None:
     for f in kind.fields:
         if isinstance(f, Array) and HORIZON in f.shape:
             assert f.shape[0] == HORIZON, "the horizon is the first axis of its first array"
-            return _packb(f.name) + b"\x83\xa1d\xa3<f8\xa1s" + bytes((0x90 | len(f.shape),))
+            head = arr_head((1, *f.shape[1:]))
+            return _packb(f.name) + head[:head.index(b"\xa1s") + 3]   # "s", its list header
     return None
 
 

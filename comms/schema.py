@@ -52,7 +52,7 @@ from comms.messages import (
 
 __all__ = ["HORIZON", "KINDS", "MAX_AGENTS", "MAX_HORIZON", "MAX_INT", "SENSOR", "Array",
            "Bool", "Choice", "Field", "Float", "Ids", "Int", "Kind", "Map", "MessageError",
-           "Nested", "Str"]
+           "Nested", "Str", "array_map"]
 
 MAX_INT = 2**62        # bound of steps and sequence numbers (Int's default)
 MAX_HORIZON = 64       # the longest plan, T steps
@@ -68,6 +68,12 @@ def need(cond: bool, reason: str) -> None:
     """Raise MessageError(reason) unless ``cond``."""
     if not cond:
         raise MessageError(reason)
+
+
+def array_map(a) -> dict:
+    """The wire form of an array: ``{"d": "<f8", "s": shape, "b": C-order bytes}``."""
+    a = np.ascontiguousarray(a, dtype="<f8")
+    return {"d": "<f8", "s": list(a.shape), "b": a.tobytes()}
 
 
 class Field:
@@ -189,8 +195,7 @@ class Array(Field):
         assert not heading or shape == (3,), "a heading is the third entry of a (3,) pose"
 
     def wire(self, a) -> dict:
-        a = np.ascontiguousarray(a, dtype="<f8")
-        return {"d": "<f8", "s": list(a.shape), "b": a.tobytes()}
+        return array_map(a)
 
     def check(self, b, ctx):
         name = self.name
