@@ -3,7 +3,8 @@
 A field names its key on the wire, the message attribute it carries, its type and the bounds
 decode checks. From these declarations comms/derive.py builds every path of comms/codec.py:
 the writer of a body's bytes, the body map of an odd envelope, the checked decode (which names
-the first fault), the map and byte fast paths. A new field of a message is one line here.
+the first fault), the map and byte fast paths. A new field of a message is its attribute in
+comms/messages.py and one line here.
 
 Field types (``name`` the key on the wire, ``attr`` the message attribute, default the name):
 
@@ -22,9 +23,10 @@ Field types (``name`` the key on the wire, ``attr`` the message attribute, defau
 
 A :class:`Kind` is a message class with its fields in wire order; ``first`` lists the fields
 decode checks before the others (the first fault named is the first in that order), and
-``fast`` the fast decode path the kind takes ("bytes" for the kinds sent every step, "map"
-for the bookkeeping kinds, None: the checked path alone), as ``searchtrack bench comms``
-measured them.
+``fast`` the fast decode path the kind takes: "bytes" for the kinds sent every step (a match
+of the bytes saves a quarter to a third of a decode over unpacking and checking the map),
+"map" for the bookkeeping kinds (unpacked and checked at 40 % or less of the checked path's
+cost), None for the rare kinds of a restart (the checked path alone).
 """
 
 from __future__ import annotations
