@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.strategies.registry import COUPLINGS, coupling_for, strategy_names
+from world.catalogue import COUPLINGS, coupling_for, strategy_names
 
 __all__ = [
     "CommsParams",
@@ -327,7 +327,7 @@ class TeamParams(_Section):
 
     _path: typing.ClassVar[str] = "team"
     agents: int = _f(2, "", "number of UAVs M", lo=1, hi=16)
-    strategy: str = _f("greedy", "", "cooperation strategy (agents/strategies/registry.py)",
+    strategy: str = _f("greedy", "", "cooperation strategy (world/catalogue.py)",
                        choices=strategy_names)
     coupling: str = _f("bound", "", "how an agent accounts for the others in its cost; left "
                        "out: the strategy's own ('individual' for those that plan alone)",

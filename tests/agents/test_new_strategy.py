@@ -15,6 +15,7 @@ import pytest
 from agents.strategies import registry
 from analysis.api import run_team
 from analysis.cli import build_parser
+from world import catalogue
 from world.scenario import ConfigError, Scenario, with_overrides
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "STRATEGIES.md"
@@ -38,7 +39,7 @@ def leader(monkeypatch, tmp_path):
     module = importlib.util.module_from_spec(spec)
     monkeypatch.setitem(sys.modules, "leader_strategy", module)
     spec.loader.exec_module(module)
-    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    monkeypatch.setattr(catalogue, "_STRATEGIES", dict(catalogue._STRATEGIES))
     monkeypatch.setattr(registry, "_CLASSES", dict(registry._CLASSES))
     exec(line.replace("agents.strategies.leader:", "leader_strategy:"),
          {"register": registry.register})
