@@ -47,8 +47,9 @@ test: $(VENV)/.installed-dev  ## the test suite, all of it (as CI runs it)
 test-fast: $(VENV)/.installed-dev  ## the tests without processes or slow ones (about 2 min)
 	$(PY) -m pytest -q -m "not slow and not processes"
 
-lint: $(VENV)/.installed-dev
+lint: $(VENV)/.installed-dev  ## ruff, then the layers (docs/ARCHITECTURE.md, "Layers"; contracts in pyproject.toml)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/lint-imports --no-cache
 
 bench: $(VENV)/.installed
 	$(VENV)/bin/searchtrack bench filter --json $(OUT)/bench_filter.json

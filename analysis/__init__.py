@@ -1,4 +1,4 @@
-"""analysis: the Python API (analysis/api.py), figures, benchmarks, reports and the
+"""analysis: the Python API (analysis/launch/api.py), figures, benchmarks, reports and the
 ``searchtrack`` command line.
 
     from analysis import Scenario, with_overrides, run_team, load_run, run_study, load_study
@@ -17,7 +17,7 @@ def __getattr__(name: str):
     if name in ("Scenario", "load_scenario", "with_overrides"):
         import world.scenario as module
     elif name in __all__:
-        import analysis.api as module
+        import analysis.launch.api as module
     else:
         raise AttributeError(f"module 'analysis' has no attribute {name!r}")
     return getattr(module, name)

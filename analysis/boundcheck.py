@@ -35,7 +35,7 @@ from agents.estimator import expected_entropy
 from agents.filter import predict
 from agents.horizon import PredictedPrior
 from agents.strategies import make_strategy, run_rounds
-from analysis.run import build_agent, run_team
+from analysis.launch.run import build_agent, run_team
 from comms.messages import Plan
 from world.scenario import load_scenario
 

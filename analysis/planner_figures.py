@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from world.scenario import Scenario, with_overrides
 
 if TYPE_CHECKING:

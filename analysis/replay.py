@@ -46,7 +46,7 @@ def in_flight(messages: list[dict], step: int, dt: float) -> tuple[list[dict], l
 def _rerun(run_dir: Path):
     """Re-run ``run_dir``'s config in memory, checked against its log: (scenario, the step
     lines, agent 0's belief per step, the team messages)."""
-    from analysis.run import run_team
+    from analysis.launch.run import run_team
 
     scenario = load_scenario(run_dir / "config.toml")
     logged = [json.loads(x) for x in (run_dir / "steps.jsonl").read_text().splitlines() if x]

@@ -35,8 +35,8 @@ def search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) ->
     the strategies against the parallel sweep (``lawnmower``: ratios of P(detected by the
     run's length) and of the restricted mean) and cooperation against ``independent``
     (paired differences of the restricted detection time)."""
+    from analysis.launch.study import TRACK_ERROR_M
     from analysis.search import anchors, detection_curve, restricted_mean
-    from analysis.study import TRACK_ERROR_M
 
     others = [f for f in factors if f not in (pair_on,)]
     groups: dict[tuple, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))

@@ -532,14 +532,14 @@ def _phase_metrics(scores: dict, first: int | None, K: int) -> dict:
 
 def compare_seed(scenario: Scenario, seed: int, particles: int = PARTICLES,
                  steps: int | None = None, level: float = 0.95, smear: bool = True) -> dict:
-    """One seed: run the team (:func:`analysis.api.run_team`, in this process), replay its
+    """One seed: run the team (:func:`analysis.launch.api.run_team`, in this process), replay its
     observations (:func:`replay_observations`) and score the three filters
     (:func:`score_filters`, particle draws from ``default_rng([seed, 7])``).
 
     Returns ``{"seed", "steps", "first_detection", "detections" (steps with one),
     "team_s", "filters_s" [s], "particles": {...}, "filters": {filter: {phase: {"steps",
     "rms_error_m", "coverage", "area_m2"}}}}`` (None where a phase has no steps)."""
-    from analysis.api import run_team
+    from analysis.launch.api import run_team
 
     sc = with_overrides(scenario, {"seed": int(seed),
                                    "run.steps": int(steps or scenario.run.steps)})

@@ -14,7 +14,7 @@ __all__ = ["bench_comms", "bench_liveliness", "format_comms_table", "format_live
 
 def bench_comms(messages: int = 2000, pings: int = 300) -> dict:
     """Comms layer vs raw zenoh-python between two processes (see comms/zenoh_bench.py)."""
-    from analysis.orchestrator import free_port
+    from analysis.launch.orchestrator import free_port
     from comms.codec import new_run
     from comms.keys import make_keyrings
     from comms.zenoh_bench import bench_transport, codec_costs
@@ -52,7 +52,7 @@ def format_comms_table(r: dict) -> str:
 
 def bench_liveliness(kills: int = 20) -> dict:
     """How fast a crash is noticed: SIGKILL to the token's DELETE (comms/zenoh_bench.py)."""
-    from analysis.orchestrator import free_port
+    from analysis.launch.orchestrator import free_port
     from comms.codec import new_run
     from comms.zenoh_bench import bench_liveliness as measure
 

@@ -19,8 +19,8 @@ def bench_run(teams: tuple[int, ...] = (2, 4, 8), steps: int = 40, seed: int = 0
     for each team size; wall time, overhead and sim-time / wall-time."""
     import tempfile
 
-    from analysis.orchestrator import run_distributed
-    from analysis.run import run_team
+    from analysis.launch.orchestrator import run_distributed
+    from analysis.launch.run import run_team
     from world.scenario import Scenario, with_overrides
 
     rows = []
@@ -70,7 +70,7 @@ def bench_study(study_file: str | Path = "studies/strategies.toml", runs: int = 
     import dataclasses
     import tempfile
 
-    from analysis.study import load_study, run_study
+    from analysis.launch.study import load_study, run_study
 
     study = load_study(study_file)
     per_seed = max(1, len(study.runs()) // len(study.seeds))

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from agents.bound import coupling_weights, horizon_bound
 from agents.filter import predict
 from agents.horizon import PredictedPrior
-from analysis.run import build_agent, run_team
+from analysis.launch.run import build_agent, run_team
 from world.kinematics import rollout
 from world.scenario import Scenario, with_overrides
 

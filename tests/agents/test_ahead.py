@@ -10,7 +10,7 @@ import pytest
 
 from agents.core import AgentCore
 from agents.planner import DecisionContext
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from world.scenario import Scenario, with_overrides
 
 TRACK = {"grid.width": 400.0, "grid.height": 400.0, "run.steps": 12, "team.agents": 3,
@@ -48,7 +48,7 @@ def test_log_is_the_same_however_much_was_evaluated_ahead(tmp_path, monkeypatch,
 def test_speculation_fills_the_memo_the_decision_then_uses():
     """Speculating runs the individual-only search; a plan with no coupling then evaluates
     nothing new and chooses what the search found."""
-    from analysis.run import build_agent
+    from analysis.launch.run import build_agent
 
     sc = with_overrides(Scenario(), {**TRACK, "team.agents": 2})
     core = build_agent(sc, 1)
@@ -72,7 +72,7 @@ def test_speculation_fills_the_memo_the_decision_then_uses():
 def test_prepared_decision_only_for_a_later_round():
     """Agent 0 of a greedy team, any agent of an independent or full team, and a joint
     coupling open nothing ahead; agent 1 of a greedy team does."""
-    from analysis.run import build_agent
+    from analysis.launch.run import build_agent
 
     pose = np.array([215.0, 120.0, np.pi / 2])
     for strategy, coupling, agent, expected in [("greedy", "bound", 0, False),

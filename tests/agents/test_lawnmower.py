@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from agents.strategies.lawnmower import sweep_legs, sweep_path
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from world.footprint import footprint_corners, points_in_footprint
 from world.kinematics import roll_angle
 from world.scenario import Scenario, with_overrides

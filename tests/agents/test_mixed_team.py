@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from analysis.api import run_team
-from analysis.run import build_agent
+from analysis.launch.api import run_team
+from analysis.launch.run import build_agent
 from comms.messages import Plan
 from world.core import WorldCore, sensor_spec
 from world.scenario import Scenario, with_overrides

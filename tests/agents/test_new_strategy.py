@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from agents.strategies import registry
-from analysis.api import run_team
-from analysis.cli import build_parser
+from analysis.launch.api import run_team
+from analysis.launch.cli import build_parser
 from world import catalogue
 from world.scenario import ConfigError, Scenario, with_overrides
 
@@ -105,7 +105,7 @@ def test_register_refuses_bad_entries():
 def test_a_registered_strategy_in_a_study_in_this_process(leader, tmp_path):
     """``run_study(..., workers=1)`` runs in this process, so a strategy registered at run
     time (a notebook's) is a level of a study like any other."""
-    from analysis.api import run_study
+    from analysis.launch.api import run_study
 
     body = "\n".join(f'"{k}" = {json.dumps(v)}' for k, v in SMALL.items())   # TOML values
     (tmp_path / "leader.toml").write_text(

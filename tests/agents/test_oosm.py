@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from analysis.run import build_agent
+from analysis.launch.run import build_agent
 from comms.messages import Likelihood
 from world.core import WorldCore
 from world.scenario import Scenario, with_overrides

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from analysis.run import build_agent
+from analysis.launch.run import build_agent
 from world.scenario import Scenario, with_overrides
 
 SC = with_overrides(Scenario(), {"grid.width": 300.0, "grid.height": 300.0,

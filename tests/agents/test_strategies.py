@@ -1,6 +1,6 @@
 """Tests of the cooperation strategies (agents/strategies/) alone and inside a 2-agent team.
 
-The team tests spy on the agent cores of an in-process run (analysis.run.run_team): every
+The team tests spy on the agent cores of an in-process run (analysis.launch.run.run_team): every
 message an agent receives, every plan it sends, and every call of its planner, to check who
 plans in which round against which plans, and that a planner only ever sees Plan objects that
 were delivered to its agent.
@@ -22,7 +22,7 @@ from agents.strategies import (
     Independent,
     make_strategy,
 )
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from comms.messages import Plan, SensorSpec
 from world.scenario import Scenario, with_overrides
 
@@ -255,7 +255,7 @@ def test_pursuit_baseline_flies_the_proportional_seed(tmp_path):
     the most likely cell, no cost evaluated (a baseline follows its policy), no plans sent."""
     import json
 
-    from analysis.run import build_agent
+    from analysis.launch.run import build_agent
 
     sc = with_overrides(Scenario(), {**SMALL, "team.strategy": "pursuit",
                                      "run.steps": 3})

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from agents.filter import RoadWalk
-from analysis.api import run_team
-from analysis.run import build_agent
+from analysis.launch.api import run_team
+from analysis.launch.run import build_agent
 from world.scenario import Scenario, load_scenario, with_overrides
 from world.streets import street_mask
 

@@ -14,7 +14,7 @@ import pytest
 
 from agents import kernels
 from agents.horizon import PredictedPrior
-from analysis.run import build_agent, run_team
+from analysis.launch.run import build_agent, run_team
 from world.footprint import inside_footprint
 from world.scenario import Scenario, with_overrides
 

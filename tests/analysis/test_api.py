@@ -1,4 +1,4 @@
-"""The Python API (analysis/api.py): a run in this process, a finished run directory and a
+"""The Python API (analysis/launch/api.py): a run in this process, a finished run directory and a
 finished study, each as an object with its config, records, summary and tables (lists of
 dicts without pandas, DataFrames with it) (issue 12)."""
 

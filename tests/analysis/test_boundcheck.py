@@ -7,7 +7,7 @@ import json
 import pytest
 
 from analysis.boundcheck import bound_check
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from world.scenario import Scenario, with_overrides
 
 SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 4, "planner.budget": 6,

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.cli import main
+from analysis.launch.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -81,7 +81,7 @@ def test_bad_scenario_value(tmp_path: Path, capsys) -> None:
 
 def test_console_script_runs() -> None:
     """The installed entry point answers --help (the package is importable as installed)."""
-    out = subprocess.run([sys.executable, "-m", "analysis.cli", "--help"], cwd=ROOT,
+    out = subprocess.run([sys.executable, "-m", "analysis.launch.cli", "--help"], cwd=ROOT,
                          capture_output=True, text=True, check=True)
     assert "figures" in out.stdout and "bench" in out.stdout
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from world.scenario import Scenario, with_overrides
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -78,7 +78,7 @@ from analysis.plots import plot_run
 from analysis.replay import replay, replay_figure
 from analysis.report import write_report
 from analysis.report_figures import build_search_figure, search_figure
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from world.scenario import load_scenario
 
 d = Path(sys.argv[1])

@@ -1,10 +1,10 @@
 """What a run prints: the search status in the progress lines, and a final line that says
-when the target was found, or plainly that it was not (analysis/progress.py)."""
+when the target was found, or plainly that it was not (analysis/launch/progress.py)."""
 
 from __future__ import annotations
 
-from analysis.cli import main
-from analysis.progress import Progress, final_line
+from analysis.launch.cli import main
+from analysis.launch.progress import Progress, final_line
 
 
 def _rec(step: int, detected: list[int]) -> dict:

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from analysis.cli import main
-from analysis.orchestrator import prepare_resume
-from analysis.run import run_team
+from analysis.launch.cli import main
+from analysis.launch.orchestrator import prepare_resume
+from analysis.launch.run import run_team
 from world.runtime import RESUME_LOG, WorldAborted
 from world.scenario import ConfigError, Scenario, with_overrides
 

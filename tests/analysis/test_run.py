@@ -1,4 +1,4 @@
-"""Tests of the in-process team run (analysis/run.py): the run directory it writes, its
+"""Tests of the in-process team run (analysis/launch/run.py): the run directory it writes, its
 reproducibility from the seed, and every strategy x coupling combination running end to end."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from world.scenario import ConfigError, Scenario, load_scenario, with_overrides
 
 SMALL = {"grid.width": 300.0, "grid.height": 300.0, "run.steps": 3, "planner.budget": 6,

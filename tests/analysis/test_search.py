@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from analysis.search import (
     anchors,
     detection_curve,
@@ -168,8 +168,8 @@ def test_search_study_report(tmp_path):
     search section with the curve table, the paired detection times and a figure."""
     import csv
 
+    from analysis.launch.study import load_study, run_study
     from analysis.report import write_report
-    from analysis.study import load_study, run_study
 
     f = tmp_path / "s.toml"
     f.write_text('''
@@ -243,8 +243,8 @@ def test_search_report_pairs_the_strategies_within_each_variant(tmp_path):
     """With variants (here: sensor kinds) and the strategy as a factor, the report adds each
     strategy's Rao-Blackwellised detection time against independent agents of the same
     variant, paired on the seeds."""
+    from analysis.launch.study import load_study, run_study
     from analysis.report import write_report
-    from analysis.study import load_study, run_study
 
     f = tmp_path / "s.toml"
     f.write_text('''
@@ -287,7 +287,7 @@ def test_hazards_of_a_vehicle_on_streets_simulate_the_true_model():
     over the whole area with P_miss = 0 sees every vehicle (h = 1), footprints off the area
     none (h = 0); with real footprints, 1000 and 4000 vehicles agree within their noise, and
     the hazards are a function of the run's seed."""
-    from analysis.api import run_team as run_in_memory
+    from analysis.launch.api import run_team as run_in_memory
     from analysis.search import vehicle_hazards
 
     sc = with_overrides(Scenario(), {"target.model": "streets", "target.start": "prior",

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from analysis.cli import main
+from analysis.launch.cli import main
 from analysis.street_figures import spread
 from world.scenario import load_scenario
 from world.streets import street_mask

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from analysis.api import run_team
+from analysis.launch.api import run_team
 from analysis.replay import ReplayMismatch
 from analysis.street_filters import (
     FILTERS,

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from analysis.launch.study import config_hash, load_study, run_study
 from analysis.report import write_report
 from analysis.report_stats import mean_ci
-from analysis.study import config_hash, load_study, run_study
 from world.scenario import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -57,7 +57,7 @@ def test_smoke_study_writes_tidy_tables_and_resumes(tmp_path):
 def test_study_runs_draw_run_png_only_when_asked(tmp_path):
     """A study's runs skip run.png (half a second each) unless the study sets run_plots =
     true; `searchtrack plot RUN` draws it afterwards from the log, up to a cut last line."""
-    from analysis.cli import main
+    from analysis.launch.cli import main
 
     study = load_study(SMOKE)
     run_study(study, tmp_path / "plain", workers=2)
@@ -90,7 +90,7 @@ def test_failed_run_is_recorded_and_does_not_stop_the_study(tmp_path):
     assert sum(r["status"] == "ok" for r in rows) == 3
     report = write_report(tmp_path).read_text()
     assert "Failed runs" in report and config_hash(victim) in report
-    from analysis.cli import main
+    from analysis.launch.cli import main
 
     assert main(["study", str(SMOKE), "--out", str(tmp_path), "--workers", "2"]) == 3
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from analysis.launch.study import load_study, run_study
 from analysis.report import write_report
-from analysis.study import load_study, run_study
 from world.scenario import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -158,7 +158,7 @@ def test_bench_study_reports_runs_per_hour(tmp_path):
     import sys
 
     out = tmp_path / "bench.json"
-    res = subprocess.run([sys.executable, "-m", "analysis.cli", "bench", "study", "--study",
+    res = subprocess.run([sys.executable, "-m", "analysis.launch.cli", "bench", "study", "--study",
                           str(ROOT / "studies" / "smoke.toml"), "--runs", "2", "--workers",
                           "1", "--transports", "memory", "--json", str(out)],
                          capture_output=True, text=True, cwd=ROOT, timeout=300)

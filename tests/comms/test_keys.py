@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-import analysis.run as run_module
-from analysis.run import run_team
+import analysis.launch.run as run_module
+from analysis.launch.run import run_team
 from comms.codec import MessageError, decode, encode, new_run
 from comms.keys import Keyring, make_keyrings
 from comms.memory import MemoryNetwork

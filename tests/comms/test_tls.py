@@ -11,9 +11,9 @@ import stat
 import pytest
 import zenoh
 
-from analysis.cli import main
-from analysis.orchestrator import free_port, run_distributed
-from analysis.run import run_team
+from analysis.launch.cli import main
+from analysis.launch.orchestrator import free_port, run_distributed
+from analysis.launch.run import run_team
 from comms.certs import make_certificates, tls_settings
 from comms.zenoh_transport import make_config
 from world.scenario import Scenario, with_overrides

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from analysis.orchestrator import free_port
+from analysis.launch.orchestrator import free_port
 from comms.codec import encode, new_run
 from comms.messages import Control, Hello, Likelihood, Plan, SensorSpec
 from comms.zenoh_transport import ZenohEndpoint, make_config

@@ -13,9 +13,9 @@ import time
 import numpy as np
 import pytest
 
-import analysis.run as run_module
-from analysis.orchestrator import run_distributed
-from analysis.run import run_team
+import analysis.launch.run as run_module
+from analysis.launch.orchestrator import run_distributed
+from analysis.launch.run import run_team
 from comms.codec import encode, new_run
 from comms.memory import MemoryNetwork
 from comms.messages import Likelihood, Plan, SensorSpec

@@ -1,4 +1,4 @@
-"""Tests of `searchtrack run` / `searchtrack sim` (analysis/cli.py) over the in-memory
+"""Tests of `searchtrack run` / `searchtrack sim` (analysis/launch/cli.py) over the in-memory
 transport: one code path, so `sim`, `run --transport memory` and run_team write the same
 log, and the command-line link options reach the run."""
 
@@ -8,8 +8,8 @@ import json
 
 import pytest
 
-from analysis.cli import main
-from analysis.run import run_team
+from analysis.launch.cli import main
+from analysis.launch.run import run_team
 from world.scenario import Scenario, dump_scenario, load_scenario, with_overrides
 
 pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from analysis.orchestrator import prepare_resume, run_distributed
-from analysis.run import run_team
+from analysis.launch.orchestrator import prepare_resume, run_distributed
+from analysis.launch.run import run_team
 from world.scenario import Scenario, with_overrides
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]   # real processes over Zenoh
@@ -155,7 +155,7 @@ def test_bench_liveliness_measures_both_directions(tmp_path):
     import sys
 
     out = tmp_path / "live.json"
-    res = subprocess.run([sys.executable, "-m", "analysis.cli", "bench", "liveliness",
+    res = subprocess.run([sys.executable, "-m", "analysis.launch.cli", "bench", "liveliness",
                           "--kills", "2", "--json", str(out)], capture_output=True, text=True,
                          timeout=300, cwd=Path(__file__).resolve().parents[2])
     assert res.returncode == 0, res.stderr

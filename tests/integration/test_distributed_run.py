@@ -1,7 +1,8 @@
-"""Tests of the distributed runtime (analysis/orchestrator.py, analysis/processes.py): a world
-process and one process per agent over Zenoh on loopback, against the in-process team over
-the in-memory transport (analysis/run.py). Same scenario, same bytes: identical steps.jsonl;
-every run directory complete; no process left behind."""
+"""Tests of the distributed runtime (analysis/launch/orchestrator.py,
+analysis/launch/processes.py): a world process and one process per agent over Zenoh on
+loopback, against the in-process team over the in-memory transport (analysis/launch/run.py).
+Same scenario, same bytes: identical steps.jsonl; every run directory complete; no process
+left behind."""
 
 from __future__ import annotations
 
@@ -11,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from analysis.orchestrator import run_distributed
-from analysis.run import run_team
+from analysis.launch.orchestrator import run_distributed
+from analysis.launch.run import run_team
 from world.scenario import Scenario, load_scenario, with_overrides
 
 pytestmark = pytest.mark.processes   # real processes and Zenoh sessions on loopback

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from analysis.orchestrator import run_distributed
-from analysis.run import run_team
+from analysis.launch.orchestrator import run_distributed
+from analysis.launch.run import run_team
 from world.faults import Outages, loiter_control
 from world.scenario import ConfigError, Scenario, with_overrides
 

@@ -11,7 +11,7 @@ import threading
 import pytest
 
 from agents.core import AgentCore
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from comms.messages import Likelihood, Plan
 from world.scenario import Scenario, with_overrides
 

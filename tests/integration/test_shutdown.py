@@ -1,6 +1,7 @@
-"""Tests of tearing a distributed run down (analysis/orchestrator.py, analysis/processes.py):
-Ctrl-C of `searchtrack run`, a crashed agent, and a killed orchestrator each end every
-process of the run and leave steps.jsonl readable up to the last completed step."""
+"""Tests of tearing a distributed run down (analysis/launch/orchestrator.py,
+analysis/launch/processes.py): Ctrl-C of `searchtrack run`, a crashed agent, and a killed
+orchestrator each end every process of the run and leave steps.jsonl readable up to the last
+completed step."""
 
 from __future__ import annotations
 
@@ -53,7 +54,7 @@ def started_run(tmp_path, request, processes, wait_for):
     console = tmp_path / "console.txt"
     with console.open("w") as fh:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "analysis.cli", "run", "--transport", "zenoh",
+            [sys.executable, "-m", "analysis.launch.cli", "run", "--transport", "zenoh",
              "--scenario", str(scenario), "--out", str(out), *extra],
             cwd=REPO, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             preexec_fn=_default_sigint)
@@ -95,7 +96,7 @@ def test_sigint_stops_every_process_with_code_130(started_run, processes):
     """SIGINT to `searchtrack run` ends it with exit code 130, every world and agent process
     is gone, and steps.jsonl is readable with consecutive steps from 0."""
     proc, out, children, console = started_run
-    roles = sorted(c.split(" analysis.cli ")[1].split()[0] for c in children.values())
+    roles = sorted(c.split(" analysis.launch.cli ")[1].split()[0] for c in children.values())
     assert roles == ["agent", "agent", "world"], children
     proc.send_signal(signal.SIGINT)
     try:
@@ -167,7 +168,7 @@ def test_killed_orchestrator_takes_its_children_along(started_run, processes):
 def test_timeout_stops_the_run_with_code_4(tmp_path, processes):
     """run_distributed with a wall-clock timeout shorter than the run returns exit code 4,
     writes no summary, ends every process, and leaves a readable log."""
-    from analysis.orchestrator import EXIT_TIMEOUT, run_distributed
+    from analysis.launch.orchestrator import EXIT_TIMEOUT, run_distributed
 
     sc = with_overrides(Scenario(), LONG)
     out = tmp_path / "run"

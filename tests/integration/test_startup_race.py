@@ -12,8 +12,8 @@ import pytest
 import zenoh
 
 from agents.runtime import AgentRuntime
-from analysis.orchestrator import free_port
-from analysis.run import build_agent, link_limits
+from analysis.launch.orchestrator import free_port
+from analysis.launch.run import build_agent, link_limits
 from comms.codec import new_run
 from comms.zenoh_transport import ZenohEndpoint, make_config
 from world.core import WorldCore

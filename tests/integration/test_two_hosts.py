@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from world.scenario import Scenario, dump_scenario, with_overrides
 
 SC = {"grid.width": 400.0, "grid.height": 400.0, "run.steps": 300, "planner.budget": 4,

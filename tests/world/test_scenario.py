@@ -356,7 +356,7 @@ STREETS = {"model": "streets",
 def test_a_street_map_round_trips_and_keeps_old_hashes():
     """[[target.streets]] dump and load back equal; a scenario that leaves every street
     field at its default hashes as before the fields existed (its studies resume)."""
-    from analysis.study import config_hash
+    from analysis.launch.study import config_hash
 
     s = scenario_from_dict({"target": {**STREETS, "speed": 8.0, "turn_back": 0.0,
                                        "turn_straight": 0.6}})

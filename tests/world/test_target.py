@@ -175,7 +175,7 @@ def test_truth_drawn_from_the_prior_is_distributed_as_the_prior():
 def test_world_starts_the_target_from_the_prior_and_the_agents_hold_it():
     """target.start = prior: the world's start is drawn (reproducibly) from the prior that
     the agents' initial belief is."""
-    from analysis.run import build_agent
+    from analysis.launch.run import build_agent
     from world.core import WorldCore
     from world.scenario import Scenario, with_overrides
 

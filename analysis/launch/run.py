@@ -147,7 +147,7 @@ def write_outputs(scenario: Scenario, lines: list[dict], summary: dict, out_dir:
                   plot: bool = True) -> None:
     """``summary.json`` and, if ``plot``, ``run.png`` (about 0.7 s: studies skip it
     unless asked, and ``searchtrack plot RUN`` draws it later from the log)."""
-    from analysis.provenance import versions
+    from analysis.launch.provenance import versions
 
     summary.setdefault("versions", versions())
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

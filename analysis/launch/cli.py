@@ -145,9 +145,9 @@ _SCENARIO_OPTIONS = ("scenario", "agents", "strategy", "coupling", "horizon", "s
 
 def _cmd_run(args: argparse.Namespace) -> int:
     """``run`` and its alias ``sim`` (= ``run --transport memory``): one code path."""
-    from analysis.orchestrator import prepare_resume, run_distributed
-    from analysis.progress import Progress, final_line
-    from analysis.run import run_team
+    from analysis.launch.orchestrator import prepare_resume, run_distributed
+    from analysis.launch.progress import Progress, final_line
+    from analysis.launch.run import run_team
 
     resume = getattr(args, "resume", None)
     if resume is not None:
@@ -197,7 +197,7 @@ EXIT_RUNS_FAILED = 3     # `study`: some of its runs failed
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
-    from analysis.study import load_study, run_study
+    from analysis.launch.study import load_study, run_study
 
     study = load_study(args.file)
     pairs = _set_pairs(args.set or [])
@@ -252,7 +252,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from analysis.orchestrator import tail_jsonl
+    from analysis.launch.orchestrator import tail_jsonl
     from analysis.plots import plot_run
 
     for name in ("config.toml", "steps.jsonl"):
@@ -282,7 +282,7 @@ def _cmd_bound_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_world(args: argparse.Namespace) -> int:
-    from analysis.processes import world_main
+    from analysis.launch.processes import world_main
 
     return world_main(args.config, args.run_id, args.listen, args.out, args.zenoh_config,
                       plot=not args.no_plot, expect=args.expect,
@@ -290,7 +290,7 @@ def _cmd_world(args: argparse.Namespace) -> int:
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
-    from analysis.processes import agent_main
+    from analysis.launch.processes import agent_main
 
     return agent_main(args.id, args.config, args.run_id, args.connect, args.zenoh_config,
                       rejoin=args.rejoin, resync=args.resync, key_file=args.key_file,
@@ -307,7 +307,7 @@ def _cmd_figures_planner(args: argparse.Namespace) -> int:
     return 0
 
 
-_STREETS = Path(__file__).resolve().parents[1] / "scenarios" / "streets.toml"
+_STREETS = Path(__file__).resolve().parents[2] / "scenarios" / "streets.toml"
 
 
 def _cmd_figures_streets(args: argparse.Namespace) -> int:
@@ -426,7 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="searchtrack",
         description="Cooperative search and tracking by a team of UAVs with bearing-only "
                     "cameras, minimising expected entropy over a receding horizon.")
-    from analysis.provenance import package_version
+    from analysis.launch.provenance import package_version
 
     parser.add_argument("--version", action="version",
                         version=f"searchtrack {package_version()}")
@@ -717,7 +717,7 @@ def _check_ranges(args: argparse.Namespace) -> None:
             raise ConfigError(f"--p-miss = {args.p_miss!r}: must be in [0, 1)")
     listen = getattr(args, "listen", None)
     if listen is not None:
-        from analysis.orchestrator import parse_tcp
+        from analysis.launch.orchestrator import parse_tcp
 
         try:
             parse_tcp(listen)

@@ -14,8 +14,8 @@ from pathlib import Path
 
 from agents import kernels
 from agents.runtime import AgentRuntime, RunAborted
-from analysis.orchestrator import child_alive, run_key, run_start
-from analysis.run import build_agent, link_limits, summarize, write_outputs
+from analysis.launch.orchestrator import child_alive, run_key, run_start
+from analysis.launch.run import build_agent, link_limits, summarize, write_outputs
 from comms.messages import Shutdown
 from world.core import WorldCore
 from world.runtime import WorldRuntime, read_complete_lines

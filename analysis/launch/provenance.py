@@ -27,7 +27,7 @@ def package_version() -> str:
 def _git_commit() -> str | None:
     """The commit of the source tree this code runs from, with ``+dirty`` if it has
     uncommitted changes; None outside a git checkout."""
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
                                 capture_output=True, text=True, timeout=5)

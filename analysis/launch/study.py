@@ -58,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.provenance import package_version, versions
+from analysis.launch.provenance import package_version, versions
 from analysis.search import detection_hazards, footprints, search_metrics
 from world.footprint import inside_footprint
 from world.scenario import (
@@ -360,14 +360,14 @@ def _run_one(job: dict) -> dict:
         if not _reusable(run_dir):
             (run_dir / "bound_check.json").unlink(missing_ok=True)
             if job["transport"] == "zenoh":
-                from analysis.orchestrator import run_distributed
+                from analysis.launch.orchestrator import run_distributed
 
                 code, _ = run_distributed(scenario, run_dir, printer=lambda s: None,
                                           plot=job["plot"])
                 if code != 0:
                     raise RuntimeError(f"searchtrack run exited with code {code}")
             else:
-                from analysis.run import run_team
+                from analysis.launch.run import run_team
 
                 run_team(scenario, run_dir, plot=job["plot"])
             row["resumed"] = 0

@@ -105,8 +105,8 @@ def load_run(directory: str | Path) -> Run:
 def run_team(scenario: Scenario | None = None, out: str | Path | None = None, **kw) -> Run:
     """Run ``scenario`` (default: the default one) in this process and return it as a
     :class:`Run`; ``out``: also keep its run directory there (else nothing is left on disk).
-    Keyword arguments go to :func:`analysis.run.run_team` (``progress``, ``plot``, ...)."""
-    from analysis.run import run_team as run_in_memory
+    Keyword arguments go to :func:`analysis.launch.run.run_team` (``progress``, ``plot``, ...)."""
+    from analysis.launch.run import run_team as run_in_memory
 
     scenario = scenario or Scenario()
     kw.setdefault("plot", False)
@@ -164,7 +164,7 @@ def _read_csv(path: Path) -> list[dict]:
 
 def load_study(path: str | Path):
     """A finished study directory (with runs.csv) as a :class:`StudyResult`; a study file
-    (``studies/*.toml``) as its parsed definition (:class:`analysis.study.Study`)."""
+    (``studies/*.toml``) as its parsed definition (:class:`analysis.launch.study.Study`)."""
     p = Path(path)
     if p.is_dir():
         if not (p / "runs.csv").exists():
@@ -172,7 +172,7 @@ def load_study(path: str | Path):
         meta = json.loads((p / "study.json").read_text()) if (p / "study.json").exists() \
             else {}
         return StudyResult(p, meta, _read_csv(p / "runs.csv"), p / "steps.csv")
-    from analysis.study import load_study as load_definition
+    from analysis.launch.study import load_study as load_definition
 
     return load_definition(p)
 
@@ -180,10 +180,10 @@ def load_study(path: str | Path):
 def run_study(study, out: str | Path, **kw) -> StudyResult:
     """Run (or resume) a study, given as a file or as :func:`load_study`'s definition, into
     ``out``; returns the finished :class:`StudyResult`. Keyword arguments go to
-    :func:`analysis.study.run_study` (``workers``, ``transport``, ``executor``, ...)."""
-    from analysis.study import Study
-    from analysis.study import load_study as load_definition
-    from analysis.study import run_study as run_definition
+    :func:`analysis.launch.study.run_study` (``workers``, ``transport``, ``executor``, ...)."""
+    from analysis.launch.study import Study
+    from analysis.launch.study import load_study as load_definition
+    from analysis.launch.study import run_study as run_definition
 
     if not isinstance(study, Study):
         study = load_definition(study)

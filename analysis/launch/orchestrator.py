@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from analysis.progress import Progress
+from analysis.launch.progress import Progress
 from comms.codec import new_run
 from comms.keys import make_keyrings
 from world.faults import Outages
@@ -188,7 +188,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         key_file.write_text(secret(j) + "\n")
     env = dict(os.environ, **{PARENT_ENV: str(os.getpid()), T0_ENV: repr(t_start)})
     # -P: the installed package, never a folder of the same name where the run starts
-    base = [sys.executable, "-P", "-m", "analysis.cli"]
+    base = [sys.executable, "-P", "-m", "analysis.launch.cli"]
     extra = ["--zenoh-config", zenoh_config] if zenoh_config else []
     if tls is not None:
         extra += ["--tls", str(Path(tls).resolve())]
