@@ -4,7 +4,7 @@ from teammates, late and too old likelihoods (against fusion by hand with a Grid
 the miss update over a footprint, the restore of a donated belief and the count of
 unknown messages.
 
-The cores are built as a run builds them (``analysis.run.build_agent``) from a small
+The cores are built as a run builds them (``analysis.launch.run.build_agent``) from a small
 scenario; observations are made up where a closed form needs a known one, and taken from
 the world (``WorldCore``) otherwise.
 """
@@ -19,7 +19,7 @@ from small_scenarios import small_scenario
 
 from agents.filter import GridFilter, cell_likelihood_box, filter_motion
 from agents.rounds import RoundProtocol
-from analysis.run import build_agent
+from analysis.launch.run import build_agent
 from comms.messages import Control, Likelihood, Observation, Plan, Start
 from world.core import WorldCore
 from world.footprint import footprint_corners

@@ -15,8 +15,9 @@ import pytest
 from small_scenarios import small_overrides
 
 from agents.strategies import registry
-from analysis.api import run_team
-from analysis.cli import build_parser
+from analysis.launch.api import run_team
+from analysis.launch.cli import build_parser
+from world import catalogue
 from world.scenario import ConfigError, Scenario, with_overrides
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "STRATEGIES.md"
@@ -41,7 +42,7 @@ def leader(monkeypatch, tmp_path):
     module = importlib.util.module_from_spec(spec)
     monkeypatch.setitem(sys.modules, "leader_strategy", module)
     spec.loader.exec_module(module)
-    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    monkeypatch.setattr(catalogue, "_STRATEGIES", dict(catalogue._STRATEGIES))
     monkeypatch.setattr(registry, "_CLASSES", dict(registry._CLASSES))
     exec(line.replace("agents.strategies.leader:", "leader_strategy:"),
          {"register": registry.register})
@@ -99,7 +100,7 @@ def test_registry_is_the_one_list():
 def test_a_registered_strategy_in_a_study_in_this_process(leader, tmp_path):
     """``run_study(..., workers=1)`` runs in this process, so a strategy registered at run
     time (a notebook's) is a level of a study like any other."""
-    from analysis.api import run_study
+    from analysis.launch.api import run_study
 
     body = "\n".join(f'"{k}" = {json.dumps(v)}' for k, v in LEADER.items())   # TOML values
     (tmp_path / "leader.toml").write_text(

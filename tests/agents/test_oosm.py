@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from small_scenarios import small_scenario
 
-from analysis.run import build_agent
+from analysis.launch.run import build_agent
 from comms.messages import Likelihood
 from world.core import WorldCore
 from world.scenario import Scenario

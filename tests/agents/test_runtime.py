@@ -20,7 +20,7 @@ import pytest
 from small_scenarios import small_scenario
 
 from agents.runtime import AgentRuntime, RunAborted, RunComplete
-from analysis.run import build_agent, link_limits
+from analysis.launch.run import build_agent, link_limits
 from comms.codec import encode, new_run
 from comms.memory import MemoryNetwork
 from comms.messages import Down, Likelihood, Observation, Plan, SensorSpec, Shutdown

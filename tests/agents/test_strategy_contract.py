@@ -17,7 +17,7 @@ For teams of 1 to 4 agents:
 
 Only the strategy's public methods are called; where one needs an agent core
 (``begin_step``, ``recipients``, ``announce``), it is a real one built from a small
-scenario (``analysis.run.build_agent``).
+scenario (``analysis.launch.run.build_agent``).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from small_scenarios import small_scenario
 
 from agents.strategies.base import CooperationStrategy, run_rounds
 from agents.strategies.registry import entry, make_strategy, strategy_class, strategy_names
-from analysis.run import build_agent
+from analysis.launch.run import build_agent
 from comms.messages import Plan, SensorSpec
 from world.core import WorldCore
 

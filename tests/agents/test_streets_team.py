@@ -9,8 +9,8 @@ import pytest
 from small_scenarios import small_scenario
 
 from agents.filter import RoadWalk
-from analysis.api import run_team
-from analysis.run import build_agent
+from analysis.launch.api import run_team
+from analysis.launch.run import build_agent
 from world.scenario import Scenario, load_scenario, with_overrides
 from world.streets import street_mask
 

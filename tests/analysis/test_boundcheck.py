@@ -9,7 +9,7 @@ import pytest
 from small_scenarios import small_scenario
 
 from analysis.boundcheck import bound_check
-from analysis.run import run_team
+from analysis.launch.run import run_team
 
 # a Gaussian prior around the target, the UAVs 40 m apart 90 m north: coupled from step 0
 CLOSE = {"target.prior": "gaussian", "team.start_y": 90.0, "team.spacing": 40.0}

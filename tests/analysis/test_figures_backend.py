@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from small_scenarios import small_scenario
 
-from analysis.run import run_team
+from analysis.launch.run import run_team
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -72,7 +72,7 @@ from analysis.plots import plot_run
 from analysis.replay import replay, replay_figure
 from analysis.report import write_report
 from analysis.report_figures import build_search_figure, search_figure
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from world.scenario import load_scenario
 
 d = Path(sys.argv[1])

@@ -7,8 +7,8 @@ import json
 import pytest
 from small_scenarios import small_scenario
 
+from analysis.launch.run import run_team
 from analysis.replay import ReplayMismatch, replay
-from analysis.run import run_team
 
 # a Gaussian prior around the target: a belief the frames show
 REPLAYED = {"planner.prediction_samples": 4, "target.prior": "gaussian"}

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from small_scenarios import small_scenario
 
-from analysis.cli import main
-from analysis.orchestrator import prepare_resume
-from analysis.run import run_team
+from analysis.launch.cli import main
+from analysis.launch.orchestrator import prepare_resume
+from analysis.launch.run import run_team
 from world.runtime import RESUME_LOG, WorldAborted
 from world.scenario import ConfigError
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from small_scenarios import small_scenario
 
-import analysis.run as run_module
-from analysis.run import run_team
+import analysis.launch.run as run_module
+from analysis.launch.run import run_team
 from comms.codec import MessageError, decode, encode, new_run
 from comms.keys import Keyring, make_keyrings
 from comms.memory import MemoryNetwork

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 from small_scenarios import small_overrides, small_scenario
 
-from analysis.orchestrator import run_distributed
-from analysis.run import run_team
+from analysis.launch.orchestrator import run_distributed
+from analysis.launch.run import run_team
 from world.faults import Outages, loiter_control
 from world.scenario import ConfigError, Scenario, with_overrides
 

@@ -12,7 +12,7 @@ import pytest
 from small_scenarios import small_scenario
 
 from agents.core import AgentCore
-from analysis.run import run_team
+from analysis.launch.run import run_team
 from comms.messages import Likelihood, Plan
 from world.scenario import Scenario
 
