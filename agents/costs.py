@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 
 from agents.bound import coupling_weights, horizon_bound
 from agents.horizon import Draws, PredictedPrior, SensorTrack
-from agents.strategies.registry import COUPLINGS
+from world.catalogue import COUPLINGS
 
 __all__ = [
     "COUPLINGS",
