@@ -174,9 +174,6 @@ def test_replace_swaps_an_entry_in_place():
     """)
 
 
-@pytest.mark.xfail(strict=True, reason="registry.register(name, 'module:Class', replace=True) "
-                   "keeps a class already imported for that name: strategy_class returns the "
-                   "old one")
 def test_replace_by_a_path_after_the_class_was_imported():
     """replace=True with an import path, after the old class was built once: the new path
     is the one built."""
