@@ -51,7 +51,7 @@ from agents.coupling import (
 )
 from agents.horizon import PredictedPrior, SensorTrack
 from world.footprint import inside_footprint
-from world.sensors import BearingSensor, RangeSensor, gaussian_density
+from world.sensors import gaussian_density
 
 __all__ = ["coupling_weights", "horizon_bound", "horizon_bound_numpy", "reachable_bound"]
 
@@ -107,9 +107,10 @@ def horizon_bound(prior: PredictedPrior, track: SensorTrack, regions: NDArray,
     round-off; the NumPy path for other sensors. Shapes as :func:`horizon_bound_numpy`.
     """
     s = track.sensor
+    kind = getattr(s, "kind", "")       # world.catalogue.SENSOR_KINDS, or another model
     nodes = _noise_nodes(float(s.sigma), float(points_per_sigma)) \
-        if isinstance(s, BearingSensor) else None
-    if nodes is None and not isinstance(s, RangeSensor):
+        if kind == "bearing" else None
+    if nodes is None and kind != "range":
         return horizon_bound_numpy(prior, track, regions, points_per_sigma)
     t_steps = track.steps
     regions = np.asarray(regions, dtype=float)
@@ -120,7 +121,7 @@ def horizon_bound(prior: PredictedPrior, track: SensorTrack, regions: NDArray,
     if regions.shape[0] != 1:
         regions = np.broadcast_to(regions, (n_cand, t_steps, 4, 2))
     x0, y0 = prior.origin
-    if isinstance(s, RangeSensor):    # the exact bound of _bound_exact, compiled
+    if kind == "range":    # the exact bound of _bound_exact, compiled
         return kernels.horizon_bound_range(prior.commons, c(prior.xs), c(prior.ys), x0, y0,
                                            prior.grid.cell, poses, corners, c(regions),
                                            float(s.p_miss), float(s.sigma),

@@ -22,7 +22,6 @@ from scipy.ndimage import convolve1d
 from agents import kernels
 from agents.bayes import Measurement
 from agents.grid import Grid
-from world.sensors import BearingSensor, RangeSensor
 from world.streets import street_mask
 from world.target import MotionModel, RandomWalk
 
@@ -124,13 +123,10 @@ def cell_likelihood_box(sensor, z: float, pose: ArrayLike, corners: ArrayLike, g
     iy0, iy1, ix0, ix1 = _footprint_box(corners, grid)
     if ix0 >= ix1 or iy0 >= iy1:
         return BoxLikelihood(slice(0, 0), slice(0, 0), np.zeros((0, 0)), 1.0 if null else 0.0)
-    if isinstance(sensor, BearingSensor | RangeSensor):
-        kind = 0 if isinstance(sensor, BearingSensor) else 1
-        alt = getattr(sensor, "altitude", 0.0)
+    if getattr(sensor, "code", -1) >= 0:   # a kind the kernels know (catalogue.SENSOR_KINDS)
         values = kernels.cell_likelihood_box(
-            kind, float(sensor.p_miss), float(sensor.sigma), float(alt), bool(sensor.circular),
-            float(z), kernels.as_input(pose), corners, grid.xs[ix0:ix1],
-            grid.ys[iy0:iy1], float(grid.cell), int(sub))
+            *sensor.kernel_params(), float(z), kernels.as_input(pose), corners,
+            grid.xs[ix0:ix1], grid.ys[iy0:iy1], float(grid.cell), int(sub))
     else:
         values = cell_likelihood(sensor, z, pose, corners, grid, sub)[iy0:iy1, ix0:ix1]
     return BoxLikelihood(slice(iy0, iy1), slice(ix0, ix1), values, 1.0 if null else 0.0)

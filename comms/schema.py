@@ -51,6 +51,7 @@ from comms.messages import (
     Start,
     StepRecord,
 )
+from world.catalogue import SENSOR_KINDS
 
 __all__ = ["HORIZON", "KINDS", "MAX_AGENTS", "MAX_HORIZON", "MAX_INT", "SENSOR", "Array",
            "Bool", "Choice", "Field", "Float", "Ids", "Int", "Kind", "Map", "MessageError",
@@ -315,7 +316,7 @@ _STEP = Int("step")
 _AGENT = Int("agent", 0, MAX_AGENTS - 1)
 
 SENSOR = Kind(SensorSpec, (
-    Choice("kind", ("bearing", "range"), label="sensor.kind"),
+    Choice("kind", tuple(SENSOR_KINDS), label="sensor.kind"),
     Float("p_miss", 0.0, 0.999999),
     Float("sigma", 1e-9, 1e6),
     Float("altitude", 0.0),

@@ -1,4 +1,5 @@
-"""The names a scenario chooses from: the couplings and the cooperation strategies.
+"""The names a scenario chooses from: the sensor kinds, the couplings and the cooperation
+strategies.
 
 Pure data, standard library only, so that the scenario (``team.strategy``,
 ``team.coupling``) can be validated without importing any agent code. The strategy table
@@ -15,7 +16,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["COUPLINGS", "StrategyEntry", "coupling_for", "entry", "register", "strategy_names"]
+__all__ = ["COUPLINGS", "SENSOR_KINDS", "StrategyEntry", "coupling_for", "entry", "register",
+           "strategy_names"]
+
+#: The sensor kinds: the name a scenario (``sensor.kind``, ``[[team.members]] kind``) and the
+#: wire (``SensorSpec.kind``) use -> the integer code the compiled kernels dispatch on. One
+#: class of :mod:`world.sensors` carries each (its ``kind`` and ``code``).
+SENSOR_KINDS: dict[str, int] = {"bearing": 0, "range": 1}
 
 #: How an agent accounts for its teammates in its cost (Eq. 5-9): not at all (``individual``,
 #: J_q only), by the footprint bound on the coupling (``bound``, Eq. 21-23), or by the team's

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from world.catalogue import COUPLINGS, coupling_for, strategy_names
+from world.catalogue import COUPLINGS, SENSOR_KINDS, coupling_for, strategy_names
 
 __all__ = [
     "CommsParams",
@@ -205,7 +205,7 @@ class SensorParams(_Section):
     """The downward camera used as a bearing-only sensor (Eq. 26) or a range sensor (Eq. 19)."""
 
     _path: typing.ClassVar[str] = "sensor"
-    kind: str = _f("bearing", "", "measurement model", choices=("bearing", "range"))
+    kind: str = _f("bearing", "", "measurement model", choices=tuple(SENSOR_KINDS))
     p_miss: float = _f(0.1, "", "P(no detection | target in footprint)",
                        lo=0.0, hi=1.0, hi_open=True)
     sigma_bearing: float = _f(0.05, "rad", "bearing noise std (kind = bearing)",
@@ -305,7 +305,7 @@ class MemberParams(_Section):
 
     _path: typing.ClassVar[str] = "team.members"
     kind: str = _f("bearing", "", "measurement model of this UAV's sensor",
-                   choices=("bearing", "range"))
+                   choices=tuple(SENSOR_KINDS))
     p_miss: float = _f(0.1, "", "P(no detection | target in footprint)",
                        lo=0.0, hi=1.0, hi_open=True)
     sigma: float = _f(0.05, "", "noise std: rad for a bearing, m for a range",

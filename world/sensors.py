@@ -18,10 +18,12 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from world.catalogue import SENSOR_KINDS
 from world.footprint import inside_footprint, points_in_footprint
 from world.kinematics import wrap_angle
 
@@ -32,10 +34,12 @@ __all__ = [
     "Sensor",
     "gaussian_density",
     "is_null",
+    "sensor_class",
     "sensor_from_spec",
 ]
 
 NO_DETECTION = math.nan  #: the observation z = ∅
+_CLASSES: dict[str, type] = {}   # kind -> its Sensor class, filled as the classes are defined
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 
 
@@ -79,6 +83,32 @@ class Sensor(ABC):
     p_miss: float = 0.1
     sigma: float = 0.05
     circular: bool = False
+    #: the kind's name in a scenario and on the wire, one of world.catalogue.SENSOR_KINDS
+    kind: ClassVar[str] = ""
+
+    def __init_subclass__(cls, **kw) -> None:
+        super().__init_subclass__(**kw)
+        if cls.kind:
+            if cls.kind not in SENSOR_KINDS:
+                raise ValueError(f"sensor kind {cls.kind!r} of {cls.__name__} is not in "
+                                 f"world.catalogue.SENSOR_KINDS {tuple(SENSOR_KINDS)}")
+            _CLASSES[cls.kind] = cls
+
+    @classmethod
+    def from_spec(cls, spec) -> Sensor:
+        """This kind's model from a sensor description (``p_miss``, ``sigma``, ...)."""
+        return cls(p_miss=spec.p_miss, sigma=spec.sigma)
+
+    @property
+    def code(self) -> int:
+        """The integer the compiled kernels know this kind by (-1: no compiled model)."""
+        return SENSOR_KINDS.get(self.kind, -1)
+
+    def kernel_params(self) -> tuple[int, float, float, float, bool]:
+        """What the compiled kernels take of the model: (code, P_miss, sigma [rad | m],
+        altitude [m] (0 where the measurement does not depend on it), circular)."""
+        return (self.code, float(self.p_miss), float(self.sigma),
+                float(getattr(self, "altitude", 0.0)), bool(self.circular))
 
     @abstractmethod
     def _h(self, sx: NDArray, sy: NDArray, tx: NDArray, ty: NDArray) -> NDArray[np.float64]:
@@ -155,6 +185,8 @@ class BearingSensor(Sensor):
     to the target, in world axes; sigma in rad; residuals wrapped.
     """
 
+    kind: ClassVar[str] = "bearing"
+
     p_miss: float = 0.1
     sigma: float = 0.05
     circular: bool = True
@@ -168,6 +200,8 @@ class RangeSensor(Sensor):
     """Range sensor (Eq. 19): ``h(s, x) = ||s - x||``, the slant range [m] from the UAV at
     ``altitude`` to the ground point x; sigma in m."""
 
+    kind: ClassVar[str] = "range"
+
     p_miss: float = 0.1
     sigma: float = 5.0
     circular: bool = False
@@ -177,15 +211,25 @@ class RangeSensor(Sensor):
         dx, dy = tx - sx, ty - sy
         return np.sqrt(dx * dx + dy * dy + self.altitude**2)
 
+    @classmethod
+    def from_spec(cls, spec) -> RangeSensor:
+        return cls(p_miss=spec.p_miss, sigma=spec.sigma, altitude=spec.altitude)
+
+
+def sensor_class(kind: str) -> type[Sensor]:
+    """The class of sensor kind ``kind``; ValueError naming the kinds."""
+    cls = _CLASSES.get(kind)
+    if cls is None:
+        raise ValueError(f"unknown sensor kind {kind!r}: must be one of "
+                         f"{', '.join(map(repr, _CLASSES))}")
+    return cls
+
 
 def sensor_from_spec(spec) -> Sensor:
     """The measurement model a sensor description names: the one builder of a sensor.
 
-    ``spec`` carries ``kind`` (``"bearing"`` or ``"range"``), ``p_miss``, ``sigma`` [rad for
-    a bearing, m for a range] and ``altitude`` [m], e.g. :class:`comms.messages.SensorSpec`
-    (an agent's own, or a teammate's announced with its plan or likelihood)."""
-    if spec.kind == "bearing":
-        return BearingSensor(p_miss=spec.p_miss, sigma=spec.sigma)
-    if spec.kind == "range":
-        return RangeSensor(p_miss=spec.p_miss, sigma=spec.sigma, altitude=spec.altitude)
-    raise ValueError(f"unknown sensor kind {spec.kind!r}: must be 'bearing' or 'range'")
+    ``spec`` carries ``kind`` (a name of :data:`world.catalogue.SENSOR_KINDS`), ``p_miss``,
+    ``sigma`` [rad for a bearing, m for a range] and ``altitude`` [m], e.g.
+    :class:`comms.messages.SensorSpec` (an agent's own, or a teammate's announced with its
+    plan or likelihood)."""
+    return sensor_class(spec.kind).from_spec(spec)
