@@ -119,7 +119,7 @@ class MonteCarloEstimator:
 _SENSOR_ARRAYS: dict[tuple, tuple] = {}
 
 
-def _sensor_arrays(tracks: list[SensorTrack]) -> tuple:
+def _sensor_arrays(tracks: list[SensorTrack]) -> kernels.SensorArrays:
     """Per-sensor parameters (M,) for the kernel: kind (0 bearing, 1 range), P_miss, sigma,
     altitude, circular (cached per team of sensor models)."""
     key = tuple(tr.sensor for tr in tracks)
@@ -134,10 +134,11 @@ def _sensor_arrays(tracks: list[SensorTrack]) -> tuple:
                 alt.append(s.altitude)
             else:
                 raise TypeError(f"the compiled estimator has no model of {type(s).__name__}")
-        _SENSOR_ARRAYS[key] = (np.array(kinds, dtype=np.int64),
-                               np.array([s.p_miss for s in key]),
-                               np.array([s.sigma for s in key]), np.array(alt),
-                               np.array([s.circular for s in key]))
+        _SENSOR_ARRAYS[key] = kernels.SensorArrays(np.array(kinds, dtype=np.int64),
+                                                   np.array([s.p_miss for s in key]),
+                                                   np.array([s.sigma for s in key]),
+                                                   np.array(alt),
+                                                   np.array([s.circular for s in key]))
     return _SENSOR_ARRAYS[key]
 
 
@@ -185,9 +186,9 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
             corners[j] = tr.corners
     spans = [tr.span for tr in tracks]
     span = max(spans) if all(sp is not None for sp in spans) else None
-    return kernels.horizon_entropy(*prior.kernel_inputs(), *_sensor_arrays(tracks), poses,
-                                   corners, *draws.arrays(m),
-                                   prior.samples_per_step(draws, span), *prior.paddings())
+    return kernels.horizon_entropy(prior.kernel_inputs(), _sensor_arrays(tracks), poses,
+                                   corners, draws.arrays(m),
+                                   prior.samples_per_step(draws, span), prior.paddings())
 
 
 # --- the reference -----------------------------------------------------------------------------

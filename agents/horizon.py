@@ -80,14 +80,14 @@ class Draws:
         """K."""
         return self.cell.shape[1]
 
-    def arrays(self, sensors: int) -> tuple:
+    def arrays(self, sensors: int) -> kernels.DrawArrays:
         """(cell, det, noise, walk, jitter) as contiguous arrays for ``sensors`` sensors, as
         :func:`agents.kernels.horizon_entropy` takes them."""
         c = kernels.as_input
         m = self.det.shape[-1]
         det, noise = (self.det, self.noise) if sensors == m else (self.det[..., :sensors],
                                                                    self.noise[..., :sensors])
-        return c(self.cell), c(det), c(noise), c(self.walk), c(self.jitter)
+        return kernels.DrawArrays(c(self.cell), c(det), c(noise), c(self.walk), c(self.jitter))
 
     def head(self, k: int) -> Draws:
         """The first ``k`` samples of every branch (the same numbers, fewer of them)."""
@@ -197,13 +197,13 @@ class PredictedPrior:
             self._box_mass[key] = float(kernels.max_box_sum(self.mass_tables[t], by, bx))
         return self._box_mass[key]
 
-    def kernel_inputs(self) -> tuple:
+    def kernel_inputs(self) -> kernels.PriorArrays:
         """The crop's arrays and constants as :func:`agents.kernels.horizon_entropy` takes
         them (computed once)."""
         if "inputs" not in self._box_mass:
             g, c = self.grid, kernels.as_input
             x0c, y0c = self.origin
-            self._box_mass["inputs"] = (
+            self._box_mass["inputs"] = kernels.PriorArrays(
                 self.commons, self.whole, self.tables, c(self.xs), c(self.ys), x0c, y0c, g.cell,
                 math.log(g.cell_area), c(self.kernel), *self.road_weights(), g.x0, g.y0,
                 g.x0 + g.nx * g.cell, g.y0 + g.ny * g.cell, kernel_std(self.kernel) * g.cell)

@@ -1,4 +1,5 @@
-"""The compiled kernels (agents/kernels.py) against their NumPy references.
+"""The compiled kernels (agents/kernels/, a module per role) against their NumPy references,
+a section per role module (the reach kernel's is tests/agents/test_terminal.py).
 
 Each kernel is checked on the same inputs as the code it replaces: bit for bit where the
 kernel keeps NumPy's order of operations (the prediction, the tracks, the predicted prior's
@@ -43,7 +44,7 @@ BEARING = BearingSensor()
 RANGE = RangeSensor(p_miss=0.1, sigma=5.0, altitude=100.0)
 
 
-# --- elementary functions -----------------------------------------------------------------------
+# --- elementary functions (numerics.py) ---------------------------------------------------------
 
 def _ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.abs(a - b) / np.spacing(np.maximum(np.abs(b), np.finfo(float).tiny))
@@ -70,7 +71,7 @@ def test_atan2_within_two_ulp_of_numpy():
     np.testing.assert_allclose(got, np.arctan2(ys, xs), rtol=0, atol=2 * np.spacing(math.pi))
 
 
-# --- the filter ---------------------------------------------------------------------------------
+# --- the filter (filter.py) ---------------------------------------------------------------------
 
 @pytest.mark.parametrize(("shape", "q"), [((40, 40), 10.0), ((7, 5), 80.0), ((1, 9), 10.0),
                                           ((30, 20), 0.0)],
@@ -178,7 +179,7 @@ def test_update_boxes_is_dense_update_bit_for_bit(blob):
     np.testing.assert_allclose(tight.belief.sum(), 1.0)
 
 
-# --- kinematics ---------------------------------------------------------------------------------
+# --- kinematics (kinematics.py) -----------------------------------------------------------------
 
 def test_track_is_numpy_rollout_bit_for_bit(paper_uav, paper_world):
     """Poses (Eq. 24) and rolled footprints (Eq. 25) equal the NumPy rollout exactly."""
@@ -210,7 +211,7 @@ def test_nearest_max_cell_matches_numpy_selection():
         np.testing.assert_array_equal(got, ref)
 
 
-# --- the predicted prior and the estimator ------------------------------------------------------
+# --- the predicted prior and the estimator (prior.py, estimator.py, branches.py) ----------------
 
 # name: prior on the grid, from the ``blob`` fixture and the grid (``paper_grid``)
 PRIORS = {"tracking": lambda blob, grid: blob(100.0, 110.0, 15.0),
@@ -311,7 +312,7 @@ def test_estimator_kernel_log_space_path_matches_numpy(offset, make_track, paper
     np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-10)
 
 
-# --- the horizon bound --------------------------------------------------------------------------
+# --- the horizon bound (bound.py) ---------------------------------------------------------------
 
 @pytest.mark.parametrize(("other_x", "prior_name"),
                          [(120.0, "tracking"), (150.0, "tracking"), (190.0, "tracking"),
@@ -353,3 +354,35 @@ def test_horizon_bound_range_kernel_matches_numpy(other_x, prior_name, blob, mak
     per_cand = own.corners + np.array([other_x - 100.0, 10.0])
     np.testing.assert_allclose(horizon_bound(pp, own, per_cand),
                                horizon_bound_numpy(pp, own, per_cand), rtol=1e-10, atol=1e-12)
+
+
+# --- compilation (compile.py) -------------------------------------------------------------------
+
+def test_warm_up_groups_name_each_compiled_kernel_once():
+    """The compilation groups share the kernels out without overlap and name every compiled
+    kernel the agents call, but the filter step (compiled on its first use) and plogp_sum
+    (compiled inside entropy)."""
+    from agents.kernels.compile import _GROUPS
+
+    names = [n for g in _GROUPS for n in g]
+    assert len(names) == len(set(names))
+    jitted = {n for n in kernels.__all__ if hasattr(getattr(kernels, n), "py_func")}
+    assert set(names) == (jitted | {"horizon_entropy"}) - {"predict_update_entropy", "plogp_sum"}
+
+
+def test_stale_kernel_caches_are_removed_when_the_sources_change(tmp_path):
+    """The package's cached kernels are removed when the digest of its sources changes
+    (Numba checks a kernel against its own file only, not the helpers it inlines from
+    another), and kept while it does not; other files are left alone."""
+    kept = ["world.f-1.py311.nbi", "filter.cpython-311.pyc"]
+    cached = ["filter.predict-9.py311.nbi", "numerics._sum-1.py311.1.nbc"]
+    for name in kept + cached:
+        (tmp_path / name).write_text("x")
+    assert kernels.clear_stale_caches(str(tmp_path), "one")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([*kept,
+                                                                 "kernels-sources.sha256"])
+    (tmp_path / cached[0]).write_text("x")
+    assert not kernels.clear_stale_caches(str(tmp_path), "one")
+    assert (tmp_path / cached[0]).exists()
+    assert kernels.clear_stale_caches(str(tmp_path), "two")
+    assert not (tmp_path / cached[0]).exists()

@@ -1,0 +1,179 @@
+"""Calling and compiling the kernels: the arrays they take, the compilation groups a team's
+processes share out under file locks, and the removal of cached kernels their sources no
+longer match."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import tempfile
+
+import numpy as np
+
+from agents.kernels.bound import horizon_bound, horizon_bound_range
+from agents.kernels.estimator import DrawArrays, PriorArrays, SensorArrays, horizon_entropy
+from agents.kernels.filter import cell_likelihood_box, entropy, predict, predict_road
+from agents.kernels.kinematics import nearest_max_cell, track
+from agents.kernels.prior import build_prior, max_box_sum
+from agents.kernels.reach import horizon_reach, reach_weights
+
+__all__ = ["as_input", "clear_stale_caches", "warm_up"]
+
+_PACKAGE = os.path.dirname(os.path.abspath(__file__))
+
+
+# --- calling the kernels ------------------------------------------------------------------------
+
+def as_input(a) -> np.ndarray:
+    """``a`` as the kernels take arrays: float64, C-contiguous and writeable (a read-only
+    or strided array would compile, and run, a specialisation of its own)."""
+    a = np.asarray(a)
+    if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=np.float64, order="C")
+
+
+# --- compilation ---------------------------------------------------------------------------------
+
+# Compilation groups of about equal cost (about 10 s each on the development machine,
+# cold), of the kernels an agent uses: processes that start together compile different
+# groups and wait for each other's. The first is the estimator (estimator.py with
+# branches.py), the second the filter, kinematics, prior, bound and reach modules' kernels.
+# (predict_update_entropy, for GridFilter.step, compiles on first use.)
+_GROUPS = (("horizon_entropy",),
+           ("predict", "predict_road", "entropy", "cell_likelihood_box", "track",
+            "nearest_max_cell", "build_prior", "max_box_sum", "horizon_bound",
+            "horizon_bound_range", "horizon_reach", "reach_weights"))
+
+
+def _lock_path(group: int) -> str:
+    tag = hashlib.sha1(_PACKAGE.encode()).hexdigest()[:12]
+    return os.path.join(tempfile.gettempdir(), f"searchtrack-kernels-{tag}-{group}.lock")
+
+
+def warm_up(first: int = 0) -> None:
+    """Compile (or load from the cache) every kernel with the argument types the project
+    uses, on tiny inputs, group by group from group ``first``. Each group is compiled under a
+    file lock, so processes that start together (a team's agents) with different ``first``
+    compile different groups in parallel and load the others' from the cache instead of
+    compiling everything twice."""
+    try:
+        import fcntl
+    except ImportError:      # no POSIX locks: compile in this process
+        fcntl = None
+    n = len(_GROUPS)
+    for g in [(first + i) % n for i in range(n)]:
+        try:
+            fh = open(_lock_path(g), "a") if fcntl is not None else None
+        except OSError:          # e.g. another user's lock file: compile without the lock
+            fh = None
+        if fh is None:
+            _warm_group(g)
+            continue
+        with fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                _warm_group(g)
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _warm_group(group: int) -> None:
+    """Call the kernels of one group with the argument types of real use (inputs built with
+    NumPy, so that a group compiles only its own kernels)."""
+    p = np.full((6, 6), 1.0 / 36.0)
+    w = np.array([0.25, 0.5, 0.25])
+    xs = np.arange(6) + 0.5
+    sq = np.array([[4.0, 4.0], [1.0, 4.0], [1.0, 1.0], [4.0, 1.0]])
+    poses = np.zeros((2, 2, 3)) + 3.0
+    corners = np.broadcast_to(sq, (2, 2, 4, 2)).copy()
+    commons = np.stack([p, p])
+    whole = np.array([(p * np.log(p)).sum()] * 2)
+    tables = np.zeros((2, 7, 7))
+    tables[:, 1:, 1:] = (p * np.log(p)).cumsum(0).cumsum(1)
+    mass = np.zeros((2, 7, 7))
+    mass[:, 1:, 1:] = p.cumsum(0).cumsum(1)
+    free = np.zeros((0, 0))
+    one = np.ones(1)
+    calls = {
+        "predict": lambda: predict(p, w),
+        "predict_road": lambda: predict_road(p, w, p, p),
+        "entropy": lambda: entropy(p, 0.0),
+        "cell_likelihood_box": lambda: cell_likelihood_box(
+            0, 0.1, 0.05, 100.0, True, 0.3, np.array([2.0, 2.0, 0.0]), sq, xs, xs, 1.0, 2),
+        "track": lambda: track(np.array([3.0, 3.0, 0.0]), np.zeros((2, 2)), 1.0, 1.0, 0.2,
+                               9.81, 2.0, 0.7),
+        "nearest_max_cell": lambda: nearest_max_cell(p, 1.0, 1.0, xs, xs, 1e-9),
+        "build_prior": lambda: build_prior(p, w, free, free, 2),
+        "max_box_sum": lambda: max_box_sum(mass[0], 2, 2),
+        "horizon_bound": lambda: horizon_bound(
+            commons, xs, xs, 0.0, 0.0, 1.0, poses, corners, corners[:1], 0, 0.1, 0.05, 100.0,
+            np.array([1.0, 0.5]), 16, 0.1),
+        "horizon_bound_range": lambda: horizon_bound_range(
+            commons, xs, xs, 0.0, 0.0, 1.0, poses, corners, corners[:1], 0.1, 5.0, 100.0,
+            4.0, 9.0),
+        "horizon_reach": lambda: horizon_reach(
+            p, p, 0.0, 0.0, 1.0, 0.0, 0.0, 6.0, 6.0, poses, corners, 0.1, 20.0, 0.2, 2.0,
+            30.0, 1.0, np.zeros((1, 2))),
+        "reach_weights": lambda: reach_weights(np.ascontiguousarray(poses[:, -1]), xs, xs,
+                                               20.0, 2.0, 30.0),
+        "horizon_entropy": lambda: horizon_entropy(
+            PriorArrays(commons, whole, tables, xs, xs, 0.0, 0.0, 1.0, 0.0, w, free, free,
+                        0.0, 0.0, 6.0, 6.0, 0.5),
+            SensorArrays(np.zeros(1, np.int64), one * 0.1, one * 0.05, one * 100.0,
+                         np.ones(1, np.bool_)),
+            poses[None], corners[None],
+            DrawArrays(np.full((2, 1), 0.5), np.full((2, 2, 1, 1), 0.5),
+                       np.zeros((2, 2, 1, 1)), np.zeros((2, 2, 1, 2)), np.full((2, 1, 2), 0.5)),
+            np.ones(2, np.int64), (1, np.ones(2, np.int64))),
+    }
+    for name in _GROUPS[group]:
+        calls[name]()
+
+
+# --- the cache ---------------------------------------------------------------------------------
+
+_STAMP = "kernels-sources.sha256"
+
+
+def _sources_digest() -> str:
+    """sha256 of this package's sources (every ``*.py``, by name)."""
+    h = hashlib.sha256()
+    for name in sorted(os.listdir(_PACKAGE)):
+        if name.endswith(".py"):
+            with open(os.path.join(_PACKAGE, name), "rb") as f:
+                h.update(name.encode() + b"\0" + f.read())
+    return h.hexdigest()
+
+
+def clear_stale_caches(cache_dir: str | None = None, digest: str | None = None) -> bool:
+    """Remove this package's cached kernels from ``cache_dir`` (Numba's, by default) if they
+    were made from other sources than ``digest`` (today's, by default); return whether it
+    did. Numba checks a cached kernel against its own source file only, so a change to a
+    helper in another module (``numerics._log``, ``filter._predict_box``) would leave the
+    cached kernels that inline or call it stale; the digest of all the package's sources,
+    kept beside the cache, catches that. Best effort: an unwritable cache is left as it is."""
+    cache_dir = cache_dir if cache_dir is not None else predict.stats.cache_path
+    digest = digest if digest is not None else _sources_digest()
+    stamp = os.path.join(cache_dir, _STAMP)
+    try:
+        with open(stamp) as f:
+            if f.read() == digest:
+                return False
+    except OSError:
+        pass
+    modules = {name[:-3] for name in os.listdir(_PACKAGE) if name.endswith(".py")}
+    try:
+        for name in os.listdir(cache_dir):
+            # a kernel's cache files are <module>.<function>-<line>.py<version>.nb[ic]
+            if name.endswith((".nbi", ".nbc")) and name.split(".", 1)[0] in modules:
+                with contextlib.suppress(FileNotFoundError):   # another process's removal
+                    os.remove(os.path.join(cache_dir, name))
+        tmp = f"{stamp}.{os.getpid()}"
+        with open(tmp, "w") as f:
+            f.write(digest)
+        os.replace(tmp, stamp)
+    except OSError:
+        return False
+    return True
