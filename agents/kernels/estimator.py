@@ -107,7 +107,6 @@ def _origin(lo, start, cell, pad, size, limit):
     return min(max(i, 0), max(limit - size, 0))
 
 
-
 @njit(**_JIT)
 def _horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_area, w, pre,
                      post, lo_x, lo_y, hi_x, hi_y, step_std, kinds, p_miss, sigma, alt,
@@ -115,7 +114,8 @@ def _horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_are
                      pad, bpad):
     """Expected filtered entropy at each step of the horizon, per candidate (Eq. 3, 14-15;
     the fast estimator of :mod:`agents.estimator`, whose NumPy twin is
-    ``expected_entropy_numpy``).
+    ``expected_entropy_numpy``): the positional kernel behind :func:`horizon_entropy`, its
+    arguments the records' fields in order.
 
     The ∅ branch is ``common + delta`` on a window around the candidate's footprints, with
     the rest of its entropy sum read from the summed-area tables; histories are sampled from
@@ -128,12 +128,14 @@ def _horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_are
     commons (T, sy, sx), whole (T,), tables (T, sy + 1, sx + 1): the decision's predicted
     prior on its crop (cell centres xs_c (sx,), ys_c (sy,), south-west corner x0c, y0c [m]).
     w (2r + 1,) the walk's kernel; pre, post (sy, sx) its street weights on the crop (Eq. 28
-    on streets, the sampled targets walking on the streets too, :func:`_road_step`; (0, 0)
-    arrays for a free walk); lo/hi the area's corners [m]; step_std the walk's std per
-    step [m]. Per sensor j (M,): kinds (0 bearing, 1 range), p_miss, sigma, alt, circular.
+    on streets, the sampled targets walking on the streets too,
+    :func:`agents.kernels.filter._road_step`; (0, 0) arrays for a free walk); lo/hi the
+    area's corners [m]; step_std the walk's std per step [m]. Per sensor j (M,): kinds
+    (0 bearing, 1 range), p_miss, sigma, alt, circular.
     poses (M, C, T, 3), corners (M, C, T, 4, 2). Draws: d_cell (T, K), d_det and d_noise
     (T, T, K, M), d_walk (T, T, K, 2), d_jitter (T, K, 2); k_use (T,) samples per
-    first-detection step; pad, bpad (T,) the diffusion paddings. Returns (C, T) [nats].
+    first-detection step; pad the ∅ window's and bpad (T,) the branches' diffusion paddings
+    [cells]. Returns (C, T) [nats].
     """
     old = _flush_on()   # subnormals flushed to zero inside (see _flush_on)
     n_sens = poses.shape[0]

@@ -2,8 +2,8 @@
 legs, arcs and U-turns over the coarse belief, discounted in time), and the sweep weights
 of teammates flying straight on.
 
-The NumPy reference of ``horizon_reach`` is the explicit-loop oracle of
-``tests/agents/test_terminal.py``.
+``horizon_reach`` is tested against its definition written as plain loops
+(``_reach_oracle`` in ``tests/agents/test_terminal.py``).
 """
 
 from __future__ import annotations
