@@ -65,7 +65,6 @@ from agents.horizon import (
     SensorTrack,
     kernel_std,
 )
-from world.sensors import BearingSensor, RangeSensor
 from world.target import reflect_into
 
 __all__ = ["HorizonEstimator", "MonteCarloEstimator", "StratifiedEstimator", "expected_entropy",
@@ -119,25 +118,21 @@ class MonteCarloEstimator:
 _SENSOR_ARRAYS: dict[tuple, tuple] = {}
 
 
-def _sensor_arrays(tracks: list[SensorTrack]) -> tuple:
-    """Per-sensor parameters (M,) for the kernel: kind (0 bearing, 1 range), P_miss, sigma,
-    altitude, circular (cached per team of sensor models)."""
+def _sensor_arrays(tracks: list[SensorTrack]) -> kernels.SensorArrays:
+    """Per-sensor parameters (M,) for the kernel: kind code (world.catalogue.SENSOR_KINDS),
+    P_miss, sigma, altitude, circular (each model's ``kernel_params``; cached per team of
+    sensor models)."""
     key = tuple(tr.sensor for tr in tracks)
     if key not in _SENSOR_ARRAYS:
-        kinds, alt = [], []
+        params = []
         for s in key:
-            if isinstance(s, BearingSensor):
-                kinds.append(0)
-                alt.append(0.0)
-            elif isinstance(s, RangeSensor):
-                kinds.append(1)
-                alt.append(s.altitude)
-            else:
+            if getattr(s, "code", -1) < 0:
                 raise TypeError(f"the compiled estimator has no model of {type(s).__name__}")
-        _SENSOR_ARRAYS[key] = (np.array(kinds, dtype=np.int64),
-                               np.array([s.p_miss for s in key]),
-                               np.array([s.sigma for s in key]), np.array(alt),
-                               np.array([s.circular for s in key]))
+            params.append(s.kernel_params())
+        code, p_miss, sigma, alt, circular = zip(*params, strict=True)
+        _SENSOR_ARRAYS[key] = kernels.SensorArrays(np.array(code, dtype=np.int64),
+                                                   np.array(p_miss), np.array(sigma),
+                                                   np.array(alt), np.array(circular))
     return _SENSOR_ARRAYS[key]
 
 
@@ -185,9 +180,9 @@ def expected_entropy(prior: PredictedPrior, tracks: list[SensorTrack],
             corners[j] = tr.corners
     spans = [tr.span for tr in tracks]
     span = max(spans) if all(sp is not None for sp in spans) else None
-    return kernels.horizon_entropy(*prior.kernel_inputs(), *_sensor_arrays(tracks), poses,
-                                   corners, *draws.arrays(m),
-                                   prior.samples_per_step(draws, span), *prior.paddings())
+    return kernels.horizon_entropy(prior.kernel_inputs(), _sensor_arrays(tracks), poses,
+                                   corners, draws.arrays(m),
+                                   prior.samples_per_step(draws, span), prior.paddings())
 
 
 # --- the reference -----------------------------------------------------------------------------
