@@ -50,7 +50,7 @@ def _plan_msg(agent: int, step: int, rnd: int, decision, spec) -> Plan:
 
 class _Solver:
     """One step's two-agent plans by a strategy's own rounds
-    (:func:`agents.strategies.base.run_rounds`), from one predicted belief and the poses."""
+    (:func:`agents.rounds.run_rounds`), from one predicted belief and the poses."""
 
     def __init__(self, planners, prior, poses, step, rng) -> None:
         self.planners, self.prior, self.poses = planners, prior, poses   # one per agent

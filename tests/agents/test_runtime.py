@@ -1,6 +1,6 @@
 """Unit tests of the agent runtime's message handling (agents/runtime.py, ``AgentRuntime``):
 one message at a time through a real in-memory endpoint (comms/memory.py, wired as
-analysis/run.py wires it), checked by what the runtime files and the reasons it counts.
+analysis/launch/run.py wires it), checked by what the runtime files and the reasons it counts.
 
 - a team message must come from the agent it names;
 - a team message of a step its sender is down at (or before this agent's restart) is

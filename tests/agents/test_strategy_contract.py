@@ -8,7 +8,7 @@ For teams of 1 to 4 agents:
   whatever moves (every pattern of ``changed``), and by then every agent has planned;
 - ``visible``: only teammates' plans (never the agent's own), of this step or earlier, each
   one of the plans held;
-- :func:`agents.strategies.base.run_rounds` with a stand-in ``plan`` ends, after at most
+- :func:`agents.rounds.run_rounds` with a stand-in ``plan`` ends, after at most
   ``round_cap`` rounds, with the last plan of every agent;
 - messages: an agent waits for a teammate's plan (``sends_to``) exactly when the teammate
   sends it (``recipients``): at step 0, at a later step after its announcement, and at a
