@@ -5,10 +5,12 @@ strategy and coupling, bearing, range and mixed teams, streets, a fault, limited
 run over Zenoh) and prints each run's digest; ``--write FILE`` stores them, ``--check FILE``
 compares against stored ones and exits 1 naming every run whose log differs.
 
-    .venv/bin/python .ci/behaviour.py --check .ci/behaviour.json     # about 4 min on 2 cores
+    .venv/bin/python .ci/behaviour.py --check .ci/behaviour.json     # about 90 s on 2 cores
 
-The digests are those of one machine kind (x86-64, the pinned versions of constraints.txt);
-the compiled kernels' arithmetic is pinned to be the same on every such machine.
+The stored digests were taken at dc03c92 (before issue 21's refactoring) on the project's
+2-core x86-64 machine with the versions of constraints.txt. It is a check by hand, before a
+change that must not alter decisions lands, not a CI step: another CPU or library version
+may round differently.
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ def run_one(name: str, args: list[str], root: Path) -> tuple[str, str, float]:
                           text=True, cwd=Path(__file__).resolve().parent.parent)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
-        return name, f"FAILED ({proc.returncode}): {proc.stderr.strip()[-400:]}", wall
+        return name, f"FAILED ({proc.returncode}): {proc.stderr.strip()[-1500:]}", wall
     digest = hashlib.sha256((out / "steps.jsonl").read_bytes()).hexdigest()
     return name, digest, wall
 
