@@ -85,6 +85,8 @@ def main() -> int:
             status = "same" if expected.get(n) == d else "DIFFERS"
             bad += status != "same"
         print(f"{n:16s} {d[:64]:64s} {wall:6.1f} s {status}")
+        if d.startswith("FAILED"):
+            print(d)
     if a.write:
         a.write.write_text(json.dumps(digests, indent=1) + "\n")
     if any(d.startswith("FAILED") for d in digests.values()):
