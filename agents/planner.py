@@ -41,7 +41,7 @@ from scipy.ndimage import uniform_filter
 
 from agents import kernels
 from agents.bound import coupling_weights, horizon_bound
-from agents.costs import Composition, Objective, check_coupling, compose
+from agents.costs import Composition, Objective, compose
 from agents.decision import Decision, DecisionContext
 from agents.estimator import HorizonEstimator, StratifiedEstimator
 from agents.filter import RoadWeights, filter_motion, motion_weights, predict_fast
@@ -231,8 +231,8 @@ class RecedingHorizonPlanner:
         teammates' plans ``plans`` (aligned to ``step``) (:func:`agents.costs.compose`):
         the one that :meth:`plan` optimises, for tests, figures and predictions alike. The
         team's common random numbers are drawn from ``ctx.rng`` (with any coupling, so
-        that the generator's stream does not depend on it), or from ``rng``."""
-        check_coupling(coupling)
+        that the generator's stream does not depend on it), or from ``rng``; ValueError for
+        an unknown coupling (:func:`agents.costs.compose`)."""
         others = self.teammate_views(plans, step) if coupling != "individual" else []
         team_draws = Draws.draw(ctx.rng if rng is None else rng, self.steps, ctx.k,
                                 1 + len(others))
@@ -349,7 +349,6 @@ class RecedingHorizonPlanner:
         decision is the same as without it.
         """
         t0 = time.perf_counter()
-        check_coupling(coupling)
         ctx = context if context is not None else self.begin(belief, pose, rng, previous,
                                                              start, keep)
         objective = self.objective(ctx, coupling, plans, step, rng)
