@@ -9,6 +9,8 @@ The truth never leaves the core except through :meth:`truth`, for logging.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -97,10 +99,27 @@ def team_speeds(scenario: Scenario) -> float | NDArray:
 
 
 def start_poses(scenario: Scenario) -> NDArray[np.float64]:
-    """(M, 3) start poses at ``team.start_y`` north of the south edge: ``team.spacing`` apart
-    east-west around the centre, or spread evenly over the width when the spacing is 0."""
+    """(M, 3) start poses [m, m, rad], all heading ``team.start_heading``.
+
+    ``team.formation = "line"``: ``team.start_y`` north of the south edge, ``team.spacing``
+    apart east-west around the centre, or spread evenly over the width when the spacing is 0.
+    ``"grid"``: the area cut into c x r equal blocks, c = ceil(sqrt(M W / H)) columns and
+    r = ceil(M / c) rows (near-square blocks), one UAV at the centre of each of the first M
+    blocks, row by row from the south-west (the last row centred when it is not full).
+    """
     g, team = scenario.grid, scenario.team
     m = team.agents
+    if team.formation == "grid":
+        cols = max(1, math.ceil(math.sqrt(m * g.width / g.height)))
+        rows = math.ceil(m / cols)
+        bw, bh = g.width / cols, g.height / rows
+        idx = np.arange(m)
+        row, col = idx // cols, (idx % cols).astype(float)
+        last = m - (rows - 1) * cols               # UAVs in the last row
+        col[row == rows - 1] += 0.5 * (cols - last)
+        xs = g.x0 + bw * (col + 0.5)
+        ys = g.y0 + bh * (row + 0.5)
+        return np.stack([xs, ys, np.full(m, team.start_heading)], -1)
     if team.spacing > 0:
         xs = g.x0 + 0.5 * g.width + team.spacing * (np.arange(m) - 0.5 * (m - 1))
     else:

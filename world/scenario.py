@@ -338,6 +338,10 @@ class TeamParams(_Section):
                               lo=-math.pi, hi=math.pi)
     spacing: float = _f(0.0, "m", "east-west spacing of the UAVs at the start, centred on the "
                         "area; 0 spreads them evenly over its width", lo=0.0)
+    formation: str = _f("line", "", "the start: line (along the south edge, team.start_y "
+                        "north of it, team.spacing apart) or grid (one UAV at the centre of each "
+                        "block of a near-square grid of blocks over the whole area, a large "
+                        "team's start)", choices=("line", "grid"))
     members: tuple[MemberParams, ...] = field(
         default=(), metadata={"doc": "per-UAV sensor and platform ([[team.members]]); none: "
                               "every UAV has the [sensor] and [uav] of the scenario"})
@@ -358,6 +362,10 @@ class TeamParams(_Section):
         if self.members and len(self.members) != self.agents:
             raise ConfigError(f"team.members: {len(self.members)} [[team.members]] tables for "
                               f"team.agents = {self.agents}: give one per UAV, or none")
+        if self.formation == "grid" and self.spacing > 0:
+            raise ConfigError(f"team.spacing = {self.spacing!r} m means nothing with "
+                              f"team.formation = 'grid' (the blocks set where each UAV starts): "
+                              f"leave it out, or use team.formation = 'line'")
 
 
 @dataclass(frozen=True)
