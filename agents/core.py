@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from agents.decision import Decider
 from agents.filter import GridFilter, filter_motion
-from agents.fusion import GridLikelihoods, OutOfSequenceFusion
+from agents.fusion import MessageMeasurements, OutOfSequenceFusion
 from agents.planner import RecedingHorizonPlanner
 from agents.strategies.base import CooperationStrategy
 from agents.view import AgentView
@@ -51,7 +51,7 @@ class AgentCore:
         self.filter = GridFilter(self.grid, filter_motion(scenario),
                                  initial_belief(scenario.target, self.grid.xs, self.grid.ys))
         self.fusion = OutOfSequenceFusion(self.filter, scenario.comms.oosm_window,
-                                          GridLikelihoods(self.grid, {spec: sensor}))
+                                          MessageMeasurements({spec: sensor}))
         self.decider = Decider(self.planner, rng)
         self.predictions_enabled = predictions
         self.pose: NDArray | None = None

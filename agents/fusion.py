@@ -1,71 +1,70 @@
-"""The team's likelihoods into an agent's belief: rebuilt on its grid, fused in sequence.
+"""The team's likelihoods into an agent's belief, fused in sequence.
 
-:class:`GridLikelihoods` rebuilds ``P(z | x)`` on the agent's grid from a likelihood
-message (Eq. 29), with each sender's own sensor model (from the message's SensorSpec).
-:class:`OutOfSequenceFusion` wraps a filter: it holds the likelihoods of each step, fuses a
-step's when it ends (Eq. 27), and one that arrives late for an earlier step within
-``comms.oosm_window`` steps by re-filtering from that step (the predicted prior and what was
-fused are kept for the window's steps); older ones are dropped and counted.
-
-The filter it wraps needs ``belief`` (ny, nx), ``update_boxes(likelihoods) -> collapsed`` and
-``predict()`` (:class:`agents.filter.GridFilter`).
+:class:`MessageMeasurements` turns a likelihood message into the
+:class:`agents.bayes.Measurement` a filter fuses: the sender's own sensor model (from the
+message's SensorSpec) and its footprint (from its pose, roll, altitude and field of view).
+:class:`OutOfSequenceFusion` wraps a filter of the :class:`agents.bayes.BayesFilter`
+contract: it holds the likelihoods of each step, fuses a step's when it ends (Eq. 27; on the
+grid with each cell's averaged likelihood, Eq. 29), and one that arrives late for an earlier
+step within ``comms.oosm_window`` steps by re-filtering from that step (the predicted prior
+and what was fused are kept for the window's steps); older ones are dropped and counted.
+Re-filtering puts a kept belief back, so the filter's ``belief`` must take an assignment
+(:class:`agents.filter.GridFilter`'s does).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 from numpy.typing import NDArray
 
-from agents.filter import BoxLikelihood, cell_likelihood_box
-from agents.grid import Grid
+from agents.bayes import Measurement
 from comms.messages import Likelihood, SensorSpec
 from world.footprint import footprint_corners
 from world.sensors import sensor_from_spec
 
-__all__ = ["GridLikelihoods", "OutOfSequenceFusion"]
+__all__ = ["MessageMeasurements", "OutOfSequenceFusion"]
 
 
-class GridLikelihoods:
-    """``P(z | x)`` of a likelihood message on ``grid``, averaged over each cell, on the cells
-    its footprint touches (Eq. 29, :func:`agents.filter.cell_likelihood_box`); each sender's
-    sensor model built once from its SensorSpec (``known``: models already built)."""
+class MessageMeasurements:
+    """A likelihood message -> its :class:`agents.bayes.Measurement`; each sender's sensor
+    model built once from its SensorSpec (``known``: models already built)."""
 
-    def __init__(self, grid: Grid, known: dict[SensorSpec, object] | None = None) -> None:
-        self.grid = grid
+    def __init__(self, known: dict[SensorSpec, object] | None = None) -> None:
         self._sensors: dict[SensorSpec, object] = dict(known or {})
 
-    def __call__(self, msg: Likelihood) -> BoxLikelihood:
+    def __call__(self, msg: Likelihood) -> Measurement:
         sensor = self._sensors.get(msg.sensor)
         if sensor is None:
             sensor = self._sensors[msg.sensor] = sensor_from_spec(msg.sensor)
         corners = footprint_corners(msg.pose, msg.roll, msg.sensor.altitude, msg.sensor.fov)
-        return cell_likelihood_box(sensor, msg.z, msg.pose, corners, self.grid)
+        return Measurement(sensor, msg.z, msg.pose, corners)
 
 
-class Fusable(Protocol):
-    """The filter :class:`OutOfSequenceFusion` wraps."""
+class Rewindable(Protocol):
+    """The filter :class:`OutOfSequenceFusion` wraps: the BayesFilter contract's ``fuse``
+    and ``predict``, and a ``belief`` (ny, nx) that can be put back."""
 
     belief: NDArray
 
-    def update_boxes(self, likelihoods: list[BoxLikelihood]) -> bool: ...
+    def fuse(self, measurements: Sequence[Measurement]) -> bool: ...
 
-    def predict(self) -> None: ...
+    def predict(self) -> object: ...
 
 
 class OutOfSequenceFusion:
     """Likelihoods held by step and fused into ``filter`` in sequence (module docstring).
 
-    window : how many steps back a late likelihood is still fused (0: none). on_grid :
-    a message -> its likelihood on the filter's grid (:class:`GridLikelihoods`).
+    window : how many steps back a late likelihood is still fused (0: none). measure :
+    a message -> the measurement the filter fuses (:class:`MessageMeasurements`).
     """
 
-    def __init__(self, filter: Fusable, window: int,
-                 on_grid: Callable[[Likelihood], BoxLikelihood]) -> None:
+    def __init__(self, filter: Rewindable, window: int,
+                 measure: Callable[[Likelihood], Measurement]) -> None:
         self.filter = filter
         self.window = window
-        self.on_grid = on_grid
+        self.measure = measure
         self.held: dict[int, dict[int, Likelihood]] = {}     # step -> agent -> message
         # the window's steps: the belief predicted to the step, and what was fused there
         self.history: dict[int, tuple[NDArray, dict[int, Likelihood]]] = {}
@@ -82,7 +81,7 @@ class OutOfSequenceFusion:
         return False
 
     def _update(self, msgs: dict[int, Likelihood]) -> bool:
-        return self.filter.update_boxes([self.on_grid(msgs[a]) for a in sorted(msgs)])
+        return self.filter.fuse([self.measure(msgs[a]) for a in sorted(msgs)])
 
     def fuse(self, step: int) -> tuple[dict[int, Likelihood], bool]:
         """Fuse step ``step``'s likelihoods into the filter's belief predicted to it (Eq. 27,

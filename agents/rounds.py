@@ -57,10 +57,6 @@ class RoundProtocol:
         return [a for a in range(self.n_agents)
                 if not down(a) and self.rules.plans_in_round(a, self.n_agents, rnd)]
 
-    def plans(self, agent: int, rnd: int) -> bool:
-        """Does ``agent`` plan in round ``rnd``?"""
-        return self.rules.plans_in_round(agent, self.n_agents, rnd)
-
     def visible(self, agent: int, step: int, rnd: int,
                 plans: Mapping[int, Plan]) -> list[Plan]:
         """The plans ``agent`` plans against in round ``rnd``, of the latest held from each

@@ -47,11 +47,11 @@ from analysis.replay import ReplayMismatch
 from world.core import WorldCore, team_footprints
 from world.scenario import Scenario, with_overrides
 from world.streets import street_mask, street_target
-from world.target import RandomWalk, prior_belief
+from world.target import RandomWalk, initial_belief
 
 __all__ = ["FILTERS", "METRICS", "PARTICLES", "PHASES", "Observations",
            "StreetParticles",         # agents.particles', kept importable from here
-           "agents_prior", "compare_filters", "compare_seed", "format_table", "hpd_region",
+           "compare_filters", "compare_seed", "format_table", "hpd_region",
            "replay_observations", "score_filters"]
 
 FILTERS = ("streets", "random_walk", "truth_model")
@@ -147,15 +147,6 @@ def replay_observations(scenario: Scenario, records: list[dict]) -> Observations
                         int(hit[0]) if len(hit) else None)
 
 
-def agents_prior(scenario: Scenario, grid: Grid) -> NDArray[np.float64]:
-    """The agents' initial belief (ny, nx) (:meth:`agents.core.AgentCore.initial_belief`:
-    uniform, or :func:`world.target.prior_belief`), before any cut to the streets."""
-    t = scenario.target
-    if t.prior == "uniform":
-        return np.full(grid.shape, 1.0 / (grid.nx * grid.ny))
-    return prior_belief(t, grid.xs, grid.ys)
-
-
 # --- scoring -----------------------------------------------------------------------------------
 
 def hpd_region(p: ArrayLike, truth_cell: int, level: float = 0.95) -> tuple[float, int]:
@@ -197,7 +188,7 @@ def score_filters(scenario: Scenario, obs: Observations, particles: int = PARTIC
     sc = scenario
     rng = np.random.default_rng([sc.seed, 7]) if rng is None else rng
     grid = Grid.from_params(sc.grid)
-    prior = agents_prior(sc, grid)
+    prior = initial_belief(sc.target, grid.xs, grid.ys)   # the agents' own, uncut
     sensors = WorldCore(sc).sensors                    # the world's measurement models
     pf = StreetParticles(street_target(sc), particles, rng, smear=smear)
     pf.reset(prior, grid)

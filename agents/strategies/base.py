@@ -31,11 +31,10 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.rounds import run_rounds
 from agents.view import AgentView
 from comms.messages import Observation, Plan
 
-__all__ = ["Baseline", "CooperationStrategy", "Solo", "run_rounds"]
+__all__ = ["Baseline", "CooperationStrategy", "Solo"]
 
 
 class CooperationStrategy(ABC):

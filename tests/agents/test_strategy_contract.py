@@ -29,7 +29,8 @@ import numpy as np
 import pytest
 from small_scenarios import small_scenario
 
-from agents.strategies.base import CooperationStrategy, run_rounds
+from agents.rounds import run_rounds
+from agents.strategies.base import CooperationStrategy
 from agents.strategies.registry import entry, make_strategy, strategy_class, strategy_names
 from analysis.launch.run import build_agent
 from comms.messages import Plan, SensorSpec
