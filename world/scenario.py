@@ -326,7 +326,7 @@ class TeamParams(_Section):
     """The team: its size, formation at the start, and how its agents cooperate."""
 
     _path: typing.ClassVar[str] = "team"
-    agents: int = _f(2, "", "number of UAVs M", lo=1, hi=16)
+    agents: int = _f(2, "", "number of UAVs M", lo=1, hi=128)
     strategy: str = _f("greedy", "", "cooperation strategy (world/catalogue.py)",
                        choices=strategy_names)
     coupling: str = _f("bound", "", "how an agent accounts for the others in its cost; left "
@@ -467,13 +467,13 @@ class FaultParams(_Section):
     sent meanwhile is lost (comms/links.py)."""
 
     _path: typing.ClassVar[str] = "faults"
-    agent: int = _f(-1, "", "the agent killed; -1 = no fault", lo=-1, hi=15)
+    agent: int = _f(-1, "", "the agent killed; -1 = no fault", lo=-1, hi=127)
     kill_at: int = _f(1, "step", "the first step it misses", lo=1, hi=1_000_000)
     down: int = _f(10, "steps", "it is back this many steps later (beyond the run's end: "
                    "never)", lo=1, hi=1_000_000)
     cut_a: int = _f(-1, "", "one end of a cut agent-to-agent link; -1 = no cut", lo=-1,
-                    hi=15)
-    cut_b: int = _f(-1, "", "its other end", lo=-1, hi=15)
+                    hi=127)
+    cut_b: int = _f(-1, "", "its other end", lo=-1, hi=127)
     cut_at: int = _f(1, "step", "the first step the link is cut (both ways: every message "
                      "sent from then is lost)", lo=0, hi=1_000_000)
     cut_steps: int = _f(10, "steps", "how long it stays cut", lo=1, hi=1_000_000)
