@@ -156,6 +156,7 @@ def writer(kind: Kind, env: dict):
 
     n = len(kind.fields)
     header = repr(bytes((0x80 | n,)))
+    absent: list[str] = []          # one test per optional field: is it left off?
     for i, f in enumerate(kind.fields):
         v, attr = f"v{i}", f"m.{f.attr}"
         if isinstance(f, Array):
@@ -173,7 +174,7 @@ def writer(kind: Kind, env: dict):
                       f"        {v} = _wire{i}({v})"]
             flush()
             pieces.append(f"b'' if {v} is None else {_packb(f.name)!r} + pk({v})")
-            header = f"({bytes((0x80 | (n - 1),))!r} if {v} is None else {header})"
+            absent.append(f"({v} is None)")
         else:
             if isinstance(f, Float) and f.nil_nan:
                 conv = f"_z({attr})"
@@ -184,10 +185,13 @@ def writer(kind: Kind, env: dict):
             lines.append(f"    {v} = {conv}")
             group += [(f.name, repr(f.name)), (None, v)]
     flush()
+    if absent:      # the map's header counts the fields present
+        header = f"_HEADS[{' + '.join(absent)}]"
     pieces.insert(2, header)
     lines.append(f"    return b''.join(({', '.join(pieces)}))")
     names = {f"_nested_{f.name}": f.kind for f in kind.fields if isinstance(f, Nested)}
     names.update({f"_wire{i}": f.wire for i, f in enumerate(kind.fields)})
+    names["_HEADS"] = tuple(bytes((0x80 | (n - a),)) for a in range(len(absent) + 1))
     return compile_source("\n".join(lines), name, {**env, **names, "_z": _wire_z})
 
 
@@ -198,7 +202,10 @@ def _map_lines(kind: Kind) -> tuple[list, list]:
     lines, conds, horizon = [], [], False
     for i, f in enumerate(kind.fields):
         v, key = f"v{i}", repr(f.name)
-        if isinstance(f, Int):
+        if isinstance(f, Int) and f.optional:
+            lines.append(f"    {v} = b.get({key})")
+            conds.append(f"({v} is None or (type({v}) is int and {f.lo!r} <= {v} <= {f.hi!r}))")
+        elif isinstance(f, Int):
             lines.append(f"    {v} = b[{key}]")
             conds.append(f"type({v}) is int and {f.lo!r} <= {v} <= {f.hi!r}")
         elif isinstance(f, Float):
@@ -339,15 +346,16 @@ def horizon_locator(kind: Kind) -> bytes | None:
 
 def byte_pattern(kind: Kind, t: int | None = None) -> bytes:
     """The pattern of ``kind``'s body (T = ``t`` for a kind with a horizon), a group per
-    field in wire order (after a group marking an optional field's presence)."""
+    field in wire order (after the header's group when some fields are optional)."""
     n = len(kind.fields)
-    opt = kind.fields[-1].optional
-    out = [rb"(?:%s|(?P<o>%s))" % (re.escape(bytes((0x80 | (n - 1),))),
-                                   re.escape(bytes((0x80 | n,))))
-           if opt else re.escape(bytes((0x80 | n,)))]
+    k = sum(f.optional for f in kind.fields)
+    # with optional fields the header is captured (the reader checks it counts the fields
+    # present), and each optional field may be left off
+    out = [b"([" + re.escape(bytes((0x80 | (n - k),))) + b"-" + re.escape(bytes((0x80 | n,)))
+           + b"])" if k else re.escape(bytes((0x80 | n,)))]
     for f in kind.fields:
         part = re.escape(_packb(f.name)) + _rx(f, t)
-        out.append(rb"(?(o)" + part + rb")" if f.optional else part)
+        out.append(rb"(?:" + part + rb")?" if f.optional else part)
     return b"".join(out)
 
 
@@ -355,13 +363,20 @@ def byte_reader(kind: Kind, env: dict):
     """``read(m, packed, size) -> Envelope | None``: the message of a byte-path match ``m``
     (groups: the head's five, then the body's), its head checked by ``env["_envelope"]``."""
     name = f"_bytes_{kind.name}"
-    opt = kind.fields[-1].optional
-    groups = ["src_g", "seq_g", "t_g", "px", "py", *(["_"] if opt else []),
-              *(f"g{i}" for i in range(len(kind.fields)))]
+    n = len(kind.fields)
+    opt = [i for i, f in enumerate(kind.fields) if f.optional]
+    groups = ["src_g", "seq_g", "t_g", "px", "py", *(["hdr"] if opt else []),
+              *(f"g{i}" for i in range(n))]
     lines, conds, plain = [f"    {', '.join(groups)} = m.groups()"], [], []
+    if opt:     # the header counts exactly the fields present
+        conds.append(f"hdr[0] == {0x80 | n} - ({' + '.join(f'(g{i} is None)' for i in opt)})")
     for i, f in enumerate(kind.fields):
         v, g = f"v{i}", f"g{i}"
-        if isinstance(f, Int):
+        if isinstance(f, Int) and f.optional:
+            lines.append(f"    {v} = None if {g} is None else {g}[0] if len({g}) == 1 "
+                         f"else _uint({g})")
+            conds.append(f"({v} is None or {v} <= {f.hi!r})")
+        elif isinstance(f, Int):
             lines.append(f"    {v} = {g}[0] if len({g}) == 1 else _uint({g})")
             conds.append(f"{v} <= {f.hi!r}")
         elif isinstance(f, Float):

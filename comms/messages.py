@@ -72,9 +72,11 @@ class Likelihood:
     roll: float
     z: float            # NaN = ∅
     sensor: SensorSpec
-    # adaptive cooperation: the agents the sender will send its next step's plans to
-    # (None: the strategy does not choose recipients)
+    # what the sender announces about its plans of the next step, for the strategies that
+    # choose them (None: it does not): the agents it will send them to, and the plan round
+    # it will plan in
     coordinate: tuple[int, ...] | None = None
+    plan_round: int | None = None
 
     KIND = "likelihood"
 

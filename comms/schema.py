@@ -100,11 +100,13 @@ class Field:
 
 
 class Int(Field):
-    """An integer (not a bool) in [lo, hi]; ``coerce``: encode writes int(value)."""
+    """An integer (not a bool) in [lo, hi]; ``coerce``: encode writes int(value);
+    ``optional``: None is left off the wire (an absent key decodes to None)."""
 
-    def __init__(self, name, lo: int = 0, hi: int = MAX_INT, attr=None, coerce=False) -> None:
+    def __init__(self, name, lo: int = 0, hi: int = MAX_INT, attr=None, coerce=False,
+                 optional=False) -> None:
         super().__init__(name, attr)
-        self.lo, self.hi, self.coerce = lo, hi, coerce
+        self.lo, self.hi, self.coerce, self.optional = lo, hi, coerce, optional
         self.rx_kind = "uint" if lo == 0 else None
 
     def wire(self, v):
@@ -112,6 +114,8 @@ class Int(Field):
 
     def check(self, b, ctx):
         v = b.get(self.name)
+        if v is None and self.optional:
+            return None
         need(isinstance(v, int) and not isinstance(v, bool) and self.lo <= v <= self.hi,
              f"{self.name} = {v!r}: must be an integer in [{self.lo}, {self.hi}]")
         return v
@@ -282,7 +286,8 @@ class Kind:
         names = [f.name for f in self.fields]
         assert len(set(names)) == len(names) and set(self.first) <= set(names)
         opt = [i for i, f in enumerate(self.fields) if f.optional]
-        assert opt in ([], [len(names) - 1]), "an optional field comes last"
+        assert opt == list(range(len(names) - len(opt), len(names))), \
+            "optional fields come last"
         assert len(names) <= 15, "a body is a fixmap"
 
     @property
@@ -330,7 +335,8 @@ KINDS = (
     Kind(Likelihood, (_STEP, _AGENT, Array("pose", (3,), heading=True),
                       Float("roll", -1.57, 1.57), Float("z", -1e9, 1e9, nil_nan=True),
                       Nested("sensor", SENSOR),
-                      Ids("coord", "coordinate", distinct=True, optional=True)),
+                      Ids("coord", "coordinate", distinct=True, optional=True),
+                      Int("rnd", 0, MAX_AGENTS, attr="plan_round", optional=True)),
          first=("coord",), fast="bytes"),
     Kind(Plan, (_STEP, _AGENT, Int("round", 0, MAX_AGENTS), Array("controls", (HORIZON,)),
                 Array("poses", (HORIZON, 3)), Array("corners", (HORIZON, 4, 2)),

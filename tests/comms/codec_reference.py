@@ -62,6 +62,8 @@ def _ref_body(msg) -> dict:
                 "roll": msg.roll, "z": _ref_z(msg.z), "sensor": _ref_spec(msg.sensor)}
         if msg.coordinate is not None:
             body["coord"] = [int(a) for a in msg.coordinate]
+        if msg.plan_round is not None:
+            body["rnd"] = int(msg.plan_round)
         return body
     if isinstance(msg, Plan):
         return {"step": msg.step, "agent": msg.agent, "round": msg.round,
@@ -167,10 +169,13 @@ def _ref_decode_body(kind: str, b: dict):
                           for a in coord) and len(set(coord)) == len(coord),
                   f"coord = {coord!r}: must be a list of distinct agent ids")
             coord = tuple(coord)
+        rnd = b.get("rnd")
+        if rnd is not None:
+            rnd = _ref_int(b, "rnd", 0, 4096)
         return Likelihood(step=_ref_int(b, "step"), agent=_ref_int(b, "agent", 0, 4095),
                           pose=_ref_pose(b, "pose"), roll=_ref_float(b, "roll", -1.57, 1.57),
                           z=_ref_float(b, "z", -1e9, 1e9, none_ok=True), sensor=_ref_sensor(b),
-                          coordinate=coord)
+                          coordinate=coord, plan_round=rnd)
     if kind == Plan.KIND:
         controls = _ref_array(b, "controls", (None,))
         t = controls.shape[0]

@@ -60,6 +60,11 @@ GOLDEN = {
                         309, "68e9966d8cad9e4ca11ff154f6deeed3"),
     "likelihood_no_recipients": (267, "7ef341251e7a52edc2d15d226af65699",
                                 299, "b063a985a540ac4e706ea84a3124f283"),
+    # the announcement of a plan round (agents.strategies.coloured), with recipients and alone
+    "likelihood_round": (282, "290abfba821ca1ae65301f1f96dd733f",
+                         314, "d30113b407955ec2eabf289ebe14aa68"),
+    "likelihood_round_only": (273, "a69cc177063db4b39c5f899fc531a430",
+                              305, "ec26dcfe1b7406811969e36b1f6db50b"),
     "plan": (675, "b141eea3753f1bdc9103931c99b687eb",
             706, "b0135dc396123a6d1aea84ea117ff03f"),
     "plan_horizon0": (386, "fcbc3d33ce7006d15f18e1e58004cd4f",
@@ -239,7 +244,8 @@ def _message(draw):
                      .map(tuple))
         f = {"step": step, "agent": agent, "pose": draw(_array((3,), True)),
              "roll": draw(st.floats(-1.57, 1.57)), "z": z, "sensor": draw(_sensor()),
-             "coordinate": coord}
+             "coordinate": coord,
+             "plan_round": draw(st.none() | st.integers(0, 4096))}
     elif cls in (Plan, _PlanChild):
         f = {"step": step, "agent": agent, "round": draw(st.integers(0, 4096)),
              "controls": draw(_array((t,))), "poses": draw(_array((t, 3), True)),
