@@ -7,6 +7,10 @@ compares against stored ones and exits 1 naming every run whose log differs.
 
     .venv/bin/python .ci/behaviour.py --check .ci/behaviour.json     # about 90 s on 2 cores
 
+``--without KEY`` digests each line with KEY taken out of it and out of its agents' records
+(re-serialised as the world writes them): a change that only adds a field to the log is
+checked against the digests from before it.
+
 The stored digests were taken at dc03c92 (before issue 21's refactoring) on the project's
 2-core x86-64 machine with the versions of constraints.txt. It is a check by hand, before a
 change that must not alter decisions lands, not a CI step: another CPU or library version
@@ -52,7 +56,24 @@ RUNS: dict[str, list[str]] = {
 }
 
 
-def run_one(name: str, args: list[str], root: Path) -> tuple[str, str, float]:
+def _digest(path: Path, without: list[str]) -> str:
+    """sha256 of a steps.jsonl, with the keys ``without`` taken out of every line and of its
+    agents' records first (none: the file's bytes)."""
+    if not without:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    h = hashlib.sha256()
+    for text in path.read_text().splitlines():
+        line = json.loads(text)
+        for key in without:
+            line.pop(key, None)
+            for rec in line.get("agents", []):
+                rec.pop(key, None)
+        h.update((json.dumps(line) + "\n").encode())
+    return h.hexdigest()
+
+
+def run_one(name: str, args: list[str], root: Path,
+            without: list[str] = ()) -> tuple[str, str, float]:
     exe = Path(sys.executable).with_name("searchtrack")
     out = root / name
     t0 = time.perf_counter()
@@ -61,7 +82,7 @@ def run_one(name: str, args: list[str], root: Path) -> tuple[str, str, float]:
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         return name, f"FAILED ({proc.returncode}): {proc.stderr.strip()[-1500:]}", wall
-    digest = hashlib.sha256((out / "steps.jsonl").read_bytes()).hexdigest()
+    digest = _digest(out / "steps.jsonl", list(without))
     return name, digest, wall
 
 
@@ -70,12 +91,14 @@ def main() -> int:
     ap.add_argument("--write", type=Path, help="store the digests in this JSON file")
     ap.add_argument("--check", type=Path, help="compare against the digests in this file")
     ap.add_argument("--only", nargs="*", help="run only these names")
+    ap.add_argument("--without", nargs="*", default=[],
+                    help="digest the logs with these keys taken out (fields a change adds)")
     ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2))
     a = ap.parse_args()
     names = a.only or list(RUNS)
     with tempfile.TemporaryDirectory(prefix="searchtrack-behaviour-") as tmp, \
             ThreadPoolExecutor(a.jobs) as pool:
-        results = list(pool.map(lambda n: run_one(n, RUNS[n], Path(tmp)), names))
+        results = list(pool.map(lambda n: run_one(n, RUNS[n], Path(tmp), a.without), names))
     digests = {n: d for n, d, _ in results}
     expected = json.loads(a.check.read_text()) if a.check else {}
     bad = 0

@@ -60,6 +60,7 @@ class AgentCore:
         self.own_plan: Plan | None = None
         # each teammate's freshest position (step, x, y): from the Start, then its likelihoods
         self.last_seen: dict[int, tuple[int, float, float]] = {}
+        self.own_seen: tuple[int, float, float] | None = None    # what the team knows of it
         self.rejected = 0
         self.belief_observer = None   # optional callable(agent, step, posterior (ny, nx))
         self._moved = True
@@ -77,11 +78,17 @@ class AgentCore:
     def view(self) -> AgentView:
         """What this agent knows now, frozen (for its strategy and its decision)."""
         return AgentView(self.id, self.scenario, self.step, self.pose, self.filter.belief,
-                         self.own_plan, dict(self.plans), dict(self.last_seen), self.planner)
+                         self.own_plan, dict(self.plans), dict(self.last_seen), self.planner,
+                         self.own_seen)
 
     # --- the step ------------------------------------------------------------------------------
     def begin_step(self, step: int, pose: NDArray) -> None:
         """Start step k at pose s_k with the belief predicted to k."""
+        # the team knows this agent's pose of the step before (its last likelihood); on its
+        # first step (step 0, or back from an outage) its pose now
+        seen = self.pose if self.pose is not None else pose
+        self.own_seen = (step - 1 if self.pose is not None else step,
+                         float(seen[0]), float(seen[1]))
         self.step, self.pose = step, np.asarray(pose, dtype=float)
         self._log = {"agent": self.id, "rounds": 0, "evaluations": 0}
         self._timing = {"agent": self.id, "plan_s": 0.0, "predict_s": 0.0}
@@ -162,8 +169,10 @@ class AgentCore:
 
     def observe(self, obs: Observation) -> Likelihood:
         """Own observation of step k -> the Likelihood message for the team (kept too)."""
+        to = self.strategy.announce(self.view(), obs)
         lik = Likelihood(step=obs.step, agent=self.id, pose=obs.pose, roll=obs.roll, z=obs.z,
-                         sensor=self.spec, coordinate=self.strategy.announce(self.view(), obs))
+                         sensor=self.spec, coordinate=to,
+                         plan_round=self.strategy.announced_round())
         self.fusion.hold(lik, obs.step)
         return lik
 

@@ -97,8 +97,8 @@ class AgentRuntime:
         self.pose_at: dict[int, np.ndarray] = {}
         self.last_seq: dict[int, int] = {}
         # step -> src -> what src announced for its plans of that step with its likelihood
-        # of the step before (the adaptive strategy: their recipients; read from every one)
-        self.announced: dict[int, dict[int, tuple[int, ...]]] = {}
+        # of the step before, (recipients, plan round) (read from every one, lost or not)
+        self.announced: dict[int, dict[int, tuple[tuple[int, ...] | None, int | None]]] = {}
         # optional: told of every team message this agent's links admit or drop (replays)
         self.message_observer = message_observer
         self.complete = False                # the world ended the run (Shutdown "done")
@@ -183,8 +183,9 @@ class AgentRuntime:
             self.plans_sent[(msg.step, msg.round, src)] = msg.moved
         else:
             self.liks_sent.add((msg.step, src))
-            if msg.coordinate is not None:
-                self.announced.setdefault(msg.step + 1, {})[src] = msg.coordinate
+            if msg.coordinate is not None or msg.plan_round is not None:
+                self.announced.setdefault(msg.step + 1, {})[src] = (msg.coordinate,
+                                                                    msg.plan_round)
         if env.seq <= self.last_seq.get(src, -1):
             self._drop("team message out of order")
         self.last_seq[src] = env.seq
@@ -346,7 +347,8 @@ class AgentRuntime:
 
     def _sends_to_me(self, k: int, src: int) -> bool:
         """Will ``src`` send its plans of step k to this agent?"""
-        return self.strategy.sends_to(src, self.id, self.m, self.announced.get(k, {}).get(src),
+        said = self.announced.get(k, {}).get(src)
+        return self.strategy.sends_to(src, self.id, self.m, None if said is None else said[0],
                                       fresh=k == 0 or self.outages.rejoins_at(src, k))
 
     # --- the run ----------------------------------------------------------------------------
@@ -426,6 +428,7 @@ class AgentRuntime:
             if self.outages.rejoins_at(j, k) and not down(j, k):   # nobody plans before it
                 self._wait(lambda j=j: self.rejoined.get(j) == k or down(j, k),
                            f"agent {j}'s rejoin")
+        self.strategy.hear(k, self.announced.get(k, {}))
         core.begin_step(k, self.pose)
         self.ahead = core.prepare(k)
         self.ahead_s = 0.0
@@ -450,7 +453,7 @@ class AgentRuntime:
                 changed |= any(self.plans_sent.get((k, rnd, a), False) for a in others)
             return changed
 
-        play_rounds(protocol, play)
+        played = play_rounds(protocol, play)
         t_obs = t0 + 0.5 * dt
         self._send("world", core.control(k), t_obs)
         core.account(k)
@@ -462,6 +465,7 @@ class AgentRuntime:
         self._deliver_until(t0 + dt, before=(k + 1, 0))
         rec = core.finish_step(k)
         rec["comms"] = self._comms_stats(t0 + dt)
+        rec["plan_rounds"] = played
         if k == self.start_step and k > 0:
             rec["rejoined"] = True            # this agent's first step after its restart
         # the belief predicted to k + 1, kept a few steps for a teammate that rejoins then

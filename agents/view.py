@@ -67,6 +67,8 @@ class AgentView:
     plans : the latest plan held from each teammate (agent -> Plan). last_seen : each
     teammate's freshest known position, agent -> (step, x [m], y [m]), from the world's
     Start and then its likelihoods. planner : its planner's parts (models, candidates, costs).
+    own_seen : its own position as the team knows it, (step, x [m], y [m]): its start at
+    step 0, then its pose of the step before (what its last likelihood told the team).
     """
 
     id: int
@@ -78,6 +80,7 @@ class AgentView:
     plans: Mapping[int, Plan]
     last_seen: Mapping[int, tuple[int, float, float]]
     planner: Planner
+    own_seen: tuple[int, float, float] | None = None
 
     @property
     def n_agents(self) -> int:

@@ -250,6 +250,8 @@ class WorldRuntime:
                         "poses": truth["poses"].tolist(), "controls": [u[j] for j in range(m)],
                         "missing_controls": missing,
                         "rounds": max((r.record.get("rounds", 0) for r in recs), default=0),
+                        "plan_rounds": max((r.record.get("plan_rounds", 0) for r in recs),
+                                           default=0),
                         "agents": [r.record for r in recs]}
                 if down:
                     line["down"] = down

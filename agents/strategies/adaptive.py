@@ -1,7 +1,8 @@
 """Adaptive cooperation (the paper's outlook): coordinate with a teammate only while the two
 can be coupled at all.
 
-Agents plan in index order as in greedy sequential cooperation, but agent j sends its plan
+Agents plan in index order (the paper's greedy sequential cooperation,
+:class:`agents.strategies.greedy.IndexOrder`), but agent j sends its plan
 to a later agent i only when the bound on their coupling over the horizon exceeds
 ``planner.coordination_threshold``; otherwise i plans as if j were not there, and j's plan
 costs no bytes. The bound is the most informative one (Eq. 21-23) with i taken as the
@@ -23,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.bound import coupling_weights, reachable_bound
-from agents.strategies.greedy import GreedySequential
+from agents.strategies.greedy import IndexOrder
 from agents.view import AgentView
 from comms.messages import Plan
 from world.footprint import max_reach
@@ -31,7 +32,7 @@ from world.footprint import max_reach
 __all__ = ["AdaptiveCooperation"]
 
 
-class AdaptiveCooperation(GreedySequential):
+class AdaptiveCooperation(IndexOrder):
     """Greedy order; plans go only to the later agents the sender is coupled with."""
 
     name = "adaptive"

@@ -14,7 +14,9 @@ agent only as a frozen :class:`agents.view.AgentView`, never the core:
   its round (:meth:`~CooperationStrategy.plans_ahead`);
 - **messages**: who gets an agent's plan (:meth:`~CooperationStrategy.recipients`), whether a
   teammate's plan is to be waited for (:meth:`~CooperationStrategy.sends_to`), and what an
-  agent announces with its likelihood (:meth:`~CooperationStrategy.announce`);
+  agent announces with its likelihood (:meth:`~CooperationStrategy.announce`,
+  :meth:`~CooperationStrategy.announced_round`) and hears from the others'
+  (:meth:`~CooperationStrategy.hear`);
 - **the log**: what it adds to an agent's step record (:meth:`~CooperationStrategy.begin_step`,
   :meth:`~CooperationStrategy.record`).
 
@@ -26,6 +28,7 @@ may keep state (e.g. the adaptive strategy's recipients).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from typing import ClassVar
 
 import numpy as np
@@ -105,6 +108,16 @@ class CooperationStrategy(ABC):
         """What the agent tells the team with its likelihood of step k about its plans of
         step k + 1 (``Likelihood.coordinate``: their recipients), or None."""
         return None
+
+    def announced_round(self) -> int | None:
+        """The plan round the agent announced with :meth:`announce` for step k + 1
+        (``Likelihood.plan_round``), or None."""
+        return None
+
+    def hear(self, step: int,  # noqa: B027 - optional hook: most strategies hear nothing
+             heard: Mapping[int, tuple[tuple[int, ...] | None, int | None]]) -> None:
+        """Told, before step ``step``, what each teammate announced for it with its
+        likelihood of the step before: agent -> (recipients, plan round)."""
 
     # --- the log ---------------------------------------------------------------------------
     def begin_step(self, view: AgentView) -> dict:
