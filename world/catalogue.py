@@ -94,7 +94,8 @@ def coupling_for(strategy: str, coupling: str | None) -> str:
 register("independent", "agents.strategies.independent:Independent", ("individual",),
          "each agent optimises its own cost alone; estimates are still fused")
 register("greedy", "agents.strategies.greedy:GreedySequential", ("bound", "joint"),
-         "agents plan in index order, each against its predecessors' plans")
+         "agents plan in rounds of the interaction graph's colours, each against its "
+         "neighbours' plans of earlier rounds")
 register("full", "agents.strategies.full:FullCooperation", ("bound", "joint"),
          "rounds in which every agent re-plans against the others' latest plans")
 register("adaptive", "agents.strategies.adaptive:AdaptiveCooperation", ("bound", "joint"),
@@ -103,3 +104,6 @@ register("pursuit", "agents.strategies.pursuit:Pursuit", ("individual",),
          "baseline: fly toward the most likely cell, no optimisation")
 register("lawnmower", "agents.strategies.lawnmower:Lawnmower", ("individual",),
          "baseline: sweep the agent's own strip of the area")
+register("rsp", "agents.strategies.rsp:RandomPartitions", ("bound", "joint"),
+         "randomized sequential partitions: agents drawn into planner.partitions groups "
+         "each step, the groups plan in turn against their neighbours' plans")

@@ -386,6 +386,8 @@ class PlannerParams(_Section):
     seed_gain: float = _f(0.5, "1/s", "gain of the proportional heading seed toward the most "
                           "likely cell", lo=0.0)
     max_rounds: int = _f(4, "", "plan rounds per step in full cooperation", lo=1, hi=64)
+    partitions: int = _f(4, "", "rsp strategy: the partitions n_d agents are drawn into each "
+                         "step (the rounds a step takes)", lo=1, hi=128)
     change_tol: float = _f(1e-3, "rad/s", "full cooperation stops when no planned turn rate "
                            "moves more than this", lo=0.0)
     coordination_threshold: float = _f(

@@ -9,13 +9,13 @@ import importlib
 from agents.strategies.registry import make_strategy, register, strategy_names
 
 __all__ = ["AdaptiveCooperation", "Baseline", "CooperationStrategy", "FullCooperation",
-           "GreedySequential", "Independent", "Lawnmower", "Pursuit", "Solo", "make_strategy",
-           "register", "run_rounds", "strategy_names"]
+           "GreedySequential", "Independent", "Lawnmower", "Pursuit", "RandomPartitions", "Solo",
+           "make_strategy", "register", "run_rounds", "strategy_names"]
 
 _WHERE = {"AdaptiveCooperation": "adaptive", "Baseline": "base", "CooperationStrategy": "base",
           "FullCooperation": "full", "GreedySequential": "greedy",
           "Independent": "independent", "Lawnmower": "lawnmower", "Pursuit": "pursuit",
-          "Solo": "base"}
+          "Solo": "base", "RandomPartitions": "rsp"}
 
 
 def __getattr__(name: str):

@@ -46,7 +46,7 @@ def test_the_registered_strategies_in_order():
     """Six strategies, in registration order, each entry under its own name with a
     non-empty selection of the couplings, its default first, and a line for --help."""
     assert COUPLINGS == ("individual", "bound", "joint")
-    assert NAMES == ("independent", "greedy", "full", "adaptive", "pursuit", "lawnmower")
+    assert NAMES == ("independent", "greedy", "full", "adaptive", "pursuit", "lawnmower", "rsp")
     for name in NAMES:
         e = entry(name)
         assert isinstance(e, StrategyEntry) and e.name == name
@@ -56,7 +56,7 @@ def test_the_registered_strategies_in_order():
     assert {n: entry(n).couplings for n in NAMES} == {
         "independent": ("individual",), "greedy": ("bound", "joint"),
         "full": ("bound", "joint"), "adaptive": ("bound", "joint"),
-        "pursuit": ("individual",), "lawnmower": ("individual",)}
+        "pursuit": ("individual",), "lawnmower": ("individual",), "rsp": ("bound", "joint")}
 
 
 def test_an_unknown_name_is_refused_naming_the_registered_ones():

@@ -74,3 +74,14 @@ def test_a_close_team_plans_in_index_order_and_a_spread_one_in_one_round():
     m, steps = 3, 3
     # only the likelihoods travel: M (M - 1) a step
     assert spread.summary["messages_delivered"] == steps * m * (m - 1)
+
+
+def test_rsp_plans_its_partitions_in_turn_and_never_more_rounds():
+    """RSP with n_d = 2: at most 2 rounds a step, one round a partition; every agent plans
+    once a step."""
+    run = run_team(small_scenario({"team.agents": 4, "team.strategy": "rsp",
+                                   "planner.partitions": 2, "run.steps": 4}))
+    assert run.summary["strategy"] == "rsp"
+    for rec in run.records:
+        assert 1 <= rec["plan_rounds"] <= 2
+        assert [a["rounds"] for a in rec["agents"]] == [1, 1, 1, 1]
