@@ -7,7 +7,9 @@ message's SensorSpec) and its footprint (from its pose, roll, altitude and field
 contract: it holds the likelihoods of each step, fuses a step's when it ends (Eq. 27; on the
 grid with each cell's averaged likelihood, Eq. 29), and one that arrives late for an earlier
 step within ``comms.oosm_window`` steps by re-filtering from that step (the predicted prior
-and what was fused are kept for the window's steps); older ones are dropped and counted.
+and what was fused are kept for the window's steps); older ones are dropped and counted. A
+likelihood of an agent and step it already holds or has fused (a second copy, relayed by
+another teammate: ``comms.relay``) is dropped and counted, so nothing is fused twice.
 Re-filtering puts a kept belief back, so the filter's ``belief`` must take an assignment
 (:class:`agents.filter.GridFilter`'s does).
 """
@@ -70,10 +72,16 @@ class OutOfSequenceFusion:
         self.history: dict[int, tuple[NDArray, dict[int, Likelihood]]] = {}
         self.late_fused = 0           # late likelihoods fused by re-filtering
         self.too_old = 0              # late likelihoods older than the window: dropped
+        self.duplicates = 0           # a second likelihood of an agent and step: dropped
 
     def hold(self, msg: Likelihood, now: int) -> bool:
         """Keep ``msg`` for fusion at the end of its step (``now``: the current step); False
-        (and counted) when it is older than the window."""
+        (and counted) when it is older than the window, or when this agent's likelihood of
+        that step is already held or fused."""
+        if (msg.agent in self.held.get(msg.step, ())
+                or msg.agent in self.history.get(msg.step, (None, ()))[1]):
+            self.duplicates += 1
+            return False
         if msg.step in self.history or msg.step >= now:
             self.held.setdefault(msg.step, {})[msg.agent] = msg
             return True

@@ -20,8 +20,10 @@ sent plan, lost or not: the step clock is the simulator's, not a limited link's.
 from __future__ import annotations
 
 import heapq
+import itertools
 import os
 import time
+from collections import Counter
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -30,6 +32,7 @@ import numpy as np
 from agents.core import AgentCore
 from agents.rounds import RoundProtocol, play_rounds
 from comms.base import Endpoint, host_id, process_dead
+from comms.codec import MessageError, decode
 from comms.links import Link, LinkLimits
 from comms.messages import (
     BeliefRequest,
@@ -40,6 +43,7 @@ from comms.messages import (
     Observation,
     Plan,
     Rejoin,
+    Relayed,
     Shutdown,
     Start,
     StepRecord,
@@ -84,13 +88,27 @@ class AgentRuntime:
         self.has_cut = any(link.cut is not None for link in self.links.values())
         self.wait_timeout = wait_timeout
         self.alive = alive or (lambda: True)
-        self.held: list = []                 # heap of (deliver_at, src, seq, msg)
+        # heap of (deliver_at, src, seq, via, n, msg, gate, raw): via the relay (-1: sent
+        # directly), n the order of arrival (a tie-break only), gate the step of the relay's
+        # batch (deliverable once this agent has waited for that step's batches; -1: now)
+        self.held: list = []
+        self._arrivals = itertools.count()
         self.plans_sent: dict[tuple[int, int, int], bool] = {}   # (step, round, src) -> moved
         self.liks_sent: set[tuple[int, int]] = set()             # (step, src)
         self.observations: dict[int, Observation] = {}
         self.start: Start | None = None
         self.pose = None
         self.stats = {"sent_msgs": 0, "sent_bytes": 0, "delivered": 0}
+        self.delivered_by_kind: Counter = Counter()   # what ``delivered`` counts, by kind
+        # relaying (comms.relay; module docstring of the relay below)
+        self.relay = sc.comms.relay
+        self.relay_window = sc.comms.oosm_window
+        self.relay_stats = {"relayed": 0, "relayed_in": 0, "relay_duplicates": 0}
+        self.relays_sent: set[tuple[int, int]] = set()   # (step, relay): its batch is here
+        self.relay_open = -1                 # the last step whose batches have all come
+        self.to_forward: list[tuple[float, int, int, bytes, int]] = []  # (t, src, seq, raw, step)
+        self.taken: dict[tuple[int, int, int], int] = {}   # (src, seq, hash) -> its step
+        self.copies: dict[bytes, tuple[int, object]] = {}  # raw -> (step, Envelope | reason)
         # link outcomes, filed by the simulated send time of the message: a step's record
         # counts what was sent before its end, however early a later message got here
         self.admissions: list[tuple[float, int, str, float]] = []
@@ -188,6 +206,8 @@ class AgentRuntime:
         if env.seq <= self.last_seq.get(src, -1):
             self._drop("team message out of order")
         self.last_seq[src] = env.seq
+        if self.relay and isinstance(msg, Likelihood) and env.raw is not None:
+            self.copies[env.raw] = (msg.step, env)   # a relayed copy of it needs no check
         self._admit(env)
 
     def _admit(self, env) -> None:
@@ -201,7 +221,8 @@ class AgentRuntime:
         lost, far, cut = link.lost, link.out_of_range, link.cut_count
         at = link.admit(env.time, env.size, env.pos, mine)
         if at is not None:
-            heapq.heappush(self.held, (at, src, env.seq, env.msg))
+            heapq.heappush(self.held, (at, src, env.seq, -1, next(self._arrivals), env.msg,
+                                       -1, env.raw))
             self.admissions.append((env.time, env.size, "ok", at - env.time))
             kind = "ok"
         else:
@@ -213,6 +234,118 @@ class AgentRuntime:
             self.message_observer({"src": src, "dst": self.id, "msg": env.msg.KIND,
                                    "sent": env.time, "delivered": at, "outcome": kind,
                                    "from": env.pos, "to": mine})
+
+    # --- relaying (comms.relay) ------------------------------------------------------------
+    #
+    # Deterministic by construction: at the end of step k (once the step's likelihoods are
+    # delivered, before it fuses them) every agent sends one Relayed message, empty or not,
+    # holding each teammate likelihood its core took since its last one (the exact signed
+    # bytes, with the simulated time it took it), and then waits, like for the likelihoods,
+    # until every teammate's Relayed of step k is here. A copy goes through the link from
+    # the relay with its own send time and size, and is delivered no earlier than this wait
+    # (the gate), so what a copy does never depends on when its bytes physically came.
+
+    def _on_relayed(self, env) -> None:
+        """A teammate's relayed copies of step k: checked like any team message, noted as
+        sent, then each copy through the link from the relay (the relay's and this agent's
+        positions at step k) and, if the link delivers it, the author's own signature and
+        message checked (once per distinct bytes) before it is queued."""
+        msg, src = env.msg, env.src
+        if not self.relay:
+            self.ep.rejected += 1
+            return self._drop("relayed copies while comms.relay is off")
+        if not isinstance(src, int) or src not in self.links or msg.agent != src:
+            self.ep.rejected += 1
+            return self._drop("team message from a non-agent or a forged agent id")
+        if self.outages.down(src, msg.step) or msg.step < self.start_step:
+            return self._drop("team message of a down agent's step or before the restart")
+        if (msg.step, src) in self.relays_sent:
+            self.ep.rejected += 1
+            return self._drop("a second relay message of a step")
+        self.relays_sent.add((msg.step, src))
+        here = self.pose_at.get(msg.step, self.pose)
+        mine = None if here is None else (float(here[0]), float(here[1]))
+        link = self.links[src]
+        filed = (msg.step + 1) * self.dt      # a step's record counts the batches before it
+        for t, data in msg.copies:
+            lost, far, cut = link.lost, link.out_of_range, link.cut_count
+            at = link.admit(t, len(data), env.pos, mine)
+            if at is None:
+                kind = ("lost" if link.lost > lost else "out_of_range"
+                        if link.out_of_range > far else "cut" if link.cut_count > cut
+                        else "dropped")
+                self.admissions.append((filed, len(data), kind, 0.0))
+                continue
+            self.admissions.append((filed, len(data), "ok", at - t))
+            inner = self._relayed_copy(data, msg.step)
+            if inner is None:
+                continue
+            heapq.heappush(self.held, (at, inner.src, inner.seq, src, next(self._arrivals),
+                                       inner.msg, msg.step, data))
+            if self.message_observer is not None:
+                self.message_observer({"src": src, "dst": self.id, "msg": "relayed",
+                                       "author": inner.src, "sent": t, "delivered": at,
+                                       "outcome": "ok", "from": env.pos, "to": mine})
+
+    def _relayed_copy(self, data: bytes, step: int):
+        """The author's envelope of a relayed copy if it is a teammate's signed likelihood
+        this agent may take, else None (a forgery or a malformed copy rejected and counted)."""
+        hit = self.copies.get(data)
+        if hit is None:
+            try:
+                env = decode(data, self.ep.key, self.ep.run)
+            except MessageError as exc:
+                env = f"relayed copy: {exc}"
+            else:
+                m = env.msg
+                if not (isinstance(m, Likelihood) and isinstance(env.src, int)
+                        and env.src == m.agent and 0 <= env.src < self.m):
+                    env = "relayed copy that is not a teammate's likelihood"
+            hit = self.copies[data] = (step, env)
+        env = hit[1]
+        if isinstance(env, str):
+            self.ep.rejected += 1
+            self._drop(env)
+            return None
+        if (env.src == self.id or self.outages.down(env.src, env.msg.step)
+                or env.msg.step < self.start_step):
+            self._drop("relayed copy of this agent's own, a down agent's or an earlier life's")
+            return None
+        return env
+
+    def _take(self, src: int, seq: int, raw: bytes | None, msg, at: float) -> bool:
+        """Relaying: is this likelihood the first copy of its bytes delivered here? (Then it
+        is kept to be forwarded, once.) Copies are delivered in order of delivery time, so
+        which copy counts is a function of simulated times alone."""
+        key = (src, seq, hash(raw))
+        if key in self.taken or src == self.id:
+            self.relay_stats["relay_duplicates"] += 1
+            return False
+        self.taken[key] = msg.step
+        if raw is not None:
+            self.to_forward.append((at, src, seq, raw, msg.step))
+        return True
+
+    def _relay(self, k: int) -> None:
+        """The end of step k, relaying: send this step's Relayed (what the core took since the
+        last one and has not forwarded, oldest first; not what is too old for anyone's next
+        fusion), wait for every teammate's, and hand the core what is due by then."""
+        t_end = (k + 1) * self.dt
+        oldest = k - self.relay_window
+        copies = sorted(c for c in self.to_forward if c[4] >= oldest)
+        self.to_forward.clear()
+        self._send("team", Relayed(step=k, agent=self.id,
+                                   copies=tuple((t, raw) for t, _, _, raw, _ in copies)), t_end)
+        self.relay_stats["relayed"] += len(copies)
+        down = self.outages.down
+        self._wait(lambda: all((k, a) in self.relays_sent or down(a, k) for a in self.links),
+                   f"the relays of step {k}")
+        self.relay_open = k
+        self._deliver_until(t_end, before=(k + 1, 0))
+        forget = oldest - 2          # nothing this old is forwarded or fused any more
+        self.taken = {key: s for key, s in self.taken.items() if s >= forget}
+        self.copies = {raw: hit for raw, hit in self.copies.items() if hit[0] >= forget}
+        self.relays_sent = {(s, a) for s, a in self.relays_sent if s >= k - 1}
 
     def _on_observation(self, env) -> None:
         if env.msg.agent == self.id and env.src == "world":
@@ -269,7 +402,8 @@ class AgentRuntime:
 
     #: the handler of each message kind an agent takes
     _HANDLERS: ClassVar[dict[type, Callable]] = {
-        Plan: _on_team, Likelihood: _on_team, Observation: _on_observation, Start: _on_start,
+        Plan: _on_team, Likelihood: _on_team, Relayed: _on_relayed,
+        Observation: _on_observation, Start: _on_start,
         Rejoin: _on_rejoin, Down: _on_down, BeliefRequest: _on_belief_request,
         BeliefState: _on_belief_state, Shutdown: _on_shutdown}
 
@@ -311,6 +445,8 @@ class AgentRuntime:
                  "delay_mean": round(sum(a[3] for a in ok) / len(ok), 9) if ok else 0.0}
         if self.has_cut:       # only where the scenario cuts a link: other logs stay as they were
             stats["cut"] = sum(a[2] == "cut" for a in sent)
+        if self.relay:         # likewise, only where the scenario relays
+            stats.update(self.relay_stats)
         return stats
 
     def _deliver_until(self, t: float, before: tuple[int, int] | None = None) -> None:
@@ -322,12 +458,17 @@ class AgentRuntime:
         later = []
         while self.held and self.held[0][0] <= t + 1e-9:
             item = heapq.heappop(self.held)
-            msg = item[3]
-            if (before is not None and isinstance(msg, Plan)
-                    and (msg.step, msg.round) >= before):
-                later.append(item)
+            at, src, seq, via, _, msg, gate, raw = item
+            if ((before is not None and isinstance(msg, Plan)
+                    and (msg.step, msg.round) >= before) or gate > self.relay_open):
+                later.append(item)     # (a relayed copy: not before its batch's wait)
                 continue
+            if self.relay and isinstance(msg, Likelihood):
+                if not self._take(src, seq, raw, msg, at):
+                    continue
+                self.relay_stats["relayed_in"] += via >= 0
             self.stats["delivered"] += 1
+            self.delivered_by_kind[msg.KIND] += 1
             self.core.receive(msg)
         for item in later:
             heapq.heappush(self.held, item)
@@ -460,6 +601,8 @@ class AgentRuntime:
         self._wait(lambda: all((k, a) in self.liks_sent or down(a, k) for a in self.links),
                    f"the likelihoods of step {k}")
         self._deliver_until(t0 + dt, before=(k + 1, 0))
+        if self.relay:
+            self._relay(k)
         rec = core.finish_step(k)
         rec["comms"] = self._comms_stats(t0 + dt)
         if k == self.start_step and k > 0:
@@ -473,6 +616,7 @@ class AgentRuntime:
         timing["step_wall_s"] = time.perf_counter() - wall0
         timing["ahead_s"] = self.ahead_s
         timing["rejected"] = self.ep.rejected
+        timing["delivered_by_kind"] = dict(self.delivered_by_kind)
         self._send("world", StepRecord(step=k, agent=self.id, record=rec, timing=timing),
                    t0 + dt, count=False)
         self.pose = np.asarray(obs.next_pose, dtype=float)

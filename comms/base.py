@@ -121,6 +121,7 @@ class Endpoint(ABC):
                 self.reasons["a message already taken (duplicate or replay)"] += 1
                 continue
             self.received += 1
+            env.__dict__["raw"] = data if type(data) is bytes else bytes(data)   # (frozen)
             return env
 
     def _first(self, src, seq: int, digest: int) -> bool:

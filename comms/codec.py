@@ -66,6 +66,8 @@ class Envelope:
     time: float            # simulated send time [s]
     pos: tuple | None      # sender's (x, y) at sending [m]
     size: int              # bytes on the wire
+    raw: bytes | None = None   # the wire bytes themselves (set by Endpoint.recv: a relay
+    #                            forwards them as they are, comms.messages.Relayed)
 
 
 def new_run() -> tuple[str, bytes]:

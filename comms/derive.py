@@ -38,6 +38,7 @@ from comms.schema import (
     Array,
     Bool,
     Choice,
+    Copies,
     Float,
     Ids,
     Int,
@@ -177,7 +178,7 @@ def writer(kind: Kind, env: dict):
         else:
             if isinstance(f, Float) and f.nil_nan:
                 conv = f"_z({attr})"
-            elif isinstance(f, Ids) or (isinstance(f, Int) and f.coerce):
+            elif isinstance(f, Ids | Copies) or (isinstance(f, Int) and f.coerce):
                 conv = f"_wire{i}({attr})"
             else:
                 conv = attr

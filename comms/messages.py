@@ -18,8 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["SCHEMA_VERSION", "BeliefRequest", "BeliefState", "Control", "Down", "Hello",
-           "Likelihood", "Observation", "Plan", "Rejoin", "SensorSpec", "Shutdown", "Start",
-           "StepRecord"]
+           "Likelihood", "Observation", "Plan", "Rejoin", "Relayed", "SensorSpec", "Shutdown",
+           "Start", "StepRecord"]
 
 SCHEMA_VERSION = 1
 
@@ -77,6 +77,25 @@ class Likelihood:
     coordinate: tuple[int, ...] | None = None
 
     KIND = "likelihood"
+
+
+@dataclass(frozen=True, eq=False)
+class Relayed:
+    """Agent r -> team (``comms.relay``): the teammates' likelihoods r forwards at the end of
+    step k, each as the exact signed wire bytes its author sent (so a receiver checks the
+    author's own signature, and nobody can relay what a teammate did not say).
+
+    copies: ((t, data), ...), t the simulated time [s] r received the copy (the relayed
+    copy's send time: it goes through the link from r from then on), data the original
+    message's bytes. Sent every step while relaying is on, empty or not: it is also the
+    mark that r's relays of step k are all out (agents/runtime.py).
+    """
+
+    step: int
+    agent: int
+    copies: tuple[tuple[float, bytes], ...]
+
+    KIND = "relayed"
 
 
 @dataclass(frozen=True, eq=False)

@@ -19,7 +19,10 @@ Field types (``name`` the key on the wire, ``attr`` the message attribute, defau
   heading, ``probabilities`` a non-empty array of values >= 0;
 - :class:`Ids` a list of agent ids (distinct, or not), ``optional``: None is left off the
   wire and an absent key (or nil) decodes to None;
-- :class:`Nested` a frozen record of its own fields (the SensorSpec), as a map.
+- :class:`Nested` a frozen record of its own fields (the SensorSpec), as a map;
+- :class:`Copies` relayed messages: a list of ``[t, bytes]`` pairs, t a finite simulated
+  time >= 0 [s], bytes a message's signed wire form (checked by the receiver, not here), at
+  most :data:`MAX_COPY_BYTES` each.
 
 A :class:`Kind` is a message class with its fields in wire order; ``first`` lists the fields
 decode checks before the others (the first fault named is the first in that order), and
@@ -46,6 +49,7 @@ from comms.messages import (
     Observation,
     Plan,
     Rejoin,
+    Relayed,
     SensorSpec,
     Shutdown,
     Start,
@@ -53,13 +57,15 @@ from comms.messages import (
 )
 from world.catalogue import SENSOR_KINDS
 
-__all__ = ["HORIZON", "KINDS", "MAX_AGENTS", "MAX_HORIZON", "MAX_INT", "SENSOR", "Array",
-           "Bool", "Choice", "Field", "Float", "Ids", "Int", "Kind", "Map", "MessageError",
-           "Nested", "Str", "array_map"]
+__all__ = ["HORIZON", "KINDS", "MAX_AGENTS", "MAX_COPIES", "MAX_HORIZON", "MAX_INT", "SENSOR",
+           "Array", "Bool", "Choice", "Copies", "Field", "Float", "Ids", "Int", "Kind", "Map",
+           "MessageError", "Nested", "Str", "array_map"]
 
 MAX_INT = 2**62        # bound of steps and sequence numbers (Int's default)
 MAX_HORIZON = 64       # the longest plan, T steps
 MAX_AGENTS = 4096      # agent ids are 0 .. MAX_AGENTS - 1
+MAX_COPIES = 65536     # relayed copies in one message
+MAX_COPY_BYTES = 4096  # the size of one relayed copy (a likelihood is about 300 bytes)
 HORIZON = "T"          # an array axis of the plan's length
 
 
@@ -269,6 +275,31 @@ class Nested(Field):
         return self.kind.check(s)
 
 
+class Copies(Field):
+    """Relayed copies: a list of ``[t, bytes]`` (t >= 0 finite [s]), decoded as a tuple of
+    (float, bytes) pairs."""
+
+    def wire(self, v):
+        return [[float(t), bytes(b)] for t, b in v]
+
+    def check(self, b, ctx):
+        v = b.get(self.name)
+        need(isinstance(v, list) and len(v) <= MAX_COPIES,
+             f"{self.name}: must be a list of at most {MAX_COPIES} [time, bytes] pairs")
+        out = []
+        for i, c in enumerate(v):
+            need(isinstance(c, list) and len(c) == 2 and isinstance(c[0], int | float)
+                 and not isinstance(c[0], bool) and isinstance(c[1], bytes),
+                 f"{self.name}[{i}]: must be a [time, bytes] pair")
+            t = float(c[0])
+            need(math.isfinite(t) and t >= 0.0, f"{self.name}[{i}]: time {c[0]!r} must be "
+                 f"finite, >= 0")
+            need(0 < len(c[1]) <= MAX_COPY_BYTES, f"{self.name}[{i}]: {len(c[1])} bytes, "
+                 f"need 1 .. {MAX_COPY_BYTES}")
+            out.append((t, c[1]))
+        return tuple(out)
+
+
 @dataclass(frozen=True)
 class Kind:
     """A message class and its body fields in wire order (see the module docstring)."""
@@ -349,4 +380,5 @@ KINDS = (
     Kind(BeliefState, (_STEP, _AGENT, Array("belief", (None, None), probabilities=True)),
          first=("belief",)),
     Kind(Down, (_STEP, _AGENT)),
+    Kind(Relayed, (_STEP, _AGENT, Copies("copies"))),
 )

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
@@ -75,6 +76,8 @@ class WorldRuntime:
         self.controls: dict[tuple[int, int], float] = {}
         self.records: dict[tuple[int, int], StepRecord] = {}
         self.records_out: list[dict] = []
+        self._delivered_bank: Counter = Counter()      # see delivered_by_kind
+        self._delivered_last: dict[int, dict] = {}
         self.previous = {j: 0.0 for j in range(self.m)}
         self.missing_controls = 0
         self.started: Start | None = None
@@ -243,6 +246,7 @@ class WorldRuntime:
                     raise WorldAborted(f"no step record of step {k} from agents {late} within "
                                        f"{self.wait_timeout:.0f} s")
                 recs = [self.records.pop((k, j)) for j in live(k)]
+                self._count_deliveries(recs)
                 down = [j for j in range(m) if j not in live(k)]
                 for r in recs:
                     self.last_plan[r.agent] = (k, r.record.get("plan"))
@@ -283,6 +287,24 @@ class WorldRuntime:
                 steps_f.close()
                 timings_f.close()
         return self.records_out
+
+    def _count_deliveries(self, recs: list) -> None:
+        """Keep each agent's latest count of the team messages delivered to it, by kind (its
+        step record's timing part: that count is not in the log); a restarted agent counts
+        from zero again, so its earlier life's last count is banked."""
+        for r in recs:
+            counts = r.timing.get("delivered_by_kind", {})
+            if r.record.get("rejoined") and r.agent in self._delivered_last:
+                self._delivered_bank.update(self._delivered_last[r.agent])
+            self._delivered_last[r.agent] = counts
+
+    def delivered_by_kind(self) -> dict[str, int]:
+        """Team messages delivered agent-to-agent over the run so far, by kind (relayed
+        copies counted), summed over the agents and their lives (``summary.json``)."""
+        total = Counter(self._delivered_bank)
+        for counts in self._delivered_last.values():
+            total.update(counts)
+        return {kind: int(total[kind]) for kind in sorted(total)}
 
     def _rejoin(self, j: int, k: int) -> None:
         """Agent j is back at step k: wait for its restarted process's hello, then tell the

@@ -427,6 +427,10 @@ class CommsParams(_Section):
                            "0 = unlimited", lo=0.0)
     oosm_window: int = _f(10, "steps", "late likelihoods up to this many steps old are fused "
                           "by re-filtering; older ones are dropped", lo=0, hi=1000)
+    relay: bool = _f(False, "", "with a comm_range: every agent forwards each teammate's "
+                     "likelihood it gets, once, to the agents in its range, so that far "
+                     "teammates' likelihoods arrive (late, over several hops; fused within "
+                     "oosm_window)")
     transport: str = _f("zenoh", "", "how agents talk in `searchtrack run`",
                         choices=("zenoh", "memory"))
     control_deadline: float = _f(120.0, "s", "wall-clock wait for an agent's control; a "
@@ -439,6 +443,13 @@ class CommsParams(_Section):
                                "token is gone while its process may live on (another host, "
                                "a cut link), before it is declared down; a process found dead "
                                "on this host is declared down at once", lo=0.0, lo_open=True)
+
+    def _check(self) -> None:
+        if self.relay and self.comm_range <= 0:
+            raise ConfigError(f"comms.relay = true with comms.comm_range = {self.comm_range!r}: "
+                              f"relaying carries likelihoods past the communication range, and "
+                              f"0 means every agent hears every other; set comms.comm_range > 0 "
+                              f"[m], or leave comms.relay false")
 
 
 @dataclass(frozen=True)

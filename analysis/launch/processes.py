@@ -60,6 +60,7 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
         origin = run_start()
         summary["startup_s"] = rt.start_time - (origin if origin is not None else t_mono)
         summary["loop_s"] = rt.loop_s
+        summary["delivered_by_kind"] = rt.delivered_by_kind()
         summary["crashes"] = rt.crashes
         summary.update({"transport": "zenoh",
                         "agent_pids": [rt.pids[j] for j in sorted(rt.pids)],

@@ -135,6 +135,7 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     summary = summarize(scenario, lines, time.perf_counter() - t_start)
     summary["startup_s"] = world_rt.start_time - t_mono
     summary["loop_s"] = world_rt.loop_s
+    summary["delivered_by_kind"] = world_rt.delivered_by_kind()
     summary["restarts"] = restarts
     summary.update({"transport": "memory", "agent_pids": [],
                     "rejected": world_rt.ep.rejected + sum(rt.ep.rejected for rt in runtimes)})

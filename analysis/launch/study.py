@@ -145,7 +145,7 @@ class Study:
 # ((section, field) -> is it neutral; field None: the whole section)
 # (fields first, then whole sections)
 _ADDED = {("planner", "outside_cost"): lambda v: v == 0.0,
-          ("comms", "partition_wait"): lambda v: v == 60.0,
+          ("comms", "partition_wait"): lambda v: v == 60.0, ("comms", "relay"): lambda v: not v,
           ("comms", "auth"): lambda v: v == "hmac",
           ("faults", "cut_a"): lambda v: v == -1, ("faults", "cut_b"): lambda v: v == -1,
           ("faults", "cut_at"): lambda v: v == 1, ("faults", "cut_steps"): lambda v: v == 10,
