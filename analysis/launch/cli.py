@@ -10,6 +10,7 @@ Subcommands:
   bench filter [--json FILE]   speed of the grid filter step
   bench planner [--json FILE]  time per plan decision by horizon, speed-up, memory
   bench comms | run | study    comms layer vs raw Zenoh; whole runs; study throughput
+  bench relay                  belief divergence under a comm range, relaying off and on
   study FILE / report DIR      many runs over factors, in parallel; their REPORT.md
   replay RUN / bound-check RUN animate a run; check the coupling bound step by step
   config [--scenario FILE]     print the fully resolved scenario as TOML
@@ -351,6 +352,10 @@ _BENCHES = {
     "study": ("bench_study", "format_study_table",
               lambda a: {"study_file": a.study, "runs": a.runs, "workers": tuple(a.workers),
                          "transports": tuple(a.transports)}),
+    "relay": ("bench_relay", "format_relay_table",
+              lambda a: {"agents": a.agents, "size": a.size, "cell": a.cell,
+                         "comm_range": a.comm_range, "steps": a.steps, "seed": a.seed,
+                         "formation": a.formation}),
 }
 
 
@@ -689,6 +694,17 @@ def _add_bench(sub) -> None:
                         default=["memory", "zenoh"])
     bstudy.add_argument("--json", type=Path, help="also write the result as JSON here")
     bstudy.set_defaults(func=_cmd_bench)
+    brelay = bsub.add_parser("relay", help="the largest KL divergence between two agents' "
+                             "beliefs per step under a comm range, relaying off and on")
+    brelay.add_argument("--agents", type=_positive_int, default=8)
+    brelay.add_argument("--size", type=float, default=2800.0, help="area side [m]")
+    brelay.add_argument("--cell", type=float, default=10.0, help="grid cell [m]")
+    brelay.add_argument("--comm-range", type=float, default=800.0, help="[m], > 0")
+    brelay.add_argument("--steps", type=_positive_int, default=120)
+    brelay.add_argument("--seed", type=int, default=0)
+    brelay.add_argument("--formation", choices=("grid", "line"), default="grid")
+    brelay.add_argument("--json", type=Path, help="also write the result as JSON here")
+    brelay.set_defaults(func=_cmd_bench)
 
 
 def _add_keys_and_config(sub) -> None:
