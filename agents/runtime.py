@@ -15,6 +15,27 @@ To keep that deterministic the loop waits, by the wall clock, until every messag
 each round it plans and its likelihood each step, whatever the link then does with them), and
 the round bookkeeping of full cooperation (the plans' ``moved`` flags) is read from every
 sent plan, lost or not: the step clock is the simulator's, not a limited link's.
+
+Relaying (``comms.relay``, with a ``comms.comm_range``) keeps that property. The relay
+decision is made at a defined simulated time, ``(k + 1) dt``, once the step's likelihoods are
+delivered and before they are fused: every agent then sends one :class:`Relayed` message,
+empty or not, holding the exact signed bytes of every teammate likelihood its core took since
+its previous one (each once: a copy is kept for forwarding only if it is the first of its
+bytes delivered here), each with the simulated time it took it, and then waits, as for the
+likelihoods, until every teammate's Relayed of step k has physically arrived. So a receiver
+knows every relayed copy that will ever be sent to it with a time up to ``(k + 1) dt``
+before it fuses step k. Each copy goes through the link from the relay (``Link.admit``: its
+send time the time the relay took it, its size, the relay's and the receiver's positions at
+step k), so every hop pays latency and bandwidth; the author's signature is checked
+(``decode`` of the copy, once per distinct bytes: a forged copy is rejected and counted);
+and a copy is delivered no earlier than its batch's wait (its *gate*), then in delivery-time
+order like any message. Duplicates (the same author, sequence number and bytes, however they
+came) are dropped at delivery, the earliest copy kept: which one is a function of simulated
+times alone. A copy that arrives after its step's fusion is fused late, within
+``comms.oosm_window`` (older ones are not forwarded, and counted too old on arrival). With
+ideal links a likelihood crosses two hops (author -> relay -> receiver) in its own step and
+one more hop a step after that: what the relay took in the end-of-step delivery after its
+Relayed had gone goes out in its next one.
 """
 
 from __future__ import annotations

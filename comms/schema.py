@@ -29,7 +29,9 @@ decode checks before the others (the first fault named is the first in that orde
 ``fast`` the fast decode path the kind takes: "bytes" for the kinds sent every step (a match
 of the bytes saves a quarter to a third of a decode over unpacking and checking the map),
 "map" for the bookkeeping kinds (unpacked and checked at 40 % or less of the checked path's
-cost), None for the rare kinds of a restart (the checked path alone).
+cost), None for the rare kinds of a restart and for the relayed copies (the checked path
+alone: a Relayed is one message per agent and step, its copies' own checks are the
+receiver's).
 """
 
 from __future__ import annotations
