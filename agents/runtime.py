@@ -130,6 +130,9 @@ class AgentRuntime:
         self.to_forward: list[tuple[float, int, int, bytes, int]] = []  # (t, src, seq, raw, step)
         self.taken: dict[tuple[int, int, int], int] = {}   # (src, seq, hash) -> its step
         self.copies: dict[bytes, tuple[int, object]] = {}  # raw -> (step, Envelope | reason)
+        self.relay_tallies: list[tuple[int, int, dict]] = []   # (step, relay, link outcomes)
+        self.relay_counted = dict.fromkeys(("team_msgs", "team_bytes", "lost", "out_of_range",
+                                            "cut", "ok"), 0) | {"delay": 0.0}
         # link outcomes, filed by the simulated send time of the message: a step's record
         # counts what was sent before its end, however early a later message got here
         self.admissions: list[tuple[float, int, str, float]] = []
@@ -254,7 +257,7 @@ class AgentRuntime:
         if self.message_observer is not None:
             self.message_observer({"src": src, "dst": self.id, "msg": env.msg.KIND,
                                    "sent": env.time, "delivered": at, "outcome": kind,
-                                   "from": env.pos, "to": mine})
+                                   "from": env.pos, "to": mine, "message": env.msg})
 
     # --- relaying (comms.relay) ------------------------------------------------------------
     #
@@ -287,17 +290,23 @@ class AgentRuntime:
         here = self.pose_at.get(msg.step, self.pose)
         mine = None if here is None else (float(here[0]), float(here[1]))
         link = self.links[src]
-        filed = (msg.step + 1) * self.dt      # a step's record counts the batches before it
+        # the copies' link outcomes, one tally per batch: step k + 1's record counts the
+        # batches of steps up to k (all here by then), in (step, relay) order
+        tally = dict.fromkeys(("team_msgs", "team_bytes", "lost", "out_of_range", "cut",
+                               "ok"), 0) | {"delay": 0.0}
+        self.relay_tallies.append((msg.step, src, tally))
         for t, data in msg.copies:
             lost, far, cut = link.lost, link.out_of_range, link.cut_count
             at = link.admit(t, len(data), env.pos, mine)
+            tally["team_msgs"] += 1
+            tally["team_bytes"] += len(data)
             if at is None:
-                kind = ("lost" if link.lost > lost else "out_of_range"
-                        if link.out_of_range > far else "cut" if link.cut_count > cut
-                        else "dropped")
-                self.admissions.append((filed, len(data), kind, 0.0))
+                tally["lost"] += link.lost > lost
+                tally["out_of_range"] += link.out_of_range > far
+                tally["cut"] += link.cut_count > cut
                 continue
-            self.admissions.append((filed, len(data), "ok", at - t))
+            tally["ok"] += 1
+            tally["delay"] += at - t
             inner = self._relayed_copy(data, msg.step)
             if inner is None:
                 continue
@@ -468,7 +477,27 @@ class AgentRuntime:
             stats["cut"] = sum(a[2] == "cut" for a in sent)
         if self.relay:         # likewise, only where the scenario relays
             stats.update(self.relay_stats)
+            self._count_relays(until)
+            tot = self.relay_counted
+            for key in ("team_msgs", "team_bytes", "lost", "out_of_range"):
+                stats[key] += tot[key]
+            if self.has_cut:
+                stats["cut"] += tot["cut"]
+            n_ok = len(ok) + tot["ok"]
+            stats["delay_mean"] = (round((sum(a[3] for a in ok) + tot["delay"]) / n_ok, 9)
+                                   if n_ok else 0.0)
         return stats
+
+    def _count_relays(self, until: float) -> None:
+        """Add the tallies of the batches decided before ``until`` to the running totals, in
+        (step, relay) order (a batch of step s is decided at (s + 1) dt)."""
+        due = sorted((s, a, i) for i, (s, a, _) in enumerate(self.relay_tallies)
+                     if (s + 1) * self.dt < until - 1e-9)
+        for _, _, i in due:
+            for key, v in self.relay_tallies[i][2].items():
+                self.relay_counted[key] += v
+        done = {i for _, _, i in due}
+        self.relay_tallies = [x for i, x in enumerate(self.relay_tallies) if i not in done]
 
     def _deliver_until(self, t: float, before: tuple[int, int] | None = None) -> None:
         """Hand the core every held message due by simulated time ``t``; with ``before`` =

@@ -15,6 +15,14 @@ on the grid's cells c, each belief first mixed with the uniform distribution,
 same belief. :func:`max_pairwise_kl` is the measure; :func:`belief_divergence` re-runs a
 scenario in one process and takes it at every step (``run_team``'s ``belief_observer``);
 :func:`relay_comparison` does so with relaying off and on.
+
+The pairwise divergence can grow when an agent learns more: two agents sharing nothing stay
+near the prior and near each other, while a cluster that shares its likelihoods sharpens
+away from an isolated teammate. So the same run also measures each agent against the *team
+belief* P_T, the belief of one filter fusing every likelihood any agent sent, each in its own
+step (what every agent would hold over ideal links): at each step the mean over the agents
+of KL(P_T || P_a), what an agent's belief misses of what the team knows (0 when it has fused
+all of it).
 """
 
 from __future__ import annotations
@@ -26,8 +34,13 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.filter import GridFilter, filter_motion
+from agents.fusion import MessageMeasurements
+from agents.grid import Grid
 from analysis.launch.run import run_team
+from comms.messages import Likelihood
 from world.scenario import ConfigError, Scenario, with_overrides
+from world.target import initial_belief
 
 __all__ = ["EPS", "DivergenceObserver", "belief_divergence", "format_relay_table",
            "max_pairwise_kl", "pairwise_kl", "relay_comparison"]
@@ -66,51 +79,91 @@ def _measures(beliefs: Sequence[NDArray]) -> tuple[float, float]:
 
 
 class DivergenceObserver:
-    """A ``belief_observer(agent, step, posterior)`` for ``run_team``: keeps each step's
-    beliefs until the whole team's are in, then only D_k and the mean over the pairs
-    (thread-safe: every agent's thread calls it)."""
+    """A ``belief_observer(agent, step, posterior)`` for ``run_team`` (and, as
+    :meth:`message`, its ``message_observer``): keeps each step's beliefs until the whole
+    team's are in, then only D_k, the mean over the pairs and the mean KL from the team
+    belief (module docstring; thread-safe: every agent's thread calls it). Without
+    ``scenario`` there is no team belief."""
 
-    def __init__(self, agents: int) -> None:
+    def __init__(self, agents: int, scenario: Scenario | None = None) -> None:
         self.agents = agents
         self._lock = threading.Lock()
         self._beliefs: dict[int, dict[int, NDArray]] = {}
-        self.by_step: dict[int, tuple[float, float]] = {}
+        self._liks: dict[int, dict[int, Likelihood]] = {}
+        self.by_step: dict[int, tuple[float, float, float]] = {}
+        self._team = None
+        if scenario is not None:
+            grid = Grid.from_params(scenario.grid)
+            self._team = GridFilter(grid, filter_motion(scenario),
+                                    initial_belief(scenario.target, grid.xs, grid.ys))
+            self._measure = MessageMeasurements()
+        self._next = 0             # the team belief's next step
 
     def __call__(self, agent: int, step: int, posterior: NDArray) -> None:
         with self._lock:
-            held = self._beliefs.setdefault(step, {})
-            held[agent] = np.array(posterior, dtype=float)
-            if len(held) == self.agents:
-                self.by_step[step] = _measures([held[a] for a in sorted(held)])
-                del self._beliefs[step]
+            self._beliefs.setdefault(step, {})[agent] = np.array(posterior, dtype=float)
+            self._advance()
 
-    def finish(self) -> tuple[list[float], list[float]]:
-        """(D_k, the mean pairwise KL) for every step, in order (a step some agent was down
-        in: over those up)."""
+    def message(self, record: dict) -> None:
+        """A team message a link admitted or dropped: every likelihood sent passes here."""
+        msg = record.get("message")
+        if isinstance(msg, Likelihood):
+            with self._lock:
+                self._liks.setdefault(msg.step, {})[msg.agent] = msg
+                self._advance()
+
+    def _advance(self) -> None:
+        """Measure every step whose beliefs (and, with a team belief, likelihoods) are in."""
+        while len(self._beliefs.get(self._next, ())) == self.agents:
+            k = self._next
+            liks = self._liks.get(k, {})
+            if self._team is not None and len(liks) < self.agents:
+                return
+            held = self._beliefs.pop(k)
+            beliefs = [held[a] for a in sorted(held)]
+            team = math.nan
+            if self._team is not None:
+                self._team.fuse([self._measure(liks[a]) for a in sorted(liks)])
+                p_t = self._team.belief
+                team = float(np.mean([pairwise_kl([p_t, b])[0, 1] for b in beliefs]))
+                self._team.predict()
+                self._liks.pop(k)
+            self.by_step[k] = (*_measures(beliefs), team)
+            self._next += 1
+
+    def finish(self) -> tuple[list[float], list[float], list[float]]:
+        """(D_k, the mean pairwise KL, the mean KL from the team belief) for every step, in
+        order (a step some agent was down in: the pairs of those up, no team belief)."""
         with self._lock:
             for step, held in self._beliefs.items():
-                self.by_step[step] = _measures([held[a] for a in sorted(held)])
+                self.by_step[step] = (*_measures([held[a] for a in sorted(held)]), math.nan)
             self._beliefs.clear()
             steps = sorted(self.by_step)
-            return [self.by_step[k][0] for k in steps], [self.by_step[k][1] for k in steps]
+            return tuple([self.by_step[k][i] for k in steps] for i in range(3))
 
 
 def belief_divergence(scenario: Scenario, wait_timeout: float = 600.0) -> dict:
     """Run ``scenario`` in one process and measure D_k at every step: ``{"max_kl": [D_0,
-    ...] [nats], "pair_kl": [the mean over the pairs, per step], "mean_kl" (of D_k over the
+    ...] [nats], "pair_kl": [the mean over the pairs, per step], "team_kl": [the mean over
+    the agents of KL(P_T || P_a), per step], "mean_team_kl", "final_team_kl",
+    "mean_kl" (of D_k over the
     steps), "mean_kl_searching" (over the steps before the first detection, or all),
     "first_detection_step", "mean_pair_kl", "final_kl", "peak_kl", "fused_share" (the share of the
     teammates' likelihoods an agent fused, in time or late), "late_fused", "too_old",
     "delivered_by_kind", "messages_sent", "bytes_sent", "wall_s"}``."""
-    observer = DivergenceObserver(scenario.team.agents)
+    observer = DivergenceObserver(scenario.team.agents, scenario)
     lines: list[dict] = []
     summary = run_team(scenario, progress=lines.append, belief_observer=observer,
-                       wait_timeout=wait_timeout, plot=False)
-    d, pairs = observer.finish()
+                       message_observer=observer.message, wait_timeout=wait_timeout,
+                       plot=False)
+    d, pairs, team = observer.finish()
     last = {a["agent"]: a for line in lines for a in line["agents"]}
     m, k = scenario.team.agents, len(lines)
-    return {"max_kl": d, "pair_kl": pairs, "mean_kl": float(np.mean(d)) if d else math.nan,
+    return {"max_kl": d, "pair_kl": pairs, "team_kl": team,
+            "mean_kl": float(np.mean(d)) if d else math.nan,
             "mean_pair_kl": float(np.mean(pairs)) if pairs else math.nan,
+            "mean_team_kl": float(np.nanmean(team)) if team else math.nan,
+            "final_team_kl": team[-1] if team else math.nan,
             "final_kl": d[-1] if d else math.nan, "peak_kl": max(d, default=math.nan),
             # the teammates' likelihoods fused, of all M (M - 1) K there were
             "fused_share": (sum(len(a["fused"]) - 1 for line in lines for a in line["agents"])
@@ -154,7 +207,7 @@ def format_relay_table(result: dict) -> str:
             f"cells, comm_range {sc['comm_range']:g} m, formation {sc['formation']}, "
             f"{sc['steps']} steps, seed {sc['seed']}, oosm_window {sc['oosm_window']}")
     rows = [("relay", "mean D_k [nats]", "peak D_k", "final D_k", "first det.",
-             "mean D_k before it", "mean pair KL",
+             "mean D_k before it", "mean pair KL", "mean KL(team || agent)", "final",
              "teammates' lik. fused", "late fused", "too old", "likelihoods delivered",
              "messages sent", "kB sent", "wall [s]")]
     for name in ("off", "on"):
@@ -162,7 +215,8 @@ def format_relay_table(result: dict) -> str:
         det = r["first_detection_step"]
         rows.append((name, f"{r['mean_kl']:.3f}", f"{r['peak_kl']:.3f}", f"{r['final_kl']:.3f}",
                      "-" if det is None else str(det), f"{r['mean_kl_searching']:.3f}",
-                     f"{r['mean_pair_kl']:.3f}", f"{100 * r['fused_share']:.1f} %",
+                     f"{r['mean_pair_kl']:.3f}", f"{r['mean_team_kl']:.3f}",
+                     f"{r['final_team_kl']:.3f}", f"{100 * r['fused_share']:.1f} %",
                      str(r["late_fused"]), str(r["too_old"]),
                      str(r["delivered_by_kind"].get("likelihood", 0)),
                      str(r["messages_sent"]), f"{r['bytes_sent'] / 1e3:.1f}",

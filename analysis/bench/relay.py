@@ -22,6 +22,6 @@ def bench_relay(agents: int = 8, size: float = 2800.0, cell: float = 10.0,
         "seed": seed})
     result = relay_comparison(sc)
     for name in ("off", "on"):      # the per-step figures too, for plotting
-        for key in ("max_kl", "pair_kl"):
+        for key in ("max_kl", "pair_kl", "team_kl"):
             result[name][key] = [round(d, 6) for d in result[name][key]]
     return result

@@ -69,7 +69,8 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     ``belief_observer(agent, step, posterior)`` is called with every agent's fused belief of
     every step;
     ``message_observer(record)`` with every team message a link admits or drops (its
-    source, destination, kind, simulated send and delivery times, outcome, positions)."""
+    source, destination, kind, simulated send and delivery times, outcome, positions, the
+    message)."""
     t_start = time.perf_counter()
     t_mono = time.monotonic()
     m = scenario.team.agents

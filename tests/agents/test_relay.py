@@ -102,6 +102,10 @@ def test_relaying_makes_the_beliefs_equal_and_without_it_they_drift_apart():
     off = belief_divergence(_line())
     assert on["max_kl"] == pytest.approx([0.0] * STEPS, abs=1e-9)
     assert all(d > 1e-6 for d in off["max_kl"])
+    # and equal to the team belief (every likelihood fused in its step, in agent order)
+    assert on["team_kl"] == pytest.approx([0.0] * STEPS, abs=1e-9)
+    assert all(d > 1e-6 for d in off["team_kl"])
+    assert on["fused_share"] == 1.0 and off["fused_share"] == pytest.approx(4 / 6)
 
 
 def test_relaying_needs_a_range():
