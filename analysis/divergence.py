@@ -142,12 +142,19 @@ class DivergenceObserver:
             return tuple([self.by_step[k][i] for k in steps] for i in range(3))
 
 
+def _mean_before(values: list[float], step: int | None) -> float:
+    """The mean of ``values`` over the steps before ``step`` (None: all; NaN: none)."""
+    kept = values[:step] if step else values
+    return float(np.nanmean(kept)) if kept else math.nan
+
+
 def belief_divergence(scenario: Scenario, wait_timeout: float = 600.0) -> dict:
     """Run ``scenario`` in one process and measure D_k at every step: ``{"max_kl": [D_0,
     ...] [nats], "pair_kl": [the mean over the pairs, per step], "team_kl": [the mean over
     the agents of KL(P_T || P_a), per step], "mean_team_kl", "final_team_kl",
     "mean_kl" (of D_k over the
-    steps), "mean_kl_searching" (over the steps before the first detection, or all),
+    steps), "mean_kl_searching" and "mean_team_kl_searching" (over the steps before the
+    first detection, or all),
     "first_detection_step", "mean_pair_kl", "final_kl", "peak_kl", "fused_share" (the share of the
     teammates' likelihoods an agent fused, in time or late), "late_fused", "too_old",
     "delivered_by_kind", "messages_sent", "bytes_sent", "wall_s"}``."""
@@ -172,9 +179,8 @@ def belief_divergence(scenario: Scenario, wait_timeout: float = 600.0) -> dict:
             "first_detection_step": summary["first_detection_step"],
             # a detection one agent fused and another not yet is worth up to log(n / eps):
             # the mean of D_k up to the first detection says how far the searching drifted
-            "mean_kl_searching": float(np.mean(d[:summary["first_detection_step"]]
-                                               if summary["first_detection_step"] else d))
-            if d else math.nan,
+            "mean_kl_searching": _mean_before(d, summary["first_detection_step"]),
+            "mean_team_kl_searching": _mean_before(team, summary["first_detection_step"]),
             "late_fused": sum(a.get("late_fused", 0) for a in last.values()),
             "too_old": sum(a.get("too_old", 0) for a in last.values()),
             "delivered_by_kind": summary["delivered_by_kind"],
@@ -207,7 +213,8 @@ def format_relay_table(result: dict) -> str:
             f"cells, comm_range {sc['comm_range']:g} m, formation {sc['formation']}, "
             f"{sc['steps']} steps, seed {sc['seed']}, oosm_window {sc['oosm_window']}")
     rows = [("relay", "mean D_k [nats]", "peak D_k", "final D_k", "first det.",
-             "mean D_k before it", "mean pair KL", "mean KL(team || agent)", "final",
+             "mean D_k before it", "mean pair KL", "mean KL(team || agent)", "before det.",
+             "final",
              "teammates' lik. fused", "late fused", "too old", "likelihoods delivered",
              "messages sent", "kB sent", "wall [s]")]
     for name in ("off", "on"):
@@ -216,6 +223,7 @@ def format_relay_table(result: dict) -> str:
         rows.append((name, f"{r['mean_kl']:.3f}", f"{r['peak_kl']:.3f}", f"{r['final_kl']:.3f}",
                      "-" if det is None else str(det), f"{r['mean_kl_searching']:.3f}",
                      f"{r['mean_pair_kl']:.3f}", f"{r['mean_team_kl']:.3f}",
+                     f"{r['mean_team_kl_searching']:.3f}",
                      f"{r['final_team_kl']:.3f}", f"{100 * r['fused_share']:.1f} %",
                      str(r["late_fused"]), str(r["too_old"]),
                      str(r["delivered_by_kind"].get("likelihood", 0)),
