@@ -375,7 +375,6 @@ class AgentRuntime:
         forget = oldest - 2          # nothing this old is forwarded or fused any more
         self.taken = {key: s for key, s in self.taken.items() if s >= forget}
         self.copies = {raw: hit for raw, hit in self.copies.items() if hit[0] >= forget}
-        self.relays_sent = {(s, a) for s, a in self.relays_sent if s >= k - 1}
 
     def _on_observation(self, env) -> None:
         if env.msg.agent == self.id and env.src == "world":
