@@ -125,6 +125,7 @@ class AgentRuntime:
         self.relay = sc.comms.relay
         self.relay_window = sc.comms.oosm_window
         self.relay_stats = {"relayed": 0, "relayed_in": 0, "relay_duplicates": 0}
+        self.relay_s = 0.0                   # CPU time (this thread's) spent relaying
         self.relays_sent: set[tuple[int, int]] = set()   # (step, relay): its batch is here
         self.relay_open = -1                 # the last step whose batches have all come
         self.to_forward: list[tuple[float, int, int, bytes, int]] = []  # (t, src, seq, raw, step)
@@ -274,6 +275,13 @@ class AgentRuntime:
         sent, then each copy through the link from the relay (the relay's and this agent's
         positions at step k) and, if the link delivers it, the author's own signature and
         message checked (once per distinct bytes) before it is queued."""
+        t0 = time.thread_time()
+        try:
+            self._take_relayed(env)
+        finally:
+            self.relay_s += time.thread_time() - t0
+
+    def _take_relayed(self, env) -> None:
         msg, src = env.msg, env.src
         if not self.relay:
             self.ep.rejected += 1
@@ -295,15 +303,13 @@ class AgentRuntime:
         tally = dict.fromkeys(("team_msgs", "team_bytes", "lost", "out_of_range", "cut",
                                "ok"), 0) | {"delay": 0.0}
         self.relay_tallies.append((msg.step, src, tally))
-        for t, data in msg.copies:
-            lost, far, cut = link.lost, link.out_of_range, link.cut_count
-            at = link.admit(t, len(data), env.pos, mine)
-            tally["team_msgs"] += 1
-            tally["team_bytes"] += len(data)
+        lost, far, cut = link.lost, link.out_of_range, link.cut_count
+        times = link.admit_many([(t, len(data)) for t, data in msg.copies], env.pos, mine)
+        tally.update(team_msgs=len(times), team_bytes=sum(len(d) for _, d in msg.copies),
+                     lost=link.lost - lost, out_of_range=link.out_of_range - far,
+                     cut=link.cut_count - cut)
+        for (t, data), at in zip(msg.copies, times, strict=True):
             if at is None:
-                tally["lost"] += link.lost > lost
-                tally["out_of_range"] += link.out_of_range > far
-                tally["cut"] += link.cut_count > cut
                 continue
             tally["ok"] += 1
             tally["delay"] += at - t
@@ -360,6 +366,7 @@ class AgentRuntime:
         """The end of step k, relaying: send this step's Relayed (what the core took since the
         last one and has not forwarded, oldest first; not what is too old for anyone's next
         fusion), wait for every teammate's, and hand the core what is due by then."""
+        t0 = time.thread_time()
         t_end = (k + 1) * self.dt
         oldest = k - self.relay_window
         copies = sorted(c for c in self.to_forward if c[4] >= oldest)
@@ -368,13 +375,16 @@ class AgentRuntime:
                                    copies=tuple((t, raw) for t, _, _, raw, _ in copies)), t_end)
         self.relay_stats["relayed"] += len(copies)
         down = self.outages.down
+        self.relay_s += time.thread_time() - t0
         self._wait(lambda: all((k, a) in self.relays_sent or down(a, k) for a in self.links),
                    f"the relays of step {k}")
+        t0 = time.thread_time()
         self.relay_open = k
         self._deliver_until(t_end, before=(k + 1, 0))
         forget = oldest - 2          # nothing this old is forwarded or fused any more
         self.taken = {key: s for key, s in self.taken.items() if s >= forget}
         self.copies = {raw: hit for raw, hit in self.copies.items() if hit[0] >= forget}
+        self.relay_s += time.thread_time() - t0
 
     def _on_observation(self, env) -> None:
         if env.msg.agent == self.id and env.src == "world":
@@ -666,6 +676,8 @@ class AgentRuntime:
         timing["ahead_s"] = self.ahead_s
         timing["rejected"] = self.ep.rejected
         timing["delivered_by_kind"] = dict(self.delivered_by_kind)
+        if self.relay:
+            timing["relay_s"], self.relay_s = self.relay_s, 0.0
         self._send("world", StepRecord(step=k, agent=self.id, record=rec, timing=timing),
                    t0 + dt, count=False)
         self.pose = np.asarray(obs.next_pose, dtype=float)

@@ -74,3 +74,33 @@ class Link:
         tx = size / lim.bandwidth if lim.bandwidth > 0 else 0.0
         self.free_at = start + tx
         return start + tx + lim.latency + lim.jitter * u_jitter
+
+    def admit_many(self, sends: list[tuple[float, int]], src_pos, dst_pos) -> list:
+        """:meth:`admit` of each (send time, size) in turn, from one sender position to one
+        receiver position (a relay's batch): the same delivery times, counts and random
+        draws (two uniforms a message, drawn here at once), cheaper when the ends are out
+        of range of each other."""
+        lim = self.limits
+        n = len(sends)
+        if n == 0:
+            return []
+        u = self.rng.random(2 * n)
+        far = (lim.comm_range > 0 and src_pos is not None and dst_pos is not None
+               and math.dist(src_pos, dst_pos) > lim.comm_range)
+        out: list = []
+        for i, (send_time, size) in enumerate(sends):
+            if self.cut is not None and self.cut[0] <= send_time < self.cut[1]:
+                self.cut_count += 1
+                out.append(None)
+            elif far:
+                self.out_of_range += 1
+                out.append(None)
+            elif u[2 * i] < lim.loss:
+                self.lost += 1
+                out.append(None)
+            else:
+                start = max(send_time, self.free_at)
+                tx = size / lim.bandwidth if lim.bandwidth > 0 else 0.0
+                self.free_at = start + tx
+                out.append(start + tx + lim.latency + lim.jitter * float(u[2 * i + 1]))
+        return out

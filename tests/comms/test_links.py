@@ -133,3 +133,21 @@ def test_unlimited_flag():
     for kw in ({"latency": 0.1}, {"jitter": 0.1}, {"bandwidth": 1.0}, {"loss": 0.1},
                {"comm_range": 5.0}):
         assert not LinkLimits(**kw).unlimited
+
+
+def test_admit_many_is_admit_in_turn():
+    """A relay's batch through admit_many: the delivery times, counts and the random stream
+    of admitting each message in turn, in range or not, cut or not, with a queue."""
+    rng = np.random.default_rng(7)
+    for lim, cut in ((LIMITS, None), (LIMITS, (2.0, 3.0)), (LinkLimits(comm_range=10.0), None),
+                     (LinkLimits(loss=0.5, bandwidth=100.0, jitter=0.2), (0.0, 0.5))):
+        for dst in ((0.0, 50.0), (0.0, 500.0), None):
+            one, many = (Link(lim, seed=3, src=1, dst=2, cut=cut) for _ in range(2))
+            sends = [(float(t), int(s)) for t, s in zip(np.sort(rng.uniform(0, 4, 30)),
+                                                        rng.integers(50, 400, 30), strict=True)]
+            expect = [one.admit(t, s, (0.0, 0.0), dst) for t, s in sends]
+            assert many.admit_many(sends, (0.0, 0.0), dst) == expect
+            assert (many.lost, many.out_of_range, many.cut_count, many.free_at) == (
+                one.lost, one.out_of_range, one.cut_count, one.free_at)
+            assert many.rng.random() == one.rng.random()
+    assert Link(LIMITS, 0, 1, 2).admit_many([], None, None) == []
