@@ -15,13 +15,36 @@ To keep that deterministic the loop waits, by the wall clock, until every messag
 each round it plans and its likelihood each step, whatever the link then does with them), and
 the round bookkeeping of full cooperation (the plans' ``moved`` flags) is read from every
 sent plan, lost or not: the step clock is the simulator's, not a limited link's.
+
+Relaying (``comms.relay``, with a ``comms.comm_range``) keeps that property. The relay
+decision is made at a defined simulated time, ``(k + 1) dt``, once the step's likelihoods are
+delivered and before they are fused: every agent then sends one :class:`Relayed` message,
+empty or not, holding the exact signed bytes of every teammate likelihood its core took since
+its previous one (each once: a copy is kept for forwarding only if it is the first of its
+bytes delivered here), each with the simulated time it took it, and then waits, as for the
+likelihoods, until every teammate's Relayed of step k has physically arrived. So a receiver
+knows every relayed copy that will ever be sent to it with a time up to ``(k + 1) dt``
+before it fuses step k. Each copy goes through the link from the relay (``Link.admit``: its
+send time the time the relay took it, its size, the relay's and the receiver's positions at
+step k), so every hop pays latency and bandwidth; the author's signature is checked
+(``decode`` of the copy, once per distinct bytes: a forged copy is rejected and counted);
+and a copy is delivered no earlier than its batch's wait (its *gate*), then in delivery-time
+order like any message. Duplicates (the same author, sequence number and bytes, however they
+came) are dropped at delivery, the earliest copy kept: which one is a function of simulated
+times alone. A copy that arrives after its step's fusion is fused late, within
+``comms.oosm_window`` (older ones are not forwarded, and counted too old on arrival). With
+ideal links a likelihood crosses two hops (author -> relay -> receiver) in its own step and
+one more hop a step after that: what the relay took in the end-of-step delivery after its
+Relayed had gone goes out in its next one.
 """
 
 from __future__ import annotations
 
 import heapq
+import itertools
 import os
 import time
+from collections import Counter
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -30,6 +53,7 @@ import numpy as np
 from agents.core import AgentCore
 from agents.rounds import RoundProtocol, play_rounds
 from comms.base import Endpoint, host_id, process_dead
+from comms.codec import MessageError, decode
 from comms.links import Link, LinkLimits
 from comms.messages import (
     BeliefRequest,
@@ -40,6 +64,7 @@ from comms.messages import (
     Observation,
     Plan,
     Rejoin,
+    Relayed,
     Shutdown,
     Start,
     StepRecord,
@@ -84,13 +109,31 @@ class AgentRuntime:
         self.has_cut = any(link.cut is not None for link in self.links.values())
         self.wait_timeout = wait_timeout
         self.alive = alive or (lambda: True)
-        self.held: list = []                 # heap of (deliver_at, src, seq, msg)
+        # heap of (deliver_at, src, seq, via, n, msg, gate, raw): via the relay (-1: sent
+        # directly), n the order of arrival (a tie-break only), gate the step of the relay's
+        # batch (deliverable once this agent has waited for that step's batches; -1: now)
+        self.held: list = []
+        self._arrivals = itertools.count()
         self.plans_sent: dict[tuple[int, int, int], bool] = {}   # (step, round, src) -> moved
         self.liks_sent: set[tuple[int, int]] = set()             # (step, src)
         self.observations: dict[int, Observation] = {}
         self.start: Start | None = None
         self.pose = None
         self.stats = {"sent_msgs": 0, "sent_bytes": 0, "delivered": 0}
+        self.delivered_by_kind: Counter = Counter()   # what ``delivered`` counts, by kind
+        # relaying (comms.relay; module docstring of the relay below)
+        self.relay = sc.comms.relay
+        self.relay_window = sc.comms.oosm_window
+        self.relay_stats = {"relayed": 0, "relayed_in": 0, "relay_duplicates": 0}
+        self.relay_s = 0.0                   # CPU time (this thread's) spent relaying
+        self.relays_sent: set[tuple[int, int]] = set()   # (step, relay): its batch is here
+        self.relay_open = -1                 # the last step whose batches have all come
+        self.to_forward: list[tuple[float, int, int, bytes, int]] = []  # (t, src, seq, raw, step)
+        self.taken: dict[tuple[int, int, int], int] = {}   # (src, seq, hash) -> its step
+        self.copies: dict[bytes, tuple[int, object]] = {}  # raw -> (step, Envelope | reason)
+        self.relay_tallies: list[tuple[int, int, dict]] = []   # (step, relay, link outcomes)
+        self.relay_counted = dict.fromkeys(("team_msgs", "team_bytes", "lost", "out_of_range",
+                                            "cut", "ok"), 0) | {"delay": 0.0}
         # link outcomes, filed by the simulated send time of the message: a step's record
         # counts what was sent before its end, however early a later message got here
         self.admissions: list[tuple[float, int, str, float]] = []
@@ -189,6 +232,8 @@ class AgentRuntime:
         if env.seq <= self.last_seq.get(src, -1):
             self._drop("team message out of order")
         self.last_seq[src] = env.seq
+        if self.relay and isinstance(msg, Likelihood) and env.raw is not None:
+            self.copies[env.raw] = (msg.step, env)   # a relayed copy of it needs no check
         self._admit(env)
 
     def _admit(self, env) -> None:
@@ -202,7 +247,8 @@ class AgentRuntime:
         lost, far, cut = link.lost, link.out_of_range, link.cut_count
         at = link.admit(env.time, env.size, env.pos, mine)
         if at is not None:
-            heapq.heappush(self.held, (at, src, env.seq, env.msg))
+            heapq.heappush(self.held, (at, src, env.seq, -1, next(self._arrivals), env.msg,
+                                       -1, env.raw))
             self.admissions.append((env.time, env.size, "ok", at - env.time))
             kind = "ok"
         else:
@@ -213,7 +259,133 @@ class AgentRuntime:
         if self.message_observer is not None:
             self.message_observer({"src": src, "dst": self.id, "msg": env.msg.KIND,
                                    "sent": env.time, "delivered": at, "outcome": kind,
-                                   "from": env.pos, "to": mine})
+                                   "from": env.pos, "to": mine, "message": env.msg})
+
+    # --- relaying (comms.relay) ------------------------------------------------------------
+    #
+    # Deterministic by construction: at the end of step k (once the step's likelihoods are
+    # delivered, before it fuses them) every agent sends one Relayed message, empty or not,
+    # holding each teammate likelihood its core took since its last one (the exact signed
+    # bytes, with the simulated time it took it), and then waits, like for the likelihoods,
+    # until every teammate's Relayed of step k is here. A copy goes through the link from
+    # the relay with its own send time and size, and is delivered no earlier than this wait
+    # (the gate), so what a copy does never depends on when its bytes physically came.
+
+    def _on_relayed(self, env) -> None:
+        """A teammate's relayed copies of step k: checked like any team message, noted as
+        sent, then each copy through the link from the relay (the relay's and this agent's
+        positions at step k) and, if the link delivers it, the author's own signature and
+        message checked (once per distinct bytes) before it is queued."""
+        t0 = time.thread_time()
+        try:
+            self._take_relayed(env)
+        finally:
+            self.relay_s += time.thread_time() - t0
+
+    def _take_relayed(self, env) -> None:
+        msg, src = env.msg, env.src
+        if not self.relay:
+            self.ep.rejected += 1
+            return self._drop("relayed copies while comms.relay is off")
+        if not isinstance(src, int) or src not in self.links or msg.agent != src:
+            self.ep.rejected += 1
+            return self._drop("team message from a non-agent or a forged agent id")
+        if self.outages.down(src, msg.step) or msg.step < self.start_step:
+            return self._drop("team message of a down agent's step or before the restart")
+        if (msg.step, src) in self.relays_sent:
+            self.ep.rejected += 1
+            return self._drop("a second relay message of a step")
+        self.relays_sent.add((msg.step, src))
+        here = self.pose_at.get(msg.step, self.pose)
+        mine = None if here is None else (float(here[0]), float(here[1]))
+        link = self.links[src]
+        # the copies' link outcomes, one tally per batch: step k + 1's record counts the
+        # batches of steps up to k (all here by then), in (step, relay) order
+        tally = dict.fromkeys(("team_msgs", "team_bytes", "lost", "out_of_range", "cut",
+                               "ok"), 0) | {"delay": 0.0}
+        self.relay_tallies.append((msg.step, src, tally))
+        lost, far, cut = link.lost, link.out_of_range, link.cut_count
+        times = link.admit_many([(t, len(data)) for t, data in msg.copies], env.pos, mine)
+        tally.update(team_msgs=len(times), team_bytes=sum(len(d) for _, d in msg.copies),
+                     lost=link.lost - lost, out_of_range=link.out_of_range - far,
+                     cut=link.cut_count - cut)
+        for (t, data), at in zip(msg.copies, times, strict=True):
+            if at is None:
+                continue
+            tally["ok"] += 1
+            tally["delay"] += at - t
+            inner = self._relayed_copy(data, msg.step)
+            if inner is None:
+                continue
+            heapq.heappush(self.held, (at, inner.src, inner.seq, src, next(self._arrivals),
+                                       inner.msg, msg.step, data))
+            if self.message_observer is not None:
+                self.message_observer({"src": src, "dst": self.id, "msg": "relayed",
+                                       "author": inner.src, "sent": t, "delivered": at,
+                                       "outcome": "ok", "from": env.pos, "to": mine})
+
+    def _relayed_copy(self, data: bytes, step: int):
+        """The author's envelope of a relayed copy if it is a teammate's signed likelihood
+        this agent may take, else None (a forgery or a malformed copy rejected and counted)."""
+        hit = self.copies.get(data)
+        if hit is None:
+            try:
+                env = decode(data, self.ep.key, self.ep.run)
+            except MessageError as exc:
+                env = f"relayed copy: {exc}"
+            else:
+                m = env.msg
+                if not (isinstance(m, Likelihood) and isinstance(env.src, int)
+                        and env.src == m.agent and 0 <= env.src < self.m):
+                    env = "relayed copy that is not a teammate's likelihood"
+            hit = self.copies[data] = (step, env)
+        env = hit[1]
+        if isinstance(env, str):
+            self.ep.rejected += 1
+            self._drop(env)
+            return None
+        if (env.src == self.id or self.outages.down(env.src, env.msg.step)
+                or env.msg.step < self.start_step):
+            self._drop("relayed copy of this agent's own, a down agent's or an earlier life's")
+            return None
+        return env
+
+    def _take(self, src: int, seq: int, raw: bytes | None, msg, at: float) -> bool:
+        """Relaying: is this likelihood the first copy of its bytes delivered here? (Then it
+        is kept to be forwarded, once.) Copies are delivered in order of delivery time, so
+        which copy counts is a function of simulated times alone."""
+        key = (src, seq, hash(raw))
+        if key in self.taken or src == self.id:
+            self.relay_stats["relay_duplicates"] += 1
+            return False
+        self.taken[key] = msg.step
+        if raw is not None:
+            self.to_forward.append((at, src, seq, raw, msg.step))
+        return True
+
+    def _relay(self, k: int) -> None:
+        """The end of step k, relaying: send this step's Relayed (what the core took since the
+        last one and has not forwarded, oldest first; not what is too old for anyone's next
+        fusion), wait for every teammate's, and hand the core what is due by then."""
+        t0 = time.thread_time()
+        t_end = (k + 1) * self.dt
+        oldest = k - self.relay_window
+        copies = sorted(c for c in self.to_forward if c[4] >= oldest)
+        self.to_forward.clear()
+        self._send("team", Relayed(step=k, agent=self.id,
+                                   copies=tuple((t, raw) for t, _, _, raw, _ in copies)), t_end)
+        self.relay_stats["relayed"] += len(copies)
+        down = self.outages.down
+        self.relay_s += time.thread_time() - t0
+        self._wait(lambda: all((k, a) in self.relays_sent or down(a, k) for a in self.links),
+                   f"the relays of step {k}")
+        t0 = time.thread_time()
+        self.relay_open = k
+        self._deliver_until(t_end, before=(k + 1, 0))
+        forget = oldest - 2          # nothing this old is forwarded or fused any more
+        self.taken = {key: s for key, s in self.taken.items() if s >= forget}
+        self.copies = {raw: hit for raw, hit in self.copies.items() if hit[0] >= forget}
+        self.relay_s += time.thread_time() - t0
 
     def _on_observation(self, env) -> None:
         if env.msg.agent == self.id and env.src == "world":
@@ -270,7 +442,8 @@ class AgentRuntime:
 
     #: the handler of each message kind an agent takes
     _HANDLERS: ClassVar[dict[type, Callable]] = {
-        Plan: _on_team, Likelihood: _on_team, Observation: _on_observation, Start: _on_start,
+        Plan: _on_team, Likelihood: _on_team, Relayed: _on_relayed,
+        Observation: _on_observation, Start: _on_start,
         Rejoin: _on_rejoin, Down: _on_down, BeliefRequest: _on_belief_request,
         BeliefState: _on_belief_state, Shutdown: _on_shutdown}
 
@@ -312,7 +485,29 @@ class AgentRuntime:
                  "delay_mean": round(sum(a[3] for a in ok) / len(ok), 9) if ok else 0.0}
         if self.has_cut:       # only where the scenario cuts a link: other logs stay as they were
             stats["cut"] = sum(a[2] == "cut" for a in sent)
+        if self.relay:         # likewise, only where the scenario relays
+            stats.update(self.relay_stats)
+            self._count_relays(until)
+            tot = self.relay_counted
+            for key in ("team_msgs", "team_bytes", "lost", "out_of_range"):
+                stats[key] += tot[key]
+            if self.has_cut:
+                stats["cut"] += tot["cut"]
+            n_ok = len(ok) + tot["ok"]
+            stats["delay_mean"] = (round((sum(a[3] for a in ok) + tot["delay"]) / n_ok, 9)
+                                   if n_ok else 0.0)
         return stats
+
+    def _count_relays(self, until: float) -> None:
+        """Add the tallies of the batches decided before ``until`` to the running totals, in
+        (step, relay) order (a batch of step s is decided at (s + 1) dt)."""
+        due = sorted((s, a, i) for i, (s, a, _) in enumerate(self.relay_tallies)
+                     if (s + 1) * self.dt < until - 1e-9)
+        for _, _, i in due:
+            for key, v in self.relay_tallies[i][2].items():
+                self.relay_counted[key] += v
+        done = {i for _, _, i in due}
+        self.relay_tallies = [x for i, x in enumerate(self.relay_tallies) if i not in done]
 
     def _deliver_until(self, t: float, before: tuple[int, int] | None = None) -> None:
         """Hand the core every held message due by simulated time ``t``; with ``before`` =
@@ -323,12 +518,17 @@ class AgentRuntime:
         later = []
         while self.held and self.held[0][0] <= t + 1e-9:
             item = heapq.heappop(self.held)
-            msg = item[3]
-            if (before is not None and isinstance(msg, Plan)
-                    and (msg.step, msg.round) >= before):
-                later.append(item)
+            at, src, seq, via, _, msg, gate, raw = item
+            if ((before is not None and isinstance(msg, Plan)
+                    and (msg.step, msg.round) >= before) or gate > self.relay_open):
+                later.append(item)     # (a relayed copy: not before its batch's wait)
                 continue
+            if self.relay and isinstance(msg, Likelihood):
+                if not self._take(src, seq, raw, msg, at):
+                    continue
+                self.relay_stats["relayed_in"] += via >= 0
             self.stats["delivered"] += 1
+            self.delivered_by_kind[msg.KIND] += 1
             self.core.receive(msg)
         for item in later:
             heapq.heappush(self.held, item)
@@ -463,6 +663,8 @@ class AgentRuntime:
         self._wait(lambda: all((k, a) in self.liks_sent or down(a, k) for a in self.links),
                    f"the likelihoods of step {k}")
         self._deliver_until(t0 + dt, before=(k + 1, 0))
+        if self.relay:
+            self._relay(k)
         rec = core.finish_step(k)
         rec["comms"] = self._comms_stats(t0 + dt)
         rec["plan_rounds"] = played
@@ -477,6 +679,9 @@ class AgentRuntime:
         timing["step_wall_s"] = time.perf_counter() - wall0
         timing["ahead_s"] = self.ahead_s
         timing["rejected"] = self.ep.rejected
+        timing["delivered_by_kind"] = dict(self.delivered_by_kind)
+        if self.relay:
+            timing["relay_s"], self.relay_s = self.relay_s, 0.0
         self._send("world", StepRecord(step=k, agent=self.id, record=rec, timing=timing),
                    t0 + dt, count=False)
         self.pose = np.asarray(obs.next_pose, dtype=float)

@@ -69,7 +69,8 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     ``belief_observer(agent, step, posterior)`` is called with every agent's fused belief of
     every step;
     ``message_observer(record)`` with every team message a link admits or drops (its
-    source, destination, kind, simulated send and delivery times, outcome, positions)."""
+    source, destination, kind, simulated send and delivery times, outcome, positions, the
+    message)."""
     t_start = time.perf_counter()
     t_mono = time.monotonic()
     m = scenario.team.agents
@@ -135,6 +136,7 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     summary = summarize(scenario, lines, time.perf_counter() - t_start)
     summary["startup_s"] = world_rt.start_time - t_mono
     summary["loop_s"] = world_rt.loop_s
+    summary["delivered_by_kind"] = world_rt.delivered_by_kind()
     summary["restarts"] = restarts
     summary.update({"transport": "memory", "agent_pids": [],
                     "rejected": world_rt.ep.rejected + sum(rt.ep.rejected for rt in runtimes)})
