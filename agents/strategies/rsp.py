@@ -4,7 +4,8 @@ Each step every agent is drawn into one of ``planner.partitions`` partitions (n_
 and independently, from a generator of the run's seed and the step alone, so every agent draws
 the same partitions without a message. Partition p plans in round p against the plans its
 neighbours in partitions before it sent it; the agents of one partition plan in parallel,
-whether they interact or not, so a step takes at most n_d rounds. This is the literature's
+whether they interact or not, so a step takes at most n_d rounds (an empty partition takes
+none). This is the literature's
 constant-rounds baseline for greedy sequential planning (Corah and Michael's randomized
 sequential partitions); here, as for greedy (:mod:`agents.strategies.greedy`, whose schedule,
 announcements and recipients it shares), an agent plans against its neighbours' plans only.
@@ -54,7 +55,9 @@ class RandomPartitions(Scheduled):
         return super().team_schedule(view, step)
 
     def assign(self, adj: NDArray, step: int, seed: int) -> NDArray[np.int64]:
-        return partitions(seed, step, adj.shape[0], self.n_parts or 1)
+        # the partitions in sequence, an empty one taking no round
+        parts = partitions(seed, step, adj.shape[0], self.n_parts or 1)
+        return np.unique(parts, return_inverse=True)[1].astype(np.int64)
 
     def round_cap(self, n_agents: int) -> int:
         return self.n_parts or 1

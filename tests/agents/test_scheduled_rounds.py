@@ -82,6 +82,8 @@ def test_rsp_plans_its_partitions_in_turn_and_never_more_rounds():
     run = run_team(small_scenario({"team.agents": 4, "team.strategy": "rsp",
                                    "planner.partitions": 2, "run.steps": 4}))
     assert run.summary["strategy"] == "rsp"
+    from agents.strategies.rsp import partitions
     for rec in run.records:
-        assert 1 <= rec["plan_rounds"] <= 2
+        occupied = len(set(partitions(run.summary["seed"], rec["step"], 4, 2).tolist()))
+        assert rec["plan_rounds"] == occupied          # an empty partition takes no round
         assert [a["rounds"] for a in rec["agents"]] == [1, 1, 1, 1]
