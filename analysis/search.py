@@ -258,13 +258,14 @@ def search_metrics(scenario, lines: list[dict], corners: list[NDArray] | None = 
         masks = [_cells(fp[j], xs, ys, g) if j in up else np.zeros((g.ny, g.nx), bool)
                  for j in range(m)]
         blind += sum(not masks[j].any() for j in up)
+        # per cell, how many UAVs see it now or saw it lately: a teammate of j did where the
+        # count exceeds j's own part of it (M grids a step, not M^2)
+        recent = [masks[i] | (last[i] >= k - window) for i in range(m)]
+        count = np.sum(recent, axis=0, dtype=np.int32)
         for j in up:
             new = masks[j] & ~(last[j] >= k - own)          # beyond its own current pass
-            seen = last[j] >= k - window                     # itself, 10 to 60 s ago
-            for i in range(m):
-                if i != j:
-                    seen |= masks[i] | (last[i] >= k - window)   # a teammate, now or lately
-            swept += int(new.sum())
+            seen = (last[j] >= k - window) | (count > recent[j])   # itself 10 to 60 s ago,
+            swept += int(new.sum())                                 # or a teammate
             redundant += int((new & seen).sum())
         for j in range(m):
             last[j][masks[j]] = k
