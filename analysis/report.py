@@ -9,7 +9,8 @@ and a figure per design: metrics against a swept factor with their intervals, or
 two swept factors.
 
 This module writes the text; the figures are built and saved by analysis/report_figures.py,
-the search section (time to the first detection) by analysis/report_search.py, and both use
+the search section (time to the first detection) by analysis/report_search.py, the scaling
+section (against the team size) by analysis/report_scaling.py, and all use
 :func:`analysis.report_stats.mean_ci`.
 """
 
@@ -22,6 +23,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from analysis.report_figures import bound_figure, entropy_figure, paired_figure, sweep_figures
+from analysis.report_scaling import scaling_section
 from analysis.report_search import search_section
 from analysis.report_stats import mean_ci, num
 
@@ -85,6 +87,8 @@ def write_report(study_dir: str | Path) -> Path:
         lines += _bound_section(d, ok, meta["bound_check"])
     if meta.get("search"):
         lines += search_section(d, ok, factors, pair_on)
+    if meta.get("scaling"):
+        lines += scaling_section(d, ok, factors, pair_on, meta)
     sweeps = sweep_figures(d, ok, factors, meta)
     if sweeps:
         lines += ["", "## Against the swept factors (means, 95 % intervals over seeds)", ""]

@@ -7,8 +7,10 @@ The mean entropy per factor combination (:func:`build_entropy_figure`), the chec
 gaps against the coupling bound (:func:`build_bound_figure`), the metrics against one swept
 factor (:func:`build_line_figure`) or a map over two (:func:`build_map_figure`), chosen per
 design by :func:`sweep_figures`; the paired differences against independent agents
-(:func:`build_paired_figure`); and the search section's detection curves
-(:func:`build_search_figure`).
+(:func:`build_paired_figure`); the search section's detection curves
+(:func:`build_search_figure`); and the scaling section's gains against independent agents
+and costs against the team size (:func:`build_scaling_gain_figure`,
+:func:`build_scaling_cost_figure`).
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 __all__ = ["bound_figure", "build_bound_figure", "build_entropy_figure", "build_line_figure",
-           "build_map_figure", "build_paired_figure", "build_search_figure", "entropy_figure",
-           "paired_figure", "search_figure", "sweep_figures"]
+           "build_map_figure", "build_paired_figure", "build_scaling_cost_figure",
+           "build_scaling_gain_figure", "build_search_figure", "entropy_figure",
+           "paired_figure", "scaling_figures", "search_figure", "sweep_figures"]
 
 
 def _new_figure(**kwargs) -> Figure:
@@ -293,4 +296,97 @@ def build_search_figure(label: str, curves: dict, anchor: dict) -> Figure:
     ax.set_title((label or "detection") + "\nsteps: the 0/1 outcomes (Wilson bands); dashed: "
                  "Rao-Blackwellised", fontsize=9)
     ax.legend(fontsize=8, loc="upper left")
+    return fig
+
+
+def scaling_figures(d: Path, gains: list[dict], costs: list[dict]) -> list[str]:
+    """:func:`build_scaling_gain_figure` and :func:`build_scaling_cost_figure` saved as
+    ``report_scaling_gain.png`` and ``report_scaling_cost.png`` in ``d``; their names (none
+    for a figure without points)."""
+    order = list(dict.fromkeys(p["strategy"] for p in [*costs, *gains]))   # one colour each
+    out = [_save(build_scaling_gain_figure(gains, order), d, "report_scaling_gain.png"),
+           _save(build_scaling_cost_figure(costs, order), d, "report_scaling_cost.png")]
+    return [name for name in out if name]
+
+
+def _against_m(ax, points: list[dict], key: str, interval: str,
+               strategies: list[str] | None = None) -> None:
+    """One line per strategy (a colour, by its place in ``strategies``) and series (a line
+    style) of ``points[i][key]`` against M: ``interval`` "boot" for (point, low, high), "t"
+    for (mean, half-width)."""
+    strategies = strategies or list(dict.fromkeys(p["strategy"] for p in points))
+    series = list(dict.fromkeys(p["series"] for p in points))
+    styles = ("-o", "--s", ":^", "-.v")
+    for si, name in enumerate(series):
+        for ci, strat in enumerate(strategies):
+            pts = sorted((p for p in points if p["series"] == name and p["strategy"] == strat),
+                         key=lambda p: p["M"])
+            if not pts:
+                continue
+            xs = [p["M"] for p in pts]
+            if interval == "boot":
+                ys = [p[key][0] for p in pts]
+                err = [[max(p[key][0] - p[key][1], 0.0) if math.isfinite(p[key][1]) else 0.0
+                        for p in pts],
+                       [max(p[key][2] - p[key][0], 0.0) if math.isfinite(p[key][2]) else 0.0
+                        for p in pts]]
+            else:
+                ys = [p[key][0] for p in pts]
+                err = [p[key][1] if math.isfinite(p[key][1]) else 0.0 for p in pts]
+            ax.errorbar(xs, ys, yerr=err, fmt=styles[si % len(styles)], color=f"C{ci}",
+                        capsize=3, ms=4, label=f"{strat}, {name}" if len(series) > 1 else strat)
+    ax.set_xscale("log", base=2)
+    ms = sorted({p["M"] for p in points})
+    ax.set_xticks(ms, [str(m) for m in ms])
+    ax.minorticks_off()
+    ax.set_xlabel("team size M")
+    ax.grid(alpha=0.3)
+
+
+def build_scaling_gain_figure(gains: list[dict],
+                              strategies: list[str] | None = None) -> Figure | None:
+    """Each strategy against independent agents at each M (``gains``: {series, M,
+    strategy, time_ratio, p_ratio}, each ratio (point, 2.5 %, 97.5 %) of a paired
+    bootstrap): the restricted mean detection time as a fraction of independent agents',
+    and P(detected by the run's length) as a multiple of theirs; a colour per strategy by
+    its place in ``strategies``; None without points."""
+    if not gains:
+        return None
+    fig = _new_figure(figsize=(10, 4.0), dpi=110)
+    axes = fig.subplots(1, 2)
+    _against_m(axes[0], gains, "time_ratio", "boot", strategies)
+    _against_m(axes[1], gains, "p_ratio", "boot", strategies)
+    for ax in axes:
+        ax.axhline(1.0, color="k", lw=0.8)
+    axes[0].set_ylabel("restricted mean detection time\n÷ independent's (RB; < 1 sooner)")
+    axes[1].set_ylabel("P(detected by the run's end)\n÷ independent's (RB; > 1 more often)")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("cooperation against independent agents, paired on seeds (95 % bootstrap "
+                 "intervals)", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def build_scaling_cost_figure(costs: list[dict],
+                              strategies: list[str] | None = None) -> Figure | None:
+    """What a strategy costs against M (``costs``: {series, M, strategy, plan_rounds_mean,
+    plan_ms, bytes_per_agent_step, wall_step_s}, each (mean, 95 % half-width) over seeds):
+    plan rounds a step, plan time and bytes sent per agent-step, wall time per step; a colour
+    per strategy by its place in ``strategies``; None without points."""
+    if not costs:
+        return None
+    fig = _new_figure(figsize=(10, 7.2), dpi=110)
+    axes = fig.subplots(2, 2).ravel()
+    for ax, key, ylabel in zip(axes, ("plan_rounds_mean", "plan_ms", "bytes_per_agent_step",
+                                      "wall_step_s"),
+                               ("plan rounds per step", "plan time per agent-step [ms]",
+                                "bytes sent per agent-step", "wall time per step [s]"),
+                               strict=True):
+        _against_m(ax, costs, key, "t", strategies)
+        ax.set_ylabel(ylabel)
+    for ax in axes[1:]:
+        ax.set_yscale("log")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("costs against the team size (means, 95 % intervals over seeds)", fontsize=9)
+    fig.tight_layout()
     return fig

@@ -28,7 +28,9 @@ factors'), in every design unless the design names its own subset; with designs,
 is the union of the designs, and a run that two designs share (the same resolved config) is
 run once. ``study.bound_check = "<variant or strategy>"``
 checks the coupling bound (:mod:`analysis.boundcheck`) on that variant's two-agent runs,
-every ``study.bound_check_every`` steps.
+every ``study.bound_check_every`` steps. ``study.search = true`` and ``study.scaling = true``
+give the report its search section (:mod:`analysis.report_search`) and its section against
+the team size (:mod:`analysis.report_scaling`).
 
 Every run is exactly what ``searchtrack run`` does with that scenario, in its own directory
 ``DIR/runs/<hash>`` named by a hash of its fully resolved config; a run whose directory holds
@@ -95,6 +97,7 @@ class Study:
     bound_check: str = ""
     bound_check_every: int = 2
     search: bool = False        # the report has a search section (detection curves, ...)
+    scaling: bool = False       # ... and a scaling section (against the team size)
     design_variants: dict[str, list[str]] = field(default_factory=dict)  # design -> subset
     run_plots: bool = False     # each run draws its run.png (about 0.7 s a run)
 
@@ -180,7 +183,7 @@ def config_hash(scenario: Scenario) -> str:
 
 
 _HEAD = {"name", "base", "seeds", "transport", "bound_check", "bound_check_every", "search",
-         "run_plots"}
+         "scaling", "run_plots"}
 
 
 def load_study(path: str | Path) -> Study:
@@ -256,13 +259,16 @@ def load_study(path: str | Path) -> Study:
     search = head.get("search", False)
     if not isinstance(search, bool):
         raise ConfigError(f"study.search = {search!r}: must be true or false")
+    scaling = head.get("scaling", False)
+    if not isinstance(scaling, bool):
+        raise ConfigError(f"study.scaling = {scaling!r}: must be true or false")
     run_plots = head.get("run_plots", False)
     if not isinstance(run_plots, bool):
         raise ConfigError(f"study.run_plots = {run_plots!r}: must be true or false")
     study = Study(name=str(head.get("name", path.stem)), base=base, factors=factors,
                   seeds=seeds, transport=transport, variants=variants, designs=designs,
                   bound_check=check, bound_check_every=every, search=search,
-                  design_variants=design_variants, run_plots=run_plots)
+                  scaling=scaling, design_variants=design_variants, run_plots=run_plots)
     study.runs()  # validates every combination now, before anything runs
     return study
 
@@ -486,6 +492,7 @@ def _write_tables(study: Study, out: Path, jobs: dict[str, dict], entries: list,
         {"name": study.name, "factors": study.factors, "columns": factor_cols,
          "variants": study.variants, "designs": study.designs, "seeds": study.seeds,
          "transport": next(iter(jobs.values()))["transport"] if jobs else study.transport,
-         "bound_check": study.bound_check, "search": study.search, "runs": len(jobs),
+         "bound_check": study.bound_check, "search": study.search,
+         "scaling": study.scaling, "runs": len(jobs),
          "rows": len(rows),
          "failed": sum(r["status"] != "ok" for r in rows), "versions": versions()}, indent=2))
