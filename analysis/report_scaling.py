@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from analysis.report_figures import scaling_figures
-from analysis.report_search import _hazards, _interval, _rb_stats
+from analysis.report_search import _hazards, _interval, _paired_times, _rb_stats
 from analysis.report_stats import mean_ci, num
 
 __all__ = ["TIME_FRACTIONS", "gains", "run_figures", "scaling_section", "series_of"]
@@ -227,7 +227,9 @@ def scaling_section(d: Path, ok: list[dict], factors: list[str], pair_on: str,
             red = _mean(rs, lambda r: num(r["redundancy"]))
             trk = _mean(rs, lambda r: num(r.get("track_error_ok", "")))
             rms = _mean(rs, fig("rmse_after_detection"))
-            det_rows.append((name, m, strat, len(rs), p_cells, rmean, red, trk, rms, times))
+            left = sum(r["detect_time_s"] in ("", "None") for r in rs)   # still searching
+            det_rows.append((name, m, strat, len(rs), left, p_cells, rmean, red, trk, rms,
+                             times))
             stats = {k: _mean(rs, fig(k)) for k in FIGURES}
             stats["rounds_max"] = max((figs[r["run"]]["plan_rounds_max"] for r in rs),
                                       default=math.nan)
@@ -241,7 +243,10 @@ def scaling_section(d: Path, ok: list[dict], factors: list[str], pair_on: str,
                 ref = by["independent"]
                 red = _paired(by[strat], ref, lambda r: num(r["redundancy"]))
                 rms = _paired(by[strat], ref, fig("rmse_after_detection"))
-                gain_rows.append((name, m, strat, rb["n"], g, red, rms))
+                plain = _paired_times(ref, by[strat], horizon)
+                tail = all(any(r["detect_time_s"] in ("", "None") for r in by[s])
+                           for s in (strat, "independent"))
+                gain_rows.append((name, m, strat, rb["n"], g, red, rms, plain, tail))
                 gain_points.append({"series": name, "M": m, "strategy": strat, **g})
     any_kind = any(math.isfinite(s["plan_delivered_per_agent_step"][0])
                    for *_, s in cost_rows)
@@ -259,19 +264,25 @@ def scaling_section(d: Path, ok: list[dict], factors: list[str], pair_on: str,
 
 def _detection_table(rows: list, label: str) -> list[str]:
     out = []
-    for (name, m, strat, n, p_cells, rmean, red, trk, rms, times) in rows:
+    for (name, m, strat, n, left, p_cells, rmean, red, trk, rms, times) in rows:
         if not out or out[-1][0] != name:
             out.append((name, times, []))
-        out[-1][2].append(f"| {m} | {strat} | {n} | " + " | ".join(p_cells)
+        out[-1][2].append(f"| {m} | {strat} | {n} | {left} | " + " | ".join(p_cells)
                           + f" | {rmean} | {_fmt(red[0], red[1], '.3f')} | "
                           f"{_fmt(trk[0], trk[1], '.2f')} | {_fmt(rms[0], rms[1], '.1f')} "
                           f"({rms[2]}) |")
     lines = []
     for name, times, body in out:
         lines += ["", f"### Detection and tracking: {name}", "",
-                  "| M | " + label + " | n | " + " | ".join(f"RB P(by {t:g} s)" for t in times)
+                  "| M | " + label + " | n | undetected | "
+                  + " | ".join(f"RB P(by {t:g} s)" for t in times)
                   + " | RB restricted mean [s] | redundancy | tracked | rms after "
-                  "detection [m] (runs) |", "|" + "---|" * (len(times) + 7), *body]
+                  "detection [m] (runs) |", "|" + "---|" * (len(times) + 8), *body]
+    lines += ["", "Undetected: the runs still searching at the run's end. Where there are "
+              "none, every run of the strategy left the Rao-Blackwellised estimate's risk set "
+              "by its detection, so the RB curve stops falling at the last of them: its "
+              "P(by t) beyond it is too low and its restricted mean too high. Read the "
+              "0/1 figures there (the search section, and the last column below)."]
     return lines
 
 
@@ -322,14 +333,19 @@ def _gain_table(rows: list, label: str) -> list[str]:
              "the restricted mean detection time minus independent agents' [s] and as a "
              "fraction of theirs (< 1: sooner), P(detected by the run's length) as a multiple "
              "of theirs; the paired differences of redundancy and of the rms error after "
-             "detection (seeds where both detected) with Student-t intervals.", "",
+             "detection (seeds where both detected) with Student-t intervals; and the "
+             "restricted mean's paired difference from the 0/1 outcomes (Student t). † : a "
+             "side without a run undetected at the end, whose RB figures are biased (above); "
+             "the 0/1 difference holds there.", "",
              "| series | M | " + label + " | n | Δ restricted mean [s] | time ratio | "
-             "P(by end) ratio | Δ redundancy | Δ rms after detection [m] |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for name, m, strat, n, g, red, rms in rows:
-        lines.append(f"| {name} | {m} | {strat} | {n} | {iv(g['delta'], '+.1f')} | "
+             "P(by end) ratio | Δ redundancy | Δ rms after detection [m] | Δ restricted "
+             "mean, 0/1 [s] |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, m, strat, n, g, red, rms, plain, tail in rows:
+        mark = "" if tail else " †"
+        lines.append(f"| {name} | {m} | {strat}{mark} | {n} | {iv(g['delta'], '+.1f')} | "
                      f"{iv(g['time_ratio'], '.3f')} | {iv(g['p_ratio'], '.3f')} | "
-                     f"{_fmt(red[0], red[1], '+.3f')} | {_fmt(rms[0], rms[1], '+.1f')} |")
+                     f"{_fmt(red[0], red[1], '+.3f')} | {_fmt(rms[0], rms[1], '+.1f')} | "
+                     f"{_fmt(plain[0], plain[1], '+.1f')} |")
     return lines
 
 

@@ -252,11 +252,22 @@ def test_scaling_section_of_a_tiny_study(tmp_path):
         assert f"### Costs: {series}" in section
     gain_rows = [ln.split(" | ") for ln in section.split("### Against independent agents", 1)[1]
                  .split("###", 1)[0].splitlines() if ln.startswith(("| density", "| area"))]
-    assert sorted((c[0][2:], c[1], c[2]) for c in gain_rows) == sorted(
+    assert sorted((c[0][2:], c[1], c[2].removesuffix(" †")) for c in gain_rows) == sorted(
         (s, m, strat) for s in ("density", "area") for m in ("2", "4")
         for strat in ("greedy", "rsp"))
+    undetected = {}                         # (series, M, strategy) -> runs still searching
+    for series in ("density", "area"):
+        table = section.split(f"### Detection and tracking: {series}", 1)[1].split("###", 1)[0]
+        for ln in table.splitlines():
+            c = ln.split(" | ")
+            if ln.startswith("| ") and c[0][2:].isdigit():
+                undetected[(series, c[0][2:], c[1])] = int(c[3])
     for c in gain_rows:                     # a signed number of seconds, maybe its interval
         assert c[4][0] in "+-" and math.isfinite(float(c[4].split()[0]))
+        key = (c[0][2:], c[1])
+        biased = min(undetected[(*key, c[2].removesuffix(" †"))],
+                     undetected[(*key, "independent")]) == 0
+        assert c[2].endswith(" †") == biased
     assert "In all: 18 distinct runs" in section
     for name in ("report_scaling_gain.png", "report_scaling_cost.png"):
         assert (out / name).is_file() and f"![{name}]({name})" in section
