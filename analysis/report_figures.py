@@ -335,6 +335,9 @@ def _against_m(ax, points: list[dict], key: str, interval: str,
                 err = [p[key][1] if math.isfinite(p[key][1]) else 0.0 for p in pts]
             ax.errorbar(xs, ys, yerr=err, fmt=styles[si % len(styles)], color=f"C{ci}",
                         capsize=3, ms=4, label=f"{strat}, {name}" if len(series) > 1 else strat)
+            bad = [(p["M"], p[key][0]) for p in pts if p.get("biased")]
+            if bad:                         # a point the table marks as biased: crossed out
+                ax.plot(*zip(*bad, strict=True), "x", color="k", ms=9)
     ax.set_xscale("log", base=2)
     ms = sorted({p["M"] for p in points})
     ax.set_xticks(ms, [str(m) for m in ms])
@@ -346,10 +349,11 @@ def _against_m(ax, points: list[dict], key: str, interval: str,
 def build_scaling_gain_figure(gains: list[dict],
                               strategies: list[str] | None = None) -> Figure | None:
     """Each strategy against independent agents at each M (``gains``: {series, M,
-    strategy, time_ratio, p_ratio}, each ratio (point, 2.5 %, 97.5 %) of a paired
+    strategy, time_ratio, p_ratio, biased}, each ratio (point, 2.5 %, 97.5 %) of a paired
     bootstrap): the restricted mean detection time as a fraction of independent agents',
-    and P(detected by the run's length) as a multiple of theirs; a colour per strategy by
-    its place in ``strategies``; None without points."""
+    and P(detected by the run's length) as a multiple of theirs, a point crossed out where
+    ``biased``; a colour per strategy by its place in ``strategies``; None without points.
+    """
     if not gains:
         return None
     fig = _new_figure(figsize=(10, 4.0), dpi=110)
@@ -362,7 +366,7 @@ def build_scaling_gain_figure(gains: list[dict],
     axes[1].set_ylabel("P(detected by the run's end)\n÷ independent's (RB; > 1 more often)")
     axes[0].legend(fontsize=7)
     fig.suptitle("cooperation against independent agents, paired on seeds (95 % bootstrap "
-                 "intervals)", fontsize=9)
+                 "intervals; x: no run of a side undetected at the end, biased)", fontsize=9)
     fig.tight_layout()
     return fig
 

@@ -211,7 +211,10 @@ def scaling_section(d: Path, ok: list[dict], factors: list[str], pair_on: str,
              "brackets), plan time, bytes and messages sent and delivered (plan / likelihood "
              "where the runs count them by kind); the wall time of a step (one process: the "
              "whole team's step) and the first step's (the planners' one-time set-up), the "
-             "steps after the first; peak memory of an agent process where the runs have it "
+             "steps after the first. Plan time is the wall time of an agent's decisions, "
+             "which share the cores with the other agents' (threads of one process, or "
+             "processes over Zenoh): with more agents than cores it grows with M however "
+             "little each plans. Peak memory of an agent process where the runs have it "
              "(over Zenoh). Means ± 95 % intervals over the seeds.", ""]
     gain_points, cost_points = [], []
     det_rows, cost_rows, gain_rows = [], [], []
@@ -247,7 +250,8 @@ def scaling_section(d: Path, ok: list[dict], factors: list[str], pair_on: str,
                 tail = all(any(r["detect_time_s"] in ("", "None") for r in by[s])
                            for s in (strat, "independent"))
                 gain_rows.append((name, m, strat, rb["n"], g, red, rms, plain, tail))
-                gain_points.append({"series": name, "M": m, "strategy": strat, **g})
+                gain_points.append({"series": name, "M": m, "strategy": strat, **g,
+                                    "biased": not tail})
     any_kind = any(math.isfinite(s["plan_delivered_per_agent_step"][0])
                    for *_, s in cost_rows)
     any_peak = any(math.isfinite(s["peak_agent_mb"][0]) for *_, s in cost_rows)
