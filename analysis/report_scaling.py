@@ -211,7 +211,8 @@ def scaling_section(d: Path, ok: list[dict], factors: list[str], pair_on: str,
              "brackets), plan time, bytes and messages sent and delivered (plan / likelihood "
              "where the runs count them by kind); the wall time of a step (one process: the "
              "whole team's step) and the first step's (the planners' one-time set-up), the "
-             "steps after the first. Plan time is the wall time of an agent's decisions, "
+             "steps after the first; the run's start-up (its processes' start over Zenoh). "
+             "Plan time is the wall time of an agent's decisions, "
              "which share the cores with the other agents' (threads of one process, or "
              "processes over Zenoh): with more agents than cores it grows with M however "
              "little each plans. Peak memory of an agent process where the runs have it "
@@ -294,7 +295,7 @@ def _cost_table(rows: list, label: str, any_kind: bool, any_peak: bool) -> list[
     head = ["M", label, "n", "rounds / step", "plan / agent-step [ms]",
             "bytes sent / agent-step", "messages sent / agent-step",
             "delivered / agent-step" + (" (plan / likelihood)" if any_kind else ""),
-            "wall / step [s]", "first step [s]", "run wall [s]"]
+            "wall / step [s]", "first step [s]", "start-up [s]", "run wall [s]"]
     if any_peak:
         head.append("peak / agent process [MB] (largest)")
     lines, current = [], None
@@ -312,7 +313,7 @@ def _cost_table(rows: list, label: str, any_kind: bool, any_peak: bool) -> list[
                  _fmt(*s["plan_ms"][:2], ".3g"), _fmt(*s["bytes_per_agent_step"][:2], ".4g"),
                  _fmt(*s["msgs_per_agent_step"][:2], ".3g"), delivered,
                  _fmt(*s["wall_step_s"][:2], ".3g"), _fmt(*s["first_step_s"][:2], ".3g"),
-                 _fmt(*s["run_wall_s"][:2], ".3g")]
+                 _fmt(*s["startup_s"][:2], ".3g"), _fmt(*s["run_wall_s"][:2], ".3g")]
         if any_peak:
             cells.append(f"{_fmt(*s['peak_agent_mb'][:2], '.0f')} "
                          f"({s['peak_agent_max_mb'][0]:.0f})")

@@ -280,3 +280,12 @@ def test_scaling_section_of_a_tiny_study(tmp_path):
                 "rsp": 1 <= rounds <= 4}[r["variant"]]
         assert float(r["bytes_per_agent_step"]) > 0 and float(r["plan_ms"]) > 0
         assert int(r["agent_steps"]) % m == 0
+    assert "(plan / likelihood)" not in section and "peak / agent process" not in section
+    for f in (out / "runs").glob("*/summary.json"):  # what runs record when they count them
+        summary = json.loads(f.read_text())
+        summary["delivered_by_kind"] = {"plan": 4, "likelihood": 8}
+        summary["peak_memory_mb"] = {"agent_mean": 150.0, "agent_max": 160.0}
+        f.write_text(json.dumps(summary))
+    section = write_report(out).read_text().split("## Scaling", 1)[1]
+    assert "delivered / agent-step (plan / likelihood)" in section
+    assert "| peak / agent process [MB] (largest) |" in section and "| 150 ± 0 (160) |" in section
