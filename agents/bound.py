@@ -40,7 +40,6 @@ from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import rel_entr
 
 from agents import kernels
 from agents.coupling import (
@@ -231,6 +230,8 @@ def _fast_length(n: int) -> int:
 
 def _bound_circular(w, p_d, mu, in1, w1, sigma, p_miss, pps) -> NDArray:
     """Eq. 23 in KL form for bearings, on a node set over the circle (module docstring)."""
+    from scipy.special import rel_entr  # here: an agent process that never calls it skips it
+
     n_cand = w.shape[0]
     k_nodes = _fast_length(math.ceil(2.0 * math.pi * pps / sigma))
     h = 2.0 * math.pi / k_nodes

@@ -33,8 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import rel_entr, xlogy
 
+# (scipy.special is imported by the functions that use it, so that an agent process, which
+# needs only what agents.bound takes from here, does not load it)
 from world.sensors import gaussian_density
 
 __all__ = [
@@ -160,6 +161,8 @@ def mixed_entropy(p_null: ArrayLike, density: ArrayLike, dz: float) -> NDArray[n
     ``H(z) = -P(∅) log P(∅) - ∫ p(z) log p(z) dz``, the integral a trapezoidal sum of step dz
     over density samples on the last axis. ``p_null`` (...) and ``density`` (..., m).
     """
+    from scipy.special import xlogy
+
     dens = np.asarray(density, dtype=float)
     return -xlogy(p_null, p_null) - dz * xlogy(dens, dens).sum(axis=-1)
 
@@ -172,6 +175,8 @@ def noise_entropy(sigma: float, circular: bool = False) -> float:
     """
     if not circular or sigma < 0.5:
         return 0.5 * math.log(2.0 * math.pi * math.e * sigma * sigma)
+    from scipy.special import xlogy
+
     z, h = _nodes(np.zeros(1), sigma, True, 16.0)
     f = gaussian_density(z, sigma, True)
     return float(-h * xlogy(f, f).sum())
@@ -180,6 +185,8 @@ def noise_entropy(sigma: float, circular: bool = False) -> float:
 def conditional_observation_entropy(sensor: DiscretizedSensor) -> NDArray[np.float64]:
     """``H(z | x_c)`` for every cell (n,) [nats]: the binary detection entropy plus, if
     detected, the noise entropy: ``-(1-d) log(1-d) - d log d + d h_noise``."""
+    from scipy.special import xlogy
+
     d = sensor.p_detect
     return -xlogy(1.0 - d, 1.0 - d) - xlogy(d, d) + d * noise_entropy(sensor.sigma,
                                                                       sensor.circular)
@@ -232,6 +239,8 @@ def mutual_information(prior: ArrayLike, s1: DiscretizedSensor, s2: DiscretizedS
     prior : (n,) cell probabilities, sums to 1. s1, s2 : views on the same n cells.
     points_per_sigma : quadrature density (module docstring).
     """
+    from scipy.special import rel_entr
+
     _same_cells(s1, s2)
     w = _check_prior(prior, s1.n)
     d1, d2 = s1.p_detect, s2.p_detect
@@ -258,6 +267,8 @@ def mutual_information(prior: ArrayLike, s1: DiscretizedSensor, s2: DiscretizedS
 
 def _kl_sum(f: NDArray, g: NDArray) -> float:
     """``sum f log(f / g)`` over entries where f carries mass (negligible underflow ignored)."""
+    from scipy.special import rel_entr
+
     keep = f > 1e-300
     return float(rel_entr(f[keep], g[keep]).sum())
 
@@ -287,6 +298,8 @@ def most_informative_bound(prior: ArrayLike, region1: ArrayLike, s2: Discretized
     prior : (n,) cell probabilities. region1 : (n,) bool, sensor 1's footprint.
     s2 : sensor 2's view on the same n cells.
     """
+    from scipy.special import rel_entr
+
     w = _check_prior(prior, s2.n)
     r1 = np.asarray(region1, dtype=bool)
     if r1.shape != (s2.n,):
@@ -327,6 +340,8 @@ def disjoint_mutual_information(prior: ArrayLike, s1: DiscretizedSensor,
     under the prior. Valid when no cell with prior mass is seen by both sensors
     (``d1 d2 = 0`` there); then only the detection *events* are coupled.
     """
+    from scipy.special import rel_entr, xlogy
+
     _same_cells(s1, s2)
     w = _check_prior(prior, s1.n)
     n1, n2 = 1.0 - s1.p_detect, 1.0 - s2.p_detect

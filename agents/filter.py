@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.ndimage import convolve1d
 
 from agents import kernels
 from agents.bayes import Measurement
@@ -256,6 +255,8 @@ def predict(p: ArrayLike, kernel: ArrayLike,
     -------
     (..., ny, nx) predicted belief.
     """
+    from scipy.ndimage import convolve1d  # the reference: agent processes use the kernel
+
     p = np.asarray(p, dtype=float)
     kernel = np.asarray(kernel, dtype=float)
     if kernel.size == 1:

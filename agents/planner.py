@@ -37,7 +37,6 @@ import time
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import uniform_filter
 
 from agents import kernels
 from agents.bound import coupling_weights, horizon_bound
@@ -199,6 +198,8 @@ class RecedingHorizonPlanner:
         toward the centre of the footprint-sized box of cells holding the most probability
         (the nearest among equals), so that a UAV outside comes back to where there is most
         to see rather than to an edge cell."""
+        from scipy.ndimage import uniform_filter  # rarely needed: imported on first use
+
         side = 2.0 * self.uav.altitude * math.tan(0.5 * self.uav.fov)
         f = max(1, round(side / self.grid.cell))
         boxes = uniform_filter(np.asarray(belief, float), size=f, mode="constant")

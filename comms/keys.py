@@ -24,6 +24,15 @@ __all__ = ["Keyring", "make_keyrings"]
 
 SIGNATURE_BYTES = 64
 
+# Signatures already found good, (sender's public key, signature, signed bytes) -> None, for
+# every keyring of this process: a team in one process delivers each
+# team message to M - 1 endpoints, which then check it once between them, not M - 1 times.
+# Only good ones are kept, and a key holds the bytes whole, so a forged or altered message
+# is checked (and rejected) every time; a replayed one, whose signature is good, is dropped
+# by its sequence number as before (comms/base.py).
+_GOOD: dict[tuple[bytes, bytes, bytes], None] = {}
+_GOOD_MAX = 1024           # entries (about 1 MB); when full it starts afresh
+
 
 class Keyring:
     """One member's keys: its node, its private key (None: it can only check) and every
@@ -35,7 +44,9 @@ class Keyring:
         self.private = private
         self.public = public
         self._sign = private.sign if private is not None else None
-        self._verifiers = {n: k.verify for n, k in public.items()}
+        self._verifiers = {n: (k.verify, k.public_bytes(serialization.Encoding.Raw,
+                                                        serialization.PublicFormat.Raw))
+                           for n, k in public.items()}
 
     def sign(self, data: bytes) -> bytes:
         """The 64-byte Ed25519 signature of ``data`` by this member."""
@@ -44,14 +55,22 @@ class Keyring:
         return self._sign(data)
 
     def verify(self, src, signature: bytes, data: bytes) -> str | None:
-        """None if ``signature`` is ``src``'s over ``data``, else the reason it is not."""
-        check = self._verifiers.get(src) if type(src) in (int, str) else None
-        if check is None:
+        """None if ``signature`` is ``src``'s over ``data``, else the reason it is not (a
+        signature this process found good before is not checked again: ``_GOOD``)."""
+        entry = self._verifiers.get(src) if type(src) in (int, str) else None
+        if entry is None:
             return f"no public key for sender {src!r}"
+        check, public = entry
+        seen = (public, bytes(signature), bytes(data))
+        if seen in _GOOD:
+            return None
         try:
             check(signature, data)
         except InvalidSignature:
             return f"authentication failed (bad signature of {src!r})"
+        if len(_GOOD) >= _GOOD_MAX:
+            _GOOD.clear()       # (atomic, unlike dropping the oldest, with threads about)
+        _GOOD[seen] = None
         return None
 
     def to_text(self) -> str:

@@ -52,36 +52,80 @@ def _lock_path(group: int) -> str:
     return os.path.join(tempfile.gettempdir(), f"searchtrack-kernels-{tag}-{group}.lock")
 
 
-def warm_up(first: int = 0) -> None:
-    """Compile (or load from the cache) every kernel with the argument types the project
-    uses, on tiny inputs, group by group from group ``first``. Each group is compiled under a
-    file lock, so processes that start together (a team's agents) with different ``first``
-    compile different groups in parallel and load the others' from the cache instead of
-    compiling everything twice."""
+def warm_up(first: int = 0, skip: frozenset[str] | set[str] = frozenset()) -> None:
+    """Compile (or load from the cache) every kernel but those named in ``skip`` (kernels
+    this process will not call; a skipped kernel still loads, or compiles, on its first
+    call) with the argument types the project uses, on tiny inputs, group by group from
+    group ``first``. A group not yet in the cache is compiled under a file lock, so processes
+    that start together (a team's agents) with different ``first`` compile different groups
+    in parallel and load the others' from the cache instead of compiling everything twice;
+    a group the cache holds (its stamp, :func:`_warm_stamp`, names today's sources) is
+    loaded without the lock, by every process at once."""
     try:
         import fcntl
     except ImportError:      # no POSIX locks: compile in this process
         fcntl = None
     n = len(_GROUPS)
     for g in [(first + i) % n for i in range(n)]:
+        names = [name for name in _GROUPS[g] if name not in skip]
+        if not names:
+            continue
+        stamp = _warm_stamp(g)
+        if _stamped(stamp):
+            _warm_group(g, names)
+            continue
         try:
             fh = open(_lock_path(g), "a") if fcntl is not None else None
         except OSError:          # e.g. another user's lock file: compile without the lock
             fh = None
         if fh is None:
-            _warm_group(g)
+            _warm_group(g, names)
             continue
         with fh:
             fcntl.flock(fh, fcntl.LOCK_EX)
             try:
-                _warm_group(g)
+                _warm_group(g, names)
             finally:
                 fcntl.flock(fh, fcntl.LOCK_UN)
+        if names == list(_GROUPS[g]):
+            _stamp(stamp)
 
 
-def _warm_group(group: int) -> None:
-    """Call the kernels of one group with the argument types of real use (inputs built with
-    NumPy, so that a group compiles only its own kernels)."""
+def _warm_stamp(group: int) -> str:
+    """The file beside the cache that says group ``group`` is in it: it holds the digest of
+    the package's sources and Numba's version it was compiled from."""
+    return os.path.join(predict.stats.cache_path, f"kernels-warm-{group}")
+
+
+def _stamp_text() -> str:
+    import numba
+
+    return f"{_digest()} numba {numba.__version__}"
+
+
+def _stamped(stamp: str) -> bool:
+    try:
+        with open(stamp) as f:
+            return f.read() == _stamp_text()
+    except OSError:
+        return False
+
+
+def _stamp(stamp: str) -> None:
+    """Write ``stamp`` (atomically; best effort: an unwritable cache gets none)."""
+    tmp = f"{stamp}.{os.getpid()}"
+    try:
+        with open(tmp, "w") as f:
+            f.write(_stamp_text())
+        os.replace(tmp, stamp)
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+
+
+def _warm_group(group: int, names: list[str]) -> None:
+    """Call the kernels ``names`` of one group with the argument types of real use (inputs
+    built with NumPy, so that a group compiles only its own kernels)."""
     p = np.full((6, 6), 1.0 / 36.0)
     w = np.array([0.25, 0.5, 0.25])
     xs = np.arange(6) + 0.5
@@ -128,13 +172,23 @@ def _warm_group(group: int) -> None:
                        np.zeros((2, 2, 1, 1)), np.zeros((2, 2, 1, 2)), np.full((2, 1, 2), 0.5)),
             np.ones(2, np.int64), (1, np.ones(2, np.int64))),
     }
-    for name in _GROUPS[group]:
+    for name in names:
         calls[name]()
 
 
 # --- the cache ---------------------------------------------------------------------------------
 
 _STAMP = "kernels-sources.sha256"
+
+
+_DIGEST: list[str] = []     # today's, once computed
+
+
+def _digest() -> str:
+    """:func:`_sources_digest`, computed once per process."""
+    if not _DIGEST:
+        _DIGEST.append(_sources_digest())
+    return _DIGEST[0]
 
 
 def _sources_digest() -> str:
@@ -155,7 +209,7 @@ def clear_stale_caches(cache_dir: str | None = None, digest: str | None = None) 
     cached kernels that inline or call it stale; the digest of all the package's sources,
     kept beside the cache, catches that. Best effort: an unwritable cache is left as it is."""
     cache_dir = cache_dir if cache_dir is not None else predict.stats.cache_path
-    digest = digest if digest is not None else _sources_digest()
+    digest = digest if digest is not None else _digest()
     stamp = os.path.join(cache_dir, _STAMP)
     try:
         with open(stamp) as f:

@@ -147,7 +147,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     """``run`` and its alias ``sim`` (= ``run --transport memory``): one code path."""
     from analysis.launch.orchestrator import prepare_resume, run_distributed
     from analysis.launch.progress import Progress, final_line
-    from analysis.launch.run import run_team
 
     resume = getattr(args, "resume", None)
     if resume is not None:
@@ -171,6 +170,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     progress = Progress(scenario.run.steps, scenario.world.dt)
 
     if transport == "memory":
+        # the team's modules only here: the orchestrator of `run` imports none of them
+        from analysis.launch.run import run_team
         from world.runtime import RunTimeout
 
         try:

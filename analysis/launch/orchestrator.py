@@ -108,6 +108,59 @@ def tail_jsonl(path: Path, offset: int = 0) -> tuple[list[dict], int]:
     return lines, offset + end + 1
 
 
+def _status_mb(pid: int | str) -> tuple[float, float] | None:
+    """(VmHWM, RssAnon) of process ``pid`` in MB (2^20 bytes), from ``/proc/<pid>/status``:
+    the kernel's peak resident set and the resident memory of its own (anonymous) pages now;
+    None if the process is gone or there is no /proc."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            text = fh.read()
+    except OSError:
+        return None
+    got = {}
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key in ("VmHWM", "RssAnon"):
+            got[key] = int(value.split()[0]) / 1024.0
+    if len(got) < 2:
+        return None     # a zombie: its memory is gone
+    return got["VmHWM"], got["RssAnon"]
+
+
+class PeakMemory:
+    """The peak memory of a run's processes, by role (``world``, ``agent<j>``; a restarted
+    agent's lives together), sampled from ``/proc`` while they run: ``peak`` the kernel's
+    high-water mark of the resident set (VmHWM, exact however seldom it is read; it counts the
+    pages shared with other processes, e.g. the mapped libraries), ``anon`` the largest
+    resident anonymous memory seen (RssAnon: the process's own heap and arrays)."""
+
+    def __init__(self) -> None:
+        self.peak: dict[str, float] = {}
+        self.anon: dict[str, float] = {}
+
+    def sample(self, role: str, pid: int | str) -> None:
+        got = _status_mb(pid)
+        if got is not None:
+            self.peak[role] = max(self.peak.get(role, 0.0), got[0])
+            self.anon[role] = max(self.anon.get(role, 0.0), got[1])
+
+    def summary(self, agents: int) -> dict:
+        """``peak_memory_mb`` and ``peak_anon_mb`` of ``summary.json``: the orchestrator's
+        own, the world's, every agent's and their largest and mean [MB]."""
+        self.sample("orchestrator", "self")
+        out = {}
+        for name, table in (("peak_memory_mb", self.peak), ("peak_anon_mb", self.anon)):
+            each = [round(table[f"agent{j}"], 1) if f"agent{j}" in table else None
+                    for j in range(agents)]
+            seen = [x for x in each if x is not None]
+            out[name] = {"orchestrator": round(table.get("orchestrator", 0.0), 1),
+                         "world": round(table["world"], 1) if "world" in table else None,
+                         "agent_max": max(seen) if seen else None,
+                         "agent_mean": round(sum(seen) / len(seen), 1) if seen else None,
+                         "agents": each}
+        return out
+
+
 def _teardown(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
     for p in procs:
         if p.poll() is None:
@@ -209,8 +262,16 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         log_of[p.pid] = logs / f"{name}.log"
         return p
 
+    memory = PeakMemory()
+
+    def sample_memory() -> None:
+        memory.sample("world", world.pid)
+        for j, a in enumerate(agents):
+            memory.sample(f"agent{j}", a.pid)
+
     t0 = time.monotonic()
     code = 0
+    agents: list[subprocess.Popen] = []
     try:
         # remote agents are started by hand: give their hellos ten minutes
         hello = ["--hello-timeout", "600"] if local < m else []
@@ -250,6 +311,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         planned: set[int] = set()         # pids the orchestrator killed by the schedule
         crashes = {j: 0 for j in range(scenario.team.agents)}
         while True:
+            sample_memory()
             lines, offset = tail_jsonl(out / "steps.jsonl", offset)
             for line in lines:
                 done = line["step"] + 1
@@ -309,11 +371,10 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                 break
             time.sleep(0.1)
         if code == 0:
-            for a in agents:
-                try:
-                    a.wait(timeout=15.0)
-                except subprocess.TimeoutExpired:
-                    pass
+            deadline = time.monotonic() + 15.0
+            while time.monotonic() < deadline and any(a.poll() is None for a in agents):
+                sample_memory()
+                time.sleep(0.05)
     except KeyboardInterrupt:
         printer("interrupted: stopping every process")
         code = EXIT_INTERRUPT
@@ -327,6 +388,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     if (out / "summary.json").exists():
         summary = json.loads((out / "summary.json").read_text())
         summary["wall_s"] = time.monotonic() - t_start
+        summary.update(memory.summary(m))
         _rejoin_steps(out / "steps.jsonl", restarts)
         summary["restarts"] = [{"agent": r["agent"], "step": r["step"],
                                 **({"exit": r["exit"]} if "exit" in r else {})}

@@ -12,10 +12,8 @@ import sys
 import time
 from pathlib import Path
 
-from agents import kernels
-from agents.runtime import AgentRuntime, RunAborted
 from analysis.launch.orchestrator import child_alive, run_key, run_start
-from analysis.launch.run import build_agent, link_limits, summarize, write_outputs
+from analysis.launch.run import summarize, write_outputs
 from comms.messages import Shutdown
 from world.core import WorldCore
 from world.runtime import WorldRuntime, read_complete_lines
@@ -29,6 +27,42 @@ def _terminate_on_sigterm() -> None:
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, handler)
+
+
+def _return_freed_memory(every: float = 1.0) -> None:
+    """Hand the memory freed on the heap back to the system every ``every`` seconds (glibc's
+    ``malloc_trim``, from a daemon thread): the planner's large temporary arrays, once freed,
+    otherwise stay in the process's heap, which grows by tens of MB over a run. Without
+    glibc, nothing."""
+    import ctypes
+    import os
+    import threading
+
+    if os.environ.get("SEARCHTRACK_TRIM", "1") == "0":
+        return
+    try:
+        trim = ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return
+
+    def loop() -> None:
+        while True:
+            time.sleep(every)
+            trim(0)
+
+    threading.Thread(target=loop, name="malloc-trim", daemon=True).start()
+
+
+def _unused_kernels(scenario) -> set[str]:
+    """The compiled kernels no agent of ``scenario`` calls: the street walk's prediction
+    without streets in the filter, the range sensor's bound in a team without one."""
+    skip = set()
+    t = scenario.target
+    if not (t.model == "streets" and t.filter_model == "truth"):    # agents.filter_motion
+        skip.add("predict_road")
+    if all(scenario.sensor_of(j).kind != "range" for j in range(scenario.team.agents)):
+        skip.add("horizon_bound_range")
+    return skip
 
 
 def world_main(config: Path, run_id: str, listen: str, out: Path,
@@ -84,6 +118,10 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     """An agent process: a Zenoh client, the agent core and its runtime (``rejoin`` k > 0:
     the agent restarted after its outage of ``[faults]``, back at step k; ``resync``:
     restarted after a crash, back at the step the world names)."""
+    # the agent's modules (and with them Numba) here, not at the top: the world needs none
+    from agents import kernels
+    from agents.runtime import AgentRuntime, RunAborted
+    from analysis.launch.run import build_agent, link_limits
     from comms.zenoh_transport import ZenohEndpoint, make_config
 
     _terminate_on_sigterm()
@@ -93,8 +131,10 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
               f"of {scenario.team.agents}", file=sys.stderr)
         return 2
     # compiled kernels: loaded from the cache, or (first run on this machine) compiled, the
-    # team's agents splitting the work between them (agents.kernels.warm_up)
-    kernels.warm_up(first=agent)
+    # team's agents splitting the work between them (agents.kernels.warm_up); not those this
+    # run never calls (the street walk's, the range sensor's bound)
+    kernels.warm_up(first=agent, skip=_unused_kernels(scenario))
+    _return_freed_memory()
     key = run_key(key_file)
     if getattr(key, "node", agent) != agent:
         print(f"agent: --id = {agent}, but the key given is agent {key.node}'s",

@@ -16,12 +16,10 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from agents.core import AgentCore
-from agents.runtime import AgentDown, AgentRuntime, RunAborted
-from agents.strategies import make_strategy
 from comms.codec import new_run
 from comms.keys import make_keyrings
 from comms.links import LinkLimits
@@ -30,6 +28,12 @@ from world.core import RunSeeds, WorldCore, make_sensor, sensor_spec
 from world.faults import Outages
 from world.runtime import RESUME_LOG, WorldAborted, WorldRuntime, read_complete_lines
 from world.scenario import Scenario, dump_scenario
+
+# the agents' modules are imported where a team is built: the world process, which writes
+# summaries, needs none of them
+if TYPE_CHECKING:
+    from agents.core import AgentCore
+    from agents.runtime import AgentRuntime
 
 __all__ = ["build_agent", "link_limits", "run_team", "summarize", "write_outputs"]
 
@@ -45,6 +49,9 @@ def build_agent(scenario: Scenario, agent: int, predictions: bool = True,
                 restart: int = 0) -> AgentCore:
     """Agent ``agent``'s core, with its own random stream of the run (``restart`` k: the
     agent restarted at step k after an outage, :meth:`world.core.RunSeeds.agent`)."""
+    from agents.core import AgentCore
+    from agents.strategies import make_strategy
+
     p = scenario.planner
     strategy = make_strategy(scenario.team.strategy, scenario.team.coupling, p.max_rounds,
                              p.change_tol)
@@ -70,6 +77,8 @@ def run_team(scenario: Scenario, out: str | Path | None = None,
     every step;
     ``message_observer(record)`` with every team message a link admits or drops (its
     source, destination, kind, simulated send and delivery times, outcome, positions)."""
+    from agents.runtime import AgentDown, AgentRuntime, RunAborted
+
     t_start = time.perf_counter()
     t_mono = time.monotonic()
     m = scenario.team.agents

@@ -386,3 +386,18 @@ def test_stale_kernel_caches_are_removed_when_the_sources_change(tmp_path):
     assert (tmp_path / cached[0]).exists()
     assert kernels.clear_stale_caches(str(tmp_path), "two")
     assert not (tmp_path / cached[0]).exists()
+
+
+def test_a_warm_stamp_holds_only_for_todays_sources_and_numba(tmp_path, monkeypatch):
+    """A group's stamp (which lets a team's processes load the group without the lock) is
+    valid only for the sources' digest and the Numba version it was written with; a missing
+    stamp is not valid."""
+    from agents.kernels import compile as kc
+
+    stamp = str(tmp_path / "kernels-warm-0")
+    assert not kc._stamped(stamp)
+    kc._stamp(stamp)
+    assert kc._stamped(stamp)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kernels-warm-0"]   # no temp left
+    monkeypatch.setattr(kc, "_DIGEST", ["other sources"])
+    assert not kc._stamped(stamp)

@@ -60,6 +60,32 @@ def test_a_member_cannot_sign_as_another():
         decode(encode(_lik(1), other_run[1], run, 1, 0, 0.5), rings[0], run)
 
 
+def test_a_good_signature_is_checked_once_a_bad_one_every_time():
+    """The first check of a message's signature is remembered for every keyring of the
+    process (a team in one process checks each team message once, not M - 1 times); a
+    message altered after signing, or the same bytes under another run's keys, is still
+    rejected each time, whatever was checked before."""
+    from comms import keys
+
+    rings = make_keyrings(3)
+    run, _ = new_run()
+    good = encode(_lik(1), rings[1], run, 1, 0, 0.5)
+    keys._GOOD.clear()
+    assert decode(good, rings[0], run).src == 1
+    assert len(keys._GOOD) == 1
+    assert decode(good, rings[2], run).src == 1 and len(keys._GOOD) == 1   # remembered
+    body = good.rfind(b"\xc4\x40")
+    altered = bytearray(good)
+    altered[body - 2] ^= 0x01                    # one bit of the signed bytes, signature kept
+    for _ in range(2):
+        with pytest.raises(MessageError):
+            decode(bytes(altered), rings[2], run)
+    other = make_keyrings(3)                     # the same bytes, another run's public keys
+    with pytest.raises(MessageError, match=r"bad signature of 1"):
+        decode(good, other[0], run)
+    assert len(keys._GOOD) == 1
+
+
 def test_a_keyring_travels_as_text_and_keeps_its_identity():
     rings = make_keyrings(2)
     back = Keyring.from_text(rings[1].to_text())
