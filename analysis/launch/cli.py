@@ -348,7 +348,8 @@ _BENCHES = {
     "liveliness": ("bench_liveliness", "format_liveliness_table",
                    lambda a: {"kills": a.kills}),
     "run": ("bench_run", "format_run_table",
-            lambda a: {"teams": tuple(a.agents), "steps": a.steps}),
+            lambda a: {"teams": tuple(a.agents), "steps": a.steps, "sizes": tuple(a.sizes),
+                       "predictions": not a.no_predictions}),
     "study": ("bench_study", "format_study_table",
               lambda a: {"study_file": a.study, "runs": a.runs, "workers": tuple(a.workers),
                          "transports": tuple(a.transports)}),
@@ -676,6 +677,12 @@ def _add_bench(sub) -> None:
     brun = bsub.add_parser("run", help="the default run over Zenoh vs in memory, by team size")
     brun.add_argument("--agents", type=_positive_int, nargs="+", default=[2, 4, 8])
     brun.add_argument("--steps", type=_positive_int, default=40)
+    brun.add_argument("--sizes", type=_positive_int, nargs="+", default=[], metavar="M",
+                      help="also large teams of M UAVs over Zenoh, 0.5 km^2 per UAV, grid "
+                      "formation (e.g. 16 32 64; minutes each)")
+    brun.add_argument("--no-predictions", action="store_true",
+                      help="the large teams without the logged team-cost predictions "
+                      "(run.predictions = false)")
     brun.add_argument("--json", type=Path, help="also write the result as JSON here")
     brun.set_defaults(func=_cmd_bench)
     bstudy = bsub.add_parser("study", help="study throughput (runs per hour) by transport and "

@@ -33,7 +33,8 @@ def _return_freed_memory(every: float = 1.0) -> None:
     """Hand the memory freed on the heap back to the system every ``every`` seconds (glibc's
     ``malloc_trim``, from a daemon thread): the planner's large temporary arrays, once freed,
     otherwise stay in the process's heap, which grows by tens of MB over a run. Without
-    glibc, nothing."""
+    glibc, nothing; ``SEARCHTRACK_TRIM=0`` in the environment turns it off (to measure it).
+    (A fixed ``mmap`` threshold would return them too, at about 25 % more CPU per step.)"""
     import ctypes
     import os
     import threading
