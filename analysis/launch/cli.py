@@ -148,7 +148,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     """``run`` and its alias ``sim`` (= ``run --transport memory``): one code path."""
     from analysis.launch.orchestrator import prepare_resume, run_distributed
     from analysis.launch.progress import Progress, final_line
-    from analysis.launch.run import run_team
 
     resume = getattr(args, "resume", None)
     if resume is not None:
@@ -172,6 +171,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     progress = Progress(scenario.run.steps, scenario.world.dt)
 
     if transport == "memory":
+        # the team's modules only here: the orchestrator of `run` imports none of them
+        from analysis.launch.run import run_team
         from world.runtime import RunTimeout
 
         try:
@@ -348,7 +349,8 @@ _BENCHES = {
     "liveliness": ("bench_liveliness", "format_liveliness_table",
                    lambda a: {"kills": a.kills}),
     "run": ("bench_run", "format_run_table",
-            lambda a: {"teams": tuple(a.agents), "steps": a.steps}),
+            lambda a: {"teams": tuple(a.agents), "steps": a.steps, "sizes": tuple(a.sizes),
+                       "predictions": not a.no_predictions}),
     "study": ("bench_study", "format_study_table",
               lambda a: {"study_file": a.study, "runs": a.runs, "workers": tuple(a.workers),
                          "transports": tuple(a.transports)}),
@@ -680,6 +682,12 @@ def _add_bench(sub) -> None:
     brun = bsub.add_parser("run", help="the default run over Zenoh vs in memory, by team size")
     brun.add_argument("--agents", type=_positive_int, nargs="+", default=[2, 4, 8])
     brun.add_argument("--steps", type=_positive_int, default=40)
+    brun.add_argument("--sizes", type=_positive_int, nargs="+", default=[], metavar="M",
+                      help="also large teams of M UAVs over Zenoh, 0.5 km^2 per UAV, grid "
+                      "formation (e.g. 16 32 64; minutes each)")
+    brun.add_argument("--no-predictions", action="store_true",
+                      help="the large teams without the logged team-cost predictions "
+                      "(run.predictions = false)")
     brun.add_argument("--json", type=Path, help="also write the result as JSON here")
     brun.set_defaults(func=_cmd_bench)
     bstudy = bsub.add_parser("study", help="study throughput (runs per hour) by transport and "
