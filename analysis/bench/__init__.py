@@ -7,11 +7,13 @@
 - ``liveliness``: how fast a crashed process is noticed (comms.py)
 - ``run``: the default scenario end to end, over Zenoh and in memory (runs.py)
 - ``study``: a study's runs per hour per transport and worker count (runs.py)
+- ``chaos``: faults at scale, an agent SIGKILLed every K steps of a large team (chaos.py)
 - ``relay``: the team's belief divergence under a comm range, relaying off and on (relay.py)
 
 common.py holds what they share (timing, :func:`write_json`).
 """
 
+from analysis.bench.chaos import bench_chaos, format_chaos_table
 from analysis.bench.common import write_json
 from analysis.bench.comms import (
     bench_comms,
@@ -28,7 +30,7 @@ from analysis.bench.compute import (
 from analysis.bench.relay import bench_relay, format_relay_table
 from analysis.bench.runs import bench_run, bench_study, format_run_table, format_study_table
 
-__all__ = ["bench_comms", "bench_filter", "bench_liveliness", "bench_planner", "bench_relay",
-           "bench_run", "bench_study", "format_comms_table", "format_filter_table",
-           "format_liveliness_table", "format_planner_table", "format_relay_table",
-           "format_run_table", "format_study_table", "write_json"]
+__all__ = ["bench_chaos", "bench_comms", "bench_filter", "bench_liveliness", "bench_planner",
+           "bench_relay", "bench_run", "bench_study", "format_chaos_table", "format_comms_table",
+           "format_filter_table", "format_liveliness_table", "format_planner_table",
+           "format_relay_table", "format_run_table", "format_study_table", "write_json"]

@@ -354,6 +354,9 @@ _BENCHES = {
     "study": ("bench_study", "format_study_table",
               lambda a: {"study_file": a.study, "runs": a.runs, "workers": tuple(a.workers),
                          "transports": tuple(a.transports)}),
+    "chaos": ("bench_chaos", "format_chaos_table",
+              lambda a: {"agents": a.agents, "steps": a.steps, "every": a.every,
+                         "seed": a.seed, "out": a.out}),
     "relay": ("bench_relay", "format_relay_table",
               lambda a: {"agents": a.agents, "size": a.size, "cell": a.cell,
                          "comm_range": a.comm_range, "steps": a.steps, "seed": a.seed,
@@ -678,6 +681,17 @@ def _add_bench(sub) -> None:
     blive.add_argument("--kills", type=_positive_int, default=20)
     blive.add_argument("--json", type=Path, help="also write the result as JSON here")
     blive.set_defaults(func=_cmd_bench)
+
+    bchaos = bsub.add_parser("chaos", help="faults at scale: a large team over Zenoh with an "
+                             "agent SIGKILLed every K steps, victims drawn from a seed")
+    bchaos.add_argument("--agents", type=_positive_int, default=32)
+    bchaos.add_argument("--steps", type=_positive_int, default=100)
+    bchaos.add_argument("--every", type=_positive_int, default=20,
+                        help="a kill every this many steps (default: 20)")
+    bchaos.add_argument("--seed", type=int, default=0, help="draws the victims (default: 0)")
+    bchaos.add_argument("--out", type=Path, help="keep the run directory here")
+    bchaos.add_argument("--json", type=Path, help="also write the result as JSON here")
+    bchaos.set_defaults(func=_cmd_bench)
 
     brun = bsub.add_parser("run", help="the default run over Zenoh vs in memory, by team size")
     brun.add_argument("--agents", type=_positive_int, nargs="+", default=[2, 4, 8])
