@@ -35,7 +35,8 @@ def _lines(out: Path) -> list[dict]:
 def bench_chaos(agents: int = 32, steps: int = 100, every: int = 20, seed: int = 0,
                 out: str | Path | None = None, timeout: float = 3600.0) -> dict:
     """Run :func:`analysis.bench.runs.large_team` of ``agents`` UAVs for ``steps`` steps over
-    Zenoh, SIGKILL an agent drawn from ``seed`` at steps every, 2 every, ...; returns the
+    Zenoh, SIGKILL an agent drawn from ``seed`` at steps every, 2 every, ... (each at least
+    ``every`` steps before the end, for the restart to land); returns the
     kills, the crashes the summary lists and the checks (module docstring)."""
     import tempfile
 
@@ -49,7 +50,7 @@ def bench_chaos(agents: int = 32, steps: int = 100, every: int = 20, seed: int =
         out = tmp.name
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    at = list(range(every, steps - 3, every))
+    at = list(range(every, steps - every + 1, every))   # the last kill leaves `every` steps
     victims = np.random.default_rng(np.random.SeedSequence([seed, 0xC4A05])).integers(
         0, agents, size=len(at)).tolist()
     result: dict = {}
