@@ -280,7 +280,8 @@ def test_scaling_section_of_a_tiny_study(tmp_path):
                 "rsp": 1 <= rounds <= 4}[r["variant"]]
         assert float(r["bytes_per_agent_step"]) > 0 and float(r["plan_ms"]) > 0
         assert int(r["agent_steps"]) % m == 0
-    assert "(plan / likelihood)" not in section and "peak / agent process" not in section
+    # in-process runs count their deliveries by kind, and record no process memory
+    assert "(plan / likelihood)" in section and "peak / agent process" not in section
     for f in (out / "runs").glob("*/summary.json"):  # what runs record when they count them
         summary = json.loads(f.read_text())
         summary["delivered_by_kind"] = {"plan": 4, "likelihood": 8}

@@ -63,7 +63,7 @@ def _ref_body(msg) -> dict:
         if msg.coordinate is not None:
             body["coord"] = [int(a) for a in msg.coordinate]
         if msg.plan_round is not None:
-            body["rnd"] = int(msg.plan_round)
+            body["rnd"] = msg.plan_round
         return body
     if isinstance(msg, Plan):
         return {"step": msg.step, "agent": msg.agent, "round": msg.round,
