@@ -11,7 +11,9 @@ compares against stored ones and exits 1 naming every run whose log differs.
 (re-serialised as the world writes them): a change that only adds a field to the log is
 checked against the digests from before it.
 
-The stored digests were taken at dc03c92 (before issue 21's refactoring) on the project's
+The stored digests were re-taken at issue 22 (greedy in rounds of who can interact changed
+the greedy runs; every other run differs from issue 21's digests by the added ``plan_rounds``
+alone, checked with ``--without plan_rounds``) on the project's
 2-core x86-64 machine with the versions of constraints.txt. It is a check by hand, before a
 change that must not alter decisions lands, not a CI step: another CPU or library version
 may round differently.
