@@ -159,7 +159,9 @@ class WorldRuntime:
                 if src not in self.pending:
                     self.pending.add(src)
                     self._crash_entry(src)["hello_step"] = self.step_now
-            elif self.started is not None:   # a repeated hello: the start may be lost
+            elif self.started is not None and src not in self.pending:
+                # a repeated hello: the start may be lost (not to a crashed agent's new
+                # process waiting for its rejoin: a start would send it to step 0)
                 self.ep.send(src, self.started, 0.0, side=True)
         elif isinstance(msg, Control | StepRecord) and self.outages.down(src, msg.step):
             # sent by a process about to be killed, or one declared down that is still there
