@@ -89,6 +89,7 @@ class WorldRuntime:
         self.host = host_id()
         self.gone: dict[int, tuple[float, str, int]] = {}
         self.pending: set[int] = set()
+        self.resynced: set[int] = set()   # agents whose process crashed and came back
         self.last_record: dict[int, int] = {}
         self.crashes: list[dict] = []
         self.planned: dict[int, int] = {}     # agent -> the pid [faults] kills (not a crash)
@@ -156,12 +157,13 @@ class WorldRuntime:
                 self.gone.pop(src, None)
                 if not self.outages.crashed(src):
                     self._crash(src, "a new process said hello")
+                self.resynced.add(src)
                 if src not in self.pending:
                     self.pending.add(src)
                     self._crash_entry(src)["hello_step"] = self.step_now
-            elif self.started is not None and src not in self.pending:
+            elif self.started is not None and src not in self.resynced:
                 # a repeated hello: the start may be lost (not to a crashed agent's new
-                # process waiting for its rejoin: a start would send it to step 0)
+                # process, which waits for its rejoin: a start would send it to step 0)
                 self.ep.send(src, self.started, 0.0, side=True)
         elif isinstance(msg, Control | StepRecord) and self.outages.down(src, msg.step):
             # sent by a process about to be killed, or one declared down that is still there
