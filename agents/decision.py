@@ -80,10 +80,15 @@ class DecisionContext:
             self.k, self.own_draws = reuse.k, reuse.own_draws
             self._memo: dict[bytes, NDArray] = reuse._memo
             self._reach: dict[bytes, float] = reuse._reach
+            self.search_seed, self.tree = reuse.search_seed, reuse.tree
             cands = reuse.base_cands
         else:
             self.k = max(1, round(planner.params.samples / t))
             self.own_draws = Draws.draw(rng, t, self.k, 1)
+            # a tree search's seed (agents.mcts), drawn only by optimisers that use one
+            self.search_seed = (int(rng.integers(2**63))
+                                if getattr(planner.optimiser, "seeded", False) else 0)
+            self.tree = None          # the tree search's tree (agents.mcts.Tree), if any
             self._memo = {}
             self._reach = {}
             cands = (planner.candidates(self.pose, belief, previous) if start is None
@@ -130,6 +135,8 @@ class DecisionContext:
         """Evaluate one more batch of the search of this decision's objective with nobody's
         plan known (:func:`agents.costs.compose` with no teammates), for later lookups;
         False when that search is over."""
+        if not getattr(self.planner.optimiser, "ahead", True):
+            return False              # a search whose path depends on the coupling
         if self._spec is None:
             objective = compose(self, "individual", [])
             self._spec = self.planner.optimiser.search(
@@ -156,6 +163,20 @@ class Decider:
         self._ahead: DecisionContext | None = None   # opened ahead of its round (prepare)
         self._ahead_step = -1
         self._round: DecisionContext | None = None   # this step's, for a later round
+        self._tree = None     # the tree search's tree of the last step (agents.mcts.Tree)
+
+    def _carry(self, context: DecisionContext, view: AgentView) -> None:
+        """Give a step's first decision the tree of the step before, moved on by the turn
+        rate flown (:meth:`agents.mcts.Tree.advance`), when the optimiser keeps one."""
+        tree, self._tree = self._tree, None
+        if tree is not None and view.previous is not None and context.tree is None:
+            tree.advance(float(view.previous[0]))
+            context.tree = tree
+
+    @property
+    def tree(self):
+        """The tree of this step's decision (None: no tree search)."""
+        return None if self._round is None else self._round.tree
 
     def prepare(self, view: AgentView, ahead: bool) -> bool:
         """Open the decision of step ``view.step`` before its round if ``ahead`` (the
@@ -189,12 +210,15 @@ class Decider:
             # opened before the earlier rounds: its individual costs partly evaluated while
             # this agent waited for the plans it needs
             self._round = context
+            self._carry(context, view)
             decision = p.plan(view.belief, view.pose, step, coupling, visible, self.rng,
                               view.previous, context=context)
+            self._tree = context.tree
             return dataclasses.replace(decision, ahead=context.speculated)
         if not p.inside_area(view.pose):
             # outside the area nothing is in view over the horizon: fly back in
             self._round = None
+            self._tree = None
             back = p.return_seed(view.pose, view.belief)
             decision = p.plan(view.belief, view.pose, step, "individual", [], self.rng,
                               start=back[None], refine=False)
@@ -208,6 +232,9 @@ class Decider:
                           keep=view.previous if again else None,
                           reuse=self._round if again else None)
         self._round = context
+        if not again:
+            self._carry(context, view)
         decision = p.plan(view.belief, view.pose, step, coupling, visible, self.rng,
                           context=context)
+        self._tree = context.tree
         return dataclasses.replace(decision, seconds=time.perf_counter() - t0)

@@ -46,6 +46,7 @@ from agents.estimator import HorizonEstimator, StratifiedEstimator
 from agents.filter import RoadWeights, filter_motion, motion_weights, predict_fast
 from agents.grid import Grid
 from agents.horizon import Draws, PredictedPrior, SensorTrack
+from agents.mcts import MCTS
 from agents.optimiser import CoordinateSearch, Optimiser, minimise
 from comms.messages import Plan, SensorSpec
 from world.core import make_sensor, sensor_spec
@@ -54,7 +55,23 @@ from world.kinematics import roll_angle, wrap_angle
 from world.scenario import PlannerParams, Scenario, UAVParams, WorldParams
 from world.sensors import Sensor, sensor_from_spec
 
-__all__ = ["Decision", "RecedingHorizonPlanner"]
+__all__ = ["Decision", "RecedingHorizonPlanner", "make_optimiser"]
+
+
+def make_optimiser(params: PlannerParams, umax: float, kind: str | None = None,
+                   rounds: int = 1) -> Optimiser:
+    """The optimiser ``planner.optimiser`` names (or ``kind``): the coordinate search
+    (:class:`agents.optimiser.CoordinateSearch`) or the tree search (:class:`agents.mcts.MCTS`)
+    with the ``planner.mcts_*`` fields; ``rounds``: the searches a step holds, which share
+    the budget (Dec-MCTS's communication rounds)."""
+    kind = params.optimiser if kind is None else kind
+    if kind == "coordinate":
+        return CoordinateSearch(params.budget, umax)
+    if kind == "mcts":
+        return MCTS(max(1, params.budget // rounds), umax, params.mcts_levels, params.mcts_hold,
+                    params.mcts_exploration, params.mcts_discount, params.mcts_batch,
+                    params.mcts_wall)
+    raise ValueError(f"planner.optimiser must be 'coordinate' or 'mcts', got {kind!r}")
 
 
 class RecedingHorizonPlanner:
@@ -77,7 +94,7 @@ class RecedingHorizonPlanner:
         self.params = params
         self.estimator = estimator if estimator is not None else StratifiedEstimator()
         self.optimiser = (optimiser if optimiser is not None
-                          else CoordinateSearch(params.budget, uav.max_turn_rate))
+                          else make_optimiser(params, uav.max_turn_rate))
         self.composition = Composition(params.outside_cost, tuple(extra_costs))
         self.steps = params.horizon + 1
         self._spans: dict[tuple[float, float], float] = {}
@@ -98,11 +115,15 @@ class RecedingHorizonPlanner:
         road = None
         if kernel is None:
             kernel, road = motion_weights(filter_motion(scenario), grid)
+        params = scenario.planner if params is None else params
+        optimiser = None
+        if scenario.team.strategy == "dec_mcts":   # Dec-MCTS grows a tree in every round
+            optimiser = make_optimiser(params, scenario.platform(agent).max_turn_rate, "mcts",
+                                       params.max_rounds)
         planner = cls(grid, kernel, make_sensor(scenario, agent) if sensor is None else sensor,
                       sensor_spec(scenario, agent) if spec is None else spec,
-                      scenario.platform(agent), scenario.world,
-                      scenario.planner if params is None else params, road=road,
-                      extra_costs=extra_costs)
+                      scenario.platform(agent), scenario.world, params, road=road,
+                      optimiser=optimiser, extra_costs=extra_costs)
         planner.fastest = max(scenario.platform(j).speed for j in range(scenario.team.agents))
         return planner
 

@@ -411,6 +411,32 @@ class PlannerParams(_Section):
                              "searching (the reach term on): among plans that see about as "
                              "much, stay over the area (studies/search.toml); 0 = none",
                              lo=0.0, hi=100.0)
+    optimiser: str = _f("coordinate", "", "how a decision searches its controls: coordinate "
+                        "(the candidate set, then coordinate refinement: the paper's) or mcts "
+                        "(Monte-Carlo tree search over sequences of planner.mcts_levels turn "
+                        "rates; team.strategy = dec_mcts always uses it)",
+                        choices=("coordinate", "mcts"))
+    mcts_levels: int = _f(5, "", "mcts: the turn rates of the action set, evenly spaced in "
+                          "[-psi_dot_max, psi_dot_max]", lo=2, hi=15)
+    mcts_hold: int = _f(1, "steps", "mcts: steps each action of the tree is held (1 lets the "
+                        "tree be reused from step to step)", lo=1, hi=12)
+    mcts_exploration: float = _f(0.5, "", "mcts: the UCT exploration constant c_uct (on costs "
+                                 "normalised to [0, 1] within a search)", lo=0.0, hi=100.0)
+    mcts_discount: float = _f(0.5, "", "mcts: the tree's statistics are scaled by this between "
+                              "searches (a later round, the next step); 0 = a fresh tree each "
+                              "search", lo=0.0, hi=1.0)
+    mcts_batch: int = _f(8, "", "mcts: iterations evaluated together (one estimator call; "
+                         "kept apart by a virtual loss)", lo=1, hi=256)
+    mcts_wall: float = _f(0.0, "s", "mcts: wall-clock bound per search besides the budget, for "
+                          "live runs (0 = none; with one, a run depends on the machine)",
+                          lo=0.0, hi=60.0)
+    dec_top_k: int = _f(3, "", "dec_mcts: the sequences of its tree each agent sends with "
+                        "their probabilities", lo=1, hi=16)
+    dec_beta: float = _f(0.05, "nats", "dec_mcts: the temperature of the distribution update "
+                         "in round 0 (halved each round after)", lo=0.0, lo_open=True, hi=100.0)
+    dec_alpha: float = _f(0.2, "", "dec_mcts: the step size of the distribution update",
+                          lo=0.0, lo_open=True, hi=1.0)
+    dec_updates: int = _f(10, "", "dec_mcts: distribution updates per round", lo=1, hi=1000)
 
 
 @dataclass(frozen=True)
