@@ -123,6 +123,9 @@ class AgentCore:
                              poses=decision.poses, corners=decision.corners,
                              individual_cost=decision.individual_cost, sensor=self.spec,
                              moved=self._moved)
+        if policy is None:
+            self.own_plan = self.strategy.outgoing(view, self.own_plan, self.decider.context)
+            self._moved = self.own_plan.moved
         self._log["rounds"] += 1
         self._log["evaluations"] += decision.evaluations
         self._log["objective"] = (decision.objective if math.isfinite(decision.objective)

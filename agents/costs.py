@@ -152,10 +152,16 @@ class BoundCoupling:
     others: list[View]
     weights: NDArray                 # (T,) the horizon's extension of the per-step bounds
     name: str = "coupling"
+    shares: tuple[float, ...] | None = None   # each view's probability (Dec-MCTS), or all 1
 
     def __call__(self, ctx: Context, batch: Batch) -> NDArray[np.float64]:
-        return sum(pair_bound(ctx.prior, batch.track, corners, self.weights)
-                   for _, corners in self.others)
+        if self.shares is None:
+            return sum(pair_bound(ctx.prior, batch.track, corners, self.weights)
+                       for _, corners in self.others)
+        # the expectation over each teammate's distribution of sequences (Dec-MCTS): the
+        # bound is a sum of pairs, so its expectation is the probability-weighted sum
+        return sum(share * pair_bound(ctx.prior, batch.track, corners, self.weights)
+                   for (_, corners), share in zip(self.others, self.shares, strict=True))
 
 
 @dataclass(frozen=True, eq=False)
@@ -259,11 +265,15 @@ class Composition:
 
 
 def compose(ctx: Context, coupling: str, others: list[View],
-            team_draws: Draws | None = None) -> Objective:
+            team_draws: Draws | None = None,
+            expected: tuple[list[View], tuple[float, ...]] | None = None) -> Objective:
     """The objective of one decision: :class:`JointCoupling` (``joint`` with teammates) or
     :class:`Individual` plus :class:`BoundCoupling` (``bound`` with teammates); then, where
     the value beyond the horizon is on (its weight kappa > 0), :class:`ReachBeyondHorizon`
-    and :class:`OutsidePenalty`; then the planner's extra terms."""
+    and :class:`OutsidePenalty`; then the planner's extra terms. ``expected``: the teammates'
+    distributions over sequences (Dec-MCTS intents) as views with their probabilities; the
+    bound coupling is then their expectation (``others`` keep the most probable ones, for
+    the joint coupling and the claims beyond the horizon)."""
     p = ctx.planner
     check_coupling(coupling)
     terms: list[Cost] = []
@@ -272,8 +282,9 @@ def compose(ctx: Context, coupling: str, others: list[View],
     else:
         terms.append(Individual())
         if coupling == "bound" and others:
-            terms.append(BoundCoupling(others, coupling_weights(
-                p.steps, p.params.coupling_extension)))
+            weights = coupling_weights(p.steps, p.params.coupling_extension)
+            terms.append(BoundCoupling(others, weights) if expected is None
+                         else BoundCoupling(expected[0], weights, shares=expected[1]))
     kappa = p.terminal_weight(ctx.prior)
     if kappa > 0:
         terms.append(ReachBeyondHorizon(kappa, p.claims(ctx.prior, others)))

@@ -174,9 +174,9 @@ class Decider:
             context.tree = tree
 
     @property
-    def tree(self):
-        """The tree of this step's decision (None: no tree search)."""
-        return None if self._round is None else self._round.tree
+    def context(self) -> DecisionContext | None:
+        """This step's decision context (None: the UAV is flying back into the area)."""
+        return self._round
 
     def prepare(self, view: AgentView, ahead: bool) -> bool:
         """Open the decision of step ``view.step`` before its round if ``ahead`` (the

@@ -48,7 +48,7 @@ from agents.grid import Grid
 from agents.horizon import Draws, PredictedPrior, SensorTrack
 from agents.mcts import MCTS
 from agents.optimiser import CoordinateSearch, Optimiser, minimise
-from comms.messages import Plan, SensorSpec
+from comms.messages import Intent, Plan, SensorSpec
 from world.core import make_sensor, sensor_spec
 from world.footprint import footprint_corners
 from world.kinematics import roll_angle, wrap_angle
@@ -258,7 +258,10 @@ class RecedingHorizonPlanner:
         others = self.teammate_views(plans, step) if coupling != "individual" else []
         team_draws = Draws.draw(ctx.rng if rng is None else rng, self.steps, ctx.k,
                                 1 + len(others))
-        return compose(ctx, coupling, others, team_draws)
+        expected = (self.teammate_distributions(plans, step)
+                    if coupling == "bound" and any(isinstance(p, Intent) for p in plans)
+                    else None)
+        return compose(ctx, coupling, others, team_draws, expected)
 
     # --- the value beyond the horizon (planner.terminal = "reach") -----------------------------
     def terminal_weight(self, prior: PredictedPrior) -> float:
@@ -340,6 +343,24 @@ class RecedingHorizonPlanner:
             views.append((SensorTrack(sensor_from_spec(plan.sensor), poses[None],
                                       corners[None], span), corners[None]))
         return views
+
+    def teammate_distributions(self, plans: list[Plan], step: int
+                               ) -> tuple[list[tuple[SensorTrack, NDArray]], tuple[float, ...]]:
+        """Every sequence of the teammates' plans aligned to ``step`` as views (track,
+        corners (1, T, 4, 2)), with its probability: all K of a Dec-MCTS
+        :class:`comms.messages.Intent`, a plain plan as one sequence of probability 1."""
+        views, shares = [], []
+        for plan in plans:
+            seqs = (plan.sequences(step, self.steps) if isinstance(plan, Intent)
+                    else [(*aligned, 1.0)] if (aligned := plan.aligned(step, self.steps))
+                    is not None else [])
+            span = self._span(plan.sensor.altitude, plan.sensor.fov)
+            sensor = sensor_from_spec(plan.sensor)
+            for poses, corners, prob in seqs:
+                views.append((SensorTrack(sensor, poses[None], corners[None], span),
+                              corners[None]))
+                shares.append(prob)
+        return views, tuple(shares)
 
     # --- the decision -----------------------------------------------------------------------------
     def begin(self, belief: NDArray, pose: NDArray, rng: np.random.Generator,

@@ -60,6 +60,7 @@ from comms.messages import (
     BeliefState,
     Down,
     Hello,
+    Intent,
     Likelihood,
     Observation,
     Plan,
@@ -442,7 +443,7 @@ class AgentRuntime:
 
     #: the handler of each message kind an agent takes
     _HANDLERS: ClassVar[dict[type, Callable]] = {
-        Plan: _on_team, Likelihood: _on_team, Relayed: _on_relayed,
+        Plan: _on_team, Intent: _on_team, Likelihood: _on_team, Relayed: _on_relayed,
         Observation: _on_observation, Start: _on_start,
         Rejoin: _on_rejoin, Down: _on_down, BeliefRequest: _on_belief_request,
         BeliefState: _on_belief_state, Shutdown: _on_shutdown}

@@ -80,13 +80,17 @@ def write_report(study_dir: str | Path) -> Path:
         levels = {r[pair_on] for r in ok}
         if {"adaptive", "greedy"} <= levels:   # what adaptive saves, and what it costs
             lines += _paired(ok, factors, pair_on, base="greedy", only=("adaptive",))
+        for extra in meta.get("baselines", []):   # [study] baselines: paired against these
+            if extra != "independent" and extra in levels:
+                lines += _paired(ok, factors, pair_on, base=extra,
+                                 only=tuple(sorted(levels - {extra, "independent"})))
         fig = paired_figure(d, ok, factors, pair_on)
         if fig:
             lines += ["", f"![paired differences]({fig})"]
     if meta.get("bound_check"):
         lines += _bound_section(d, ok, meta["bound_check"])
     if meta.get("search"):
-        lines += search_section(d, ok, factors, pair_on)
+        lines += search_section(d, ok, factors, pair_on, meta.get("baselines", []))
     if meta.get("scaling"):
         lines += scaling_section(d, ok, factors, pair_on, meta)
     sweeps = sweep_figures(d, ok, factors, meta)

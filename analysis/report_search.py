@@ -25,7 +25,8 @@ __all__ = ["SEARCH_TIMES", "search_section"]
 SEARCH_TIMES = (60.0, 120.0, 200.0, 300.0, 400.0)
 
 
-def search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) -> list[str]:
+def search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str,
+                   baselines: list[str] = ()) -> list[str]:
     """Detection curves (P(detected by t), Wilson intervals) per strategy against the ideal-
     coverage and random-search anchors, one figure per combination of the other factors;
     a table of P(detected by t), the restricted mean and the median time to detection, time
@@ -132,16 +133,19 @@ def search_section(d: Path, ok: list[dict], factors: list[str], pair_on: str) ->
                                                              horizon)
                     lines.append(f"| {name} | {pr:.2f} [{plo:.2f}, {phi:.2f}] | "
                                  f"{tr:.2f} [{tlo:.2f}, {thi:.2f}] |")
-        base = "independent" if "independent" in by else names[0]
-        lines += ["", f"Paired restricted detection time against `{base}` (same seeds; "
-                  f"negative = sooner) [s]: " + ", ".join(
-                      f"{name} {m:+.1f} ± {h:.1f}" for name in names
-                      if name != base for m, h in [_paired_times(by[base], by[name], horizon)])]
-        if rb:
-            lines += ["", "Rao-Blackwellised: " + ", ".join(
-                f"{name} " + _interval(rb[name]["mean"] - rb[base]["mean"],
-                                       rb[name]["mean_boot"] - rb[base]["mean_boot"], "+.1f")
-                for name in names if name != base)]
+        first = "independent" if "independent" in by else names[0]
+        for base in [first, *(b for b in baselines if b != first and b in by)]:
+            lines += ["", f"Paired restricted detection time against `{base}` (same seeds; "
+                      f"negative = sooner) [s]: " + ", ".join(
+                          f"{name} {m:+.1f} ± {h:.1f}" for name in names
+                          if name != base for m, h in [_paired_times(by[base], by[name],
+                                                                     horizon)])]
+            if rb:
+                lines += ["", "Rao-Blackwellised: " + ", ".join(
+                    f"{name} " + _interval(rb[name]["mean"] - rb[base]["mean"],
+                                           rb[name]["mean_boot"] - rb[base]["mean_boot"],
+                                           "+.1f")
+                    for name in names if name != base)]
         fig = search_figure(d, gi, label, curves, anchors(rate, np.arange(0.0, horizon + 1)))
         lines += ["", f"![{label}]({fig})", ""]
     if pair_on != "team.strategy" and "team.strategy" in others:

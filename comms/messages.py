@@ -18,8 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["SCHEMA_VERSION", "BeliefRequest", "BeliefState", "Control", "Down", "Hello",
-           "Likelihood", "Observation", "Plan", "Rejoin", "Relayed", "SensorSpec", "Shutdown",
-           "Start", "StepRecord"]
+           "Intent", "Likelihood", "Observation", "Plan", "Rejoin", "Relayed", "SensorSpec",
+           "Shutdown", "Start", "StepRecord"]
 
 SCHEMA_VERSION = 1
 
@@ -130,6 +130,37 @@ class Plan:
             return None
         idx = np.minimum(np.arange(offset, offset + steps), len(self.controls) - 1)
         return self.poses[idx], self.corners[idx]
+
+
+@dataclass(frozen=True, eq=False)
+class Intent(Plan):
+    """Agent j -> team, Dec-MCTS (agents/strategies/dec_mcts.py): a distribution over the
+    sequences of its tree, in plan round ``round``. The plan's own fields hold the most
+    probable sequence (the one the agent flies if planning ended now); ``alternatives``
+    (K - 1, T) [rad/s] the next K - 1, with their poses (K - 1, T, 3) and footprints
+    (K - 1, T, 4, 2) [m]; ``probs`` (K,) the probabilities of all K, the most probable first.
+    """
+
+    alternatives: NDArray = None
+    alt_poses: NDArray = None
+    alt_corners: NDArray = None
+    probs: NDArray = None
+
+    KIND = "intent"
+
+    def sequences(self, step: int, steps: int) -> list[tuple[NDArray, NDArray, float]]:
+        """Every sequence's poses (T, 3) and corners (T, 4, 2) aligned to ``step .. step +
+        steps - 1`` (as :meth:`Plan.aligned`), with its probability; [] if they do not reach
+        that far."""
+        offset = step - self.step
+        if offset < 0 or offset >= len(self.controls):
+            return []
+        idx = np.minimum(np.arange(offset, offset + steps), len(self.controls) - 1)
+        out = [(self.poses[idx], self.corners[idx], float(self.probs[0]))]
+        for i in range(len(self.alternatives)):
+            out.append((self.alt_poses[i][idx], self.alt_corners[i][idx],
+                        float(self.probs[i + 1])))
+        return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -47,6 +47,7 @@ from comms.messages import (
     Control,
     Down,
     Hello,
+    Intent,
     Likelihood,
     Observation,
     Plan,
@@ -348,6 +349,22 @@ class Kind:
         return self.cls(**values)
 
 
+class IntentKind(Kind):
+    """The Intent's schema: its arrays' fields, then the check that they hold K - 1
+    alternatives and K probabilities summing to 1."""
+
+    def check(self, b: dict):
+        msg = super().check(b)
+        k = len(msg.probs)
+        need(msg.alternatives.shape[0] == msg.alt_poses.shape[0] == msg.alt_corners.shape[0]
+             == k - 1, f"alternatives: {msg.alternatives.shape[0]} sequences, "
+             f"{msg.alt_poses.shape[0]} poses and {msg.alt_corners.shape[0]} footprints for "
+             f"{k} probabilities (need {k - 1} of each)")
+        need(abs(float(msg.probs.sum()) - 1.0) <= 1e-6,
+             f"probs: sum to {float(msg.probs.sum())!r}, need 1")
+        return msg
+
+
 # --- the declarations -------------------------------------------------------------------------
 
 _STEP = Int("step")
@@ -371,6 +388,15 @@ KINDS = (
                       Ids("coord", "coordinate", distinct=True, optional=True),
                       Int("rnd", 0, MAX_AGENTS, attr="plan_round", optional=True)),
          first=("coord",), fast="bytes"),
+    IntentKind(Intent, (_STEP, _AGENT, Int("round", 0, MAX_AGENTS),
+                        Array("controls", (HORIZON,)), Array("poses", (HORIZON, 3)),
+                        Array("corners", (HORIZON, 4, 2)), Float("J", attr="individual_cost"),
+                        Nested("sensor", SENSOR), Bool("moved", default=True),
+                        Array("alts", (None, HORIZON), attr="alternatives"),
+                        Array("alt_poses", (None, HORIZON, 3)),
+                        Array("alt_corners", (None, HORIZON, 4, 2)),
+                        Array("probs", (None,), probabilities=True)),
+               first=("controls", "moved")),
     Kind(Plan, (_STEP, _AGENT, Int("round", 0, MAX_AGENTS), Array("controls", (HORIZON,)),
                 Array("poses", (HORIZON, 3)), Array("corners", (HORIZON, 4, 2)),
                 Float("J", attr="individual_cost"), Nested("sensor", SENSOR),

@@ -107,3 +107,7 @@ register("lawnmower", "agents.strategies.lawnmower:Lawnmower", ("individual",),
 register("rsp", "agents.strategies.rsp:RandomPartitions", ("bound", "joint"),
          "randomized sequential partitions: agents drawn into planner.partitions groups "
          "each step, the groups plan in turn against their neighbours' plans")
+register("dec_mcts", "agents.strategies.dec_mcts:DecMCTS", ("bound", "joint"),
+         "Dec-MCTS: every agent grows its own tree (the MCTS optimiser) over planner.max_rounds "
+         "rounds a step and sends the others a distribution over its best planner.dec_top_k "
+         "sequences, scoring its own against theirs")

@@ -119,6 +119,12 @@ class CooperationStrategy(ABC):
         """Told, before step ``step``, what each teammate announced for it with its
         likelihood of the step before: agent -> (recipients, plan round)."""
 
+    def outgoing(self, view: AgentView, plan: Plan, context) -> Plan:
+        """The message the agent sends for its ``plan`` of this round, given its decision's
+        ``context`` (:class:`agents.decision.DecisionContext`, None for a policy or a flight
+        back into the area): the plan itself by default; Dec-MCTS sends an Intent."""
+        return plan
+
     # --- the log ---------------------------------------------------------------------------
     def begin_step(self, view: AgentView) -> dict:
         """Fields this strategy adds to the agent's step record at the start of a step."""

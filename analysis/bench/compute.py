@@ -126,11 +126,48 @@ def _bench_planner_setup(horizon: int):
     return planner, states, teammate
 
 
+def _bench_mcts(horizons: tuple[int, ...], decisions: int, rng) -> list[dict]:
+    """MCTS rows: decisions at horizon N with the tree carried from step to step (the UAV
+    flies each decision's first turn rate over an unchanged belief), at the coordinate
+    search's evaluation budget: plan time, evaluations per second, tree reuse hit rate."""
+    from agents.planner import make_optimiser
+
+    rows = []
+    for n in horizons:
+        planner, states, mate = _bench_planner_setup(n)
+        planner.optimiser = make_optimiser(planner.params, planner.uav.max_turn_rate, "mcts")
+        per_state, evals, secs, hits, tries = {}, 0, 0.0, 0, 0
+        for name, (belief, pose) in states.items():
+            times, tree, previous = [], None, None
+            for _ in range(max(1, decisions // 2)):
+                ctx = planner.begin(belief, pose, rng)
+                if tree is not None:
+                    tree.advance(float(previous[0]))
+                    ctx.tree = tree
+                d = planner.plan(belief, pose, 0, "bound", [mate], rng, context=ctx)
+                times.append(d.seconds)
+                evals += d.evaluations
+                secs += d.seconds
+                tree, previous = ctx.tree, d.controls
+                pose = planner.track(pose, np.array([[d.controls[0], 0.0]])).poses[0, 1]
+            per_state[name] = float(np.median(times) * 1e3)
+            hits, tries = hits + tree.reuses, tries + tree.advances
+        rows.append({"horizon": n, "search_ms": per_state["search"],
+                     "track_ms": per_state["track"],
+                     "plan_ms": float(np.median([per_state["search"], per_state["track"]])),
+                     "evaluations": planner.params.budget,
+                     "evals_per_s": evals / secs if secs > 0 else float("nan"),
+                     "reuse_rate": hits / tries if tries else float("nan"),
+                     "levels": planner.params.mcts_levels})
+    return rows
+
+
 def bench_planner(horizons: tuple[int, ...] = (1, 2, 3, 4, 6, 8), decisions: int = 8,
-                  seed: int = 0) -> dict:
+                  seed: int = 0, mcts_horizons: tuple[int, ...] = (3, 6, 10)) -> dict:
     """Time plan decisions (coupling ``bound``, one teammate) on the default 200 x 200 grid,
-    half in search (uniform belief) and half in tracking; the fast estimator against the
-    reference at equal sampled histories; peak memory. Times in ms."""
+    half in search (uniform belief) and half in tracking; the tree search at the same
+    evaluation budget (``mcts_horizons``); the fast estimator against the reference at equal
+    sampled histories; peak memory. Times in ms."""
     import resource
     import tracemalloc
 
@@ -207,6 +244,11 @@ def bench_planner(horizons: tuple[int, ...] = (1, 2, 3, 4, 6, 8), decisions: int
            "cores": os.cpu_count()}
     if "8" in plan_ms and "3" in plan_ms:
         out["plan_ratio_8_over_3"] = plan_ms["8"] / plan_ms["3"]
+    if mcts_horizons:
+        out["mcts_rows"] = _bench_mcts(mcts_horizons, decisions, rng)
+        by_n = {r["horizon"]: r["plan_ms"] for r in out["mcts_rows"]}
+        if 6 in by_n and "3" in plan_ms:
+            out["mcts6_over_coordinate3"] = by_n[6] / plan_ms["3"]
     return out
 
 
@@ -225,6 +267,18 @@ def format_planner_table(result: dict) -> str:
                  f"{result['reference_eval_ms']:.1f} ms -> {result['speedup_vs_reference']:.0f}x")
     if "plan_ratio_8_over_3" in result:
         lines.append(f"N = 8 against N = 3: {result['plan_ratio_8_over_3']:.2f}x")
+    if result.get("mcts_rows"):
+        lines.append(f"MCTS at the same budget ({result['mcts_rows'][0]['levels']} levels, the "
+                     f"tree carried from step to step)")
+        lines.append(f"{'N':>3} {'search [ms]':>12} {'track [ms]':>11} {'median [ms]':>12} "
+                     f"{'evals':>6} {'evals/s':>8} {'reuse':>6}")
+        for r in result["mcts_rows"]:
+            lines.append(f"{r['horizon']:>3} {r['search_ms']:>12.1f} {r['track_ms']:>11.1f} "
+                         f"{r['plan_ms']:>12.1f} {r['evaluations']:>6} {r['evals_per_s']:>8.0f} "
+                         f"{r['reuse_rate']:>6.2f}")
+        if "mcts6_over_coordinate3" in result:
+            lines.append(f"MCTS at N = 6 against the coordinate search at N = 3: "
+                         f"{result['mcts6_over_coordinate3']:.2f}x")
     a = result["agreement"]
     lines.append(f"kernels vs NumPy on {a['candidates']} candidates: estimator "
                  f"{a['estimator_max_rel']:.1e} relative, bound {a['bound_max_abs_nats']:.1e} "

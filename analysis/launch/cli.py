@@ -343,7 +343,8 @@ _BENCHES = {
     "filter": ("bench_filter", "format_filter_table",
                lambda a: {"sizes": tuple(a.sizes), "batch": a.batch, "repeats": a.repeats}),
     "planner": ("bench_planner", "format_planner_table",
-                lambda a: {"horizons": tuple(a.horizons), "decisions": a.decisions}),
+                lambda a: {"horizons": tuple(a.horizons), "decisions": a.decisions,
+                           "mcts_horizons": tuple(a.mcts_horizons)}),
     "comms": ("bench_comms", "format_comms_table",
               lambda a: {"messages": a.messages, "pings": a.pings}),
     "liveliness": ("bench_liveliness", "format_liveliness_table",
@@ -668,6 +669,9 @@ def _add_bench(sub) -> None:
                           default=[1, 2, 3, 4, 6, 8], help="horizons N (default: 1 2 3 4 6 8)")
     bplanner.add_argument("--decisions", type=_positive_int, default=8,
                           help="plan decisions timed per horizon (default: 8)")
+    bplanner.add_argument("--mcts-horizons", type=_positive_int, nargs="*", default=[3, 6, 10],
+                          help="horizons N of the MCTS rows, at the same evaluation budget "
+                          "(default: 3 6 10; none: no MCTS rows)")
     bplanner.add_argument("--json", type=Path, help="also write the result as JSON here")
     bplanner.set_defaults(func=_cmd_bench)
 

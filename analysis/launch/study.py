@@ -100,6 +100,7 @@ class Study:
     scaling: bool = False       # ... and a scaling section (against the team size)
     design_variants: dict[str, list[str]] = field(default_factory=dict)  # design -> subset
     run_plots: bool = False     # each run draws its run.png (about 0.7 s a run)
+    baselines: list[str] = field(default_factory=list)   # paired against these too
 
     @property
     def columns(self) -> list[str]:
@@ -191,7 +192,7 @@ def config_hash(scenario: Scenario) -> str:
 
 
 _HEAD = {"name", "base", "seeds", "transport", "bound_check", "bound_check_every", "search",
-         "scaling", "run_plots"}
+         "scaling", "run_plots", "baselines"}
 
 
 def load_study(path: str | Path) -> Study:
@@ -273,10 +274,17 @@ def load_study(path: str | Path) -> Study:
     run_plots = head.get("run_plots", False)
     if not isinstance(run_plots, bool):
         raise ConfigError(f"study.run_plots = {run_plots!r}: must be true or false")
+    baselines = head.get("baselines", [])
+    names = sorted(variants) if variants else sorted(_strategy_levels(base, factors, designs))
+    if (not isinstance(baselines, list) or not all(isinstance(b, str) for b in baselines)
+            or not set(baselines) <= set(names)):
+        raise ConfigError(f"study.baselines = {baselines!r}: must be a list of the study's "
+                          f"{'variants' if variants else 'strategies'}: {names}")
     study = Study(name=str(head.get("name", path.stem)), base=base, factors=factors,
                   seeds=seeds, transport=transport, variants=variants, designs=designs,
                   bound_check=check, bound_check_every=every, search=search,
-                  scaling=scaling, design_variants=design_variants, run_plots=run_plots)
+                  scaling=scaling, design_variants=design_variants, run_plots=run_plots,
+                  baselines=list(baselines))
     study.runs()  # validates every combination now, before anything runs
     return study
 
@@ -501,6 +509,6 @@ def _write_tables(study: Study, out: Path, jobs: dict[str, dict], entries: list,
          "variants": study.variants, "designs": study.designs, "seeds": study.seeds,
          "transport": next(iter(jobs.values()))["transport"] if jobs else study.transport,
          "bound_check": study.bound_check, "search": study.search,
-         "scaling": study.scaling, "runs": len(jobs),
+         "scaling": study.scaling, "baselines": study.baselines, "runs": len(jobs),
          "rows": len(rows),
          "failed": sum(r["status"] != "ok" for r in rows), "versions": versions()}, indent=2))

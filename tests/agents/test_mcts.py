@@ -70,7 +70,7 @@ def decision_setup():
 def test_exhaustive_budget_on_the_real_objective(decision_setup):
     """T = 2, 5 levels: a budget of 25 evaluates every plan of the action set; the decision
     is the minimum of the objective over all of them, evaluated apart."""
-    scenario, planner, belief, pose = decision_setup
+    _, planner, belief, pose = decision_setup
     ctx = planner.begin(belief, pose, np.random.default_rng(3))
     objective = planner.objective(ctx, "individual")
     decision = planner.plan(belief, pose, 0, "individual", [], np.random.default_rng(3),
@@ -129,7 +129,7 @@ def test_make_optimiser_names_the_choice():
     assert type(make_optimiser(scenario.planner, 0.2)).__name__ == "CoordinateSearch"
     m = make_optimiser(scenario.planner, 0.2, "mcts", rounds=4)
     assert isinstance(m, MCTS) and m.budget == scenario.planner.budget // 4
-    with pytest.raises(ValueError, match="planner.optimiser"):
+    with pytest.raises(ValueError, match=r"planner\.optimiser"):
         make_optimiser(scenario.planner, 0.2, "anneal")
 
 

@@ -85,7 +85,8 @@ def test_a_registered_strategy_is_validated_and_offered(leader):
 def test_registry_is_the_one_list():
     """Scenario choices, CLI choices and make_strategy agree with the registry."""
     names = registry.strategy_names()
-    assert names == ("independent", "greedy", "full", "adaptive", "pursuit", "lawnmower", "rsp")
+    assert names == ("independent", "greedy", "full", "adaptive", "pursuit", "lawnmower", "rsp",
+                     "dec_mcts")
     for name in names:
         s = registry.make_strategy(name)
         assert s.name == name and s.coupling == registry.entry(name).default_coupling

@@ -43,10 +43,11 @@ def _fresh(code: str) -> None:
 
 
 def test_the_registered_strategies_in_order():
-    """Six strategies, in registration order, each entry under its own name with a
+    """The strategies, in registration order, each entry under its own name with a
     non-empty selection of the couplings, its default first, and a line for --help."""
     assert COUPLINGS == ("individual", "bound", "joint")
-    assert NAMES == ("independent", "greedy", "full", "adaptive", "pursuit", "lawnmower", "rsp")
+    assert NAMES == ("independent", "greedy", "full", "adaptive", "pursuit", "lawnmower", "rsp",
+                     "dec_mcts")
     for name in NAMES:
         e = entry(name)
         assert isinstance(e, StrategyEntry) and e.name == name
@@ -56,7 +57,8 @@ def test_the_registered_strategies_in_order():
     assert {n: entry(n).couplings for n in NAMES} == {
         "independent": ("individual",), "greedy": ("bound", "joint"),
         "full": ("bound", "joint"), "adaptive": ("bound", "joint"),
-        "pursuit": ("individual",), "lawnmower": ("individual",), "rsp": ("bound", "joint")}
+        "pursuit": ("individual",), "lawnmower": ("individual",), "rsp": ("bound", "joint"),
+        "dec_mcts": ("bound", "joint")}
 
 
 def test_an_unknown_name_is_refused_naming_the_registered_ones():

@@ -20,6 +20,7 @@ from comms.messages import (
     Control,
     Down,
     Hello,
+    Intent,
     Likelihood,
     Observation,
     Plan,
@@ -43,6 +44,20 @@ def _plan(t: int = 4, seed: int = 0) -> Plan:
                 moved=False)
 
 
+def _intent(k: int = 3, t: int = 4, seed: int = 2) -> Intent:
+    plan = _plan(t, seed)
+    rng = np.random.default_rng(seed)
+    poses = np.zeros((k - 1, t, 3))
+    for i in range(k - 1):
+        poses[i] = plan.poses + rng.uniform(-5, 5, plan.poses.shape)
+    poses[..., 2] = np.clip(poses[..., 2], -3.0, 3.0)
+    probs = rng.uniform(0.1, 1.0, k)
+    return Intent(**{f.name: getattr(plan, f.name) for f in dataclasses.fields(Plan)},
+                  alternatives=rng.uniform(-0.2, 0.2, (k - 1, t)), alt_poses=poses,
+                  alt_corners=rng.uniform(0, 300, (k - 1, t, 4, 2)),
+                  probs=np.sort(probs / probs.sum())[::-1].copy())
+
+
 MESSAGES = {
     "observation_nan": Observation(step=3, agent=1, pose=np.array([10.0, 20.0, 0.5]),
                                    roll=0.1, z=math.nan, next_pose=np.array([11.0, 21.0, 0.6])),
@@ -64,6 +79,8 @@ MESSAGES = {
                                         roll=0.1, z=0.25, sensor=SPEC, plan_round=0),
     "plan": _plan(),
     "plan_horizon0": _plan(t=1, seed=1),
+    "intent": _intent(),
+    "intent_one": _intent(k=1, t=2, seed=3),
     "start": Start(poses=np.array([[60.0, 60.0, math.pi / 2], [140.0, 60.0, math.pi / 2]])),
     "hello": Hello(agent=1, pid=4242),
     "step_record": StepRecord(step=2, agent=1,

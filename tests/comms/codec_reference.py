@@ -19,6 +19,7 @@ from comms.messages import (
     SCHEMA_VERSION,
     Control,
     Hello,
+    Intent,
     Likelihood,
     Observation,
     Plan,
@@ -65,6 +66,13 @@ def _ref_body(msg) -> dict:
         if msg.plan_round is not None:
             body["rnd"] = msg.plan_round
         return body
+    if isinstance(msg, Intent):      # a kind added after the fast paths: its map, by hand
+        return {"step": msg.step, "agent": msg.agent, "round": msg.round,
+                "controls": _ref_arr(msg.controls), "poses": _ref_arr(msg.poses),
+                "corners": _ref_arr(msg.corners), "J": msg.individual_cost,
+                "sensor": _ref_spec(msg.sensor), "moved": msg.moved,
+                "alts": _ref_arr(msg.alternatives), "alt_poses": _ref_arr(msg.alt_poses),
+                "alt_corners": _ref_arr(msg.alt_corners), "probs": _ref_arr(msg.probs)}
     if isinstance(msg, Plan):
         return {"step": msg.step, "agent": msg.agent, "round": msg.round,
                 "controls": _ref_arr(msg.controls), "poses": _ref_arr(msg.poses),
@@ -169,13 +177,13 @@ def _ref_decode_body(kind: str, b: dict):
                           for a in coord) and len(set(coord)) == len(coord),
                   f"coord = {coord!r}: must be a list of distinct agent ids")
             coord = tuple(coord)
-        rnd = b.get("rnd")
+        fields = {"step": _ref_int(b, "step"), "agent": _ref_int(b, "agent", 0, 4095),
+                  "pose": _ref_pose(b, "pose"), "roll": _ref_float(b, "roll", -1.57, 1.57),
+                  "z": _ref_float(b, "z", -1e9, 1e9, none_ok=True), "sensor": _ref_sensor(b)}
+        rnd = b.get("rnd")            # checked last, as it is the last field
         if rnd is not None:
             rnd = _ref_int(b, "rnd", 0, 4096)
-        return Likelihood(step=_ref_int(b, "step"), agent=_ref_int(b, "agent", 0, 4095),
-                          pose=_ref_pose(b, "pose"), roll=_ref_float(b, "roll", -1.57, 1.57),
-                          z=_ref_float(b, "z", -1e9, 1e9, none_ok=True), sensor=_ref_sensor(b),
-                          coordinate=coord, plan_round=rnd)
+        return Likelihood(**fields, coordinate=coord, plan_round=rnd)
     if kind == Plan.KIND:
         controls = _ref_array(b, "controls", (None,))
         t = controls.shape[0]

@@ -69,6 +69,10 @@ GOLDEN = {
             706, "b0135dc396123a6d1aea84ea117ff03f"),
     "plan_horizon0": (386, "fcbc3d33ce7006d15f18e1e58004cd4f",
                      417, "21f03e100578b9525dc9b0fa05774813"),
+    "intent": (1569, "da30e953a4233608f5dd15090e94c0e9",
+               1600, "4ec2ce11e9ab16656c7173890c390a87"),
+    "intent_one": (591, "b6d94ca5038c960706f1dba85e1c9b1e",
+                   622, "4b32f869afd18e301f775d07b94da440"),
     "start": (168, "29cf17b51bb0d8d7394c3f74203706f4",
              199, "5e4aa8bf110b07e487bca3cc999f1a03"),
     "hello": (112, "76d1930bc555db2ec2e7d11101749881",
@@ -307,7 +311,9 @@ def test_codec_matches_the_reference_on_random_messages(msg, routing):
         _assert_same_decoding(data)
 
 
-_VALID = [*MESSAGES.values(), _plan(t=64, seed=3), _plan(t=2, seed=4)]
+# the kinds the reference knows (the intent came after it: tests/comms/test_codec_intent.py)
+_VALID = [*(m for m in MESSAGES.values() if m.KIND != "intent"), _plan(t=64, seed=3),
+          _plan(t=2, seed=4)]
 
 
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
