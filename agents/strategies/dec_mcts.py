@@ -14,8 +14,9 @@ Each step holds ``planner.max_rounds`` communication rounds, every agent plannin
    ``f(x)`` [nats] under that objective, and updates its distribution ``q`` over them by
    ``planner.dec_updates`` steps of the paper's descent on the free energy (Eq. D3,
    :func:`update_distribution`), at temperature ``beta_r = planner.dec_beta / 2^r``;
-3. sends an :class:`comms.messages.Intent` (the K sequences, their footprints and ``q``) and
-   flies, once the rounds are over, the most probable sequence's first turn rate.
+3. sends an :class:`comms.messages.Intent` (the K sequences of probability at least
+   :data:`MIN_PROB`, renormalised, their footprints and ``q``) and flies, once the rounds are
+   over, the most probable sequence's first turn rate.
 
 With one round and K = 1 every agent best-responds to the others' plans of the step before,
 which is what full cooperation with one round does (both plan simultaneously): that is the
@@ -34,7 +35,12 @@ from agents.strategies.full import FullCooperation
 from agents.view import AgentView
 from comms.messages import Intent, Plan
 
-__all__ = ["DecMCTS", "update_distribution"]
+__all__ = ["MIN_PROB", "DecMCTS", "update_distribution"]
+
+#: sequences less probable than this are not sent (renormalised without them): they would
+#: move a teammate's expected coupling by less than 0.1 % of one pair's bound, and cost a
+#: teammate a bound evaluation each, and bytes
+MIN_PROB = 1e-3
 
 
 def update_distribution(q: NDArray, costs: NDArray, beta: float, alpha: float,
@@ -95,8 +101,10 @@ class DecMCTS(FullCooperation):
                                 p.dec_alpha, p.dec_updates)
         self._q = {c.tobytes(): float(v) for c, v in zip(seqs, q, strict=True)}
         order = np.argsort(-q, kind="stable")       # the most probable first (ties: cheaper)
+        order = order[(q[order] >= MIN_PROB) | (np.arange(k) == 0)]
         seqs = [seqs[i] for i in order]
-        probs = q[order]
+        probs = q[order] / q[order].sum()
+        k = len(seqs)
         track = view.planner.track(view.pose, np.array(seqs))
         main = seqs[0]
         self._last = tuple(round(float(v), 6) for v in probs)
@@ -108,7 +116,7 @@ class DecMCTS(FullCooperation):
                       alternatives=np.array(seqs[1:]).reshape(k - 1, len(main)),
                       alt_poses=np.ascontiguousarray(track.poses[1:]),
                       alt_corners=np.ascontiguousarray(track.corners[1:]),
-                      probs=probs / probs.sum())
+                      probs=probs)
 
     def record(self, view: AgentView) -> dict:
         out = {"intent_probs": list(self._last)}

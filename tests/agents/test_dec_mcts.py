@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from small_scenarios import small_scenario
 
-from agents.strategies.dec_mcts import update_distribution
+from agents.strategies.dec_mcts import MIN_PROB, update_distribution
 from analysis.launch.api import run_team
 
 MCTS_TEAM = {"planner.optimiser": "mcts", "planner.budget": 16, "run.steps": 5,
@@ -75,6 +75,7 @@ def test_agents_send_intents_each_round(tmp_path):
             probs = a["intent_probs"]
             assert 1 <= len(probs) <= 3 and sum(probs) == pytest.approx(1.0, abs=1e-5)
             assert probs == sorted(probs, reverse=True)
+            assert all(v >= MIN_PROB for v in probs[1:])      # the rest are not sent
     assert len(again.records) == 5
 
 
