@@ -377,6 +377,11 @@ SENSOR = Kind(SensorSpec, (
     Float("altitude", 0.0),
     Float("fov", 1e-6, math.pi - 1e-6)))
 
+_PLAN = (_STEP, _AGENT, Int("round", 0, MAX_AGENTS), Array("controls", (HORIZON,)),
+         Array("poses", (HORIZON, 3)), Array("corners", (HORIZON, 4, 2)),
+         Float("J", attr="individual_cost"), Nested("sensor", SENSOR),
+         Bool("moved", default=True))
+
 KINDS = (
     Kind(Observation, (_STEP, _AGENT, Array("pose", (3,), heading=True),
                        Float("roll", -1.57, 1.57), Float("z", -1e9, 1e9, nil_nan=True),
@@ -388,20 +393,14 @@ KINDS = (
                       Ids("coord", "coordinate", distinct=True, optional=True),
                       Int("rnd", 0, MAX_AGENTS, attr="plan_round", optional=True)),
          first=("coord",), fast="bytes"),
-    IntentKind(Intent, (_STEP, _AGENT, Int("round", 0, MAX_AGENTS),
-                        Array("controls", (HORIZON,)), Array("poses", (HORIZON, 3)),
-                        Array("corners", (HORIZON, 4, 2)), Float("J", attr="individual_cost"),
-                        Nested("sensor", SENSOR), Bool("moved", default=True),
-                        Array("alts", (None, HORIZON), attr="alternatives"),
+    # an Intent is a Plan and its alternatives (placed first: a Plan's subclass is encoded
+    # by the first kind it is an instance of)
+    IntentKind(Intent, (*_PLAN, Array("alts", (None, HORIZON), attr="alternatives"),
                         Array("alt_poses", (None, HORIZON, 3)),
                         Array("alt_corners", (None, HORIZON, 4, 2)),
                         Array("probs", (None,), probabilities=True)),
                first=("controls", "moved")),
-    Kind(Plan, (_STEP, _AGENT, Int("round", 0, MAX_AGENTS), Array("controls", (HORIZON,)),
-                Array("poses", (HORIZON, 3)), Array("corners", (HORIZON, 4, 2)),
-                Float("J", attr="individual_cost"), Nested("sensor", SENSOR),
-                Bool("moved", default=True)),
-         first=("controls", "moved"), fast="bytes"),
+    Kind(Plan, _PLAN, first=("controls", "moved"), fast="bytes"),
     Kind(Start, (Array("poses", (None, 3)),), fast="map"),
     Kind(StepRecord, (_STEP, _AGENT, Map("record"), Map("timing")),
          first=("record", "timing"), fast="map"),
