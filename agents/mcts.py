@@ -85,9 +85,10 @@ class Tree:
         return np.repeat(self.levels[actions], self.hold)[:self.steps]
 
     def top(self, k: int) -> list[tuple[NDArray, float]]:
-        """The k best sequences (T,) of the last search with their costs [nats], best first
+        """The k best sequences (T,) of the last search with finite costs [nats], best first
         (ties: the first evaluated)."""
-        ranked = sorted(self.values.values(), key=lambda vc: vc[0])
+        ranked = sorted((vc for vc in self.values.values() if math.isfinite(vc[0])),
+                        key=lambda vc: vc[0])
         return [(c, v) for v, c in ranked[:k]]
 
     def discount(self, gamma: float) -> None:
@@ -186,7 +187,8 @@ class MCTS:
                 key = seq.tobytes()
                 if key in tree.values:            # evaluated already: back up its cost
                     self._release(path)
-                    self._backup(path, tree.values[key][0], tree)
+                    v = tree.values[key][0]
+                    self._backup(path, v if math.isfinite(v) else hi, tree)
                     continue
                 if key in keys:                   # in this batch already
                     self._release(path)
@@ -205,10 +207,13 @@ class MCTS:
             for path, key, seq, v in zip(paths, keys, seqs, vals, strict=True):
                 v = float(v)
                 tree.values[key] = (v, seq)
-                lo, hi = min(lo, v), max(hi, v)
+                if math.isfinite(v):
+                    lo, hi = min(lo, v), max(hi, v)
                 if path is not None:
                     self._release(path)
-                    self._backup(path, v, tree)
+                    # a cost that is not finite counts as the worst seen so far in the tree
+                    self._backup(path, v if math.isfinite(v) else (hi if math.isfinite(hi)
+                                                                   else 0.0), tree)
             j = first_best(vals)
             improved = float(vals[j]) < best_v - tie(best_v) if best is not None else True
             if improved:

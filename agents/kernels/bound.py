@@ -216,8 +216,14 @@ def horizon_bound(commons, xs_c, ys_c, x0c, y0c, cell, poses, corners, regions, 
                     x = fo[i]
                     y = p_out * g2[i]
                     keep = x > floor and g2[i] > 0.0
-                    ratio = x / y if y > 0.0 else 1.0
-                    v = x * _log(ratio) if y > 0.0 else np.inf
+                    if y > 0.0:
+                        v = x * _log(x / y)
+                    elif p_out > 0.0 and g2[i] > 0.0:
+                        # the product is below the normal range, flushed to zero here (not
+                        # in the NumPy reference): the same ratio, in logs
+                        v = x * (_log(x) - _log(g2[i]) - _log(p_out))
+                    else:
+                        v = np.inf
                     lg[i] = v if keep else 0.0
                 term_out += h * _sum(lg, k_nodes)
             out[c, t] = term_a + term_b + term_out

@@ -87,10 +87,10 @@ class DecMCTS(FullCooperation):
         """The Intent of this round: the distribution over the tree's best sequences after
         this round's update, its most probable sequence as the plan."""
         tree = None if context is None else context.tree
-        if tree is None or not tree.values:     # no tree search (flying back into the area)
-            return plan
         p = view.scenario.planner
-        top = tree.top(p.dec_top_k)
+        top = [] if tree is None else tree.top(p.dec_top_k)
+        if not top:        # no tree search (flying back into the area), or no finite cost
+            return plan
         seqs = [np.asarray(c, dtype=float) for c, _ in top]
         costs = np.array([v for _, v in top])
         if self._q_step != view.step:

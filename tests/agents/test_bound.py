@@ -8,6 +8,7 @@ bounds is :func:`agents.coupling.mutual_information` (Eq. 18) with both sensors'
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -145,3 +146,28 @@ def test_coupling_weights_reject_unknown_extension():
     """An unknown extension raises ValueError naming the allowed ones."""
     with pytest.raises(ValueError, match=r"cumulative.*per_step"):
         coupling_weights(4, "joint")
+
+
+def test_a_product_below_the_normal_range_does_not_make_the_bound_infinite():
+    """A case met by Dec-MCTS in tracking (data/bound_underflow.npz: a belief at step 6 of a
+    run, an own footprint and a teammate's): the teammate's region holds nearly all the
+    mass, so P(x outside it) times the bearing density falls below the normal floats, which
+    the compiled kernel flushes to zero; it must still give the NumPy reference's finite
+    bound, and the exact full-grid bound, not infinity."""
+    from agents.bound import horizon_bound_numpy
+    from agents.filter import filter_motion, motion_weights
+    from world.scenario import Scenario, with_overrides
+
+    data = np.load(Path(__file__).parent / "data" / "bound_underflow.npz")
+    sc = with_overrides(Scenario(), {"grid.width": 600.0, "grid.height": 600.0})
+    grid = Grid.from_params(sc.grid)
+    kernel, _ = motion_weights(filter_motion(sc), grid)
+    pp = PredictedPrior.build(grid, data["belief"], kernel, 4)
+    track = SensorTrack(SENSOR, data["poses"], data["corners"], 200.0)
+    fast = horizon_bound(pp, track, data["mate"])
+    ref = horizon_bound_numpy(pp, track, data["mate"])
+    assert np.all(np.isfinite(fast))
+    np.testing.assert_allclose(fast, ref, rtol=1e-6, atol=1e-12)
+    region = points_in_footprint(data["mate"][0, 0], grid.points)
+    exact = most_informative_bound(_full(grid, pp, 0), region, _views(grid, track, 0, 0))
+    assert fast[0, 0] == pytest.approx(exact, rel=1e-2)   # 0.3973 vs 0.3958 (quadrature)

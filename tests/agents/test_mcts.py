@@ -145,3 +145,21 @@ def test_mcts_team_runs_are_repeatable_and_keep_their_tree(tmp_path):
         for rec in line["agents"]:
             assert rec["evaluations"] <= 16 * line["plan_rounds"]
     assert len(a.records) == len(b.records) == 6
+
+
+def test_a_cost_that_is_not_finite_counts_as_the_worst():
+    """An objective may return inf for some sequence (a numerical edge of a cost term): the
+    search goes on, never picks it, and the tree's top sequences are the finite ones."""
+    levels = np.linspace(-0.2, 0.2, 3)
+    base = table_cost(levels, 5)
+
+    def value(controls):
+        v = base(controls)
+        v[controls[:, 0] > 0] = np.inf          # every sequence that starts turning left
+        return v
+    ctx = Ctx(3)
+    result = minimise(MCTS(27, 0.2, levels=3), ctx, value)
+    assert result.used == 27 and np.isfinite(result.value) and result.best[0] <= 0
+    assert all(np.isfinite(v) for _, v in ctx.tree.top(27)) and len(ctx.tree.top(27)) == 18
+    every = np.array(list(itertools.product(levels, repeat=3)))
+    assert result.value == pytest.approx(np.min(value(every)))
