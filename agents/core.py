@@ -131,6 +131,9 @@ class AgentCore:
         self._log["objective"] = (decision.objective if math.isfinite(decision.objective)
                                   else None)
         self._timing["plan_s"] += decision.seconds
+        if math.isfinite(decision.cpu_seconds):
+            self._timing["plan_cpu_s"] = self._timing.get("plan_cpu_s", 0.0) + \
+                decision.cpu_seconds
         return self.own_plan
 
     def moved_last_round(self) -> bool:

@@ -46,6 +46,8 @@ class Decision:
     individual_cost: float       # J_q of the chosen plan [nats]
     evaluations: int             # cost evaluations spent
     seconds: float               # wall time of the decision
+    cpu_seconds: float = float("nan")   # CPU time of the deciding thread (its own work, not
+                                        # its wait for the cores while teammates' threads run)
     returning: bool = False      # flown back into the area (no optimisation of the costs)
     ahead: int | None = None     # evaluations made ahead of the decision's round, if opened
 
@@ -227,7 +229,7 @@ class Decider:
         # earlier round's common random numbers and individual costs; the first round
         # starts from the last step's plan (shifted by the candidate set)
         again = view.replanning
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         context = p.begin(view.belief, view.pose, self.rng, None if again else view.previous,
                           keep=view.previous if again else None,
                           reuse=self._round if again else None)
@@ -237,4 +239,5 @@ class Decider:
         decision = p.plan(view.belief, view.pose, step, coupling, visible, self.rng,
                           context=context)
         self._tree = context.tree
-        return dataclasses.replace(decision, seconds=time.perf_counter() - t0)
+        return dataclasses.replace(decision, seconds=time.perf_counter() - t0,
+                                   cpu_seconds=time.thread_time() - c0)

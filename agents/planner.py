@@ -391,7 +391,7 @@ class RecedingHorizonPlanner:
         previous, start and keep), possibly with costs evaluated ahead of time; the
         decision is the same as without it.
         """
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         ctx = context if context is not None else self.begin(belief, pose, rng, previous,
                                                              start, keep)
         objective = self.objective(ctx, coupling, plans, step, rng)
@@ -400,7 +400,8 @@ class RecedingHorizonPlanner:
         best_ind = float(ctx.individual(best.best[None])[0].sum())
         return Decision(controls=best.best, poses=track.poses[0], corners=track.corners[0],
                         objective=best.value, individual_cost=best_ind,
-                        evaluations=best.used, seconds=time.perf_counter() - t0)
+                        evaluations=best.used, seconds=time.perf_counter() - t0,
+                        cpu_seconds=time.thread_time() - c0)
 
     def follow(self, pose: NDArray, controls: NDArray) -> Decision:
         """The decision of a baseline that flies ``controls`` (T,) from ``pose`` (3,) as they

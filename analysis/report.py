@@ -30,7 +30,7 @@ from analysis.report_stats import mean_ci, num
 __all__ = ["write_report"]
 
 HEADLINE = ("mean_entropy", "final_entropy", "rmse", "in_view_fraction", "bytes_sent",
-            "plan_ms_per_step")
+            "plan_ms_per_step", "plan_cpu_ms_per_step")
 
 
 def _level_key(key: tuple) -> tuple:
@@ -63,7 +63,7 @@ def write_report(study_dir: str | Path) -> Path:
         group = groups[key]
         cells.append(str(len(group)))
         for metric in HEADLINE:
-            m, h, _ = mean_ci(num(r[metric]) for r in group)
+            m, h, _ = mean_ci(num(r.get(metric, "")) for r in group)
             summary[(key, metric)] = (m, h)
             cells.append(f"{m:.3g} ± {h:.2g}" if math.isfinite(h) else f"{m:.3g}")
         lines.append("| " + " | ".join(cells) + " |")

@@ -79,7 +79,8 @@ TRACK_ERROR_M = 30.0   # a tracked target: the agents' means within this rms err
 
 METRICS = ("mean_entropy", "final_entropy", "rmse", "first_detection_step",
            "in_view_fraction", "bytes_sent", "messages_sent", "messages_dropped",
-           "plan_ms_per_step", "wall_s", "detect_time_s", "search_s", "search_steps",
+           "plan_ms_per_step", "plan_cpu_ms_per_step", "wall_s", "detect_time_s", "search_s",
+           "search_steps",
            "outside_fraction", "blind_fraction", "redundancy", "sweep_rate", "track_error_ok")
 
 
@@ -344,6 +345,10 @@ def run_metrics(scenario: Scenario, run_dir: Path) -> tuple[dict, list[dict]]:
                                             "messages_sent", "messages_dropped", "wall_s")}
     metrics["in_view_fraction"] = float(np.mean(in_view)) if in_view else math.nan
     metrics["plan_ms_per_step"] = 1e3 * float(np.mean(plan_s)) if plan_s else math.nan
+    # the same in CPU time of the deciding threads: what the decisions cost, apart from the
+    # wait for the cores of agents that plan at once in one process
+    cpu = [sum(a.get("plan_cpu_s", 0.0) for a in t["agents"]) for t in timings]
+    metrics["plan_cpu_ms_per_step"] = 1e3 * float(np.mean(cpu)) if cpu else math.nan
     metrics.update(search_metrics(scenario, lines, corners))
     # the team's conditional probability of a first detection at each search step, given
     # the footprints it flew (analysis.search.detection_hazards): the low-variance estimate

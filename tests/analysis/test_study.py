@@ -143,7 +143,7 @@ def test_dask_executor_on_a_local_cluster(tmp_path):
     for name in ("runs", "steps"):
         local = _rows(tmp_path / "local" / f"{name}.csv")
         remote = _rows(tmp_path / "dask" / f"{name}.csv")
-        drop = {"wall_s", "plan_ms_per_step"}          # wall-clock figures differ
+        drop = {"wall_s", "plan_ms_per_step", "plan_cpu_ms_per_step"}   # timings differ
         assert [{k: v for k, v in r.items() if k not in drop} for r in local] == \
             [{k: v for k, v in r.items() if k not in drop} for r in remote]
 
@@ -165,7 +165,7 @@ def test_smoke_study_over_zenoh_gives_the_memory_tables(tmp_path):
     rows = run_study(study, tmp_path / "zenoh", workers=1, transport="zenoh")
     assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
     assert all((tmp_path / "zenoh" / "runs" / r["run"] / "logs").is_dir() for r in rows)
-    drop = {"wall_s", "plan_ms_per_step"}
+    drop = {"wall_s", "plan_ms_per_step", "plan_cpu_ms_per_step"}
     for name in ("runs", "steps"):
         mem = _rows(tmp_path / "memory" / f"{name}.csv")
         zen = _rows(tmp_path / "zenoh" / f"{name}.csv")
