@@ -26,8 +26,6 @@ greedy sequential planning, in which an agent sees the plans made before it in t
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -123,8 +121,3 @@ class DecMCTS(FullCooperation):
         self._last = ()
         return out
 
-    @staticmethod
-    def entropy(probs: NDArray) -> float:
-        """The entropy [nats] of a distribution (K,) (how undecided an agent still is)."""
-        p = np.asarray(probs, dtype=float)
-        return -float(sum(v * math.log(v) for v in p if v > 0))
