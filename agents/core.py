@@ -91,7 +91,7 @@ class AgentCore:
                          float(seen[0]), float(seen[1]))
         self.step, self.pose = step, np.asarray(pose, dtype=float)
         self._log = {"agent": self.id, "rounds": 0, "evaluations": 0}
-        self._timing = {"agent": self.id, "plan_s": 0.0, "predict_s": 0.0}
+        self._timing = {"agent": self.id, "plan_s": 0.0, "plan_cpu_s": 0.0, "predict_s": 0.0}
         self._log.update(self.strategy.begin_step(self.view()))
 
     def prepare(self, step: int) -> bool:
@@ -131,9 +131,7 @@ class AgentCore:
         self._log["objective"] = (decision.objective if math.isfinite(decision.objective)
                                   else None)
         self._timing["plan_s"] += decision.seconds
-        if math.isfinite(decision.cpu_seconds):
-            self._timing["plan_cpu_s"] = self._timing.get("plan_cpu_s", 0.0) + \
-                decision.cpu_seconds
+        self._timing["plan_cpu_s"] += decision.cpu_seconds
         return self.own_plan
 
     def moved_last_round(self) -> bool:

@@ -155,13 +155,12 @@ class BoundCoupling:
     shares: tuple[float, ...] | None = None   # each view's probability (Dec-MCTS), or all 1
 
     def __call__(self, ctx: Context, batch: Batch) -> NDArray[np.float64]:
-        if self.shares is None:
-            return sum(pair_bound(ctx.prior, batch.track, corners, self.weights)
-                       for _, corners in self.others)
-        # the expectation over each teammate's distribution of sequences (Dec-MCTS): the
-        # bound is a sum of pairs, so its expectation is the probability-weighted sum
+        # with shares, the expectation over each teammate's distribution of sequences
+        # (Dec-MCTS): the bound is a sum of pairs, so it is the probability-weighted sum
+        # (a share of 1 is exact: the plain sum, to the bit)
+        shares = self.shares or (1.0,) * len(self.others)
         return sum(share * pair_bound(ctx.prior, batch.track, corners, self.weights)
-                   for (_, corners), share in zip(self.others, self.shares, strict=True))
+                   for (_, corners), share in zip(self.others, shares, strict=True))
 
 
 @dataclass(frozen=True, eq=False)

@@ -46,8 +46,8 @@ class Decision:
     individual_cost: float       # J_q of the chosen plan [nats]
     evaluations: int             # cost evaluations spent
     seconds: float               # wall time of the decision
-    cpu_seconds: float = float("nan")   # CPU time of the deciding thread (its own work, not
-                                        # its wait for the cores while teammates' threads run)
+    cpu_seconds: float = 0.0     # CPU time of the deciding thread (its own work, not its
+                                 # wait for the cores while teammates' threads run)
     returning: bool = False      # flown back into the area (no optimisation of the costs)
     ahead: int | None = None     # evaluations made ahead of the decision's round, if opened
 
@@ -165,12 +165,14 @@ class Decider:
         self._ahead: DecisionContext | None = None   # opened ahead of its round (prepare)
         self._ahead_step = -1
         self._round: DecisionContext | None = None   # this step's, for a later round
-        self._tree = None     # the tree search's tree of the last step (agents.mcts.Tree)
 
-    def _carry(self, context: DecisionContext, view: AgentView) -> None:
-        """Give a step's first decision the tree of the step before, moved on by the turn
-        rate flown (:meth:`agents.mcts.Tree.advance`), when the optimiser keeps one."""
-        tree, self._tree = self._tree, None
+    @staticmethod
+    def _carry(context: DecisionContext, last: DecisionContext | None,
+               view: AgentView) -> None:
+        """Give a step's first decision the tree of the step before (``last``'s), moved on by
+        the turn rate flown (:meth:`agents.mcts.Tree.advance`), when the optimiser keeps
+        one."""
+        tree = None if last is None else last.tree
         if tree is not None and view.previous is not None and context.tree is None:
             tree.advance(float(view.previous[0]))
             context.tree = tree
@@ -204,6 +206,7 @@ class Decider:
         (``returning``); otherwise a fresh or, in a later round of the step, a continued
         decision (its ``ahead`` counts the evaluations made ahead of time, if any)."""
         p, step = self.planner, view.step
+        last = self._round            # the step before's (or, in a later round, this step's)
         context, self._ahead = self._ahead, None
         if context is not None and (view.replanning or self._ahead_step != step):
             raise RuntimeError(f"agent {view.id}: a decision prepared for step "
@@ -212,15 +215,13 @@ class Decider:
             # opened before the earlier rounds: its individual costs partly evaluated while
             # this agent waited for the plans it needs
             self._round = context
-            self._carry(context, view)
+            self._carry(context, last, view)
             decision = p.plan(view.belief, view.pose, step, coupling, visible, self.rng,
                               view.previous, context=context)
-            self._tree = context.tree
             return dataclasses.replace(decision, ahead=context.speculated)
         if not p.inside_area(view.pose):
             # outside the area nothing is in view over the horizon: fly back in
             self._round = None
-            self._tree = None
             back = p.return_seed(view.pose, view.belief)
             decision = p.plan(view.belief, view.pose, step, "individual", [], self.rng,
                               start=back[None], refine=False)
@@ -235,9 +236,8 @@ class Decider:
                           reuse=self._round if again else None)
         self._round = context
         if not again:
-            self._carry(context, view)
+            self._carry(context, last, view)
         decision = p.plan(view.belief, view.pose, step, coupling, visible, self.rng,
                           context=context)
-        self._tree = context.tree
         return dataclasses.replace(decision, seconds=time.perf_counter() - t0,
                                    cpu_seconds=time.thread_time() - c0)

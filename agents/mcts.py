@@ -242,7 +242,7 @@ class MCTS:
                 node, actions = child, [*actions, a]
                 path.append(node)
                 break
-            node, a = self._best_child(node, lo, hi, hi)
+            node, a = self._best_child(node, lo, hi)
             if node is None:        # every child closed (the caller sees root.closed next)
                 break
             actions.append(a)
@@ -252,10 +252,9 @@ class MCTS:
         rest = rng.integers(0, n_levels, size=tree.depth - len(actions))
         return path, tree.controls(actions + [int(a) for a in rest])
 
-    def _best_child(self, node: Node, lo: float, hi: float,
-                    worst: float) -> tuple[Node | None, int]:
-        """The open child maximising the UCT score (module docstring); ties: the lowest
-        action."""
+    def _best_child(self, node: Node, lo: float, hi: float) -> tuple[Node | None, int]:
+        """The open child maximising the UCT score (module docstring), the batch's virtual
+        losses counted at the worst cost ``hi``; ties: the lowest action."""
         span = hi - lo if hi > lo else 0.0
         parent = sum(c.n + c.virtual for c in node.children.values())
         log_n = math.log(max(parent, 1.0))
@@ -267,7 +266,7 @@ class MCTS:
             n = c.n + c.virtual
             if n <= 0:
                 return c, a
-            mean = (c.w + c.virtual * (worst if math.isfinite(worst) else 0.0)) / n
+            mean = (c.w + c.virtual * (hi if math.isfinite(hi) else 0.0)) / n
             q = (hi - mean) / span if span > 0 else 0.5
             s = q + self.exploration * math.sqrt(log_n / n)
             if s > best_s:

@@ -332,31 +332,27 @@ class RecedingHorizonPlanner:
         return {"own": Draws.draw(rng, t, k, 1), "team": Draws.draw(rng, t, k, 1 + n_others)}
 
     def teammate_views(self, plans: list[Plan], step: int) -> list[tuple[SensorTrack, NDArray]]:
-        """Tracks of the teammates' announced plans aligned to ``step`` (stale ones shifted)."""
-        views = []
-        for plan in plans:
-            aligned = plan.aligned(step, self.steps)
-            if aligned is None:
-                continue
-            poses, corners = aligned
-            span = self._span(plan.sensor.altitude, plan.sensor.fov)
-            views.append((SensorTrack(sensor_from_spec(plan.sensor), poses[None],
-                                      corners[None], span), corners[None]))
-        return views
+        """Tracks of the teammates' announced plans aligned to ``step`` (stale ones shifted):
+        of a Dec-MCTS :class:`comms.messages.Intent`, its most probable sequence."""
+        return self._views(plans, step, first_only=True)[0]
 
     def teammate_distributions(self, plans: list[Plan], step: int
                                ) -> tuple[list[tuple[SensorTrack, NDArray]], tuple[float, ...]]:
         """Every sequence of the teammates' plans aligned to ``step`` as views (track,
         corners (1, T, 4, 2)), with its probability: all K of a Dec-MCTS
         :class:`comms.messages.Intent`, a plain plan as one sequence of probability 1."""
+        return self._views(plans, step, first_only=False)
+
+    def _views(self, plans: list[Plan], step: int, first_only: bool
+               ) -> tuple[list[tuple[SensorTrack, NDArray]], tuple[float, ...]]:
         views, shares = [], []
         for plan in plans:
-            seqs = (plan.sequences(step, self.steps) if isinstance(plan, Intent)
-                    else [(*aligned, 1.0)] if (aligned := plan.aligned(step, self.steps))
-                    is not None else [])
+            seqs = plan.sequences(step, self.steps)
+            if not seqs:
+                continue
             span = self._span(plan.sensor.altitude, plan.sensor.fov)
             sensor = sensor_from_spec(plan.sensor)
-            for poses, corners, prob in seqs:
+            for poses, corners, prob in seqs[:1] if first_only else seqs:
                 views.append((SensorTrack(sensor, poses[None], corners[None], span),
                               corners[None]))
                 shares.append(prob)
@@ -406,12 +402,12 @@ class RecedingHorizonPlanner:
     def follow(self, pose: NDArray, controls: NDArray) -> Decision:
         """The decision of a baseline that flies ``controls`` (T,) from ``pose`` (3,) as they
         are: their track and footprints, no cost evaluated (objective and J_q are NaN)."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         controls = np.asarray(controls, dtype=float)
         track = self.track(pose, controls[None])
         return Decision(controls=controls, poses=track.poses[0], corners=track.corners[0],
                         objective=math.nan, individual_cost=math.nan, evaluations=0,
-                        seconds=time.perf_counter() - t0)
+                        seconds=time.perf_counter() - t0, cpu_seconds=time.thread_time() - c0)
 
     def predictions(self, belief: NDArray, pose: NDArray, step: int, controls: NDArray,
                     plans: list[Plan], rng: np.random.Generator) -> dict:

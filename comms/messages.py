@@ -125,11 +125,22 @@ class Plan:
         """Poses (T, 3) and corners (T, 4, 2) for steps ``step .. step + steps - 1``, or None
         if this plan does not reach that far (a stale plan is shifted; its last view is held
         beyond its end)."""
+        idx = self._window(step, steps)
+        return None if idx is None else (self.poses[idx], self.corners[idx])
+
+    def sequences(self, step: int, steps: int) -> list[tuple[NDArray, NDArray, float]]:
+        """The sequences this message proposes, aligned as :meth:`aligned`, each with its
+        probability: a plan's one, of probability 1 ([] if it does not reach ``step``)."""
+        idx = self._window(step, steps)
+        return [] if idx is None else [(self.poses[idx], self.corners[idx], 1.0)]
+
+    def _window(self, step: int, steps: int) -> NDArray | None:
+        """The indices (steps,) of this plan's views for ``step .. step + steps - 1`` (its last
+        held beyond its end), or None if it does not reach ``step``."""
         offset = step - self.step
         if offset < 0 or offset >= len(self.controls):
             return None
-        idx = np.minimum(np.arange(offset, offset + steps), len(self.controls) - 1)
-        return self.poses[idx], self.corners[idx]
+        return np.minimum(np.arange(offset, offset + steps), len(self.controls) - 1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,10 +163,9 @@ class Intent(Plan):
         """Every sequence's poses (T, 3) and corners (T, 4, 2) aligned to ``step .. step +
         steps - 1`` (as :meth:`Plan.aligned`), with its probability; [] if they do not reach
         that far."""
-        offset = step - self.step
-        if offset < 0 or offset >= len(self.controls):
+        idx = self._window(step, steps)
+        if idx is None:
             return []
-        idx = np.minimum(np.arange(offset, offset + steps), len(self.controls) - 1)
         out = [(self.poses[idx], self.corners[idx], float(self.probs[0]))]
         for i in range(len(self.alternatives)):
             out.append((self.alt_poses[i][idx], self.alt_corners[i][idx],

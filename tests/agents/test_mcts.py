@@ -103,9 +103,13 @@ def test_tree_is_reused_after_the_executed_action():
     tree = ctx.tree
     executed = float(first.best[0])
     child = tree.root.children[int(np.flatnonzero(levels == executed)[0])]
-    visits = child.n
+    visits, costs = child.n, child.w
     tree.advance(executed)
     assert tree.root is child and tree.reuses == 1 and tree.advances == 1
+    assert (tree.root.n, tree.root.w) == (visits, costs)    # kept as they were
+    tree.discount(mcts.discount)                             # what the next search does first
+    assert tree.root.n == mcts.discount * visits and tree.root.w == mcts.discount * costs
+    tree.discount(1.0 / mcts.discount)
     # the best plans, shifted by a step, are evaluated first in the next search
     assert any(np.array_equal(c, np.r_[first.best[1:], first.best[-1:]]) for c in tree.carry)
     nxt = Ctx(4)
