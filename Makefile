@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 OUT    ?= results
 
-.PHONY: run test test-fast lint bench figures studies search clean
+.PHONY: run live test test-fast lint bench figures studies search clean
 
 # what running needs (make run); the versions are those the README's figures were measured with
 $(VENV)/.installed: pyproject.toml constraints.txt
@@ -13,13 +13,22 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 	$(PY) -m pip install --quiet -e . -c constraints.txt
 	touch $@
 
-# and what testing and linting need (make test, make lint)
+# and what testing and linting need (make test, make lint): the viz extra too, whose
+# exports and live view the tests check
 $(VENV)/.installed-dev: $(VENV)/.installed
-	$(PY) -m pip install --quiet -e '.[dev]' -c constraints.txt
+	$(PY) -m pip install --quiet -e '.[dev,viz]' -c constraints.txt
+	touch $@
+
+# the live view, MCAP recordings and ROS 2 bags (make live)
+$(VENV)/.installed-viz: $(VENV)/.installed
+	$(PY) -m pip install --quiet -e '.[viz]' -c constraints.txt
 	touch $@
 
 run: $(VENV)/.installed  ## the main job: the default team over Zenoh (2 UAVs, greedy, bound, N = 3)
 	$(VENV)/bin/searchtrack run
+
+live: $(VENV)/.installed-viz  ## the main job with a live Foxglove view on ws://127.0.0.1:8765 (docs/foxglove/searchtrack.json)
+	$(VENV)/bin/searchtrack run --live
 
 figures: $(VENV)/.installed  ## the paper's figures and the prediction-accuracy table
 	$(VENV)/bin/searchtrack figures coupling --out $(OUT)/coupling

@@ -63,6 +63,8 @@ class AgentCore:
         self.own_seen: tuple[int, float, float] | None = None    # what the team knows of it
         self.rejected = 0
         self.belief_observer = None   # optional callable(agent, step, posterior (ny, nx))
+        self.keep_posterior = False   # keep this step's posterior in ``posterior`` (telemetry)
+        self.posterior = None
         self._moved = True
         self._log: dict = {}
         self._timing: dict = {}
@@ -214,5 +216,6 @@ class AgentCore:
         self.timing = dict(self._timing)
         if self.belief_observer is not None:
             self.belief_observer(self.id, step, f.belief)
+        self.posterior = f.belief.copy() if self.keep_posterior else None
         f.predict()
         return rec

@@ -69,10 +69,15 @@ from comms.messages import (
     Shutdown,
     Start,
     StepRecord,
+    Telemetry,
 )
 from world.faults import Outages, cut_window
+from world.telemetry import TelemetryRates, block_factor, coarse_belief
 
 __all__ = ["AgentDown", "AgentRuntime", "RunAborted", "RunComplete"]
+
+_NO_BELIEF = np.zeros((0, 0))    # a telemetry message without a belief
+VIEWER_WAIT = 5.0                # [s] at the start, how long to wait for an expected viewer
 
 
 class RunAborted(RuntimeError):
@@ -96,7 +101,8 @@ class AgentRuntime:
                  alive: Callable[[], bool] | None = None,
                  message_observer: Callable[[dict], None] | None = None,
                  start_step: int = 0, stop_when_down: bool = True,
-                 rebuild: Callable[[int], AgentCore] | None = None) -> None:
+                 rebuild: Callable[[int], AgentCore] | None = None,
+                 telemetry: TelemetryRates | None = None, viewer: bool = False) -> None:
         sc = core.scenario
         self.core = core
         self.ep = endpoint
@@ -145,6 +151,12 @@ class AgentRuntime:
         self.announced: dict[int, dict[int, tuple[tuple[int, ...] | None, int | None]]] = {}
         # optional: told of every team message this agent's links admit or drop (replays)
         self.message_observer = message_observer
+        # telemetry for viewers (world/telemetry.py): published only while one listens
+        self.telemetry = telemetry or TelemetryRates()
+        self.telemetry_on = False
+        self.viewer = viewer       # a viewer is on its way (run --live): wait for it at Start
+        self.telemetry_msgs: list[dict] = []
+        self.telemetry_factor = block_factor(core.filter.belief.shape, self.telemetry.grid_max)
         self.complete = False                # the world ended the run (Shutdown "done")
         self.ahead = False                   # the core has work it can do while waiting
         self.ahead_s = 0.0
@@ -257,10 +269,13 @@ class AgentRuntime:
                     if link.out_of_range > far else "cut" if link.cut_count > cut
                     else "dropped")
             self.admissions.append((env.time, env.size, kind, 0.0))
-        if self.message_observer is not None:
-            self.message_observer({"src": src, "dst": self.id, "msg": env.msg.KIND,
-                                   "sent": env.time, "delivered": at, "outcome": kind,
-                                   "from": env.pos, "to": mine, "message": env.msg})
+        if self.message_observer is not None or self.telemetry_on:
+            record = {"src": src, "dst": self.id, "msg": env.msg.KIND, "sent": env.time,
+                      "delivered": at, "outcome": kind, "from": env.pos, "to": mine}
+            if self.telemetry_on:
+                self.telemetry_msgs.append(record)
+            if self.message_observer is not None:
+                self.message_observer(record | {"message": env.msg})
 
     # --- relaying (comms.relay) ------------------------------------------------------------
     #
@@ -320,10 +335,14 @@ class AgentRuntime:
                 continue
             heapq.heappush(self.held, (at, inner.src, inner.seq, src, next(self._arrivals),
                                        inner.msg, msg.step, data))
-            if self.message_observer is not None:
-                self.message_observer({"src": src, "dst": self.id, "msg": "relayed",
-                                       "author": inner.src, "sent": t, "delivered": at,
-                                       "outcome": "ok", "from": env.pos, "to": mine})
+            if self.message_observer is not None or self.telemetry_on:
+                record = {"src": src, "dst": self.id, "msg": "relayed", "author": inner.src,
+                          "sent": t, "delivered": at, "outcome": "ok", "from": env.pos,
+                          "to": mine}
+                if self.telemetry_on:
+                    self.telemetry_msgs.append(record)
+                if self.message_observer is not None:
+                    self.message_observer(record)
 
     def _relayed_copy(self, data: bytes, step: int):
         """The author's envelope of a relayed copy if it is a teammate's signed likelihood
@@ -569,6 +588,12 @@ class AgentRuntime:
                         self.outages.crash(a, self.start_step)
             if self.start_step == 0:
                 self._hello_until(lambda: self.start is not None, "no start from the world")
+                if self.viewer:
+                    # the world started once the viewer listened to it; this agent's own
+                    # telemetry key learns of it a moment later (a wall-clock wait only)
+                    until = time.monotonic() + VIEWER_WAIT
+                    while not self.ep.telemetry_wanted() and time.monotonic() < until:
+                        time.sleep(0.005)
                 self.pose = np.asarray(self.start.poses[self.id], dtype=float)
                 self.core.know_start(self.start.poses)
             if self.start_step > 0:
@@ -630,6 +655,9 @@ class AgentRuntime:
                 self._wait(lambda j=j: self.rejoined.get(j) == k or down(j, k),
                            f"agent {j}'s rejoin")
         self.strategy.hear(k, self.announced.get(k, {}))
+        self.telemetry_on = self.ep.telemetry_wanted()
+        if not self.telemetry_on:
+            self.telemetry_msgs.clear()
         core.begin_step(k, self.pose)
         self.ahead = core.prepare(k)
         self.ahead_s = 0.0
@@ -666,6 +694,7 @@ class AgentRuntime:
         self._deliver_until(t0 + dt, before=(k + 1, 0))
         if self.relay:
             self._relay(k)
+        core.keep_posterior = self.telemetry_on and self.telemetry.belief_due(k, self.id, m)
         rec = core.finish_step(k)
         rec["comms"] = self._comms_stats(t0 + dt)
         rec["plan_rounds"] = played
@@ -685,4 +714,18 @@ class AgentRuntime:
             timing["relay_s"], self.relay_s = self.relay_s, 0.0
         self._send("world", StepRecord(step=k, agent=self.id, record=rec, timing=timing),
                    t0 + dt, count=False)
+        if self.telemetry_on:
+            self._publish_telemetry(k, t0 + dt)
         self.pose = np.asarray(obs.next_pose, dtype=float)
+
+    def _publish_telemetry(self, k: int, t: float) -> None:
+        """What a viewer shows of this agent's step k: the link records since the last one
+        and, at its rate, its fused belief in blocks (world/telemetry.py). Read-only: it
+        changes nothing the agent does."""
+        post = self.core.posterior
+        belief = (_NO_BELIEF if post is None
+                  else coarse_belief(post, self.telemetry_factor))
+        msgs, self.telemetry_msgs = self.telemetry_msgs, []
+        self.ep.publish_telemetry(Telemetry(step=k, record={"agent": self.id, "messages": msgs},
+                                            belief=belief, factor=self.telemetry_factor), t)
+        self.core.posterior = None

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from analysis.view.frames import in_flight
 from world.core import team_footprints
 from world.scenario import load_scenario
 
@@ -30,17 +31,6 @@ __all__ = ["ReplayMismatch", "in_flight", "replay", "replay_figure"]
 
 class ReplayMismatch(RuntimeError):
     """The re-run did not reproduce the logged run (different code or a corrupted log)."""
-
-
-def in_flight(messages: list[dict], step: int, dt: float) -> tuple[list[dict], list[dict]]:
-    """The team messages in flight at mid-step ``step`` (sent by then, delivered later), and
-    those lost or out of range that were sent during the step."""
-    t = (step + 0.5) * dt
-    flying = [m for m in messages if m["outcome"] == "ok"
-              and m["sent"] <= t + 1e-9 < m["delivered"]]
-    lost = [m for m in messages if m["outcome"] != "ok" and step * dt <= m["sent"]
-            < (step + 1) * dt]
-    return flying, lost
 
 
 def _rerun(run_dir: Path):

@@ -84,6 +84,34 @@ class Endpoint(ABC):
         self.received = 0
         self.rejected = 0
         self.reasons: Counter = Counter()
+        # telemetry (viewers; issue 24): numbered on its own, counted on its own, so that
+        # publishing it changes no number, size or count the run logs
+        self.telemetry_seq = self.side_seq
+        self.telemetry_sent = 0
+        self.telemetry_bytes = 0
+        self.telemetry_sink = None     # in one process: a callable taking the wire bytes
+
+    def telemetry_wanted(self) -> bool:
+        """Is anyone listening to this node's telemetry (a viewer subscribed)?"""
+        return self.telemetry_sink is not None
+
+    def publish_telemetry(self, msg, time: float) -> bool:
+        """Encode, sign and publish ``msg`` (a :class:`comms.messages.Telemetry`) on this
+        node's telemetry channel if anyone listens; returns whether it went out. Outside the
+        link limits and the run's own numbering and counts (it changes nothing the run
+        logs), and never blocking: a viewer that cannot keep up loses telemetry, the run
+        loses nothing."""
+        if not self.telemetry_wanted():
+            return False
+        data = encode(msg, self.key, self.run, self.node, self.telemetry_seq, time, None)
+        self.telemetry_seq += 1
+        self._put_telemetry(data)
+        self.telemetry_sent += 1
+        self.telemetry_bytes += len(data)
+        return True
+
+    def _put_telemetry(self, data: bytes) -> None:
+        self.telemetry_sink(data)
 
     def send(self, dest: int | str, msg, time: float, pos=None, side: bool = False) -> int:
         """Encode, sign and send ``msg`` to ``dest``; returns its size in bytes. ``side``:

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 __all__ = ["SCHEMA_VERSION", "BeliefRequest", "BeliefState", "Control", "Down", "Hello",
            "Intent", "Likelihood", "Observation", "Plan", "Rejoin", "Relayed", "SensorSpec",
-           "Shutdown", "Start", "StepRecord"]
+           "Shutdown", "Start", "StepRecord", "Telemetry"]
 
 SCHEMA_VERSION = 1
 
@@ -262,3 +262,22 @@ class BeliefState:
     belief: NDArray
 
     KIND = "belief_state"
+
+
+@dataclass(frozen=True, eq=False)
+class Telemetry:
+    """A member -> viewers (the telemetry channel, outside the link limits; issue 24): what a
+    live view shows of step ``step`` that the member knows. The world's ``record`` holds its
+    step line and timing line (``{"line", "timing"}``); an agent's, the team messages its
+    links admitted or dropped since its last telemetry (``{"messages": [...]}``: sender,
+    receiver, kind, simulated send and delivery times [s], outcome, positions [m]) and
+    ``belief``, its fused belief summed over blocks of ``factor`` cells (:mod:`world.telemetry`;
+    shape (0, 0) at the steps it publishes none)."""
+
+    step: int
+    record: dict
+    belief: NDArray
+    factor: int = 1
+
+    KIND = "telemetry"
+

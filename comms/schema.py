@@ -57,6 +57,7 @@ from comms.messages import (
     Shutdown,
     Start,
     StepRecord,
+    Telemetry,
 )
 from world.catalogue import SENSOR_KINDS
 
@@ -414,4 +415,6 @@ KINDS = (
          first=("belief",)),
     Kind(Down, (_STEP, _AGENT)),
     Kind(Relayed, (_STEP, _AGENT, Copies("copies"))),
+    Kind(Telemetry, (_STEP, Map("record"), Array("belief", (None, None)),
+                     Int("factor", 1, 1 << 16)), first=("record",)),
 )

@@ -32,8 +32,9 @@ import zenoh
 import zenoh.ext
 
 from comms.base import Endpoint, Presence, host_id
+from comms.codec import MessageError, decode, encode
 
-__all__ = ["ZenohEndpoint", "make_config", "read_json5"]
+__all__ = ["TelemetryListener", "ZenohEndpoint", "make_config", "read_json5", "run_ids"]
 
 RECOVERY_CACHE = 4096   # messages each publisher keeps for a subscriber that missed them
 HEARTBEAT = 0.5         # [s] how often a publisher tells its last sequence number
@@ -220,6 +221,42 @@ class ZenohEndpoint(Endpoint):
             put((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
         self._live_sub = live.declare_subscriber(f"{self.prefix}/alive/**", on_token,
                                                  history=True)
+        self._tele_pub: zenoh.Publisher | None = None
+        self._queryables: list = []
+
+    # --- telemetry (viewers, issue 24): its own key, never blocking, sent only if heard ---
+
+    def _telemetry_publisher(self) -> zenoh.Publisher:
+        if self._tele_pub is None:
+            me = "world" if self.node == "world" else f"a{self.node}"
+            # a plain publisher (no cache, no recovery) that drops rather than blocks when a
+            # viewer cannot keep up: the run never waits for a viewer
+            self._tele_pub = self.session.declare_publisher(
+                f"{self.prefix}/telemetry/{me}", reliability=zenoh.Reliability.RELIABLE,
+                congestion_control=zenoh.CongestionControl.DROP)
+        return self._tele_pub
+
+    def telemetry_wanted(self) -> bool:
+        """Does a subscriber match this node's telemetry key (Zenoh's matching status)?"""
+        if self.telemetry_sink is not None:
+            return True
+        return bool(self._telemetry_publisher().matching_status.matching)
+
+    def _put_telemetry(self, data: bytes) -> None:
+        if self.telemetry_sink is not None:
+            self.telemetry_sink(data)
+        self._telemetry_publisher().put(data)
+
+    def serve(self, key_suffix: str, msg, time: float = 0.0) -> None:
+        """Answer every query of ``<prefix>/<key_suffix>`` with ``msg``, encoded and signed
+        once (the world serves the run's config to viewers that join at any time)."""
+        data = encode(msg, self.key, self.run, self.node, self.telemetry_seq, time, None)
+        self.telemetry_seq += 1
+        key = f"{self.prefix}/{key_suffix}"
+
+        def on_query(query) -> None:
+            query.reply(key, data)
+        self._queryables.append(self.session.declare_queryable(key, on_query))
 
     def _subscriber(self, key: str):
         """A subscriber of ``key``: with ``recover``, one that notices a gap in a publisher's
@@ -288,6 +325,10 @@ class ZenohEndpoint(Endpoint):
         self.session.put(f"{self.prefix}/{key_suffix}", data)
 
     def close(self) -> None:
+        for q in self._queryables:
+            q.undeclare()
+        if self._tele_pub is not None:
+            self._tele_pub.undeclare()
         self._live_sub.undeclare()
         self._token.undeclare()
         for s in self._subs:
@@ -295,3 +336,98 @@ class ZenohEndpoint(Endpoint):
         for p in self._pubs.values():
             p.undeclare()
         self.session.close()
+
+
+def run_ids(session_conf: zenoh.Config, timeout: float = 5.0) -> list[str]:
+    """The runs whose world is up on the network ``session_conf`` reaches (their liveliness
+    tokens), sorted."""
+    session = zenoh.open(session_conf)
+    try:
+        return _run_ids(session, timeout)
+    finally:
+        session.close()
+
+
+def _run_ids(session, timeout: float) -> list[str]:
+    found = set()
+    for reply in session.liveliness().get("searchtrack/*/alive/world/**", timeout=timeout):
+        if reply.ok is not None:
+            parts = str(reply.ok.key_expr).split("/")
+            if len(parts) >= 3:
+                found.add(parts[1])
+    return sorted(found)
+
+
+class TelemetryListener(Endpoint):
+    """A viewer's endpoint: a Zenoh client that takes every member's telemetry of run
+    ``run`` (``<prefix>/telemetry/**``), checked like any message (signature, run, kind,
+    fields; a bad one is counted in ``rejected`` and dropped), and watches the world's
+    liveliness. It publishes nothing and holds no token: the run does not know it is there,
+    except that its members' telemetry publishers now match a subscriber. ``run`` None:
+    the one run whose world is up (ValueError if none or several)."""
+
+    def __init__(self, conf: zenoh.Config, key, run: str | None = None,
+                 discover: float = 10.0) -> None:
+        session = zenoh.open(conf)
+        try:
+            if run is None:
+                runs = []
+                deadline = _now() + discover
+                while not runs and _now() < deadline:
+                    runs = _run_ids(session, min(2.0, discover))
+                if len(runs) != 1:
+                    raise ValueError(
+                        f"no run's world is up there (waited {discover:.0f} s)" if not runs
+                        else f"several runs are up there ({', '.join(runs)}): choose one "
+                             f"with --run ID")
+                run = runs[0]
+        except BaseException:
+            session.close()
+            raise
+        super().__init__("viewer", run, key)
+        self.session = session
+        self.prefix = f"searchtrack/{run}"
+        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._sub = session.declare_subscriber(f"{self.prefix}/telemetry/**",
+                                               _appender(self._inbox.put))
+        self.world_up = False
+        self.world_seen = False
+
+        def on_token(sample) -> None:
+            up = sample.kind == zenoh.SampleKind.PUT
+            self.world_up = up
+            self.world_seen = self.world_seen or up
+        self._live_sub = session.liveliness().declare_subscriber(
+            f"{self.prefix}/alive/world/**", on_token, history=True)
+
+    def query(self, key_suffix: str, timeout: float = 5.0):
+        """The checked envelope a member serves at ``<prefix>/<key_suffix>``, or None."""
+        for reply in self.session.get(f"{self.prefix}/{key_suffix}", timeout=timeout):
+            if reply.ok is None:
+                continue
+            try:
+                return decode(reply.ok.payload.to_bytes(), self.key, self.run)
+            except MessageError as exc:
+                self.rejected += 1
+                self.reasons[str(exc)] += 1
+        return None
+
+    def _put(self, dest, data: bytes) -> None:
+        raise RuntimeError("a viewer sends nothing to the run")
+
+    def _get(self, timeout: float) -> bytes | None:
+        try:
+            return self._inbox.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        self._live_sub.undeclare()
+        self._sub.undeclare()
+        self.session.close()
+
+
+def _now() -> float:
+    import time
+
+    return time.monotonic()

@@ -27,7 +27,16 @@ from pathlib import Path
 import numpy as np
 
 from comms.base import Endpoint, host_id, process_dead
-from comms.messages import Control, Down, Hello, Rejoin, Shutdown, Start, StepRecord
+from comms.messages import (
+    Control,
+    Down,
+    Hello,
+    Rejoin,
+    Shutdown,
+    Start,
+    StepRecord,
+    Telemetry,
+)
 from world.core import WorldCore
 from world.faults import Outages, loiter_control
 
@@ -61,7 +70,7 @@ class WorldRuntime:
                  alive: Callable[[], bool] | None = None,
                  expected: list[bytes] | None = None,
                  hello_timeout: float | None = None,
-                 deadline: float | None = None) -> None:
+                 deadline: float | None = None, viewer_wait: float = 0.0) -> None:
         self.world = world
         self.sc = world.scenario
         self.ep = endpoint
@@ -98,6 +107,14 @@ class WorldRuntime:
         self.loop_s: float | None = None       # wall time of the steps [s]
         # a resumed run: the interrupted log's lines, which the re-run must equal
         self.expected = expected or []
+        # > 0: before its Start the world waits this long [s] for a viewer to listen to its
+        # telemetry (``run --live`` / ``--record``: the view starts at step 0)
+        self.viewer_wait = viewer_wait
+
+    def _telemetry(self, step: int, record: dict, t: float) -> None:
+        """Publish ``record`` for viewers if any listens (read-only: the run is unchanged)."""
+        self.ep.publish_telemetry(Telemetry(step=max(step, 0), record=record,
+                                            belief=np.zeros((0, 0))), t)
 
     def _watch(self) -> None:
         """Liveliness: note which agents' tokens went or came back, and declare down those
@@ -202,6 +219,10 @@ class WorldRuntime:
             self.out.mkdir(parents=True, exist_ok=True)
             steps_f = (self.out / "steps.jsonl").open("w")
             timings_f = (self.out / "timings.jsonl").open("w")
+        if self.viewer_wait > 0 and not self._wait(self.ep.telemetry_wanted, "viewer",
+                                                   self.viewer_wait):
+            raise WorldAborted(f"no viewer listened to the telemetry within "
+                               f"{self.viewer_wait:.0f} s (run --live / --record)")
         start_wall = time.perf_counter()
         self.start_time = time.monotonic()
         try:
@@ -281,12 +302,15 @@ class WorldRuntime:
                     timings_f.flush()
                 if self.progress is not None:
                     self.progress(line | {"_timing": timing})
+                self._telemetry(k, {"line": line, "timing": timing}, (k + 1) * sc.world.dt)
                 if first is None and any(not np.isnan(obs[j].z) for j in live(k)):
                     first = k
                 if (sc.run.stop_after_detection >= 0 and first is not None
                         and k >= first + sc.run.stop_after_detection):
                     break          # the run's job is done (run.stop_after_detection)
             self.ep.send("team", Shutdown(reason="done"), (k + 1) * sc.world.dt)
+            self._telemetry(k, {"end": "done", "steps": len(self.records_out)},
+                            (k + 1) * sc.world.dt)
             self.loop_s = time.perf_counter() - start_wall
         finally:
             if steps_f is not None:
@@ -343,6 +367,7 @@ class WorldRuntime:
         """Tell every agent to stop."""
         try:
             self.ep.send("team", Shutdown(reason=reason), 0.0)
+            self._telemetry(self.step_now, {"end": reason}, 0.0)
         except Exception:
             pass
 

@@ -169,6 +169,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     transport = "memory" if args.command == "sim" else (args.transport
                                                          or scenario.comms.transport)
     progress = Progress(scenario.run.steps, scenario.world.dt)
+    live, record = getattr(args, "live", None), getattr(args, "record", None)
+    if live is not None or record is not None:
+        _check_view(live, record, transport)
 
     if transport == "memory":
         # the team's modules only here: the orchestrator of `run` imports none of them
@@ -189,10 +192,34 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                         zenoh_config=args.zenoh_config,
                                         restart=args.restart, resume=resume is not None,
                                         listen=args.listen, local_agents=args.local_agents,
-                                        tls=args.tls)
+                                        tls=args.tls, live=args.live, record=args.record)
     if summary is not None:
         print(final_line(summary, args.out, transport))
     return code
+
+
+def _check_view(live: str | None, record: Path | None, transport: str) -> None:
+    """``run --live`` / ``--record``: ConfigError naming what is wrong, before the run."""
+    from analysis.launch.watch import parse_listen
+
+    if transport != "zenoh":
+        raise ConfigError(f"--live / --record: the live view reads the team's telemetry over "
+                          f"Zenoh; --transport {transport} has none (export the run "
+                          f"afterwards: searchtrack export RUN --mcap FILE)")
+    if live is not None:
+        try:
+            parse_listen(live)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    if record is not None and (record.exists() or record.suffix != ".mcap"):
+        raise ConfigError(f"--record = {str(record)!r}: a new file ending in .mcap is "
+                          f"allowed (" + ("it exists" if record.exists() else
+                                          "another suffix") + ")")
+    import importlib.util
+
+    if importlib.util.find_spec("foxglove") is None:
+        raise ConfigError("--live / --record need the viz extra: pip install -e '.[viz]' "
+                          "(foxglove-sdk, mcap, rosbags), or make live")
 
 
 EXIT_RUNS_FAILED = 3     # `study`: some of its runs failed
@@ -288,15 +315,54 @@ def _cmd_world(args: argparse.Namespace) -> int:
 
     return world_main(args.config, args.run_id, args.listen, args.out, args.zenoh_config,
                       plot=not args.no_plot, expect=args.expect,
-                      hello_timeout=args.hello_timeout, tls=args.tls)
+                      hello_timeout=args.hello_timeout, tls=args.tls,
+                      viewer_wait=args.viewer_wait)
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
     from analysis.launch.processes import agent_main
+    from world.telemetry import TelemetryRates
 
+    try:
+        rates = TelemetryRates.parse(args.telemetry)
+    except ValueError as exc:
+        raise ConfigError(f"--telemetry: {exc}") from None
     return agent_main(args.id, args.config, args.run_id, args.connect, args.zenoh_config,
                       rejoin=args.rejoin, resync=args.resync, key_file=args.key_file,
-                      tls=args.tls)
+                      tls=args.tls, telemetry=rates, viewer=args.viewer)
+
+
+def _cmd_watch(args: argparse.Namespace) -> int:
+    from analysis.launch.watch import watch_main
+
+    return watch_main(args.connect, args.run, None if args.no_server else args.listen,
+                      args.record, args.key_file, args.zenoh_config, args.telemetry,
+                      wait=args.wait, printer=lambda s: print(s, flush=True))
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from analysis.export import ExportError, export_run
+    from analysis.replay import ReplayMismatch
+    from world.telemetry import TelemetryRates
+
+    try:
+        rates = TelemetryRates.parse(args.telemetry)
+        out = export_run(args.run, args.mcap, args.rosbag, rates, args.replay)
+    except (ExportError, ValueError) as exc:
+        raise ConfigError(str(exc)) from None
+    except ReplayMismatch as exc:
+        print(f"error: {args.run}: {exc}", file=sys.stderr)
+        return 3
+    except ImportError as exc:
+        print(f"error: export needs the viz extra (pip install -e '.[viz]'): {exc}",
+              file=sys.stderr)
+        return 2
+    for kind in ("mcap", "rosbag"):
+        if kind in out:
+            w = out[kind]
+            print(f"wrote {w['path']}: {w['messages']} messages of {out['steps']} steps "
+                  f"({w['s']:.1f} s; the frames took {out['frames_s']:.1f} s)")
+    return 0
 
 
 def _cmd_figures_planner(args: argparse.Namespace) -> int:
@@ -446,6 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_study(sub)
     _add_run_tools(sub)
+    _add_view(sub)
     _add_processes(sub)
     _add_bench(sub)
     _add_keys_and_config(sub)
@@ -555,6 +622,13 @@ def _add_run(sub) -> None:
             cmd.add_argument("--local-agents", type=int, metavar="K",
                              help="start agents 0 .. K-1 here and print the command for each "
                              "of the others, to run on another host (default: all here)")
+            cmd.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                             help="a live view for Foxglove or Lichtblick: a WebSocket server "
+                             "on HOST:PORT (default 127.0.0.1:8765), the layout in "
+                             "docs/foxglove/searchtrack.json (needs the viz extra)")
+            cmd.add_argument("--record", type=Path, metavar="FILE.mcap",
+                             help="record the live view's topics to this new MCAP file "
+                             "while running (with or without --live)")
             cmd.add_argument("--restart", type=int, default=3, metavar="N",
                              help="start an agent that dies again, at most N times per agent "
                              "(default 3; 0: a dead agent fails the run)")
@@ -606,6 +680,50 @@ def _add_run_tools(sub) -> None:
     bc.set_defaults(func=_cmd_bound_check)
 
 
+def _add_view(sub) -> None:
+    """``watch`` and ``export``: a run in Foxglove, MCAP files and ROS 2 bags (issue 24)."""
+    watch = sub.add_parser("watch", help="a live view of a running team (a Foxglove WebSocket "
+                           "server and/or an MCAP recording); `run --live` starts one itself")
+    watch.add_argument("--connect", required=True, metavar="ENDPOINT",
+                       help="the world's Zenoh endpoint, e.g. tcp/HOST:PORT (what `run "
+                       "--listen` printed)")
+    watch.add_argument("--run", metavar="ID", help="the run id (default: the one run whose "
+                       "world is up there)")
+    watch.add_argument("--listen", default="127.0.0.1:8765", metavar="HOST:PORT",
+                       help="where the Foxglove WebSocket server listens (default "
+                       "127.0.0.1:8765; 0.0.0.0:8765 for other hosts)")
+    watch.add_argument("--no-server", action="store_true",
+                       help="no WebSocket server (with --record: only record)")
+    watch.add_argument("--record", type=Path, metavar="FILE.mcap",
+                       help="also record the topics to this new MCAP file")
+    watch.add_argument("--key-file", type=Path, metavar="FILE",
+                       help="the run's viewer.key (written in the run directory), instead of "
+                       "the SEARCHTRACK_KEY environment variable")
+    watch.add_argument("--zenoh-config", help="a Zenoh JSON5 config for the session")
+    watch.add_argument("--telemetry", metavar="GRID:EVERY",
+                       help="the agents' telemetry rates (what their --telemetry says; "
+                       "default 128:0)")
+    watch.add_argument("--wait", type=float, default=30.0, metavar="S",
+                       help="how long to wait for the run and its config (default 30 s)")
+    watch.set_defaults(func=_cmd_watch)
+
+    export = sub.add_parser("export", help="a finished run as an MCAP file (Foxglove) and/or "
+                            "a ROS 2 bag (RViz 2, ros2 bag play): the live view's topics")
+    export.add_argument("run", type=Path, help="a run directory")
+    export.add_argument("--mcap", type=Path, metavar="FILE", help="the MCAP file to write")
+    export.add_argument("--rosbag", type=Path, metavar="DIR",
+                        help="the ROS 2 bag directory to write (MCAP storage)")
+    export.add_argument("--telemetry", default="128:0", metavar="GRID:EVERY",
+                        help="beliefs in blocks of at most GRID cells a side, every EVERY "
+                        "steps per agent (0: one agent in ceil(M / 4) a step); default 128:0, "
+                        "the live view's")
+    export.add_argument("--replay", choices=("auto", "fast", "full"), default="auto",
+                        help="how the beliefs the log does not hold are recomputed: fast "
+                        "(one team filter, where every agent fused every likelihood in its "
+                        "step), full (the run again), auto (fast where it applies)")
+    export.set_defaults(func=_cmd_export)
+
+
 def _add_processes(sub) -> None:
     """``world`` and ``agent``: the processes of a run, for the orchestrator or by hand."""
     world = sub.add_parser("world", help="the world process of a run: the orchestrator starts "
@@ -624,6 +742,9 @@ def _add_processes(sub) -> None:
                        help="mutual TLS with the certificates in DIR (searchtrack keys)")
     world.add_argument("--hello-timeout", type=float, metavar="S",
                        help="wait this long for every agent's hello (default 120 s)")
+    world.add_argument("--viewer-wait", type=float, default=0.0, metavar="S",
+                       help="wait this long for a viewer (searchtrack watch) to listen before "
+                       "the run starts (default 0: do not wait)")
     world.set_defaults(func=_cmd_world)
 
     agent = sub.add_parser("agent", help="an agent process (also on another host: export "
@@ -643,6 +764,13 @@ def _add_processes(sub) -> None:
     agent.add_argument("--tls", type=Path, metavar="DIR",
                        help="mutual TLS: DIR holds ca.pem and this agent's agent<J>.pem and "
                        "agent<J>.key (searchtrack keys)")
+    agent.add_argument("--telemetry", default="128:0", metavar="GRID:EVERY",
+                       help="what the agent publishes while a viewer listens: its belief in "
+                       "blocks of at most GRID cells a side, every EVERY steps (0: one agent "
+                       "in ceil(M / 4) a step); default 128:0")
+    agent.add_argument("--viewer", action="store_true",
+                       help="(the orchestrator's, with run --live / --record) a viewer is "
+                       "coming: at the start, wait up to 5 s for it to listen")
     agent.add_argument("--resync", action="store_true",
                        help="restarted after a crash: ask the world for the step to rejoin at, "
                        "and a teammate for the belief to go on from")
@@ -758,7 +886,14 @@ def _check_ranges(args: argparse.Namespace) -> None:
         if not 0.0 <= args.p_miss < 1.0:
             raise ConfigError(f"--p-miss = {args.p_miss!r}: must be in [0, 1)")
     listen = getattr(args, "listen", None)
-    if listen is not None:
+    if listen is not None and args.command == "watch":
+        from analysis.launch.watch import parse_listen
+
+        try:
+            parse_listen(listen, "--listen")
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    elif listen is not None:
         from analysis.launch.orchestrator import parse_tcp
 
         try:

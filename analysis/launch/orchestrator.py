@@ -30,7 +30,7 @@ from pathlib import Path
 
 from analysis.launch.progress import Progress
 from comms.codec import new_run
-from comms.keys import make_keyrings
+from comms.keys import Keyring, make_keyrings
 from world.faults import Outages
 from world.runtime import RESUME_LOG, read_complete_lines
 from world.scenario import ConfigError, Scenario, dump_scenario, load_scenario
@@ -179,7 +179,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                     plot: bool = True, restart: int = 3,
                     resume: bool = False, listen: str | None = None,
                     local_agents: int | None = None,
-                    tls: str | Path | None = None) -> tuple[int, dict | None]:
+                    tls: str | Path | None = None, live: str | None = None,
+                    record: str | Path | None = None) -> tuple[int, dict | None]:
     """Run ``scenario`` as processes; returns (exit code, summary or None). ``plot``: the
     world process draws ``run.png``; ``restart``: how many times an agent that dies is
     started again before its death fails the run; ``resume``: ``out`` holds an interrupted
@@ -188,7 +189,10 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     command for each of the others, to run on another host, is printed (each one's keys in
     ``agent<j>.key``, or the shared ``run.key`` with ``comms.auth = "hmac"``, in the run
     directory, never on a command line); ``tls``: a folder of the
-    run's certificates (``searchtrack keys``): every session uses mutual TLS."""
+    run's certificates (``searchtrack keys``): every session uses mutual TLS; ``live``
+    (HOST:PORT) and/or ``record`` (a new .mcap file): a viewer process beside the team
+    (``searchtrack watch``, analysis/launch/watch.py) serves the live view there and/or
+    records it, from step 0 (the world waits for it before the run starts)."""
     t_start = time.monotonic()
     out = Path(out)
     restarts: list[dict] = []
@@ -220,7 +224,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     run_id, key = new_run()
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png", "processes.json",
-                  "run.key", *(f"agent{j}.key" for j in range(m))):
+                  "run.key", "viewer.key", *(f"agent{j}.key" for j in range(m))):
         (out / stale).unlink(missing_ok=True)
     config = out / "config.toml"
     config.write_text(dump_scenario(scenario))
@@ -229,6 +233,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     rings = make_keyrings(m) if scenario.comms.auth == "ed25519" else None
 
     def secret(node) -> str:
+        if node == "viewer" and rings is not None:   # checks signatures, signs nothing
+            return Keyring("viewer", None, rings["world"].public).to_text()
         return rings[node].to_text() if rings is not None else key.hex()
 
     def key_name(j: int) -> str:
@@ -239,6 +245,11 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         key_file.touch(mode=0o600)
         key_file.chmod(0o600)
         key_file.write_text(secret(j) + "\n")
+    viewer_key = out / "viewer.key"      # for `searchtrack watch` on another host
+    viewer_key.touch(mode=0o600)
+    viewer_key.chmod(0o600)
+    viewer_key.write_text(secret("viewer") + "\n")
+    viewing = live is not None or record is not None
     env = dict(os.environ, **{PARENT_ENV: str(os.getpid()), T0_ENV: repr(t_start)})
     # -P: the installed package, never a folder of the same name where the run starts
     base = [sys.executable, "-P", "-m", "analysis.launch.cli"]
@@ -275,9 +286,10 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     try:
         # remote agents are started by hand: give their hellos ten minutes
         hello = ["--hello-timeout", "600"] if local < m else []
+        viewer_wait = ["--viewer-wait", "60"] if viewing else []
         world = spawn("world", ["world", "--config", str(config), "--run-id", run_id,
                                 "--listen", endpoint, "--out", str(out), *extra, *no_plot,
-                                *expect, *hello], "world")
+                                *expect, *hello, *viewer_wait], "world")
         if not _wait_listening(endpoint, world):
             printer(f"error: the world process did not start listening on {endpoint} "
                     f"(see {logs / 'world.log'})")
@@ -285,8 +297,20 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         def agent_args(j: int, rejoin: int = 0, resync: bool = False) -> list[str]:
             return ["agent", "--id", str(j), "--config", str(config), "--run-id", run_id,
                     "--connect", endpoint, *extra, *(["--rejoin", str(rejoin)] if rejoin else []),
-                    *(["--resync"] if resync else [])]
+                    *(["--resync"] if resync else []), *(["--viewer"] if viewing else [])]
 
+        viewer = None
+        if viewing:
+            view_args = ["watch", "--connect", endpoint, "--run", run_id, *(
+                ["--listen", live] if live is not None else ["--no-server"]), *(
+                ["--record", str(Path(record).resolve())] if record is not None else []),
+                *(["--zenoh-config", zenoh_config] if zenoh_config else [])]
+            viewer = spawn("viewer", view_args, "viewer")
+            if live is not None:
+                printer(f"live view: ws://{live} (Foxglove or Lichtblick: Open connection; "
+                        f"layout docs/foxglove/searchtrack.json)")
+            if record is not None:
+                printer(f"recording the live view's topics to {record}")
         agents = [spawn(f"agent{j}", agent_args(j), j) for j in range(local)]
         _write_processes(out, world, agents, restarts)
         printer(f"run {run_id}: world pid {world.pid} on {endpoint}, agents "
@@ -334,6 +358,10 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                         printer(f"fault: agent {j} restarted (pid {agents[j].pid}), back at "
                                 f"step {outages.back}")
                     _write_processes(out, world, agents, restarts)
+            if viewer is not None and viewer.poll() is not None and viewer.returncode != 0:
+                printer(f"error: the viewer exited with {_exit_text(viewer.returncode)} (see "
+                        f"{logs / 'viewer.log'}); the run goes on without a live view")
+                viewer = None
             rc = world.poll()
             if rc is not None:
                 if rc != 0:
@@ -372,7 +400,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
             time.sleep(0.1)
         if code == 0:
             deadline = time.monotonic() + 15.0
-            while time.monotonic() < deadline and any(a.poll() is None for a in agents):
+            waiting = [*agents, *([viewer] if viewer is not None else [])]
+            while time.monotonic() < deadline and any(a.poll() is None for a in waiting):
                 sample_memory()
                 time.sleep(0.05)
     except KeyboardInterrupt:

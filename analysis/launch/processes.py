@@ -12,12 +12,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from analysis.launch.orchestrator import child_alive, run_key, run_start
 from analysis.launch.run import summarize, write_outputs
-from comms.messages import Shutdown
+from comms.messages import Shutdown, Telemetry
 from world.core import WorldCore
 from world.runtime import WorldRuntime, read_complete_lines
-from world.scenario import load_scenario
+from world.scenario import dump_scenario, load_scenario
+from world.telemetry import TelemetryRates
 
 __all__ = ["agent_main", "world_main"]
 
@@ -69,9 +72,11 @@ def _unused_kernels(scenario) -> set[str]:
 def world_main(config: Path, run_id: str, listen: str, out: Path,
                zenoh_config: str | None = None, wait_timeout: float = 120.0,
                plot: bool = True, expect: Path | None = None,
-               hello_timeout: float | None = None, tls: Path | None = None) -> int:
+               hello_timeout: float | None = None, tls: Path | None = None,
+               viewer_wait: float = 0.0) -> int:
     """The world process: a Zenoh router, the world core, the run's log and summary (and
-    ``run.png`` if ``plot``); ``expect``: the interrupted log a resumed run must equal."""
+    ``run.png`` if ``plot``); ``expect``: the interrupted log a resumed run must equal;
+    ``viewer_wait`` > 0: wait that long [s] for a viewer before the run starts."""
     from comms.zenoh_transport import ZenohEndpoint, make_config
 
     _terminate_on_sigterm()
@@ -85,10 +90,13 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
     ep = ZenohEndpoint("world", run_id, run_key(),
                        make_config("router", listen=[listen], config_file=zenoh_config,
                                    tls=(tls, "world") if tls else None, access=access))
+    # viewers that join at any time ask for the run's config (analysis/launch/watch.py)
+    ep.serve("config", Telemetry(step=0, record={"config": dump_scenario(scenario),
+                                                 "run": run_id}, belief=np.zeros((0, 0))))
     rt = WorldRuntime(WorldCore(scenario), ep, out, wait_timeout=wait_timeout,
                       alive=child_alive,
                       expected=read_complete_lines(expect) if expect else None,
-                      hello_timeout=hello_timeout)
+                      hello_timeout=hello_timeout, viewer_wait=viewer_wait)
     try:
         lines = rt.run()
         summary = summarize(scenario, lines, time.perf_counter() - t0)
@@ -116,7 +124,8 @@ def world_main(config: Path, run_id: str, listen: str, out: Path,
 def agent_main(agent: int, config: Path, run_id: str, connect: str,
                zenoh_config: str | None = None, wait_timeout: float = 120.0,
                rejoin: int = 0, resync: bool = False, key_file: Path | None = None,
-               tls: Path | None = None) -> int:
+               tls: Path | None = None, telemetry: TelemetryRates | None = None,
+               viewer: bool = False) -> int:
     """An agent process: a Zenoh client, the agent core and its runtime (``rejoin`` k > 0:
     the agent restarted after its outage of ``[faults]``, back at step k; ``resync``:
     restarted after a crash, back at the step the world names)."""
@@ -153,7 +162,7 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
                       scenario.seed, wait_timeout, alive=child_alive, start_step=rejoin,
                       stop_when_down=False,
                       rebuild=(lambda k: build_agent(scenario, agent, restart=k)) if resync
-                      else None)
+                      else None, telemetry=telemetry, viewer=viewer)
     try:
         rt.run()
         # linger until the world says the run is over, so the last messages get out
