@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import os
 import queue
+import time
 from pathlib import Path
 
 import zenoh
@@ -38,6 +39,9 @@ __all__ = ["TelemetryListener", "ZenohEndpoint", "make_config", "read_json5", "r
 
 RECOVERY_CACHE = 4096   # messages each publisher keeps for a subscriber that missed them
 HEARTBEAT = 0.5         # [s] how often a publisher tells its last sequence number
+TELEMETRY_QUEUE = 1 << 16   # telemetry messages a viewer's subscription holds unread
+TELEMETRY_PRIORITY_NAME = "data_low"   # the priority of telemetry (zenoh.Priority.DATA_LOW)
+TELEMETRY_BATCHES = 16      # its transmit queue, in batches of up to 64 kB (Zenoh's most)
 
 
 def make_config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None,
@@ -55,6 +59,10 @@ def make_config(mode: str, listen: list[str] | None = None, connect: list[str] |
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("transport/shared_memory/enabled", "false")
+    # telemetry (viewers) travels at its own priority, with the most room Zenoh allows, so a
+    # burst of beliefs neither waits behind the team's messages nor delays them
+    conf.insert_json5(f"transport/link/tx/queue/size/{TELEMETRY_PRIORITY_NAME}",
+                      str(TELEMETRY_BATCHES))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
@@ -233,7 +241,8 @@ class ZenohEndpoint(Endpoint):
             # viewer cannot keep up: the run never waits for a viewer
             self._tele_pub = self.session.declare_publisher(
                 f"{self.prefix}/telemetry/{me}", reliability=zenoh.Reliability.RELIABLE,
-                congestion_control=zenoh.CongestionControl.DROP)
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA_LOW)
         return self._tele_pub
 
     def telemetry_wanted(self) -> bool:
@@ -367,7 +376,7 @@ class TelemetryListener(Endpoint):
     the one run whose world is up (ValueError if none or several)."""
 
     def __init__(self, conf: zenoh.Config, key, run: str | None = None,
-                 discover: float = 10.0) -> None:
+                 discover: float = 10.0, subscribe: bool = True) -> None:
         session = zenoh.open(conf)
         try:
             if run is None:
@@ -387,9 +396,9 @@ class TelemetryListener(Endpoint):
         super().__init__("viewer", run, key)
         self.session = session
         self.prefix = f"searchtrack/{run}"
-        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
-        self._sub = session.declare_subscriber(f"{self.prefix}/telemetry/**",
-                                               _appender(self._inbox.put))
+        self._sub = None
+        if subscribe:
+            self.subscribe()
         self.world_up = False
         self.world_seen = False
 
@@ -399,6 +408,16 @@ class TelemetryListener(Endpoint):
             self.world_seen = self.world_seen or up
         self._live_sub = session.liveliness().declare_subscriber(
             f"{self.prefix}/alive/world/**", on_token, history=True)
+
+    def subscribe(self) -> None:
+        """Take the members' telemetry from now on (they publish it only from then on: a
+        viewer subscribes once it is ready to show it)."""
+        if self._sub is None:
+            # a channel Zenoh fills on its own thread without Python's lock: a viewer busy
+            # drawing never stalls the link it reads from (the router would drop telemetry
+            # for it after a millisecond's wait)
+            self._sub = self.session.declare_subscriber(
+                f"{self.prefix}/telemetry/**", zenoh.handlers.FifoChannel(TELEMETRY_QUEUE))
 
     def query(self, key_suffix: str, timeout: float = 5.0):
         """The checked envelope a member serves at ``<prefix>/<key_suffix>``, or None."""
@@ -416,18 +435,24 @@ class TelemetryListener(Endpoint):
         raise RuntimeError("a viewer sends nothing to the run")
 
     def _get(self, timeout: float) -> bytes | None:
-        try:
-            return self._inbox.get(timeout=timeout)
-        except queue.Empty:
+        if self._sub is None:
+            time.sleep(timeout)
             return None
+        deadline = time.monotonic() + timeout
+        while True:
+            sample = self._sub.try_recv()
+            if sample is not None:
+                return sample.payload.to_bytes()
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.002)
 
     def close(self) -> None:
         self._live_sub.undeclare()
-        self._sub.undeclare()
+        if self._sub is not None:
+            self._sub.undeclare()
         self.session.close()
 
 
 def _now() -> float:
-    import time
-
     return time.monotonic()

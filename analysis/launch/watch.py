@@ -33,6 +33,9 @@ from pathlib import Path
 __all__ = ["DEFAULT_LIVE", "parse_listen", "watch_main"]
 
 DEFAULT_LIVE = "127.0.0.1:8765"
+# messages a WebSocket client may fall behind by before the server drops its oldest for it
+# (about 20 s of a 2-UAV team at its pace; the team never waits for a client)
+CLIENT_BACKLOG = 8192
 END_GRACE = 2.0     # [s] after the run's end, how long the last steps' telemetry may trail
 
 
@@ -56,10 +59,12 @@ class _Assembler:
         self.builder = FrameBuilder(scenario, rates)
         self.lines: dict[int, tuple[dict, dict]] = {}
         self.parts: dict[int, dict[int, tuple]] = {}
-        self.next = 0
+        self.next: int | None = None    # the next step to show (None: none seen yet; a
+        # viewer that joins a running team starts at the first step line it gets)
         self.end: str | None = None
         self.steps_total: int | None = None
         self.incomplete = 0
+        self.late = 0
         self.cell = scenario.grid.cell
 
     def take(self, env) -> None:
@@ -68,12 +73,17 @@ class _Assembler:
         if env.src == "world":
             if "line" in rec:
                 line = rec["line"]
-                if isinstance(line, dict) and line.get("step") == msg.step:
+                if isinstance(line, dict) and line.get("step") == msg.step and (
+                        self.next is None or msg.step >= self.next):
                     self.lines[msg.step] = (line, rec.get("timing") or {})
+                    if self.next is None:
+                        self.next = msg.step
             elif "end" in rec:
                 self.end = str(rec["end"])
                 self.steps_total = rec.get("steps")
-        elif isinstance(env.src, int) and msg.step >= self.next:
+        elif isinstance(env.src, int) and self.next is not None and msg.step < self.next:
+            self.late += 1           # its step went out without it
+        elif isinstance(env.src, int):
             belief = None
             if msg.belief.size:
                 belief = self.Belief(msg.belief, self.cell * msg.factor, msg.factor)
@@ -84,7 +94,10 @@ class _Assembler:
         """The frames that can go out now, in order (``force``: every step whose line is in,
         with whatever telemetry came)."""
         out = []
-        while self.next in self.lines:
+        if self.next is not None and self.next not in self.lines and self.lines and (
+                min(self.lines) > self.next and force):
+            self.next = min(self.lines)       # a step whose line never came (force)
+        while self.next is not None and self.next in self.lines:
             k = self.next
             line, timing = self.lines[k]
             have = self.parts.get(k, {})
@@ -143,13 +156,14 @@ def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEF
     if host_port is not None:
         try:
             server = foxglove.start_server(name="searchtrack", host=host_port[0],
-                                           port=host_port[1], context=ctx)
+                                           port=host_port[1], context=ctx,
+                                           message_backlog_size=CLIENT_BACKLOG)
         except Exception as exc:
             printer(f"error: --listen {listen}: the WebSocket server cannot start there: {exc}")
             return 2
     try:
         conf = make_config("client", connect=[connect], config_file=zenoh_config)
-        listener = TelemetryListener(conf, key, run_id, discover=wait)
+        listener = TelemetryListener(conf, key, run_id, discover=wait, subscribe=False)
     except ValueError as exc:
         if server is not None:
             server.stop()
@@ -188,6 +202,9 @@ def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEF
             printer(f"recording run {listener.run} to {record}")
         sys.stdout.flush()
         asm = _Assembler(scenario, telemetry)
+        # only now that every channel is there: the run (waiting for a viewer) starts when
+        # this subscription reaches it, and a client connected by then sees step 0
+        listener.subscribe()
         frames = 0
         ended = None         # when the world said the run ended (the last telemetry may trail)
         while True:
@@ -209,7 +226,7 @@ def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEF
                 asm.end = asm.end or "the world is gone"
                 break
         printer(f"viewer: {frames} steps shown ({asm.incomplete} without some agent's "
-                f"telemetry), {listener.rejected} messages rejected; the run ended: {asm.end}")
+                f"telemetry, {asm.late} came later), {listener.rejected} messages rejected; the run ended: {asm.end}")
         return 0
     finally:
         if writer is not None:
