@@ -226,7 +226,8 @@ def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEF
                 asm.end = asm.end or "the world is gone"
                 break
         printer(f"viewer: {frames} steps shown ({asm.incomplete} without some agent's "
-                f"telemetry, {asm.late} came later), {listener.rejected} messages rejected; the run ended: {asm.end}")
+                f"telemetry, {asm.late} came later), {listener.rejected} messages rejected; "
+                f"the run ended: {asm.end}")
         return 0
     finally:
         if writer is not None:
