@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.replay import ReplayMismatch
 from analysis.view.frames import Belief, Frame, FrameBuilder
 from world.scenario import Scenario, load_scenario
 from world.telemetry import TelemetryRates
@@ -94,7 +95,6 @@ def team_beliefs(scenario: Scenario, lines: list[dict]):
     from agents.filter import GridFilter, filter_motion
     from agents.fusion import MessageMeasurements
     from agents.grid import Grid
-    from analysis.replay import ReplayMismatch
     from comms.messages import Likelihood
     from world.core import WorldCore, sensor_spec
     from world.target import initial_belief
@@ -129,7 +129,6 @@ def _replayed(scenario: Scenario, lines: list[dict]):
     """(beliefs {(agent, step): belief}, link records by step) of the full re-run, checked
     against the log."""
     from analysis.launch.run import run_team
-    from analysis.replay import ReplayMismatch
 
     beliefs: dict[tuple[int, int], np.ndarray] = {}
     messages: dict[int, list[dict]] = defaultdict(list)
@@ -138,12 +137,12 @@ def _replayed(scenario: Scenario, lines: list[dict]):
 
     def on_message(m: dict) -> None:
         m = {k: v for k, v in m.items() if k != "message"}
-        messages[int(m["sent"] // dt + 1e-9)].append(m)
+        messages[int((m["sent"] + 1e-9) // dt)].append(m)
 
     run_team(scenario, None, progress=rerun.append, plot=False, message_observer=on_message,
              belief_observer=lambda a, k, b: beliefs.__setitem__((a, k), b.copy()))
     for a, b in zip(rerun, lines, strict=False):
-        if a["target"] != b["target"] or a["agents"] != b["agents"]:
+        if any(a[key] != b.get(key) for key in ("target", "poses", "controls", "agents")):
             raise ReplayMismatch(f"step {a['step']}: the re-run differs from the log")
     if len(rerun) < len(lines):
         raise ReplayMismatch(f"the re-run has {len(rerun)} steps, the log {len(lines)}")
@@ -153,30 +152,43 @@ def _replayed(scenario: Scenario, lines: list[dict]):
 def log_frames(scenario: Scenario, lines: list[dict], timings: list[dict],
                rates: TelemetryRates | None = None, replay: str = "auto") -> list[Frame]:
     """The frames of a logged run (beliefs at the telemetry's stated rates, as the live view
-    publishes them). ``replay``: "auto" (the fast path where it applies), "fast" or "full"."""
+    publishes them). ``replay``: "auto" (the fast path where it applies; where its check
+    fails, the full replay decides), "fast" or "full"."""
     if replay not in ("auto", "fast", "full"):
         raise ValueError(f"replay = {replay!r}: 'auto', 'fast' or 'full' is allowed")
     builder = FrameBuilder(scenario, rates)
     by_step = {t["step"]: t for t in timings}
     fast = replay == "fast" or (replay == "auto" and _fast_path_applies(scenario, lines))
-    frames = []
     if fast:
-        m = scenario.team.agents
-        for line, (k, belief) in zip(lines, team_beliefs(scenario, lines), strict=True):
-            coarse: Belief | None = None
-            due = {}
-            for j in range(m):
-                if builder.belief_due(k, j):
-                    coarse = coarse or builder.belief(belief)
-                    due[j] = coarse
-            frames.append(builder.frame(line, by_step.get(k), due))
-        return frames
+        try:
+            return _fast_frames(scenario, lines, by_step, builder)
+        except ReplayMismatch:
+            if replay == "fast":
+                raise
+            builder = FrameBuilder(scenario, rates)   # the full replay is the judge
+    frames = []
     beliefs, messages = _replayed(scenario, lines)
     for line in lines:
         k = line["step"]
         due = {r["agent"]: builder.belief(beliefs[(r["agent"], k)]) for r in line["agents"]
                if builder.belief_due(k, r["agent"]) and (r["agent"], k) in beliefs}
         frames.append(builder.frame(line, by_step.get(k), due, messages.get(k, ())))
+    return frames
+
+
+def _fast_frames(scenario: Scenario, lines: list[dict], by_step: dict,
+                 builder: FrameBuilder) -> list[Frame]:
+    """The frames by the fast path (every agent holds the team belief)."""
+    frames = []
+    m = scenario.team.agents
+    for line, (k, belief) in zip(lines, team_beliefs(scenario, lines), strict=True):
+        coarse: Belief | None = None
+        due = {}
+        for j in range(m):
+            if builder.belief_due(k, j):
+                coarse = coarse or builder.belief(belief)
+                due[j] = coarse
+        frames.append(builder.frame(line, by_step.get(k), due))
     return frames
 
 

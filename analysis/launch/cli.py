@@ -428,6 +428,9 @@ _BENCHES = {
               lambda a: {"agents": a.agents, "size": a.size, "cell": a.cell,
                          "comm_range": a.comm_range, "steps": a.steps, "seed": a.seed,
                          "formation": a.formation}),
+    "view": ("bench_view", "format_view_table",
+             lambda a: {"teams": tuple(a.agents), "steps": tuple(a.steps), "pairs": a.pairs,
+                        "export_steps": a.export_steps}),
 }
 
 
@@ -859,6 +862,15 @@ def _add_bench(sub) -> None:
     brelay.add_argument("--formation", choices=("grid", "line"), default="grid")
     brelay.add_argument("--json", type=Path, help="also write the result as JSON here")
     brelay.set_defaults(func=_cmd_bench)
+    bview = bsub.add_parser("view", help="the live view's cost (runs without and with --live "
+                            "and a subscribed client, in turn) and the export time of a run")
+    bview.add_argument("--agents", type=_positive_int, nargs="+", default=[2, 16])
+    bview.add_argument("--steps", type=_positive_int, nargs="+", default=[300, 40],
+                       help="the run length of each team size (default 300 40)")
+    bview.add_argument("--pairs", type=_positive_int, default=3)
+    bview.add_argument("--export-steps", type=_positive_int, default=300)
+    bview.add_argument("--json", type=Path, help="also write the result as JSON here")
+    bview.set_defaults(func=_cmd_bench)
 
 
 def _add_keys_and_config(sub) -> None:

@@ -45,8 +45,8 @@ def in_flight(messages: list[dict], step: int, dt: float) -> tuple[list[dict], l
     t = (step + 0.5) * dt
     flying = [m for m in messages if m["outcome"] == "ok"
               and m["sent"] <= t + 1e-9 < m["delivered"]]
-    lost = [m for m in messages if m["outcome"] != "ok" and step * dt <= m["sent"]
-            < (step + 1) * dt]
+    lost = [m for m in messages if m["outcome"] != "ok" and step * dt - 1e-9 <= m["sent"]
+            < (step + 1) * dt - 1e-9]
     return flying, lost
 
 
@@ -208,7 +208,7 @@ class FrameBuilder:
         # kept: what is still in flight after mid-step, and losses of later steps
         self._messages = [m for m in self._messages
                           if (m["outcome"] == "ok" and m["delivered"] > (k + 0.5) * dt)
-                          or (m["outcome"] != "ok" and m["sent"] >= (k + 1) * dt)]
+                          or (m["outcome"] != "ok" and m["sent"] >= (k + 1) * dt - 1e-9)]
         return Frame(k, k * dt, target - o, views, [self._link(m) for m in flying],
                      [self._link(m) for m in lost], events)
 

@@ -81,8 +81,12 @@ def test_the_fast_path_refuses_a_log_it_cannot_reproduce(tmp_path):
     lines = [json.loads(x) for x in log.read_text().splitlines()]
     lines[3]["controls"][0] = -lines[3]["controls"][0] or 0.05
     log.write_text("".join(json.dumps(x) + "\n" for x in lines))
-    with pytest.raises(ReplayMismatch, match="step 3"):
-        export_run(run, mcap=tmp_path / "x.mcap")
+    with pytest.raises(ReplayMismatch, match="step 3: the team belief"):
+        export_run(run, mcap=tmp_path / "x.mcap", replay="fast")
+    # "auto" lets the full replay judge: it differs from the log at the same step
+    with pytest.raises(ReplayMismatch, match="step 3: the re-run differs"):
+        export_run(run, mcap=tmp_path / "y.mcap")
+    assert not (tmp_path / "x.mcap").exists() and not (tmp_path / "y.mcap").exists()
 
 
 def test_links_in_flight_come_from_the_full_replay(tmp_path):
