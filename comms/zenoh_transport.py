@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import os
 import queue
+import threading
 import time
 from pathlib import Path
 
@@ -396,6 +397,7 @@ class TelemetryListener(Endpoint):
         super().__init__("viewer", run, key)
         self.session = session
         self.prefix = f"searchtrack/{run}"
+        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._sub = None
         if subscribe:
             self.subscribe()
@@ -418,6 +420,8 @@ class TelemetryListener(Endpoint):
             # for it after a millisecond's wait)
             self._sub = self.session.declare_subscriber(
                 f"{self.prefix}/telemetry/**", zenoh.handlers.FifoChannel(TELEMETRY_QUEUE))
+            threading.Thread(target=self._drain, args=(self._sub,), daemon=True,
+                             name="telemetry").start()
 
     def query(self, key_suffix: str, timeout: float = 5.0):
         """The checked envelope a member serves at ``<prefix>/<key_suffix>``, or None."""
@@ -435,22 +439,26 @@ class TelemetryListener(Endpoint):
         raise RuntimeError("a viewer sends nothing to the run")
 
     def _get(self, timeout: float) -> bytes | None:
-        if self._sub is None:
-            time.sleep(timeout)
+        try:
+            return self._inbox.get(timeout=timeout)
+        except queue.Empty:
             return None
-        deadline = time.monotonic() + timeout
+
+    def _drain(self, sub) -> None:
+        """The reader thread: blocks in Zenoh's channel (outside Python's lock) and moves
+        each sample to the inbox; ends when the subscriber is undeclared."""
+        put = self._inbox.put
         while True:
-            sample = self._sub.try_recv()
-            if sample is not None:
-                return sample.payload.to_bytes()
-            if time.monotonic() >= deadline:
-                return None
-            time.sleep(0.002)
+            try:
+                sample = sub.recv()
+            except Exception:          # the channel closed (undeclared, session closed)
+                return
+            put(sample.payload.to_bytes())
 
     def close(self) -> None:
+        # the telemetry subscriber is not undeclared here: its reader thread is blocked in
+        # it; closing the session closes its channel, which ends that thread
         self._live_sub.undeclare()
-        if self._sub is not None:
-            self._sub.undeclare()
         self.session.close()
 
 

@@ -150,10 +150,11 @@ def check_against_log(msgs: dict, lines: list[dict], scenario, steps=None) -> di
                 j = int(topic[2:].split("/")[0])
                 assert j in recs
                 n = m.column_count
-                p = np.frombuffer(m.data, "<f8")
-                assert m.frame_id == "map" and m.cell_stride == 8 and m.row_stride == 8 * n
+                p = np.frombuffer(m.data, "<f4").astype(float)     # float32 cells
+                assert m.frame_id == "map" and m.cell_stride == 4 and m.row_stride == 4 * n
+                assert [(f.name, f.offset, f.type) for f in m.fields] == [("probability", 0, 7)]
                 assert p.size % n == 0 and n * m.cell_size.x >= scenario.grid.width - 1e-9
-                assert abs(p.sum() - 1.0) < 1e-9 and p.min() >= 0.0
+                assert abs(p.sum() - 1.0) < 1e-6 and p.min() >= 0.0
                 mean = (np.array([(np.arange(n) + 0.5) @ p.reshape(-1, n).sum(axis=0),
                                   (np.arange(p.size // n) + 0.5) @ p.reshape(-1, n).sum(
                                       axis=1)]) * m.cell_size.x)

@@ -10,9 +10,12 @@ apply to it (it is not team traffic). Its volume is bounded by two stated rates:
   cells is sent whole, 100 x 100; the 64-UAV scenario's 5.6 km area as 112 x 112 cells of
   50 m). Block sums keep the belief a probability distribution (it still sums to 1);
 - **rate**: agent j's belief goes out at the steps k with ``(k - j) % every == 0``,
-  ``every = ceil(M / 4)`` by default, so about four beliefs a step whatever the team's size
-  (every step up to M = 4; every 4th step, staggered, at M = 16). Everything else (poses,
-  plans, estimates, messages, scalars) goes out every step: it is small.
+  ``every = M`` by default: each step carries one agent's belief, the agents in turn, whatever
+  the team's size (agent 0's at steps 0, 2, 4, ... of a 2-UAV team; every 16th step at
+  M = 16). Everything else (poses, plans, estimates, messages, scalars) goes out every step:
+  it is small. One grid a step is what keeps a live view within a few per cent of the run's
+  own time on two cores (README, "Seeing a run"); in the default run every agent holds the
+  same team belief, so the turn loses nothing there.
 
 Standard library and NumPy only: both the agents and the viewer import it.
 """
@@ -28,7 +31,7 @@ from numpy.typing import NDArray
 __all__ = ["GRID_MAX", "TelemetryRates", "block_factor", "coarse_belief"]
 
 GRID_MAX = 128          # the largest published grid side [cells]
-BELIEFS_PER_STEP = 4    # about how many agents' beliefs a step carries (the default rate)
+BELIEFS_PER_STEP = 1    # how many agents' beliefs a step carries (the default rate)
 
 
 def block_factor(shape: tuple[int, int], grid_max: int = GRID_MAX) -> int:
@@ -56,7 +59,7 @@ def coarse_belief(belief: NDArray, factor: int) -> NDArray[np.float64]:
 @dataclass(frozen=True)
 class TelemetryRates:
     """The telemetry's stated rates: ``grid_max`` cells a side at most, and each agent's
-    belief every ``every`` steps (0: the default for the team, ``ceil(M / 4)``)."""
+    belief every ``every`` steps (0: the default for the team, ``M``: one belief a step)."""
 
     grid_max: int = GRID_MAX
     every: int = 0
@@ -67,7 +70,7 @@ class TelemetryRates:
                              f"[cells a side] is allowed")
         if not isinstance(self.every, int) or self.every < 0:
             raise ValueError(f"telemetry every = {self.every!r}: an integer >= 0 [steps] "
-                             f"is allowed (0: one agent in ceil(M / 4) a step)")
+                             f"is allowed (0: every M steps, one agent's belief a step)")
 
     def period(self, agents: int) -> int:
         """Steps between two beliefs of one agent, for a team of ``agents``."""

@@ -3,7 +3,8 @@
 
 - *The live view's cost*: the same run over Zenoh without and with ``--live`` (the viewer
   process beside the team, a Foxglove WebSocket client connected and subscribed to every
-  topic, and ``--record`` writing every message to an MCAP file), in turn, ``pairs`` times per
+  topic; with ``record``, also ``--record`` writing every message to an MCAP file, which
+  makes the world wait for the viewer before its first step), in turn, ``pairs`` times per
   team size; the wall time of each (the whole command, start-up included), the ratio pair by
   pair and its median, and whether every live run's ``steps.jsonl`` is byte for byte the plain
   run's.
@@ -40,6 +41,9 @@ class _Client(threading.Thread):
         from websockets.exceptions import ConnectionClosed
         from websockets.sync.client import connect
 
+        # the client stands for the user's Foxglove app: like the viewer (watch.NICE), at
+        # the lowest priority, so that what is measured is the view's cost to the team
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
         deadline = time.monotonic() + 120
         while True:
             try:
@@ -68,7 +72,7 @@ class _Client(threading.Thread):
             pass
 
 
-def _one(sc, out: Path, live: bool) -> tuple[float, dict]:
+def _one(sc, out: Path, live: bool, record: bool = False) -> tuple[float, dict]:
     from analysis.launch.orchestrator import free_port, run_distributed
 
     client = None
@@ -77,7 +81,9 @@ def _one(sc, out: Path, live: bool) -> tuple[float, dict]:
         port = free_port()
         client = _Client(port)
         client.start()
-        kwargs = {"live": f"127.0.0.1:{port}", "record": out.with_suffix(".mcap")}
+        kwargs = {"live": f"127.0.0.1:{port}"}
+        if record:
+            kwargs["record"] = out.with_suffix(".mcap")
     t0 = time.perf_counter()
     code, summary = run_distributed(sc, out, printer=lambda s: None, **kwargs)
     wall = time.perf_counter() - t0
@@ -86,13 +92,15 @@ def _one(sc, out: Path, live: bool) -> tuple[float, dict]:
     info = {"wall_s": wall, "loop_s": summary["loop_s"]}
     if client is not None:
         client.join(30)
+        mcap = out.with_suffix(".mcap")
         info |= {"client_messages": client.messages, "client_mb": client.bytes / 1e6,
-                 "mcap_mb": out.with_suffix(".mcap").stat().st_size / 1e6}
+                 "mcap_mb": mcap.stat().st_size / 1e6 if mcap.exists() else 0.0}
     return wall, info
 
 
 def bench_view(teams: tuple[int, ...] = (2, 16), steps: tuple[int, ...] = (300, 40),
-               pairs: int = 3, seed: int = 0, export_steps: int = 300) -> dict:
+               pairs: int = 3, seed: int = 0, export_steps: int = 300,
+               record: bool = False) -> dict:
     """The table's figures (module docstring): for each team size M (with its run length),
     ``pairs`` runs without and with the live view in turn; then the exports of one run."""
     from world.scenario import Scenario, with_overrides
@@ -108,14 +116,14 @@ def bench_view(teams: tuple[int, ...] = (2, 16), steps: tuple[int, ...] = (300, 
             _one(sc, tmp / f"warm{m}", False)                      # warm-up (kernels, cache)
             for i in range(pairs):
                 a, _ = _one(sc, tmp / f"p{m}_{i}", False)
-                b, info = _one(sc, tmp / f"l{m}_{i}", True)
+                b, info = _one(sc, tmp / f"l{m}_{i}", True, record)
                 plain.append(a)
                 live.append(b)
                 ratios.append(b / a)
                 infos.append(info)
                 same &= ((tmp / f"p{m}_{i}" / "steps.jsonl").read_bytes()
                          == (tmp / f"l{m}_{i}" / "steps.jsonl").read_bytes())
-            rows.append({"agents": m, "steps": k, "pairs": pairs,
+            rows.append({"agents": m, "steps": k, "pairs": pairs, "record": record,
                          "plain_s": plain, "live_s": live, "ratio": ratios,
                          "plain_median_s": statistics.median(plain),
                          "live_median_s": statistics.median(live),
@@ -192,8 +200,10 @@ def _read_bag(path: Path) -> int:
 
 def format_view_table(r: dict) -> str:
     """The benchmark's table."""
+    rec = any(row.get("record") for row in r["rows"])
     lines = [f"the live view's cost ({r['cores']} cores): the whole command, without and with "
-             f"--live (a client subscribed to every topic) and --record, in turn",
+             f"--live (a client subscribed to every topic)" + (" and --record" if rec else "")
+             + ", in turn",
              f"{'M':>3} {'steps':>6} {'plain [s]':>10} {'live [s]':>9} {'ratio':>6} "
              f"{'(min-max)':>12} {'same log':>9} {'client msgs':>12} {'MB':>6} {'MCAP MB':>8}"]
     for row in r["rows"]:

@@ -430,7 +430,7 @@ _BENCHES = {
                          "formation": a.formation}),
     "view": ("bench_view", "format_view_table",
              lambda a: {"teams": tuple(a.agents), "steps": tuple(a.steps), "pairs": a.pairs,
-                        "export_steps": a.export_steps}),
+                        "export_steps": a.export_steps, "record": a.record}),
 }
 
 
@@ -718,8 +718,8 @@ def _add_view(sub) -> None:
                         help="the ROS 2 bag directory to write (MCAP storage)")
     export.add_argument("--telemetry", default="128:0", metavar="GRID:EVERY",
                         help="beliefs in blocks of at most GRID cells a side, every EVERY "
-                        "steps per agent (0: one agent in ceil(M / 4) a step); default 128:0, "
-                        "the live view's")
+                        "steps per agent (0: every M steps, one agent's belief a step); "
+                        "default 128:0, the live view's")
     export.add_argument("--replay", choices=("auto", "fast", "full"), default="auto",
                         help="how the beliefs the log does not hold are recomputed: fast "
                         "(one team filter, where every agent fused every likelihood in its "
@@ -770,7 +770,7 @@ def _add_processes(sub) -> None:
     agent.add_argument("--telemetry", default="128:0", metavar="GRID:EVERY",
                        help="what the agent publishes while a viewer listens: its belief in "
                        "blocks of at most GRID cells a side, every EVERY steps (0: one agent "
-                       "in ceil(M / 4) a step); default 128:0")
+                       "a step, in turn); default 128:0")
     agent.add_argument("--viewer", action="store_true",
                        help="(the orchestrator's, with run --live / --record) a viewer is "
                        "coming: at the start, wait up to 5 s for it to listen")
@@ -869,6 +869,9 @@ def _add_bench(sub) -> None:
                        help="the run length of each team size (default 300 40)")
     bview.add_argument("--pairs", type=_positive_int, default=3)
     bview.add_argument("--export-steps", type=_positive_int, default=300)
+    bview.add_argument("--record", action="store_true",
+                       help="the live runs also record to MCAP (the world then waits for the "
+                       "viewer before its first step)")
     bview.add_argument("--json", type=Path, help="also write the result as JSON here")
     bview.set_defaults(func=_cmd_bench)
 

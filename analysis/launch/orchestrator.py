@@ -192,7 +192,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     run's certificates (``searchtrack keys``): every session uses mutual TLS; ``live``
     (HOST:PORT) and/or ``record`` (a new .mcap file): a viewer process beside the team
     (``searchtrack watch``, analysis/launch/watch.py) serves the live view there and/or
-    records it, from step 0 (the world waits for it before the run starts)."""
+    records it (a recording from step 0: the world waits for the viewer before the run
+    starts; a live view alone from the step the viewer is ready at)."""
     t_start = time.monotonic()
     out = Path(out)
     restarts: list[dict] = []
@@ -286,7 +287,9 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     try:
         # remote agents are started by hand: give their hellos ten minutes
         hello = ["--hello-timeout", "600"] if local < m else []
-        viewer_wait = ["--viewer-wait", "60"] if viewing else []
+        # a recording starts at step 0: the world waits for the viewer; a live view alone
+        # never delays the team (it shows the run from the step it is ready at)
+        viewer_wait = ["--viewer-wait", "60"] if record is not None else []
         world = spawn("world", ["world", "--config", str(config), "--run-id", run_id,
                                 "--listen", endpoint, "--out", str(out), *extra, *no_plot,
                                 *expect, *hello, *viewer_wait], "world")
@@ -297,7 +300,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         def agent_args(j: int, rejoin: int = 0, resync: bool = False) -> list[str]:
             return ["agent", "--id", str(j), "--config", str(config), "--run-id", run_id,
                     "--connect", endpoint, *extra, *(["--rejoin", str(rejoin)] if rejoin else []),
-                    *(["--resync"] if resync else []), *(["--viewer"] if viewing else [])]
+                    *(["--resync"] if resync else []),
+                    *(["--viewer"] if record is not None else [])]
 
         viewer = None
         if viewing:

@@ -24,6 +24,7 @@ or when the world's liveliness token goes.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
@@ -37,6 +38,7 @@ DEFAULT_LIVE = "127.0.0.1:8765"
 # (about 20 s of a 2-UAV team at its pace; the team never waits for a client)
 CLIENT_BACKLOG = 8192
 END_GRACE = 2.0     # [s] after the run's end, how long the last steps' telemetry may trail
+NICE = 19           # the viewer's scheduling niceness (the lowest priority; 0: the team's own)
 
 
 def parse_listen(text: str, what: str = "--live") -> tuple[str, int]:
@@ -118,10 +120,11 @@ class _Assembler:
 def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEFAULT_LIVE,
                record: str | Path | None = None, key_file: str | Path | None = None,
                zenoh_config: str | None = None, rates: str | None = None,
-               wait: float = 30.0, printer=print) -> int:
+               wait: float = 30.0, printer=print, nice: int = NICE) -> int:
     """The viewer (module docstring): serve a Foxglove WebSocket on ``listen`` (None: no
     server) and/or record to ``record``; returns an exit code (0 the run ended and every
-    frame went out, 2 bad input, 3 no run or no config found)."""
+    frame went out, 2 bad input, 3 no run or no config found); ``nice``: the process lowers
+    its priority by that much (:data:`NICE`)."""
     from analysis.launch.orchestrator import run_key
     from comms.zenoh_transport import TelemetryListener, make_config
     from world.scenario import ConfigError, scenario_from_dict
@@ -131,6 +134,10 @@ def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEF
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, stop)
+    if nice:
+        # the team comes first: this process takes what CPU the team leaves (and catches up
+        # from its queue), so that the view does not slow the run
+        os.nice(nice)
     try:
         telemetry = TelemetryRates.parse(rates) if rates else TelemetryRates()
         host_port = parse_listen(listen, "--listen") if listen else None
@@ -225,7 +232,11 @@ def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEF
                     frames += 1
                 asm.end = asm.end or "the world is gone"
                 break
-        printer(f"viewer: {frames} steps shown ({asm.incomplete} without some agent's "
+        import resource
+
+        use = resource.getrusage(resource.RUSAGE_SELF)
+        printer(f"viewer: {use.ru_utime + use.ru_stime:.1f} CPU-s; "
+                f"{frames} steps shown ({asm.incomplete} without some agent's "
                 f"telemetry, {asm.late} came later), {listener.rejected} messages rejected; "
                 f"the run ended: {asm.end}")
         return 0

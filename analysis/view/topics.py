@@ -11,7 +11,7 @@ Every message is stamped with the step's simulated time ``k dt`` (its log time a
 topic                       schema                   what it shows
 ==========================  =======================  =========================================
 ``/a{j}/belief``            ``foxglove.Grid``        agent j's belief P(x_k | z_{1:k}) after
-                                                     fusing step k (Eq. 27, 29): one float64
+                                                     fusing step k (Eq. 27, 29): one float32
                                                      field ``probability`` per cell, summing to
                                                      1; at the stated resolution and rate
                                                      (:mod:`world.telemetry`)
@@ -161,14 +161,17 @@ class FoxgloveTopics:
         for a in frame.agents:
             if a.belief is not None:
                 b = a.belief
-                data = np.ascontiguousarray(b.data, dtype="<f8")
+                # float32 on the wire: half the bytes of a view's largest messages, 7
+                # significant digits of each cell (the exact beliefs: the ROS 2 bag's
+                # belief_exact, or the run's replay)
+                data = np.ascontiguousarray(b.data, dtype="<f4")
                 self.beliefs[a.agent].log(fm.Grid(
                     timestamp=stamp, frame_id=FRAME_ID, pose=self._pose(),
                     column_count=data.shape[1], cell_size=fm.Vector2(x=b.cell, y=b.cell),
-                    row_stride=8 * data.shape[1], cell_stride=8,
+                    row_stride=4 * data.shape[1], cell_stride=4,
                     fields=[fm.PackedElementField(
                         name="probability", offset=0,
-                        type=fm.PackedElementFieldNumericType.Float64)],
+                        type=fm.PackedElementFieldNumericType.Float32)],
                     data=data.tobytes()), log_time=t_ns)
                 self.logged += 1
             self.stats[a.agent].log({

@@ -37,7 +37,8 @@ def _run(tmp_path, overrides=None, name="run"):
 def test_every_message_of_the_export_matches_the_log(tmp_path):
     """Every topic, every step: poses, footprints, target, estimates (and their 95 %
     ellipses), plans, detections, the scalars and the beliefs, each read back and checked
-    against steps.jsonl; each belief is exactly the one the agent held."""
+    against steps.jsonl; each belief is exactly the one the agent held (to float32, the
+    grid's cells)."""
     sc, run, beliefs = _run(tmp_path)
     out = export_run(run, mcap=tmp_path / "run.mcap")
     msgs = read_mcap(tmp_path / "run.mcap")
@@ -47,14 +48,17 @@ def test_every_message_of_the_export_matches_the_log(tmp_path):
     assert sum(checked.values()) == sum(len(v) for v in msgs.values()) == out["mcap"]["messages"]
     k = len(lines)
     for topic in ("/tf", "/team/stats", "/scene/uavs", "/scene/footprints", "/scene/target",
-                  "/a0/belief", "/a1/belief", "/a0/stats"):
+                  "/a0/stats"):
         assert checked[topic] == k, topic
+    # one belief a step, the agents in turn
+    assert [round(t * 1e-9) for t, _ in msgs["/a0/belief"]] == list(range(0, k, 2))
+    assert [round(t * 1e-9) for t, _ in msgs["/a1/belief"]] == list(range(1, k, 2))
     assert any(line["agents"][0]["detected"] for line in lines), "the scenario detects"
     for j in range(2):
         for t_ns, grid in msgs[f"/a{j}/belief"]:
             step = round(t_ns * 1e-9 / sc.world.dt)
-            np.testing.assert_array_equal(np.frombuffer(grid.data, "<f8").reshape(
-                -1, grid.column_count), beliefs[(j, step)])
+            np.testing.assert_array_equal(np.frombuffer(grid.data, "<f4").reshape(
+                -1, grid.column_count), beliefs[(j, step)].astype(np.float32))
 
 
 def test_the_fast_path_is_the_full_replay(tmp_path):
@@ -65,8 +69,9 @@ def test_the_fast_path_is_the_full_replay(tmp_path):
     for k, b in team_beliefs(scenario, lines):
         for j in range(sc.team.agents):
             np.testing.assert_array_equal(b, beliefs[(j, k)])
-    fast = log_frames(scenario, lines, timings, replay="fast")
-    full = log_frames(scenario, lines, timings, replay="full")
+    every = TelemetryRates(every=1)
+    fast = log_frames(scenario, lines, timings, every, replay="fast")
+    full = log_frames(scenario, lines, timings, every, replay="full")
     for a, b in zip(fast, full, strict=True):
         for x, y in zip(a.agents, b.agents, strict=True):
             np.testing.assert_array_equal(x.belief.data, y.belief.data)
@@ -113,8 +118,8 @@ def test_links_in_flight_come_from_the_full_replay(tmp_path):
     assert shown > 0
     for t_ns, grid in msgs["/a1/belief"]:
         k = round(t_ns * 1e-9 / sc.world.dt)
-        np.testing.assert_array_equal(np.frombuffer(grid.data, "<f8").reshape(
-            -1, grid.column_count), beliefs[(1, k)])
+        np.testing.assert_array_equal(np.frombuffer(grid.data, "<f4").reshape(
+            -1, grid.column_count), beliefs[(1, k)].astype(np.float32))
 
 
 def test_a_coarse_export_sums_blocks_at_the_stated_rate(tmp_path):
@@ -130,8 +135,8 @@ def test_a_coarse_export_sums_blocks_at_the_stated_rate(tmp_path):
         assert steps == [k for k in range(8) if (k - j) % 3 == 0]
         for (_, grid), k in zip(msgs[f"/a{j}/belief"], steps, strict=True):
             assert grid.column_count == 9 and grid.cell_size.x == 7 * sc.grid.cell
-            np.testing.assert_allclose(np.frombuffer(grid.data, "<f8").reshape(9, 9),
-                                       coarse_belief(beliefs[(j, k)], 7), rtol=0, atol=1e-15)
+            np.testing.assert_array_equal(np.frombuffer(grid.data, "<f4").reshape(9, 9),
+                                          coarse_belief(beliefs[(j, k)], 7).astype(np.float32))
 
 
 def test_the_export_command_reports_bad_input(tmp_path):

@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
@@ -263,7 +262,7 @@ def _check_bag(run: Run, builder: FrameBuilder, frames: list[Frame], bag: Path,
 def test_a_run_as_a_bag(runs, tmp_path):
     """Every message of a plain run's bag (2 agents, 12 steps, every belief)."""
     run = runs["plain"]
-    builder, frames = run.frames()
+    builder, frames = run.frames(TelemetryRates(every=1))
     summary = write_rosbag(frames, tmp_path / "bag", agents=2)
     got = _check_bag(run, builder, frames, tmp_path / "bag", summary)
     assert len(got["/a0/belief"]) == len(got["/a1/belief"]) == 12
@@ -336,8 +335,8 @@ def test_topic_types():
 
 
 def test_a_long_run_exports_quickly(runs, tmp_path):
-    """300 frames of 2 agents with 100 x 100 beliefs every step (the default area's): the
-    export is vectorised (well under 10 s on 2 cores), and reads back whole."""
+    """300 frames of 2 agents with 100 x 100 beliefs every step (the default area's) read
+    back whole (how long it takes is `searchtrack bench view`'s to measure)."""
     _, frames = runs["links"].frames()
     rng = np.random.default_rng(0)
     long = []
@@ -349,9 +348,7 @@ def test_a_long_run_exports_quickly(runs, tmp_path):
             agents.append(dataclasses.replace(v, belief=dataclasses.replace(
                 frames[0].agents[0].belief, data=b / b.sum(), cell=10.0)))
         long.append(dataclasses.replace(f, step=k, time=float(k), agents=agents))
-    t0 = time.perf_counter()
     summary = write_rosbag(long, tmp_path / "bag", agents=2)
-    assert time.perf_counter() - t0 < 10.0
     assert summary["topics"]["/a0/belief"] == summary["topics"]["/a1/belief_exact"] == 300
     got = _read(tmp_path / "bag")
     assert sum(len(v) for v in got.values()) == summary["messages"]

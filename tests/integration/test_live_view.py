@@ -123,10 +123,13 @@ def test_a_live_view_over_websocket_shows_the_logged_run(tmp_path):
     # subscription can still reach the server a moment after the first step's message:
     # every topic is seen from step 0 or 1 on, every step after that
     assert len(lines) == 40
-    for topic in ("/tf", "/team/stats", "/a0/belief", "/a1/belief", "/scene/detections",
-                  "/scene/uavs", "/a0/stats", "/a1/stats"):
+    for topic in ("/tf", "/team/stats", "/scene/detections", "/scene/uavs", "/a0/stats",
+                  "/a1/stats"):
         steps = [round(t * 1e-9) for t, _ in msgs[topic]]
         assert steps == list(range(steps[0], 40)) and steps[0] <= 1, topic
+    for j in range(2):        # one belief a step, the agents in turn
+        steps = [round(t * 1e-9) for t, _ in msgs[f"/a{j}/belief"]]
+        assert steps == list(range(steps[0], 40, 2)) and steps[0] <= 3 and steps[0] % 2 == j
     assert checked["/events"] >= 1
     assert any(a["detected"] for line in lines for a in line["agents"])
     # the view changed nothing the team did

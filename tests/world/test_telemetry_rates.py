@@ -32,15 +32,16 @@ def test_a_uniform_belief_sums_to_factor_squared_cells_a_block():
     np.testing.assert_array_equal(coarse_belief(b, 1), b)
 
 
-def test_the_default_rate_is_about_four_beliefs_a_step_staggered():
-    """every = ceil(M / 4): every step up to M = 4; at M = 16 every 4th step, agent j at the
-    steps k with (k - j) % 4 == 0, so each step carries 4 of the 16."""
+def test_the_default_rate_is_one_belief_a_step_in_turn():
+    """every = M: agent j at the steps k with (k - j) % M == 0, so each step carries exactly
+    one agent's belief, agent k mod M's."""
     r = TelemetryRates()
-    assert r.period(2) == 1 and r.period(4) == 1 and r.period(16) == 4 and r.period(64) == 16
-    for k in range(12):
-        due = [j for j in range(16) if r.belief_due(k, j, 16)]
-        assert due == [j for j in range(16) if j % 4 == k % 4]
+    assert r.period(1) == 1 and r.period(2) == 2 and r.period(16) == 16
+    for m in (1, 2, 5, 16):
+        for k in range(40):
+            assert [j for j in range(m) if r.belief_due(k, j, m)] == [k % m]
     assert TelemetryRates(every=3).period(64) == 3
+    assert [k for k in range(10) if TelemetryRates(every=3).belief_due(k, 1, 64)] == [1, 4, 7]
 
 
 def test_rates_parse_and_name_what_is_allowed():
