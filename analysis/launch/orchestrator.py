@@ -214,6 +214,10 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     if listen is not None and not listen.startswith(scheme + "/"):
         raise ConfigError(f"--listen = {listen!r}: {'with' if tls else 'without'} --tls the "
                           f"endpoint must be {scheme}/ADDR:PORT")
+    if tls is not None and (live is not None or record is not None):
+        raise ConfigError("--live / --record with --tls: the viewer has no certificate of the "
+                          "run, and the access control lets only members publish; run the "
+                          "view without --tls, or export the run afterwards")
     if tls is not None:
         from comms.certs import tls_settings
 

@@ -147,6 +147,7 @@ class FrameBuilder:
         self.speeds = np.broadcast_to(np.asarray(team_speeds(scenario), dtype=float),
                                       (scenario.team.agents,))
         self._sent: dict[int, int] = {}          # agent -> its cumulative bytes sent
+        self._down: set[int] = set()             # the agents down at the last frame
         self._messages: list[dict] = []          # not yet delivered by the last frame
 
     def belief(self, posterior: NDArray) -> Belief:
@@ -201,8 +202,10 @@ class FrameBuilder:
                 detected=detected, plan_ms=math.nan if ms is None else 1e3 * float(ms),
                 step_bytes=max(0, sent - before), rejoined=bool(r.get("rejoined")),
                 belief=beliefs.get(j)))
-        for j in line.get("down", ()):
+        down = set(line.get("down", ()))
+        for j in sorted(down - self._down):
             events.append(f"step {k}: agent {j} is down")
+        self._down = down
         self._messages.extend(messages)
         flying, lost = in_flight(self._messages, k, dt)
         # kept: what is still in flight after mid-step, and losses of later steps
