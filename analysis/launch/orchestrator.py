@@ -367,9 +367,15 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                                 f"step {outages.back}")
                     _write_processes(out, world, agents, restarts)
             if viewer is not None and viewer.poll() is not None and viewer.returncode != 0:
-                printer(f"error: the viewer exited with {_exit_text(viewer.returncode)} (see "
-                        f"{logs / 'viewer.log'}); the run goes on without a live view")
+                why = (viewer.returncode, logs / "viewer.log")
                 viewer = None
+                if record is not None:      # the world waits for it: the run cannot start
+                    printer(f"error: the viewer exited with {_exit_text(why[0])} (see "
+                            f"{why[1]}), so there is nothing to record: the run stops")
+                    code = EXIT_CHILD
+                    break
+                printer(f"error: the viewer exited with {_exit_text(why[0])} (see {why[1]}); "
+                        f"the run goes on without a live view")
             rc = world.poll()
             if rc is not None:
                 if rc != 0:

@@ -187,6 +187,33 @@ def test_watch_joins_a_team_started_elsewhere(tmp_path):
     assert checked["/team/stats"] == len(steps)
 
 
+def test_a_viewer_that_cannot_serve_is_named(tmp_path):
+    """The live view's port is taken: the viewer says so and exits; the run goes on without
+    a view (exit 0) but stops at once when it was to record (exit 3), naming the viewer's
+    log; no process is left behind."""
+    import socket
+
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    port = taken.getsockname()[1]
+    try:
+        res = _run(["--steps", "5", "--out", str(tmp_path / "a"), "--live",
+                    f"127.0.0.1:{port}"])
+        assert "the run goes on without a live view" in res.stdout
+        assert "cannot start there" in (tmp_path / "a" / "logs" / "viewer.log").read_text()
+        assert len(steps_log(tmp_path / "a")) == 5
+        res = subprocess.run([*CLI, "run", "--steps", "5", "--out", str(tmp_path / "b"),
+                              "--live", f"127.0.0.1:{port}", "--record",
+                              str(tmp_path / "b.mcap")], capture_output=True, text=True,
+                             timeout=120)
+        assert res.returncode == 3 and "nothing to record" in res.stdout, res.stdout
+        # stopped by the orchestrator, not by the world's own wait for a viewer running out
+        assert "no viewer listened" not in (tmp_path / "b" / "logs" / "world.log").read_text()
+    finally:
+        taken.close()
+
+
 def test_bad_live_options_are_named_before_anything_starts(tmp_path):
     """--live with no port, --record over an existing file or not .mcap, --live in one
     process: exit 2, the option and what is allowed named; no run directory written."""
