@@ -20,9 +20,20 @@ class Progress:
         self.total, self.dt, self.printer = total, dt, printer
         self.t0 = time.monotonic() if t0 is None else t0
         self.found: float | None = None     # the detection time [s]
+        self.first: tuple[int, float] | None = None   # (steps done, time) at the first line
+
+    def left(self, k: int, now: float) -> float:
+        """The time left [s] after ``k`` steps, from the pace of the steps since the first
+        one (start-up, the kernels' loading or compiling included, is not a step's)."""
+        k0, t_first = self.first
+        if k > k0:
+            return (now - t_first) / (k - k0) * (self.total - k)
+        return (now - self.t0) / k * (self.total - k)
 
     def __call__(self, rec: dict) -> None:
         k = rec["step"] + 1
+        if self.first is None:
+            self.first = (k, time.monotonic())
         new = self.found is None and any(a["detected"] for a in rec["agents"])
         if new:
             self.found = k * self.dt
@@ -30,7 +41,8 @@ class Progress:
             return
         ent = ", ".join(f"{a['entropy']:.2f}" for a in rec["agents"])
         msgs = sum(a.get("comms", {}).get("sent_msgs", 0) for a in rec["agents"])
-        el = time.monotonic() - self.t0
+        now = time.monotonic()
+        el = now - self.t0
         if new:
             who = ", ".join(str(j) for j in sorted({j for a in rec["agents"]
                                                       for j in a["detected"]}))
@@ -40,7 +52,7 @@ class Progress:
         else:
             status = "searching"
         self.printer(f"step {k:>5}/{self.total}  {status}  entropy [nats] {ent}  "
-                     f"messages {msgs}  {el:6.1f} s, {el / k * (self.total - k):6.1f} s left")
+                     f"messages {msgs}  {el:6.1f} s, {self.left(k, now):6.1f} s left")
 
 
 def final_line(summary: dict, out: str | Path, transport: str) -> str:

@@ -26,6 +26,21 @@ def test_progress_reports_the_first_detection_at_once_then_tracking():
     assert "tracking (found at 37 s)" in lines[-1]
 
 
+def test_the_time_left_counts_steps_not_the_start_up(monkeypatch):
+    """60 s of start-up, then a step a second: after 15 of 300 steps the time left is the
+    285 steps still to go at a second each, not the start-up spread over the steps."""
+    import analysis.launch.progress as progress
+
+    clock = {"t": 60.0}
+    monkeypatch.setattr(progress.time, "monotonic", lambda: clock["t"])
+    lines: list[str] = []
+    p = Progress(300, 1.0, lines.append, t0=0.0)
+    for k in range(15):
+        clock["t"] = 60.0 + k + 1
+        p(_rec(k, []))
+    assert lines == [lines[0]] and lines[0].endswith(" 75.0 s,  285.0 s left")
+
+
 def test_final_line_says_whether_the_target_was_found():
     base = {"steps": 200, "sim_s": 200.0, "mean_entropy": 9.0, "wall_s": 6.0}
     found = final_line({**base, "detect_time_s": 42.0, "detected_by": [0],
