@@ -32,7 +32,7 @@ too (``import X as X``: re-exported), outside ``__all__``.
 """
 
 from agents.kernels.bound import horizon_bound, horizon_bound_range
-from agents.kernels.compile import as_input, clear_stale_caches, warm_up
+from agents.kernels.compile import as_input, clear_stale_caches, cold_groups, warm_up
 from agents.kernels.estimator import DrawArrays, PriorArrays, SensorArrays, horizon_entropy
 from agents.kernels.filter import _predict_box as _predict_box
 from agents.kernels.filter import _road_step as _road_step
@@ -59,6 +59,7 @@ __all__ = [
     "build_prior",
     "cell_likelihood_box",
     "clear_stale_caches",
+    "cold_groups",
     "entropy",
     "horizon_bound",
     "horizon_bound_range",

@@ -18,7 +18,7 @@ from agents.kernels.kinematics import nearest_max_cell, track
 from agents.kernels.prior import build_prior, max_box_sum
 from agents.kernels.reach import horizon_reach, reach_weights
 
-__all__ = ["as_input", "clear_stale_caches", "warm_up"]
+__all__ = ["as_input", "clear_stale_caches", "cold_groups", "warm_up"]
 
 _PACKAGE = os.path.dirname(os.path.abspath(__file__))
 
@@ -89,6 +89,14 @@ def warm_up(first: int = 0, skip: frozenset[str] | set[str] = frozenset()) -> No
                 fcntl.flock(fh, fcntl.LOCK_UN)
         if names == list(_GROUPS[g]):
             _stamp(stamp)
+
+
+def cold_groups(skip: frozenset[str] | set[str] = frozenset()) -> list[int]:
+    """The compilation groups :func:`warm_up` would compile rather than load: those holding a
+    kernel not in ``skip`` whose stamp in the cache does not name today's sources (the first
+    run on a machine, or after the kernels' code changed)."""
+    return [g for g, names in enumerate(_GROUPS)
+            if any(n not in skip for n in names) and not _stamped(_warm_stamp(g))]
 
 
 def _warm_stamp(group: int) -> str:

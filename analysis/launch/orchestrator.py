@@ -35,12 +35,31 @@ from world.faults import Outages
 from world.runtime import RESUME_LOG, read_complete_lines
 from world.scenario import ConfigError, Scenario, dump_scenario, load_scenario
 
-__all__ = ["EXIT_CHILD", "EXIT_INTERRUPT", "EXIT_TIMEOUT", "free_port", "prepare_resume",
-           "run_distributed"]
+__all__ = ["COMPILING", "EXIT_CHILD", "EXIT_INTERRUPT", "EXIT_TIMEOUT", "compiling_note",
+           "free_port", "prepare_resume", "run_distributed"]
 
 EXIT_CHILD, EXIT_TIMEOUT, EXIT_INTERRUPT = 3, 4, 130
 KEY_ENV, PARENT_ENV = "SEARCHTRACK_KEY", "SEARCHTRACK_PARENT_PID"
 T0_ENV = "SEARCHTRACK_T0"   # the orchestrator's start, time.monotonic() (one clock per host)
+
+
+COMPILING = "compiling the planner's and the filter's kernels"   # an agent's log says so
+
+
+def compiling_note(logs: list[Path]) -> str | None:
+    """What to tell the user while the first step is awaited, if an agent's log says it is
+    compiling the kernels (analysis/launch/processes.py): one line saying so, why, and about
+    how long; None otherwise."""
+    for log in logs:
+        try:
+            text = log.read_text(errors="replace")
+        except OSError:
+            continue
+        if COMPILING in text:
+            return (f"the agents are {COMPILING} for this machine (once per machine, or after "
+                    f"the kernels' code changed: half a minute to a minute on 2 cores; later "
+                    f"runs load them in about a second); the steps follow")
+    return None
 
 
 def free_port() -> int:
@@ -338,6 +357,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                     ["--id", str(j), "--config", "config.toml", "--key-file", key_name(j),
                      "--run-id", run_id, "--connect", endpoint, *remote]))
         offset, done = 0, 0
+        told = False           # the compiling note printed (or the first step came)
         progress = Progress(scenario.run.steps, scenario.world.dt, printer, t0)
         outages = Outages.of(scenario)
         planned: set[int] = set()         # pids the orchestrator killed by the schedule
@@ -345,6 +365,12 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         while True:
             sample_memory()
             lines, offset = tail_jsonl(out / "steps.jsonl", offset)
+            if not told and not lines and done == 0:
+                note = compiling_note([logs / f"agent{j}.log" for j in range(local)])
+                if note is not None:
+                    printer(note)
+                    told = True
+            told = told or bool(lines)
             for line in lines:
                 done = line["step"] + 1
                 progress(line)

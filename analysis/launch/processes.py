@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.launch.orchestrator import child_alive, run_key, run_start
+from analysis.launch.orchestrator import COMPILING, child_alive, run_key, run_start
 from analysis.launch.run import summarize, write_outputs
 from comms.messages import Shutdown, Telemetry
 from world.core import WorldCore
@@ -144,7 +144,14 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     # compiled kernels: loaded from the cache, or (first run on this machine) compiled, the
     # team's agents splitting the work between them (agents.kernels.warm_up); not those this
     # run never calls (the street walk's, the range sensor's bound)
-    kernels.warm_up(first=agent, skip=_unused_kernels(scenario))
+    skip = _unused_kernels(scenario)
+    cold = kernels.cold_groups(skip)
+    if cold:
+        # the orchestrator relays this line (it waits for the first step meanwhile)
+        print(f"{COMPILING} (groups {cold}): the first run on this machine, or the kernels' "
+              f"code changed; half a minute to a minute on 2 cores, once: later runs load "
+              f"them from the cache", flush=True)
+    kernels.warm_up(first=agent, skip=skip)
     _return_freed_memory()
     key = run_key(key_file)
     if getattr(key, "node", agent) != agent:

@@ -22,13 +22,14 @@ class Progress:
         self.found: float | None = None     # the detection time [s]
         self.first: tuple[int, float] | None = None   # (steps done, time) at the first line
 
-    def left(self, k: int, now: float) -> float:
+    def left(self, k: int, now: float) -> float | None:
         """The time left [s] after ``k`` steps, from the pace of the steps since the first
-        one (start-up, the kernels' loading or compiling included, is not a step's)."""
+        one (start-up, the kernels' loading or compiling included, is not a step's); None
+        at the first step, whose pace is not known yet."""
         k0, t_first = self.first
         if k > k0:
             return (now - t_first) / (k - k0) * (self.total - k)
-        return (now - self.t0) / k * (self.total - k)
+        return None
 
     def __call__(self, rec: dict) -> None:
         k = rec["step"] + 1
@@ -52,7 +53,8 @@ class Progress:
         else:
             status = "searching"
         self.printer(f"step {k:>5}/{self.total}  {status}  entropy [nats] {ent}  "
-                     f"messages {msgs}  {el:6.1f} s, {self.left(k, now):6.1f} s left")
+                     f"messages {msgs}  {el:6.1f} s" + ("" if (left := self.left(k, now))
+                                                         is None else f", {left:6.1f} s left"))
 
 
 def final_line(summary: dict, out: str | Path, transport: str) -> str:

@@ -39,6 +39,27 @@ def test_the_time_left_counts_steps_not_the_start_up(monkeypatch):
         clock["t"] = 60.0 + k + 1
         p(_rec(k, []))
     assert lines == [lines[0]] and lines[0].endswith(" 75.0 s,  285.0 s left")
+    # the first step alone gives no pace: no time left is guessed
+    first: list[str] = []
+    q = Progress(10, 1.0, first.append, t0=0.0)
+    clock["t"] = 61.0
+    q(_rec(0, []))
+    assert first[0].endswith("  61.0 s")
+
+
+def test_a_compiling_agent_is_told_once_with_why_and_how_long(tmp_path):
+    """While the first step is awaited the orchestrator reads the agents' logs: an agent
+    that says it compiles the kernels gives one line naming why and about how long."""
+    from analysis.launch.orchestrator import COMPILING, compiling_note
+
+    logs = [tmp_path / "agent0.log", tmp_path / "agent1.log"]
+    assert compiling_note(logs) is None                     # no log yet
+    logs[0].write_text("warming up\n")
+    assert compiling_note(logs) is None
+    logs[1].write_text(f"{COMPILING} (groups [1]): the first run on this machine\n")
+    note = compiling_note(logs)
+    assert note is not None and COMPILING in note
+    assert "once per machine" in note and "a minute on 2 cores" in note
 
 
 def test_final_line_says_whether_the_target_was_found():
