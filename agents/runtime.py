@@ -154,7 +154,8 @@ class AgentRuntime:
         # telemetry for viewers (world/telemetry.py): published only while one listens
         self.telemetry = telemetry or TelemetryRates()
         self.telemetry_on = False
-        self.viewer = viewer       # a viewer is on its way (run --live): wait for it at Start
+        self.viewer = viewer       # a recording viewer is on its way (run --record): wait
+        # for it at Start
         self.telemetry_msgs: list[dict] = []
         self.telemetry_factor = block_factor(core.filter.belief.shape, self.telemetry.grid_max)
         self.complete = False                # the world ended the run (Shutdown "done")

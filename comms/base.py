@@ -89,11 +89,11 @@ class Endpoint(ABC):
         self.telemetry_seq = self.side_seq
         self.telemetry_sent = 0
         self.telemetry_bytes = 0
-        self.telemetry_sink = None     # in one process: a callable taking the wire bytes
 
     def telemetry_wanted(self) -> bool:
-        """Is anyone listening to this node's telemetry (a viewer subscribed)?"""
-        return self.telemetry_sink is not None
+        """Is anyone listening to this node's telemetry (a viewer subscribed)? Nobody, by
+        default: only a network transport has viewers (comms/zenoh_transport.py)."""
+        return False
 
     def publish_telemetry(self, msg, time: float) -> bool:
         """Encode, sign and publish ``msg`` (a :class:`comms.messages.Telemetry`) on this
@@ -111,7 +111,7 @@ class Endpoint(ABC):
         return True
 
     def _put_telemetry(self, data: bytes) -> None:
-        self.telemetry_sink(data)
+        raise NotImplementedError("this transport carries no telemetry")
 
     def send(self, dest: int | str, msg, time: float, pos=None, side: bool = False) -> int:
         """Encode, sign and send ``msg`` to ``dest``; returns its size in bytes. ``side``:

@@ -248,13 +248,9 @@ class ZenohEndpoint(Endpoint):
 
     def telemetry_wanted(self) -> bool:
         """Does a subscriber match this node's telemetry key (Zenoh's matching status)?"""
-        if self.telemetry_sink is not None:
-            return True
         return bool(self._telemetry_publisher().matching_status.matching)
 
     def _put_telemetry(self, data: bytes) -> None:
-        if self.telemetry_sink is not None:
-            self.telemetry_sink(data)
         self._telemetry_publisher().put(data)
 
     def serve(self, key_suffix: str, msg, time: float = 0.0) -> None:
@@ -382,8 +378,8 @@ class TelemetryListener(Endpoint):
         try:
             if run is None:
                 runs = []
-                deadline = _now() + discover
-                while not runs and _now() < deadline:
+                deadline = time.monotonic() + discover
+                while not runs and time.monotonic() < deadline:
                     runs = _run_ids(session, min(2.0, discover))
                 if len(runs) != 1:
                     raise ValueError(
@@ -460,7 +456,3 @@ class TelemetryListener(Endpoint):
         # it; closing the session closes its channel, which ends that thread
         self._live_sub.undeclare()
         self.session.close()
-
-
-def _now() -> float:
-    return time.monotonic()

@@ -14,6 +14,9 @@ Subcommands:
   study FILE / report DIR      many runs over factors, in parallel; their REPORT.md
   replay RUN / bound-check RUN animate a run; check the coupling bound step by step
   config [--scenario FILE]     print the fully resolved scenario as TOML
+  watch / export RUN           the live Foxglove view; a run as MCAP or a ROS 2 bag
+                               (their commands: cli_view.py; every command's examples and
+                               the help's format: cli_help.py)
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from agents.strategies.registry import COUPLINGS, entry, strategy_names
+from analysis.launch.cli_help import format_all
+from analysis.launch.cli_view import add_view, check_view
 from world.scenario import ConfigError, Scenario, dump_scenario, load_scenario
 
 
@@ -171,7 +176,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     progress = Progress(scenario.run.steps, scenario.world.dt)
     live, record = getattr(args, "live", None), getattr(args, "record", None)
     if live is not None or record is not None:
-        _check_view(live, record, transport)
+        check_view(live, record, transport)
 
     if transport == "memory":
         # the team's modules only here: the orchestrator of `run` imports none of them
@@ -196,30 +201,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if summary is not None:
         print(final_line(summary, args.out, transport))
     return code
-
-
-def _check_view(live: str | None, record: Path | None, transport: str) -> None:
-    """``run --live`` / ``--record``: ConfigError naming what is wrong, before the run."""
-    from analysis.launch.watch import parse_listen
-
-    if transport != "zenoh":
-        raise ConfigError(f"--live / --record: the live view reads the team's telemetry over "
-                          f"Zenoh; --transport {transport} has none (export the run "
-                          f"afterwards: searchtrack export RUN --mcap FILE)")
-    if live is not None:
-        try:
-            parse_listen(live)
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
-    if record is not None and (record.exists() or record.suffix != ".mcap"):
-        raise ConfigError(f"--record = {str(record)!r}: a new file ending in .mcap is "
-                          f"allowed (" + ("it exists" if record.exists() else
-                                          "another suffix") + ")")
-    import importlib.util
-
-    if importlib.util.find_spec("foxglove") is None:
-        raise ConfigError("--live / --record need the viz extra: pip install -e '.[viz]' "
-                          "(foxglove-sdk, mcap, rosbags), or make live")
 
 
 EXIT_RUNS_FAILED = 3     # `study`: some of its runs failed
@@ -332,39 +313,6 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                       tls=args.tls, telemetry=rates, viewer=args.viewer)
 
 
-def _cmd_watch(args: argparse.Namespace) -> int:
-    from analysis.launch.watch import watch_main
-
-    return watch_main(args.connect, args.run, None if args.no_server else args.listen,
-                      args.record, args.key_file, args.zenoh_config, args.telemetry,
-                      wait=args.wait, printer=lambda s: print(s, flush=True))
-
-
-def _cmd_export(args: argparse.Namespace) -> int:
-    from analysis.export import ExportError, export_run
-    from analysis.replay import ReplayMismatch
-    from world.telemetry import TelemetryRates
-
-    try:
-        rates = TelemetryRates.parse(args.telemetry)
-        out = export_run(args.run, args.mcap, args.rosbag, rates, args.replay)
-    except (ExportError, ValueError) as exc:
-        raise ConfigError(str(exc)) from None
-    except ReplayMismatch as exc:
-        print(f"error: {args.run}: {exc}", file=sys.stderr)
-        return 3
-    except ImportError as exc:
-        print(f"error: export needs the viz extra (pip install -e '.[viz]'): {exc}",
-              file=sys.stderr)
-        return 2
-    for kind in ("mcap", "rosbag"):
-        if kind in out:
-            w = out[kind]
-            print(f"wrote {w['path']}: {w['messages']} messages of {out['steps']} steps "
-                  f"({w['s']:.1f} s; the frames took {out['frames_s']:.1f} s)")
-    return 0
-
-
 def _cmd_figures_planner(args: argparse.Namespace) -> int:
     from analysis.planner_figures import format_accuracy, write_planner_figures
 
@@ -467,103 +415,6 @@ def _cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
-class _Help(argparse.RawDescriptionHelpFormatter):
-    """Help that shows each option's default (unless its text already says it, or it has
-    none), keeps the examples of an epilog as written, and lists the allowed values."""
-
-    def _get_help_string(self, action: argparse.Action) -> str:
-        text = action.help or ""
-        default = action.default
-        if ("default" not in text and default not in (None, False, argparse.SUPPRESS)
-                and action.option_strings and not isinstance(default, list)):
-            text += f" (default: {default})"
-        return text
-
-
-_EXAMPLES = {
-    "run": """examples:
-  searchtrack run                                   the default team -> results/latest/
-  searchtrack run --agents 3 --strategy full --set target.prior=lkp --out results/lkp
-  searchtrack run --resume results/lkp              continue an interrupted run""",
-    "sim": """examples:
-  searchtrack sim --steps 100 --set comms.loss=0.3  one process, in-memory transport""",
-    "study": """examples:
-  searchtrack study studies/strategies.toml --workers 2
-  searchtrack study studies/search.toml --set run.steps=120 --out results/studies/short""",
-    "figures": """examples:
-  searchtrack figures coupling --out results/coupling
-  searchtrack figures planner --out results/planner""",
-    "figures coupling": """example:
-  searchtrack figures coupling --out results/coupling     Fig. 4 and 5 (PNG and CSV)""",
-    "figures planner": """examples:
-  searchtrack figures planner --out results/planner       Fig. 1, 3, 6-8, the accuracy
-  searchtrack figures planner --seeds 3 --steps 20 --out /tmp/planner   a quick look""",
-    "figures streets": """example:
-  searchtrack figures streets --out results/streets --filter-seeds 10""",
-    "report": """example:
-  searchtrack report results/studies/strategies          writes its REPORT.md""",
-    "replay": """example:
-  searchtrack replay results/latest --gif run.gif --every 5""",
-    "plot": """example:
-  searchtrack plot results/latest --out run.png""",
-    "bound-check": """example:
-  searchtrack bound-check results/latest --every 5       a two-agent run""",
-    "watch": """examples:
-  searchtrack watch --connect tcp/10.0.0.1:7447 --key-file viewer.key    ws://127.0.0.1:8765
-  searchtrack watch --connect tcp/10.0.0.1:7447 --key-file viewer.key \\
-      --no-server --record run.mcap""",
-    "export": """examples:
-  searchtrack export results/latest --mcap run.mcap      open it in Foxglove
-  searchtrack export results/latest --rosbag run_bag     ros2 bag play run_bag --clock""",
-    "world": """example (what the orchestrator runs; SEARCHTRACK_KEY holds the world's keys):
-  searchtrack world --config run/config.toml --run-id 0123456789ab \\
-      --listen tcp/127.0.0.1:7447 --out run""",
-    "agent": """example (an agent on another host, from what `run --local-agents` printed):
-  searchtrack agent --id 1 --config config.toml --key-file agent1.key \\
-      --run-id 0123456789ab --connect tcp/10.0.0.1:7447""",
-    "bench": """examples:
-  searchtrack bench planner --json results/bench_planner.json
-  searchtrack bench run --agents 2 4""",
-    "bench filter": """example:
-  searchtrack bench filter --sizes 128 256 --json results/bench_filter.json""",
-    "bench planner": """example:
-  searchtrack bench planner --horizons 1 3 5 --json results/bench_planner.json""",
-    "bench comms": """example:
-  searchtrack bench comms --json results/bench_comms.json""",
-    "bench liveliness": """example:
-  searchtrack bench liveliness --kills 10""",
-    "bench chaos": """example:
-  searchtrack bench chaos --agents 16 --steps 60 --every 10""",
-    "bench run": """examples:
-  searchtrack bench run                                   2, 4, 8 agents, Zenoh and memory
-  searchtrack bench run --agents 2 --sizes 16 32          and large teams over Zenoh""",
-    "bench study": """example:
-  searchtrack bench study --runs 8 --workers 1 2""",
-    "bench relay": """example:
-  searchtrack bench relay --agents 8 --comm-range 800""",
-    "bench view": """example:
-  searchtrack bench view --agents 2 --steps 300 --pairs 5 --json results/bench_view.json""",
-    "keys": """example:
-  searchtrack keys --out certs --agents 2 --host 10.0.0.1   then run --tls certs""",
-    "config": """examples:
-  searchtrack config                                      the built-in scenario
-  searchtrack config --scenario scenarios/streets.toml --set team.agents=3""",
-}
-
-
-def _format_all(parser: argparse.ArgumentParser, prefix: str = "") -> None:
-    """Give ``parser`` and every sub-command the :class:`_Help` formatter and its examples
-    (:data:`_EXAMPLES`, by the command's full name: ``bench run`` is not ``run``)."""
-    parser.formatter_class = _Help
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for name, sub in action.choices.items():
-                full = f"{prefix} {name}".strip()
-                if full in _EXAMPLES and sub.epilog is None:
-                    sub.epilog = _EXAMPLES[full]
-                _format_all(sub, full)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``searchtrack``: one function below adds each group of
     commands."""
@@ -580,11 +431,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_study(sub)
     _add_run_tools(sub)
-    _add_view(sub)
+    add_view(sub)
     _add_processes(sub)
     _add_bench(sub)
     _add_keys_and_config(sub)
-    _format_all(parser)
+    format_all(parser)
     return parser
 
 
@@ -746,50 +597,6 @@ def _add_run_tools(sub) -> None:
     bc.add_argument("run", type=Path, help="a two-agent run directory")
     bc.add_argument("--every", type=_positive_int, default=1, help="check every n-th step")
     bc.set_defaults(func=_cmd_bound_check)
-
-
-def _add_view(sub) -> None:
-    """``watch`` and ``export``: a run in Foxglove, MCAP files and ROS 2 bags (issue 24)."""
-    watch = sub.add_parser("watch", help="a live view of a running team (a Foxglove WebSocket "
-                           "server and/or an MCAP recording); `run --live` starts one itself")
-    watch.add_argument("--connect", required=True, metavar="ENDPOINT",
-                       help="the world's Zenoh endpoint, e.g. tcp/HOST:PORT (what `run "
-                       "--listen` printed)")
-    watch.add_argument("--run", metavar="ID", help="the run id (default: the one run whose "
-                       "world is up there)")
-    watch.add_argument("--listen", default="127.0.0.1:8765", metavar="HOST:PORT",
-                       help="where the Foxglove WebSocket server listens (default "
-                       "127.0.0.1:8765; 0.0.0.0:8765 for other hosts)")
-    watch.add_argument("--no-server", action="store_true",
-                       help="no WebSocket server (with --record: only record)")
-    watch.add_argument("--record", type=Path, metavar="FILE.mcap",
-                       help="also record the topics to this new MCAP file")
-    watch.add_argument("--key-file", type=Path, metavar="FILE",
-                       help="the run's viewer.key (written in the run directory), instead of "
-                       "the SEARCHTRACK_KEY environment variable")
-    watch.add_argument("--zenoh-config", help="a Zenoh JSON5 config for the session")
-    watch.add_argument("--telemetry", metavar="GRID:EVERY",
-                       help="the agents' telemetry rates (what their --telemetry says; "
-                       "default 128:0)")
-    watch.add_argument("--wait", type=float, default=30.0, metavar="S",
-                       help="how long to wait for the run and its config (default 30 s)")
-    watch.set_defaults(func=_cmd_watch)
-
-    export = sub.add_parser("export", help="a finished run as an MCAP file (Foxglove) and/or "
-                            "a ROS 2 bag (RViz 2, ros2 bag play): the live view's topics")
-    export.add_argument("run", type=Path, help="a run directory")
-    export.add_argument("--mcap", type=Path, metavar="FILE", help="the MCAP file to write")
-    export.add_argument("--rosbag", type=Path, metavar="DIR",
-                        help="the ROS 2 bag directory to write (MCAP storage)")
-    export.add_argument("--telemetry", default="128:0", metavar="GRID:EVERY",
-                        help="beliefs in blocks of at most GRID cells a side, every EVERY "
-                        "steps per agent (0: every M steps, one agent's belief a step); "
-                        "default 128:0, the live view's")
-    export.add_argument("--replay", choices=("auto", "fast", "full"), default="auto",
-                        help="how the beliefs the log does not hold are recomputed: fast "
-                        "(one team filter, where every agent fused every likelihood in its "
-                        "step), full (the run again), auto (fast where it applies)")
-    export.set_defaults(func=_cmd_export)
 
 
 def _add_processes(sub) -> None:

@@ -227,10 +227,10 @@ def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEF
             if asm.end is not None and not asm.lines:
                 break
             if env is None and listener.world_seen and not listener.world_up:
-                for frame in _drain(asm):
+                asm.end = asm.end or "the world is gone"
+                for frame in asm.ready(force=True):    # what came of the last steps
                     topics.publish(frame)
                     frames += 1
-                asm.end = asm.end or "the world is gone"
                 break
         import resource
 
@@ -247,9 +247,4 @@ def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEF
             server.stop()
         listener.close()
 
-
-def _drain(asm: _Assembler):
-    """The frames left once the world is gone (with what came)."""
-    asm.end = asm.end or "the world is gone"
-    return asm.ready(force=True)
 
