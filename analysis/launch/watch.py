@@ -38,6 +38,8 @@ DEFAULT_LIVE = "127.0.0.1:8765"
 # (about 20 s of a 2-UAV team at its pace; the team never waits for a client)
 CLIENT_BACKLOG = 8192
 END_GRACE = 2.0     # [s] after the run's end, how long the last steps' telemetry may trail
+SERVER_LINGER = 0.5  # [s] the WebSocket server stays up after the last frame, for clients
+# (in `run --live` behind the world's drawing of run.png, which takes longer)
 NICE = 19           # the viewer's scheduling niceness (the lowest priority; 0: the team's own)
 
 
@@ -244,6 +246,9 @@ def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEF
         if writer is not None:
             writer.close()
         if server is not None:
+            # the server sends from its own threads: stopping it at once could cut off the
+            # last step's messages to a client still reading them
+            time.sleep(SERVER_LINGER)
             server.stop()
         listener.close()
 
