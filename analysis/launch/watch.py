@@ -159,23 +159,12 @@ def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEF
                 "(foxglove-sdk, mcap, rosbags)")
         return 2
     key = run_key(key_file)
-    # the server first: a port in use fails at once, before the run waits for this viewer
     ctx = foxglove.Context()
     server = writer = None
-    if host_port is not None:
-        try:
-            server = foxglove.start_server(name="searchtrack", host=host_port[0],
-                                           port=host_port[1], context=ctx,
-                                           message_backlog_size=CLIENT_BACKLOG)
-        except Exception as exc:
-            printer(f"error: --listen {listen}: the WebSocket server cannot start there: {exc}")
-            return 2
     try:
         conf = make_config("client", connect=[connect], config_file=zenoh_config)
         listener = TelemetryListener(conf, key, run_id, discover=wait, subscribe=False)
     except ValueError as exc:
-        if server is not None:
-            server.stop()
         printer(f"error: --connect {connect}: {exc}")
         return 3
     try:
@@ -203,7 +192,18 @@ def watch_main(connect: str, run_id: str | None = None, listen: str | None = DEF
                                                   "agents": str(scenario.team.agents),
                                                   "strategy": scenario.team.strategy})
         topics = FoxgloveTopics(scenario.team.agents, ctx)
-        if server is not None:
+        if host_port is not None:
+            # after the channels: a client then gets them all at once (one it is told of while
+            # they are being made may be refused its subscription); and before the telemetry,
+            # so a port in use fails before the run hears of this viewer
+            try:
+                server = foxglove.start_server(name="searchtrack", host=host_port[0],
+                                               port=host_port[1], context=ctx,
+                                               message_backlog_size=CLIENT_BACKLOG)
+            except Exception as exc:
+                printer(f"error: --listen {listen}: the WebSocket server cannot start there: "
+                        f"{exc}")
+                return 2
             printer(f"live view of run {listener.run}: ws://{host_port[0]}:{server.port} "
                     f"(Foxglove or Lichtblick: Open connection; layout "
                     f"docs/foxglove/searchtrack.json)")
