@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 OUT    ?= results
 
-.PHONY: run live test test-fast lint bench figures studies search clean
+.PHONY: run live test test-fast lint docs bench figures studies search clean
 
 # what running needs (make run); the versions are those the README's figures were measured with
 $(VENV)/.installed: pyproject.toml constraints.txt
@@ -14,9 +14,14 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 	touch $@
 
 # and what testing and linting need (make test, make lint): the viz extra too, whose
-# exports and live view the tests check
+# exports and live view the tests check, and the docs extra, whose site they build
 $(VENV)/.installed-dev: $(VENV)/.installed
-	$(PY) -m pip install --quiet -e '.[dev,viz]' -c constraints.txt
+	$(PY) -m pip install --quiet -e '.[dev,viz,docs]' -c constraints.txt
+	touch $@
+
+# the documentation site (make docs)
+$(VENV)/.installed-docs: $(VENV)/.installed
+	$(PY) -m pip install --quiet -e '.[docs]' -c constraints.txt
 	touch $@
 
 # the live view, MCAP recordings and ROS 2 bags (make live)
@@ -59,6 +64,9 @@ test-fast: $(VENV)/.installed-dev  ## the tests without processes or slow ones (
 lint: $(VENV)/.installed-dev  ## ruff, then the layers (docs/ARCHITECTURE.md, "Layers"; contracts in pyproject.toml)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports --no-cache
+
+docs: $(VENV)/.installed-docs  ## the documentation site in site/ (MkDocs, mkdocs.yml): README, docs/, the scenario's fields, the API; any warning fails it
+	$(VENV)/bin/mkdocs build --strict --site-dir site
 
 bench: $(VENV)/.installed
 	$(VENV)/bin/searchtrack bench filter --json $(OUT)/bench_filter.json
