@@ -102,7 +102,8 @@ class AgentRuntime:
                  message_observer: Callable[[dict], None] | None = None,
                  start_step: int = 0, stop_when_down: bool = True,
                  rebuild: Callable[[int], AgentCore] | None = None,
-                 telemetry: TelemetryRates | None = None, viewer: bool = False) -> None:
+                 telemetry: TelemetryRates | None = None, viewer: bool = False,
+                 start_timeout: float | None = None) -> None:
         sc = core.scenario
         self.core = core
         self.ep = endpoint
@@ -115,6 +116,9 @@ class AgentRuntime:
                       for a in range(self.m) if a != self.id}
         self.has_cut = any(link.cut is not None for link in self.links.values())
         self.wait_timeout = wait_timeout
+        # the wait for the world's start (default: wait_timeout): as long as the world waits
+        # for the hellos when agents come from other hosts (run --local-agents: 10 min)
+        self.start_timeout = wait_timeout if start_timeout is None else start_timeout
         self.alive = alive or (lambda: True)
         # heap of (deliver_at, src, seq, via, n, msg, gate, raw): via the relay (-1: sent
         # directly), n the order of arrival (a tie-break only), gate the step of the relay's
@@ -580,7 +584,7 @@ class AgentRuntime:
             if self.resync:
                 # restarted after a crash: a Start (the run had not begun) or its Rejoin
                 self._hello_until(lambda: self.start is not None or self.rejoin is not None,
-                                  "no start or rejoin from the world")
+                                  "no start or rejoin from the world", self.start_timeout)
                 if self.rejoin is not None:
                     self.start_step = self.rejoin.step
                     self.core = self.rebuild(self.start_step)
@@ -588,7 +592,8 @@ class AgentRuntime:
                     for a in self.rejoin.down:
                         self.outages.crash(a, self.start_step)
             if self.start_step == 0:
-                self._hello_until(lambda: self.start is not None, "no start from the world")
+                self._hello_until(lambda: self.start is not None, "no start from the world",
+                                  self.start_timeout)
                 if self.viewer:
                     # the world started once the viewer listened to it; this agent's own
                     # telemetry key learns of it a moment later (a wall-clock wait only)
@@ -612,14 +617,16 @@ class AgentRuntime:
             self.complete = True      # ended by the world after its last step: a normal end
 
     def _hello_until(self, ready: Callable[[], bool], what: str,
+                     limit: float | None = None,
                      also: Callable[[], None] | None = None) -> None:
         """Say hello to the world (and do ``also``) every half second until ``ready()``: a
         hello sent before the world's subscription was up is lost, so it is repeated (the
-        world ignores repeats)."""
-        deadline = time.monotonic() + self.wait_timeout
+        world ignores repeats); RunAborted after ``limit`` seconds (default: the wait limit)."""
+        limit = self.wait_timeout if limit is None else limit
+        deadline = time.monotonic() + limit
         while not ready():
             if time.monotonic() > deadline:
-                raise RunAborted(f"agent {self.id}: {what} within {self.wait_timeout:.0f} s")
+                raise RunAborted(f"agent {self.id}: {what} within {limit:.0f} s")
             # bookkeeping, not counted: how many hellos it takes is a wall-clock matter
             self.ep.send("world", Hello(agent=self.id, pid=os.getpid()), 0.0, side=True)
             if also is not None:

@@ -20,7 +20,8 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-__all__ = ["access_control", "make_certificates", "member_name", "tls_settings"]
+__all__ = ["access_control", "certificate_hosts", "make_certificates", "member_name",
+           "tls_settings"]
 
 _DAYS = 365
 
@@ -111,6 +112,19 @@ def tls_settings(directory: str | Path, node: int | str, listen: bool) -> dict:
             f"transport/link/tls/{side}_certificate": str(files["cert"]),
             f"transport/link/tls/{side}_private_key": str(files["key"]),
             "transport/link/tls/enable_mtls": True}
+
+
+def certificate_hosts(directory: str | Path, node: int | str = "world") -> list[str]:
+    """The names and addresses ``node``'s certificate in ``directory`` is valid for (the
+    world's: ``searchtrack keys --host``, with ``localhost`` and 127.0.0.1)."""
+    cert = x509.load_pem_x509_certificate(
+        (Path(directory) / f"{member_name(node)}.pem").read_bytes())
+    try:
+        san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    except x509.ExtensionNotFound:
+        return []
+    return [*san.get_values_for_type(x509.DNSName),
+            *(str(a) for a in san.get_values_for_type(x509.IPAddress))]
 
 
 _ALL = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",

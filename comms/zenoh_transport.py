@@ -36,7 +36,11 @@ import zenoh.ext
 from comms.base import Endpoint, Presence, host_id
 from comms.codec import MessageError, decode, encode
 
-__all__ = ["TelemetryListener", "ZenohEndpoint", "make_config", "read_json5", "run_ids"]
+__all__ = ["TelemetryListener", "ZenohEndpoint", "ZenohError", "make_config", "read_json5",
+           "run_ids"]
+
+ZenohError = zenoh.ZError   # what Zenoh raises (no session to the router, ...), for callers
+#                             outside comms, which do not import zenoh
 
 RECOVERY_CACHE = 4096   # messages each publisher keeps for a subscriber that missed them
 HEARTBEAT = 0.5         # [s] how often a publisher tells its last sequence number

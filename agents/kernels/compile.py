@@ -71,7 +71,7 @@ def warm_up(first: int = 0, skip: frozenset[str] | set[str] = frozenset()) -> No
         if not names:
             continue
         stamp = _warm_stamp(g)
-        if _stamped(stamp):
+        if _stamped(stamp, skip):
             _warm_group(g, names)
             continue
         try:
@@ -87,16 +87,16 @@ def warm_up(first: int = 0, skip: frozenset[str] | set[str] = frozenset()) -> No
                 _warm_group(g, names)
             finally:
                 fcntl.flock(fh, fcntl.LOCK_UN)
-        if names == list(_GROUPS[g]):
-            _stamp(stamp)
+        _stamp(stamp, [name for name in _GROUPS[g] if name not in names])
 
 
 def cold_groups(skip: frozenset[str] | set[str] = frozenset()) -> list[int]:
     """The compilation groups :func:`warm_up` would compile rather than load: those holding a
     kernel not in ``skip`` whose stamp in the cache does not name today's sources (the first
-    run on a machine, or after the kernels' code changed)."""
+    run on a machine, or after the kernels' code changed) or says a warm-up left out a kernel
+    not in ``skip``."""
     return [g for g, names in enumerate(_GROUPS)
-            if any(n not in skip for n in names) and not _stamped(_warm_stamp(g))]
+            if any(n not in skip for n in names) and not _stamped(_warm_stamp(g), skip)]
 
 
 def _warm_stamp(group: int) -> str:
@@ -105,26 +105,33 @@ def _warm_stamp(group: int) -> str:
     return os.path.join(predict.stats.cache_path, f"kernels-warm-{group}")
 
 
-def _stamp_text() -> str:
+def _stamp_text(left_out=()) -> str:
+    """A stamp's text; ``left_out``: kernels of the group a warm-up skipped (not cached)."""
     import numba
 
-    return f"{_digest()} numba {numba.__version__}"
+    text = f"{_digest()} numba {numba.__version__}"
+    return f"{text} without {' '.join(sorted(left_out))}" if left_out else text
 
 
-def _stamped(stamp: str) -> bool:
+def _stamped(stamp: str, skip=frozenset()) -> bool:
+    """Does ``stamp`` name today's sources, and every kernel of its group as cached but
+    some of those in ``skip`` (kernels a warm-up that skipped them left out)?"""
     try:
         with open(stamp) as f:
-            return f.read() == _stamp_text()
+            text = f.read()
     except OSError:
         return False
+    full = _stamp_text()
+    head, without, left_out = text.partition(" without ")
+    return text == full or (head == full and bool(without) and set(left_out.split()) <= set(skip))
 
 
-def _stamp(stamp: str) -> None:
+def _stamp(stamp: str, left_out=()) -> None:
     """Write ``stamp`` (atomically; best effort: an unwritable cache gets none)."""
     tmp = f"{stamp}.{os.getpid()}"
     try:
         with open(tmp, "w") as f:
-            f.write(_stamp_text())
+            f.write(_stamp_text(left_out))
         os.replace(tmp, stamp)
     except OSError:
         with contextlib.suppress(OSError):

@@ -310,7 +310,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         raise ConfigError(f"--telemetry: {exc}") from None
     return agent_main(args.id, args.config, args.run_id, args.connect, args.zenoh_config,
                       rejoin=args.rejoin, resync=args.resync, key_file=args.key_file,
-                      tls=args.tls, telemetry=rates, viewer=args.viewer)
+                      tls=args.tls, telemetry=rates, viewer=args.viewer,
+                      start_timeout=args.start_timeout)
 
 
 def _cmd_figures_planner(args: argparse.Namespace) -> int:
@@ -646,6 +647,9 @@ def _add_processes(sub) -> None:
     agent.add_argument("--viewer", action="store_true",
                        help="(the orchestrator's, with run --live / --record) a viewer is "
                        "coming: at the start, wait up to 5 s for it to listen")
+    agent.add_argument("--start-timeout", type=float, metavar="S",
+                       help="wait this long for the world's start (default 120 s; run "
+                       "--local-agents gives 600, as long as the world waits for the hellos)")
     agent.add_argument("--resync", action="store_true",
                        help="restarted after a crash: ask the world for the step to rejoin at, "
                        "and a teammate for the belief to go on from")

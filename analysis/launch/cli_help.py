@@ -62,7 +62,7 @@ EXAMPLES = {
       --listen tcp/127.0.0.1:7447 --out run""",
     "agent": """example (an agent on another host, from what `run --local-agents` printed):
   searchtrack agent --id 1 --config config.toml --key-file agent1.key \\
-      --run-id 0123456789ab --connect tcp/10.0.0.1:7447""",
+      --run-id 0123456789ab --connect tcp/10.0.0.1:7447 --start-timeout 600""",
     "bench": """examples:
   searchtrack bench planner --json results/bench_planner.json
   searchtrack bench run --agents 2 4""",

@@ -238,13 +238,19 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                           "run, and the access control lets only members publish; run the "
                           "view without --tls, or export the run afterwards")
     if tls is not None:
-        from comms.certs import tls_settings
+        from comms.certs import certificate_hosts, tls_settings
 
         for node in ["world", *range(local)]:
             try:
                 tls_settings(tls, node, listen=node == "world")
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
+        host = (listen or "tls/127.0.0.1:0").partition("/")[2].rpartition(":")[0].strip("[]")
+        valid = certificate_hosts(tls)
+        if host not in valid:     # every agent, agent 0 here too, would fail the handshake
+            raise ConfigError(f"--listen {listen}: the world's certificate in {tls} is valid "
+                              f"for {', '.join(valid)}, not {host}: make the certificates "
+                              f"for it, searchtrack keys --out {tls} --host {host}")
     run_id, key = new_run()
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png", "processes.json",
@@ -308,8 +314,10 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     code = 0
     agents: list[subprocess.Popen] = []
     try:
-        # remote agents are started by hand: give their hellos ten minutes
+        # remote agents are started by hand: give their hellos ten minutes, and every agent
+        # as long for the world's start (which waits for the last hello)
         hello = ["--hello-timeout", "600"] if local < m else []
+        start_wait = ["--start-timeout", "600"] if local < m else []
         # a recording starts at step 0: the world waits for the viewer; a live view alone
         # never delays the team (it shows the run from the step it is ready at)
         viewer_wait = ["--viewer-wait", "60"] if record is not None else []
@@ -322,7 +330,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
             return EXIT_CHILD, None
         def agent_args(j: int, rejoin: int = 0, resync: bool = False) -> list[str]:
             return ["agent", "--id", str(j), "--config", str(config), "--run-id", run_id,
-                    "--connect", endpoint, *extra, *(["--rejoin", str(rejoin)] if rejoin else []),
+                    "--connect", endpoint, *extra, *start_wait,
+                    *(["--rejoin", str(rejoin)] if rejoin else []),
                     *(["--resync"] if resync else []),
                     *(["--viewer"] if record is not None else [])]
 
@@ -344,18 +353,22 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                 f"{[a.pid for a in agents]}; logs in {logs}")
         if local < m:
             names = sorted({key_name(j) for j in range(local, m)})
+            # the printed command names each file by its name in the folder it is copied to
+            zenoh_name = Path(zenoh_config).name if zenoh_config else None
+            run_there = "then, in that folder, run one command per agent:"
             printer(f"waiting for agents {local} .. {m - 1} from other hosts (10 min). Copy "
-                    f"{config} and the key file ({', '.join(names)} in {out}) there, then "
-                    f"run one command per agent:")
+                    f"{config}{f', {zenoh_config}' if zenoh_config else ''} and the key file "
+                    f"({', '.join(names)} in {out}) into a folder there"
+                    + ("," if tls is not None else f"; {run_there}"))
             if tls is not None:
                 printer(f"and, from {tls}, ca.pem and each agent's agent<j>.pem and "
-                        f"agent<j>.key into a folder certs/ beside them")
-            remote = ["--zenoh-config", zenoh_config] if zenoh_config else []
+                        f"agent<j>.key into a folder certs/ in it; {run_there}")
+            remote = ["--zenoh-config", zenoh_name] if zenoh_name else []
             remote += ["--tls", "certs"] if tls is not None else []
             for j in range(local, m):
                 printer("  searchtrack agent " + " ".join(
                     ["--id", str(j), "--config", "config.toml", "--key-file", key_name(j),
-                     "--run-id", run_id, "--connect", endpoint, *remote]))
+                     "--run-id", run_id, "--connect", endpoint, *remote, *start_wait]))
         offset, done = 0, 0
         told = False           # the compiling note printed (or the first step came)
         progress = Progress(scenario.run.steps, scenario.world.dt, printer, t0)

@@ -125,15 +125,16 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
                zenoh_config: str | None = None, wait_timeout: float = 120.0,
                rejoin: int = 0, resync: bool = False, key_file: Path | None = None,
                tls: Path | None = None, telemetry: TelemetryRates | None = None,
-               viewer: bool = False) -> int:
+               viewer: bool = False, start_timeout: float | None = None) -> int:
     """An agent process: a Zenoh client, the agent core and its runtime (``rejoin`` k > 0:
     the agent restarted after its outage of ``[faults]``, back at step k; ``resync``:
-    restarted after a crash, back at the step the world names)."""
+    restarted after a crash, back at the step the world names; ``start_timeout``: how long
+    to wait for the world's start, default ``wait_timeout``)."""
     # the agent's modules (and with them Numba) here, not at the top: the world needs none
     from agents import kernels
     from agents.runtime import AgentRuntime, RunAborted
     from analysis.launch.run import build_agent, link_limits
-    from comms.zenoh_transport import ZenohEndpoint, make_config
+    from comms.zenoh_transport import ZenohEndpoint, ZenohError, make_config
 
     _terminate_on_sigterm()
     scenario = load_scenario(config)
@@ -161,15 +162,24 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     # a restarted process subscribes without recovery: a recovering subscriber would fetch
     # its predecessor's traffic from the publishers' caches; it gets what it needs by the
     # rejoin (world/faults.py) instead
-    ep = ZenohEndpoint(agent, run_id, key,
-                       make_config("client", connect=[connect], config_file=zenoh_config,
-                                   tls=(tls, agent) if tls else None),
-                       recover=not (rejoin or resync))
+    try:
+        ep = ZenohEndpoint(agent, run_id, key,
+                           make_config("client", connect=[connect], config_file=zenoh_config,
+                                       tls=(tls, agent) if tls else None),
+                           recover=not (rejoin or resync))
+    except ZenohError as exc:       # by hand on another host, a wrong address is likely
+        reason = str(exc).partition("  at /")[0]       # (Zenoh's source location left out)
+        made = ", and the world's certificate made for it (searchtrack keys --host)"
+        print(f"agent {agent}: could not reach the world at {connect} ({reason}). Is its run "
+              f"waiting for agents, and that address reachable from here{made if tls else ''}?",
+              file=sys.stderr)
+        return 1
     rt = AgentRuntime(build_agent(scenario, agent, restart=rejoin), ep, link_limits(scenario),
                       scenario.seed, wait_timeout, alive=child_alive, start_step=rejoin,
                       stop_when_down=False,
                       rebuild=(lambda k: build_agent(scenario, agent, restart=k)) if resync
-                      else None, telemetry=telemetry, viewer=viewer)
+                      else None, telemetry=telemetry, viewer=viewer,
+                      start_timeout=start_timeout)
     try:
         rt.run()
         # linger until the world says the run is over, so the last messages get out
@@ -179,8 +189,8 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
             if env is not None and isinstance(env.msg, Shutdown):
                 break
         return 0
-    except RunAborted as exc:
-        print(f"agent {agent}: {exc}", file=sys.stderr, flush=True)
+    except RunAborted as exc:        # (its message names the agent)
+        print(exc, file=sys.stderr, flush=True)
         return 1
     finally:
         ep.close()

@@ -8,7 +8,6 @@ sessions reconnect and every message lost in the cut is recovered, none taken tw
 from __future__ import annotations
 
 import json
-import os
 import shlex
 import shutil
 import subprocess
@@ -26,56 +25,8 @@ SC = {"grid.width": 400.0, "grid.height": 400.0, "run.steps": 300, "planner.budg
 BIN = Path(sys.executable).parent
 
 
-def _netns_available() -> str | None:
-    if os.geteuid() != 0:
-        return "needs root to make network namespaces"
-    if shutil.which("ip") is None:
-        return "needs iproute2 (ip)"
-    probe = f"stprobe{os.getpid()}"
-    if subprocess.run(["ip", "netns", "add", probe], capture_output=True).returncode != 0:
-        return "this kernel or container does not allow network namespaces"
-    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
-    return None
-
-
-pytestmark = [pytest.mark.processes, pytest.mark.slow,
-              pytest.mark.skipif(_netns_available() is not None,
-                                 reason=str(_netns_available()))]
-
-
-@pytest.fixture
-def hosts():
-    """Two namespaces joined by a veth pair: (world's ns, agent's ns, world's address, the
-    world side's interface)."""
-    tag = f"{os.getpid() % 10000}"
-    nw, na, vw, va = f"stw{tag}", f"sta{tag}", f"vw{tag}", f"va{tag}"
-    net = 16 + os.getpid() % 200
-    addr_w, addr_a = f"10.231.{net}.1", f"10.231.{net}.2"
-
-    def ip(*args: str) -> None:
-        subprocess.run(["ip", *args], check=True, capture_output=True)
-
-    try:
-        ip("netns", "add", nw)
-        ip("netns", "add", na)
-        ip("link", "add", vw, "type", "veth", "peer", "name", va)
-        ip("link", "set", vw, "netns", nw)
-        ip("link", "set", va, "netns", na)
-        ip("-n", nw, "addr", "add", f"{addr_w}/30", "dev", vw)
-        ip("-n", na, "addr", "add", f"{addr_a}/30", "dev", va)
-        for ns, dev in ((nw, vw), (na, va)):
-            ip("-n", ns, "link", "set", dev, "up")
-            ip("-n", ns, "link", "set", "lo", "up")
-        yield nw, na, addr_w, vw
-    finally:
-        for ns in (nw, na):
-            for pid in subprocess.run(["ip", "netns", "pids", ns], capture_output=True,
-                                      text=True).stdout.split():
-                try:
-                    os.kill(int(pid), 9)
-                except (ProcessLookupError, ValueError):
-                    pass
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+# the namespaces: the ``hosts`` fixture of conftest.py (skipped where they are not allowed)
+pytestmark = [pytest.mark.processes, pytest.mark.slow]
 
 
 def _two_host_run(tmp_path: Path, hosts, cut_s: float = 0.0, tls: Path | None = None,
