@@ -40,11 +40,14 @@ def as_input(a) -> np.ndarray:
 # cold), of the kernels an agent uses: processes that start together compile different
 # groups and wait for each other's. The first is the estimator (estimator.py with
 # branches.py), the second the filter, kinematics, prior, bound and reach modules' kernels.
-# (predict_update_entropy, for GridFilter.step, compiles on first use.)
+# (predict_update_entropy, for GridFilter.step, compiles on first use.) The second group ends
+# with the kernels that share the filter's helpers (_predict_box, _row_pass, ...) with the
+# estimator: by then the process compiling the first group has put those helpers in the
+# cache, and they load instead of compiling twice.
 _GROUPS = (("horizon_entropy",),
-           ("predict", "predict_road", "entropy", "cell_likelihood_box", "track",
-            "nearest_max_cell", "build_prior", "max_box_sum", "horizon_bound",
-            "horizon_bound_range", "horizon_reach", "reach_weights"))
+           ("track", "nearest_max_cell", "max_box_sum", "horizon_bound", "horizon_bound_range",
+            "horizon_reach", "reach_weights", "cell_likelihood_box", "entropy", "build_prior",
+            "predict", "predict_road"))
 
 
 def _lock_path(group: int) -> str:

@@ -213,7 +213,10 @@ def _horizon_entropy(commons, whole, tables, xs_c, ys_c, x0c, y0c, cell, log_are
                                  1.0 - p_miss[j], xs_c, ys_c, ox, oy, wx, wy, x0w, y0w, cell,
                                  row)
         # --- the ∅ branch, and the branches of the first detections -------------------------
-        d0, d1, d2, d3 = 0, 0, 0, 0           # the box where delta may be non-zero
+        # the box where delta may be non-zero (int64, not literals: one compiled
+        # specialisation of _predict_box and _row_pass, shared with the filter's)
+        i0 = np.int64(0)
+        d0, d1, d2, d3 = i0, i0, i0, i0
         mass = 1.0
         for b in range(n_br):
             binfo[b, 6] = 0

@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit
 
 from agents.kernels.numerics import (
+    _HELPER,
     _INLINE,
     _JIT,
     _PI,
@@ -64,7 +65,9 @@ def _swept(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, p_m
     return v
 
 
-@njit(**_INLINE)
+# _leg and _arc are compiled once each and called (not inlined into horizon_reach's four call
+# sites): a quarter of the kernel's compile time (11 s to 6 s cold), about 1 % of a run's
+@njit(**_HELPER)
 def _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, box, p_miss,
          speed, tau, step, x, y, ch, sh, t0, t_end, radius):
     """A straight leg from (x, y) along (ch, sh), from time t0 [s], to where it leaves the
@@ -92,7 +95,7 @@ def _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, box, 
     return acc, x, y, t, acc_in, x_in, y_in, t_in
 
 
-@njit(**_INLINE)
+@njit(**_HELPER)
 def _arc(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, box, p_miss,
          speed, tau, step, cx, cy, a0, sign, radius, sweep, t0):
     """An arc about (cx, cy) of ``radius`` from the angle a0, turning ``sweep`` [rad] left
