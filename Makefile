@@ -55,11 +55,11 @@ search: $(VENV)/.installed  ## the search benchmark (3 priors x 7 strategies), t
 	$(VENV)/bin/searchtrack study studies/run_length.toml --out $(OUT)/studies/run_length
 	$(VENV)/bin/searchtrack report $(OUT)/studies/run_length
 
-test: $(VENV)/.installed-dev  ## the test suite, all of it (as CI runs it)
-	$(PY) -m pytest -q
+test: $(VENV)/.installed-dev  ## the test suite, all of it (as CI runs it), on every core; the 20 slowest named at the end
+	$(PY) -m pytest -q -n auto --durations=20
 
-test-fast: $(VENV)/.installed-dev  ## the tests without processes or slow ones (about 2 min)
-	$(PY) -m pytest -q -m "not slow and not processes"
+test-fast: $(VENV)/.installed-dev  ## the tests without processes or slow ones, on every core (under a minute)
+	$(PY) -m pytest -q -n auto -m "not slow and not processes"
 
 lint: $(VENV)/.installed-dev  ## ruff, then the layers (docs/ARCHITECTURE.md, "Layers"; contracts in pyproject.toml)
 	$(VENV)/bin/ruff check .

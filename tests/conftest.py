@@ -1,8 +1,9 @@
 """Fixtures shared by every test package.
 
 Markers (registered in pyproject.toml): ``processes`` for tests that start OS processes or
-open Zenoh sessions, ``slow`` for tests that take more than about 10 s on a 2-core machine.
-``make test-fast`` runs the rest; ``make test`` and CI run everything.
+open Zenoh sessions, ``slow`` for tests that take more than about 1 s on a 2-core machine.
+``make test-fast`` runs the rest (in under a minute); ``make test`` and CI run everything,
+spread over every core (``pytest -n auto``, pytest-xdist), slow tests first.
 
 The small scenario most tests run is one definition in ``tests/small_scenarios.py``
 (``small_scenario({...})``, each test's differences named where it builds its scenario):
@@ -43,3 +44,10 @@ def wait_for() -> Callable[..., object]:
     """``wait_for(condition, timeout, what)``: poll another process's state until it holds
     (:func:`_wait_for`)."""
     return _wait_for
+
+
+def pytest_collection_modifyitems(config, items):
+    """The slow tests first (then the rest, each group in collection order): with the suite
+    spread over processes (``pytest -n``, as ``make test`` runs it), a long test started last
+    would run on alone at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

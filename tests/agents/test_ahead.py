@@ -24,6 +24,7 @@ def _run(tmp_path, name: str, sc: Scenario) -> bytes:
     return (tmp_path / name / "steps.jsonl").read_bytes()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("strategy", ["greedy", "adaptive"])
 def test_log_is_the_same_however_much_was_evaluated_ahead(tmp_path, monkeypatch, strategy):
     """Three UAVs tracking: the log is byte-identical with the work ahead left to the

@@ -32,6 +32,7 @@ def test_no_detection_removes_the_footprint_area_times_p_detect():
     assert removed == pytest.approx(0.9 * area, rel=0.01)
 
 
+@pytest.mark.slow
 def test_a_detection_is_zero_away_from_the_footprint_and_averages_over_the_cell():
     """A detection has likelihood 0 on cells the footprint does not touch. On a cell the
     footprint's edge cuts (its centre outside, 28 % of it inside) the centre value is 0 but

@@ -56,6 +56,7 @@ CANDIDATES = np.array([[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [-0.2, 0.0, 0.1]])
     [(None, (100.0, 110.0)), ((130.0, 70.0, NORTH), (115.0, 110.0))],
     ids=["one-sensor", "two-sensors"],
 )
+@pytest.mark.slow
 def test_fast_estimator_agrees_with_reference(second, centre, blob, make_track, paper_grid,
                                               paper_kernel):
     """The stratified estimator equals the plain Monte-Carlo definition within 4 SE + 0.02."""

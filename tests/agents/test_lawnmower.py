@@ -42,6 +42,7 @@ def test_path_alternates_and_turns_outside_the_span():
     assert set(np.round(np.unique(path[:, 0]), 6)) >= set(np.round(xs, 6))
 
 
+@pytest.mark.slow
 def test_two_uavs_sweep_their_own_halves(tmp_path):
     """Flown by the world, each UAV's footprints stay in its own half (the turns aside) and
     together cover most of the area in the time a sweep needs; no plans are sent."""

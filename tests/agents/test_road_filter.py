@@ -189,6 +189,7 @@ def test_road_estimator_kernel_matches_numpy(case, blob, make_track, paper_grid,
         np.testing.assert_allclose(fast[c], ref, rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_road_estimator_agrees_with_reference(blob, make_track, paper_grid, paper_kernel):
     """On streets, the stratified estimator equals the plain Monte-Carlo definition (the
     belief predicted on the streets, the target walking them) within 4 SE + 0.02."""
@@ -210,6 +211,7 @@ def test_road_estimator_agrees_with_reference(blob, make_track, paper_grid, pape
     np.testing.assert_array_less(np.abs(fast - mean), 4.0 * se + 0.02)
 
 
+@pytest.mark.slow
 def test_road_step_samples_the_street_transition():
     """The sampled walk's cell-to-cell frequencies match T(d | s) within 4 sigma, the
     targets land inside their cells uniformly, and the compiled step is the Python one."""

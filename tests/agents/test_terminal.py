@@ -178,6 +178,7 @@ def _distance_after(terminal: str, seed: int) -> float:
     return math.hypot(x - 750.0, y - 750.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_reach_brings_a_uav_back_to_probability_beyond_its_horizon(seed):
     """Nothing is in reach of the paper's N-step cost, so the UAV wanders off (about 400 m

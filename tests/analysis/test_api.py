@@ -39,6 +39,7 @@ def test_a_run_in_this_process_and_its_directory_read_back(tmp_path):
         load_run(tmp_path)
 
 
+@pytest.mark.slow
 def test_a_study_run_and_read_back(tmp_path):
     from pathlib import Path
 

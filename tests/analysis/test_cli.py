@@ -111,6 +111,7 @@ def test_version_and_the_records_of_what_a_result_was_made_with(tmp_path, capsys
     assert v["git_commit"] is None or len(v["git_commit"].split("+")[0]) == 40
 
 
+@pytest.mark.slow
 def test_a_run_is_never_overwritten_silently(tmp_path, monkeypatch, capsys):
     """The default output is a new results/runs/<time>-s<seed> each time (results/latest
     points to the newest), so two runs keep both; --out onto an earlier run is refused
@@ -150,6 +151,7 @@ def test_help_shows_defaults_allowed_values_and_examples(capsys):
     assert "(default 3; 0: a dead agent fails the run)" in out
 
 
+@pytest.mark.slow
 def test_sim_timeout_stops_the_run_with_exit_4_and_keeps_its_log(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["sim", "--steps", "100000", "--set", "planner.budget=4", "--timeout", "2",
@@ -159,6 +161,7 @@ def test_sim_timeout_stops_the_run_with_exit_4_and_keeps_its_log(tmp_path, capsy
     assert lines and not (out / "summary.json").exists()
 
 
+@pytest.mark.slow
 def test_study_set_changes_the_base_and_refuses_a_factor(tmp_path, capsys):
     import json
 

@@ -175,6 +175,7 @@ def test_the_scenario_sections_follow_the_dataclasses():
             "planner", "comms", "run", "faults"} <= set(names)
 
 
+@pytest.mark.slow
 def test_mkdocs_validation_as_configured_fails_a_broken_link_or_anchor(tmp_path):
     class Loader(yaml.SafeLoader):
         pass

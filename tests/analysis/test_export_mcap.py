@@ -139,6 +139,7 @@ def test_a_coarse_export_sums_blocks_at_the_stated_rate(tmp_path):
                                           coarse_belief(beliefs[(j, k)], 7).astype(np.float32))
 
 
+@pytest.mark.slow
 def test_the_export_command_reports_bad_input(tmp_path):
     """An existing output, a folder that is no run, a bad --telemetry: exit 2, named."""
     _, run, _ = _run(tmp_path)

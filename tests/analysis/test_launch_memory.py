@@ -23,6 +23,7 @@ def _loaded(code: str, modules: list[str]) -> dict[str, bool]:
     return dict(zip(modules, [x == "True" for x in out], strict=True))
 
 
+@pytest.mark.slow
 def test_the_orchestrator_and_the_world_import_no_agent_code():
     """`searchtrack run` and the world process load neither the agents nor Numba (about
     100 MB and half a second each); an agent loads Numba but not scipy.special or

@@ -36,6 +36,7 @@ def test_replay_refuses_a_log_it_cannot_reproduce(tmp_path):
         replay(tmp_path / "run", tmp_path / "run.gif")
 
 
+@pytest.mark.slow
 def test_messages_in_flight_follow_the_link_model(tmp_path):
     """With 1.5 s of latency and 30 % loss: every admitted message arrives 1.5 s after it was
     sent, messages are in flight at mid-step (the ones of the step before), lost ones are

@@ -117,6 +117,7 @@ def test_series_of_the_designs():
                                   "area_1km2": "area_1km2", "other": "other", "m8": "m"}
 
 
+@pytest.mark.slow
 def test_the_scaling_study_file():
     """studies/scaling.toml: four strategies; about 0.5 km² a UAV for M = 2 .. 64 on squares
     of whole 10 m, and M = 2 .. 32 on 1 km²; the 1 km², M = 2 runs are the same in both

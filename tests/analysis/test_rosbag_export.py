@@ -334,6 +334,7 @@ def test_topic_types():
         topic_type("/a1/nothing")
 
 
+@pytest.mark.slow
 def test_a_long_run_exports_quickly(runs, tmp_path):
     """300 frames of 2 agents with 100 x 100 beliefs every step (the default area's) read
     back whole (how long it takes is `searchtrack bench view`'s to measure)."""

@@ -83,6 +83,7 @@ def test_circling_is_redundant():
     assert search_metrics(sc, _lines(circle))["redundancy"] > 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("after", [0, 4])
 def test_run_ends_after_the_first_detection(tmp_path, after):
     """run.stop_after_detection = n: the log ends n steps after the first detection, the
@@ -163,6 +164,7 @@ def test_hazard_curve_is_kaplan_meier_for_outcomes():
     np.testing.assert_allclose(s, 0.9 ** np.arange(1, 7))
 
 
+@pytest.mark.slow
 def test_search_study_report(tmp_path):
     """A study with study.search = true: runs.csv carries the search columns and REPORT.md a
     search section with the curve table, the paired detection times and a figure."""
@@ -239,6 +241,7 @@ def test_a_down_agent_neither_detects_nor_searches():
     assert m["outside_fraction"] == 0.0 and m["blind_fraction"] == 0.0
 
 
+@pytest.mark.slow
 def test_search_report_pairs_the_strategies_within_each_variant(tmp_path):
     """With variants (here: sensor kinds) and the strategy as a factor, the report adds each
     strategy's Rao-Blackwellised detection time against independent agents of the same
@@ -282,6 +285,7 @@ mixed = { "team.members" = [{ kind = "bearing" }, { kind = "range" }] }
         assert c[4][0] in "+-" and math.isfinite(float(c[4].split()[0]))
 
 
+@pytest.mark.slow
 def test_hazards_of_a_vehicle_on_streets_simulate_the_true_model():
     """On streets the hazards come from simulated vehicles of the truth's model: a footprint
     over the whole area with P_miss = 0 sees every vehicle (h = 1), footprints off the area

@@ -36,6 +36,7 @@ def test_spread_keeps_the_truth_and_the_street_filter_on_the_streets():
     np.testing.assert_array_equal(again["beliefs"]["truth"], res["beliefs"]["truth"])
 
 
+@pytest.mark.slow
 def test_figures_streets_writes_the_figure_and_its_scores(tmp_path, capsys):
     out = tmp_path / "streets"
     assert main(["figures", "streets", "--out", str(out), "--vehicles", "40",

@@ -116,6 +116,7 @@ def _finite_numbers(obj):
     return obj is None or isinstance(obj, int | str | bool)
 
 
+@pytest.mark.slow
 def test_result_has_the_documented_keys_and_is_deterministic():
     """compare_filters' dict: settings, per-seed values, aggregates and paired differences
     for every filter, phase and metric, finite and JSON-serialisable; the same seed gives

@@ -22,6 +22,7 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow
 def test_smoke_study_writes_tidy_tables_and_resumes(tmp_path):
     """Every run gets a row with its factor values and seed, steps.csv a row per run and
     step; a second call resumes: nothing is run again and the tables are the same."""
@@ -76,6 +77,7 @@ def test_study_runs_draw_run_png_only_when_asked(tmp_path):
     assert main(["plot", str(tmp_path)]) == 2        # not a run directory
 
 
+@pytest.mark.slow
 def test_failed_run_is_recorded_and_does_not_stop_the_study(tmp_path):
     """A run that cannot write its log fails alone: its row says failed with the error, its
     directory holds error.txt, and the other runs complete."""
@@ -95,6 +97,7 @@ def test_failed_run_is_recorded_and_does_not_stop_the_study(tmp_path):
     assert main(["study", str(SMOKE), "--out", str(tmp_path), "--workers", "2"]) == 3
 
 
+@pytest.mark.slow
 def test_report_has_means_with_intervals_and_paired_differences(tmp_path):
     """REPORT.md shows a table of means with 95 % intervals and the paired differences."""
     run_study(load_study(SMOKE), tmp_path, workers=1)

@@ -108,6 +108,7 @@ def test_bound_check_runs_on_the_named_variant_only(study_dir):
         assert has == (r["variant"] == "independent")
 
 
+@pytest.mark.slow
 def test_report_has_the_bound_check_and_a_figure_per_design(study_dir):
     """REPORT.md: paired differences between variants, the bound section with its fraction,
     a line figure for the one-factor design and a map for the two-factor one."""
@@ -142,6 +143,7 @@ def test_bad_variants_and_designs_are_named(tmp_path, text, needle):
         load_study(f)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", sorted((ROOT / "studies").glob("*.toml")),
                          ids=lambda p: p.stem)
 def test_every_shipped_study_file_loads(path):
@@ -150,6 +152,7 @@ def test_every_shipped_study_file_loads(path):
     assert study.runs()
 
 
+@pytest.mark.slow
 def test_bench_study_reports_runs_per_hour(tmp_path):
     """`searchtrack bench study` times whole seeds of a study and writes runs per hour (the
     figure itself is the benchmark's business, not a test's)."""
@@ -168,6 +171,7 @@ def test_bench_study_reports_runs_per_hour(tmp_path):
     assert row["runs"] == 2 and row["failed"] == 0 and row["runs_per_hour"] > 0
 
 
+@pytest.mark.slow
 def test_bound_check_may_name_a_strategy_of_variants():
     """With variants (e.g. sensor mixes), ``bound_check`` may name a strategy factor level:
     the two-agent runs of that strategy are checked, in every variant."""

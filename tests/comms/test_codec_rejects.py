@@ -196,6 +196,7 @@ def test_single_byte_corruption_is_rejected(name, where, flip):
         decode(bytes(data), KEY, RUN)
 
 
+@pytest.mark.slow
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(name=st.sampled_from(sorted(MESSAGES)), pick=st.floats(0.0, 1.0, exclude_max=True),
        value=_value)

@@ -316,6 +316,7 @@ _VALID = [*(m for m in MESSAGES.values() if m.KIND != "intent"), _plan(t=64, see
           _plan(t=2, seed=4)]
 
 
+@pytest.mark.slow
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(msg=st.sampled_from(_VALID), routing=st.sampled_from(
            [(1, 0, 1.0, (1.0, 2.0)), ("world", 300, 0.0, None), (4095, 2**33, 9.5, (0.0, -0.0))]),
@@ -349,6 +350,7 @@ def test_decode_matches_the_reference_on_altered_signed_envelopes(msg, routing, 
     _assert_same_decoding(data)
 
 
+@pytest.mark.slow
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(msg=st.sampled_from(_VALID),
        edits=st.lists(st.tuples(st.floats(0.0, 1.0, exclude_max=True), st.integers(0, 255),
@@ -377,6 +379,7 @@ _ARRAY_FIELDS = [("plan", "controls"), ("plan", "poses"), ("plan", "corners"),
                  ("likelihood_coord", "pose"), ("start", "poses")]
 
 
+@pytest.mark.slow
 @settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(field=st.sampled_from(_ARRAY_FIELDS), data=st.data())
 def test_decode_matches_the_reference_on_array_contents(field, data):

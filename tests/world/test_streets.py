@@ -307,6 +307,7 @@ def test_target_reset_and_heading():
     assert headings == {round(math.pi / 2, 12), round(-math.pi / 2, 12)}
 
 
+@pytest.mark.slow
 def test_turn_frequencies_at_crossings():
     """At the 4-way crossings of a grid the turn classes occur with probabilities `turn`."""
     net = StreetNetwork.grid([0.0, 0.0], [100.0, 100.0], 20.0, 4.0)   # edges 10 and 20 m
@@ -427,6 +428,7 @@ def test_leftover_carried_over_several_edges():
     assert tgt.heading == pytest.approx(math.pi / 2)
 
 
+@pytest.mark.slow
 def test_mean_speed_with_stops():
     """Mean speed = speed x fraction of steps moving; stops last stop_time / dt steps."""
     net = StreetNetwork([[0.0, 0.0], [1e6, 0.0]], [[0, 1]], 5.0)

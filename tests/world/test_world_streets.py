@@ -42,6 +42,7 @@ def test_the_vehicle_starts_and_stays_on_the_streets(start):
     assert steps.mean() > 2.0                            # it drives
 
 
+@pytest.mark.slow
 def test_random_starts_spread_along_the_streets():
     """target.start = 'random' on streets: uniform along the map, so each street of the
     default grid (10 streets of equal length) gets about a tenth of the starts."""
