@@ -56,10 +56,10 @@ search: $(VENV)/.installed  ## the search benchmark (3 priors x 7 strategies), t
 	$(VENV)/bin/searchtrack report $(OUT)/studies/run_length
 
 test: $(VENV)/.installed-dev  ## the test suite, all of it (as CI runs it), on every core; the 20 slowest named at the end
-	$(PY) -m pytest -q -n auto --durations=20
+	$(PY) -m pytest -q -n auto --maxschedchunk 1 --durations=20
 
 test-fast: $(VENV)/.installed-dev  ## the tests without processes or slow ones, on every core (under a minute)
-	$(PY) -m pytest -q -n auto -m "not slow and not processes"
+	$(PY) -m pytest -q -n auto --maxschedchunk 1 -m "not slow and not processes"
 
 lint: $(VENV)/.installed-dev  ## ruff, then the layers (docs/ARCHITECTURE.md, "Layers"; contracts in pyproject.toml)
 	$(VENV)/bin/ruff check .

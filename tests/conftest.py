@@ -15,6 +15,7 @@ as ``from small_scenarios import small_scenario``.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from typing import TypeVar
@@ -51,3 +52,17 @@ def pytest_collection_modifyitems(config, items):
     spread over processes (``pytest -n``, as ``make test`` runs it), a long test started last
     would run on alone at the end."""
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
+def pytest_sessionstart(session):
+    """Load the compiled kernels (on a fresh machine: compile them) once, before any test:
+    each pytest-xdist worker starts at a different compilation group and loads the others'
+    from the cache (``agents.kernels.warm_up``'s file locks), rather than every worker
+    compiling every kernel the first time a test calls it. Not in the process that only
+    hands out tests to the workers."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if worker is None and session.config.getoption("numprocesses", None):
+        return
+    from agents import kernels
+
+    kernels.warm_up(first=int(worker[2:]) if worker else 0)

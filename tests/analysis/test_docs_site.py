@@ -6,9 +6,11 @@ rewritten for the site, and MkDocs' link validation as configured fails a broken
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import html
 import importlib.util
 import logging
+import os
 import re
 import subprocess
 import sys
@@ -42,12 +44,22 @@ def _mkdocs(config: Path, site: Path, cwd: Path) -> subprocess.CompletedProcess:
                           cwd=cwd, capture_output=True, text=True, timeout=600)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def site(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("site")
-    done = _mkdocs(ROOT / "mkdocs.yml", out, ROOT)
-    assert done.returncode == 0, f"mkdocs build --strict failed:\n{done.stdout}{done.stderr}"
-    assert "WARNING" not in done.stderr, done.stderr
+    """The site, built once per test session: under pytest-xdist the workers share the
+    session's temporary folder, and the first to take the lock builds it for all."""
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent
+    out, verdict = base / "docs-site", base / "docs-site.verdict"
+    with open(base / "docs-site.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not verdict.exists():
+            done = _mkdocs(ROOT / "mkdocs.yml", out, ROOT)
+            failed = done.returncode != 0 or "WARNING" in done.stderr
+            verdict.write_text(f"mkdocs build --strict failed:\n{done.stdout}{done.stderr}"
+                               if failed else "")
+    assert not verdict.read_text(), verdict.read_text()
     return out
 
 
