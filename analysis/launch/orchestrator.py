@@ -57,8 +57,9 @@ def compiling_note(logs: list[Path]) -> str | None:
             continue
         if COMPILING in text:
             return (f"the agents are {COMPILING} for this machine (once per machine, or after "
-                    f"the kernels' code changed: half a minute to a minute on 2 cores; later "
-                    f"runs load them in about a second); the steps follow")
+                    f"the kernels' code changed: about 25 s for two agents on 2 cores, a "
+                    f"minute for one alone; later runs load them in about a second); the "
+                    f"steps follow")
     return None
 
 

@@ -150,8 +150,8 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     if cold:
         # the orchestrator relays this line (it waits for the first step meanwhile)
         print(f"{COMPILING} (groups {cold}): the first run on this machine, or the kernels' "
-              f"code changed; half a minute to a minute on 2 cores, once: later runs load "
-              f"them from the cache", flush=True)
+              f"code changed; about 25 s for two agents on 2 cores, a minute for one alone, "
+              f"once: later runs load them from the cache", flush=True)
     kernels.warm_up(first=agent, skip=skip)
     _return_freed_memory()
     key = run_key(key_file)

@@ -59,7 +59,7 @@ def test_a_compiling_agent_is_told_once_with_why_and_how_long(tmp_path):
     logs[1].write_text(f"{COMPILING} (groups [1]): the first run on this machine\n")
     note = compiling_note(logs)
     assert note is not None and COMPILING in note
-    assert "once per machine" in note and "a minute on 2 cores" in note
+    assert "once per machine" in note and "about 25 s for two agents on 2 cores" in note
 
 
 def test_final_line_says_whether_the_target_was_found():
