@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 from collections import defaultdict
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from analysis.report_scaling import scaling_section
 from analysis.report_search import search_section
 from analysis.report_stats import mean_ci, num
 
-__all__ = ["write_report"]
+__all__ = ["check_docs", "write_report"]
 
 HEADLINE = ("mean_entropy", "final_entropy", "rmse", "in_view_fraction", "bytes_sent",
             "plan_ms_per_step", "plan_cpu_ms_per_step")
@@ -87,6 +88,7 @@ def write_report(study_dir: str | Path) -> Path:
         fig = paired_figure(d, ok, factors, pair_on)
         if fig:
             lines += ["", f"![paired differences]({fig})"]
+    lines += _first_level_section(ok, meta, pair_on if pair_on in factors else None)
     if meta.get("bound_check"):
         lines += _bound_section(d, ok, meta["bound_check"])
     if meta.get("search"):
@@ -103,6 +105,92 @@ def write_report(study_dir: str | Path) -> Path:
     out = d / "REPORT.md"
     out.write_text("\n".join(lines) + "\n")
     return out
+
+
+def _cell(diffs: list[float]) -> tuple[str, bool]:
+    """A paired difference as ``+m ± h`` (95 % CI) and whether its interval excludes 0; "0"
+    when every pair was equal (a level that changes nothing here)."""
+    if diffs and all(x == 0.0 for x in diffs):
+        return "0", False
+    m, h, _ = mean_ci(diffs)
+    if not math.isfinite(h):
+        return f"{m:+.3f}", False
+    return f"{m:+.3f} ± {h:.3f}", abs(m) > h
+
+
+def _first_level_section(ok: list[dict], meta: dict, pair_on: str | None) -> list[str]:
+    """What each level of a one-factor design costs against that design's first level (the
+    communication study's ideal link): the paired difference of the mean entropy on the same
+    seeds [nats], 95 % CI, one row per design, each cell ``A / B`` over the levels of
+    ``pair_on`` (the strategies), bold where an interval excludes 0. Between the markers
+    ``<!-- report: first_level -->`` and ``<!-- /report -->``, so a page that quotes the table
+    can be checked against the study (:func:`check_docs`)."""
+    designs = {name: f for name, f in meta.get("designs", {}).items() if len(f) == 1}
+    if not designs:
+        return []
+    names = list(meta.get("factors", {}).get(pair_on, [])) if pair_on else [None]
+    by: dict[tuple, dict] = defaultdict(dict)
+    for r in ok:
+        if r.get("design") in designs:
+            (factor,) = designs[r["design"]]
+            by[(r["design"], r.get(pair_on) if pair_on else None, num(r[factor]))][
+                r["seed"]] = num(r["mean_entropy"])
+    width = max(len(next(iter(f.values()))) for f in designs.values()) - 1
+    who = " / ".join(names) if pair_on else "the team"
+    lines = ["", "## Against each design's first level", "",
+             f"Paired differences of the mean entropy from the design's first level on the "
+             f"same seeds [nats], 95 % CI, {who} (bold: the interval excludes 0).", "",
+             "<!-- report: first_level -->",
+             "| design: factor, levels | " + " | ".join(f"level {i + 1}" for i in range(width))
+             + " |", "|---|" + "---|" * width]
+    for name, f in designs.items():
+        ((factor, values),) = f.items()
+        first, rest = values[0], values[1:]
+        cells = []
+        for level in rest:
+            parts = []
+            for who_ in names:
+                ref, got = by[(name, who_, first)], by[(name, who_, level)]
+                text, sure = _cell([got[k] - ref[k] for k in sorted(ref) if k in got])
+                parts.append(f"**{text}**" if sure else text)
+            cells.append(" / ".join(parts))
+        cells += [""] * (width - len(rest))
+        lines.append(f"| {name}: `{factor}` {', '.join(f'{v:g}' for v in rest)} (from "
+                     f"{first:g}) | " + " | ".join(cells) + " |")
+    return [*lines, "<!-- /report -->"]
+
+
+def _blocks(text: str) -> dict[str, str]:
+    """The ``<!-- report: NAME -->`` ... ``<!-- /report -->`` blocks of a page, by name."""
+    return {m.group(1): m.group(2).strip() for m in re.finditer(
+        r"<!-- report: ([\w-]+) -->\n(.*?)<!-- /report -->", text, re.S)}
+
+
+def check_docs(study_dir: str | Path, page: str | Path) -> list[str]:
+    """Write the study's REPORT.md, then compare each table ``page`` quotes from it (its
+    ``<!-- report: NAME -->`` blocks) with the report's: the problems found, each naming the
+    block and the first line that differs; none when the page tells the study's truth."""
+    report = _blocks(write_report(study_dir).read_text())
+    quoted = _blocks(Path(page).read_text())
+    if not quoted:
+        return [f"{page}: quotes no table (no <!-- report: NAME --> block)"]
+    problems = []
+    for name, text in quoted.items():
+        if name not in report:
+            problems.append(f"{page}: block {name!r} is not in {study_dir}'s report "
+                            f"(it has: {', '.join(sorted(report)) or 'none'})")
+            continue
+        for n, (a, b) in enumerate(zip(text.splitlines(), report[name].splitlines(),
+                                       strict=False), 1):
+            if a != b:
+                problems.append(f"{page}: block {name!r}, line {n}: the page says\n  {a}\n"
+                                f"the study says\n  {b}")
+                break
+        else:
+            if len(text.splitlines()) != len(report[name].splitlines()):
+                problems.append(f"{page}: block {name!r} has {len(text.splitlines())} lines, "
+                                f"the study's {len(report[name].splitlines())}")
+    return problems
 
 
 def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy",

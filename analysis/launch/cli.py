@@ -241,12 +241,21 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from analysis.report import write_report
+    from analysis.report import check_docs, write_report
 
     if not (args.dir / "runs.csv").exists():
         raise ConfigError(f"{str(args.dir)!r} holds no runs.csv: run `searchtrack study` first")
-    print(f"wrote {write_report(args.dir)}")
-    return 0
+    if args.docs is None:
+        print(f"wrote {write_report(args.dir)}")
+        return 0
+    if not args.docs.is_file():
+        raise ConfigError(f"--docs = {str(args.docs)!r}: not a file (a page quoting the "
+                          f"study's tables between <!-- report: NAME --> markers)")
+    problems = check_docs(args.dir, args.docs)
+    for line in problems:
+        print(line, file=sys.stderr)
+    print(f"{args.docs}: {'differs from' if problems else 'agrees with'} {args.dir}")
+    return 1 if problems else 0
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
@@ -579,6 +588,10 @@ def _add_run_tools(sub) -> None:
     """``report``, ``replay``, ``plot``, ``bound-check``: what is made of a run or a study."""
     report = sub.add_parser("report", help="REPORT.md of a study directory")
     report.add_argument("dir", type=Path)
+    report.add_argument("--docs", type=Path, metavar="PAGE",
+                        help="also check the tables PAGE quotes from this study (its "
+                             "<!-- report: NAME --> blocks) against the fresh report; exit 1 "
+                             "naming the first line that differs")
     report.set_defaults(func=_cmd_report)
 
     rep = sub.add_parser("replay", help="an animated GIF of a run (re-run from its config)")

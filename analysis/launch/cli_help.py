@@ -43,7 +43,9 @@ EXAMPLES = {
     "figures streets": """example:
   searchtrack figures streets --out results/streets --filter-seeds 10""",
     "report": """example:
-  searchtrack report results/studies/strategies          writes its REPORT.md""",
+  searchtrack report results/studies/strategies          writes its REPORT.md
+  searchtrack report results/studies/comms --docs docs/comms.md
+                                    and checks the tables docs/comms.md quotes from it""",
     "replay": """example:
   searchtrack replay results/latest --gif run.gif --every 5""",
     "plot": """example:
