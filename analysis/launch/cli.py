@@ -185,7 +185,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         try:
             summary = run_team(scenario, args.out, progress=progress,
-                               resume=resume is not None, timeout=args.timeout)
+                               resume=resume is not None, timeout=args.timeout,
+                               plot=not args.no_plot)
             code = 0
         except RunTimeout as exc:
             print(f"error: {exc} (--timeout {args.timeout:g} s); the log is complete up to "
@@ -197,7 +198,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                         zenoh_config=args.zenoh_config,
                                         restart=args.restart, resume=resume is not None,
                                         listen=args.listen, local_agents=args.local_agents,
-                                        tls=args.tls, live=args.live, record=args.record)
+                                        tls=args.tls, live=args.live, record=args.record,
+                                        plot=not args.no_plot)
     if summary is not None:
         print(final_line(summary, args.out, transport))
     return code
@@ -566,6 +568,9 @@ def _add_run(sub) -> None:
                          "results/runs/<time>-<seed>, with results/latest pointing to it)")
         cmd.add_argument("--overwrite", action="store_true",
                          help="--out may hold an earlier run: clear it first")
+        cmd.add_argument("--no-plot", action="store_true",
+                         help="do not draw run.png (about 1.3 s of CPU; `searchtrack plot RUN` "
+                         "draws it later from the log)")
         cmd.set_defaults(func=_cmd_run)
 
 

@@ -101,7 +101,8 @@ def test_zenoh_run_rejects_bad_bytes_published_during_the_run(tmp_path):
             started.set()
 
     def go() -> None:
-        result["out"] = run_distributed(sc, tmp_path / "zenoh", timeout=60.0, printer=printer)
+        result["out"] = run_distributed(sc, tmp_path / "zenoh", timeout=60.0, printer=printer,
+                                        plot=False)
 
     thread = threading.Thread(target=go, daemon=True)
     thread.start()

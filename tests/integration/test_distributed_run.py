@@ -37,9 +37,12 @@ def _logs(out: Path) -> str:
     return "\n".join(parts)
 
 
-def _distributed(sc: Scenario, out: Path) -> tuple[int, dict | None, list[str]]:
+def _distributed(sc: Scenario, out: Path, plot: bool = False
+                 ) -> tuple[int, dict | None, list[str]]:
+    """A run over Zenoh (run.png only with ``plot``: about 1.3 s of CPU)."""
     printed: list[str] = []
-    code, summary = run_distributed(sc, out, timeout=RUN_TIMEOUT, printer=printed.append)
+    code, summary = run_distributed(sc, out, timeout=RUN_TIMEOUT, printer=printed.append,
+                                    plot=plot)
     return code, summary, printed
 
 
@@ -64,7 +67,7 @@ def runs(tmp_path_factory):
             strategy = name.removesuffix("-again")
             sc = _strategy_scenario(strategy)
             out = base / name
-            code, summary, printed = _distributed(sc, out / "zenoh")
+            code, summary, printed = _distributed(sc, out / "zenoh", plot=True)
             memory = None if name.endswith("-again") else run_team(sc, out / "memory")
             cache[name] = {"scenario": sc, "out": out, "code": code, "summary": summary,
                            "printed": printed, "memory": memory}

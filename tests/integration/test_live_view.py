@@ -92,7 +92,7 @@ class FoxgloveClient(threading.Thread):
 
 
 def _run(args, timeout=240.0):
-    res = subprocess.run([*CLI, "run", *args], capture_output=True, text=True,
+    res = subprocess.run([*CLI, "run", "--no-plot", *args], capture_output=True, text=True,
                          timeout=timeout)
     assert res.returncode == 0, res.stdout + res.stderr
     return res
@@ -160,7 +160,8 @@ def test_watch_joins_a_team_started_elsewhere(tmp_path):
     logged run."""
     port = free_port()
     run_dir = tmp_path / "run"
-    team = subprocess.Popen([*CLI, "run", *TRACKED, "--steps", "150", "--out", str(run_dir),
+    team = subprocess.Popen([*CLI, "run", "--no-plot", *TRACKED, "--steps", "150", "--out",
+                             str(run_dir),
                              "--listen", f"tcp/127.0.0.1:{port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -203,7 +204,8 @@ def test_a_viewer_that_cannot_serve_is_named(tmp_path):
         assert "the run goes on without a live view" in res.stdout
         assert "cannot start there" in (tmp_path / "a" / "logs" / "viewer.log").read_text()
         assert len(steps_log(tmp_path / "a")) == 5
-        res = subprocess.run([*CLI, "run", "--steps", "5", "--out", str(tmp_path / "b"),
+        res = subprocess.run([*CLI, "run", "--no-plot", "--steps", "5", "--out",
+                              str(tmp_path / "b"),
                               "--live", f"127.0.0.1:{port}", "--record",
                               str(tmp_path / "b.mcap")], capture_output=True, text=True,
                              timeout=120)

@@ -28,7 +28,7 @@ def test_a_relaying_run_over_zenoh_equals_the_in_process_run(tmp_path):
                          "seed": 5})
     printed: list[str] = []
     code, summary = run_distributed(sc, tmp_path / "zenoh", timeout=RUN_TIMEOUT,
-                                    printer=printed.append)
+                                    printer=printed.append, plot=False)
     assert code == 0, "\n".join(printed)
     memory = run_team(sc, tmp_path / "memory", plot=False)
     mem = (tmp_path / "memory" / "steps.jsonl").read_bytes()
