@@ -128,7 +128,7 @@ def _first_level_section(ok: list[dict], meta: dict, pair_on: str | None) -> lis
     designs = {name: f for name, f in meta.get("designs", {}).items() if len(f) == 1}
     if not designs:
         return []
-    names = list(meta.get("factors", {}).get(pair_on, [])) if pair_on else [None]
+    sides = list(meta.get("factors", {}).get(pair_on, [])) if pair_on else [None]
     by: dict[tuple, dict] = defaultdict(dict)
     for r in ok:
         if r.get("design") in designs:
@@ -136,10 +136,10 @@ def _first_level_section(ok: list[dict], meta: dict, pair_on: str | None) -> lis
             by[(r["design"], r.get(pair_on) if pair_on else None, num(r[factor]))][
                 r["seed"]] = num(r["mean_entropy"])
     width = max(len(next(iter(f.values()))) for f in designs.values()) - 1
-    who = " / ".join(names) if pair_on else "the team"
+    label = " / ".join(sides) if pair_on else "the team"
     lines = ["", "## Against each design's first level", "",
              f"Paired differences of the mean entropy from the design's first level on the "
-             f"same seeds [nats], 95 % CI, {who} (bold: the interval excludes 0).", "",
+             f"same seeds [nats], 95 % CI, {label} (bold: the interval excludes 0).", "",
              "<!-- report: first_level -->",
              "| design: factor, levels | " + " | ".join(f"level {i + 1}" for i in range(width))
              + " |", "|---|" + "---|" * width]
@@ -149,8 +149,8 @@ def _first_level_section(ok: list[dict], meta: dict, pair_on: str | None) -> lis
         cells = []
         for level in rest:
             parts = []
-            for who_ in names:
-                ref, got = by[(name, who_, first)], by[(name, who_, level)]
+            for side in sides:
+                ref, got = by[(name, side, first)], by[(name, side, level)]
                 text, sure = _cell([got[k] - ref[k] for k in sorted(ref) if k in got])
                 parts.append(f"**{text}**" if sure else text)
             cells.append(" / ".join(parts))
@@ -180,16 +180,14 @@ def check_docs(study_dir: str | Path, page: str | Path) -> list[str]:
             problems.append(f"{page}: block {name!r} is not in {study_dir}'s report "
                             f"(it has: {', '.join(sorted(report)) or 'none'})")
             continue
-        for n, (a, b) in enumerate(zip(text.splitlines(), report[name].splitlines(),
-                                       strict=False), 1):
-            if a != b:
-                problems.append(f"{page}: block {name!r}, line {n}: the page says\n  {a}\n"
-                                f"the study says\n  {b}")
-                break
-        else:
-            if len(text.splitlines()) != len(report[name].splitlines()):
-                problems.append(f"{page}: block {name!r} has {len(text.splitlines())} lines, "
-                                f"the study's {len(report[name].splitlines())}")
+        if text == report[name]:
+            continue
+        said, truth = text.splitlines(), report[name].splitlines()
+        n = next((i for i, (a, b) in enumerate(zip(said, truth, strict=False)) if a != b),
+                 min(len(said), len(truth)))
+        problems.append(f"{page}: block {name!r}, line {n + 1}: the page says\n  "
+                        f"{said[n] if n < len(said) else '(nothing)'}\nthe study says\n  "
+                        f"{truth[n] if n < len(truth) else '(nothing)'}")
     return problems
 
 

@@ -66,7 +66,8 @@ def _swept(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, p_m
 
 
 # _leg and _arc are compiled once each and called (not inlined into horizon_reach's four call
-# sites): a quarter of the kernel's compile time (11 s to 6 s cold), about 1 % of a run's
+# sites): its compile 11 s to 6 s cold, its calls about 10 % slower (about 1 % of a run's
+# CPU, estimated from their share of it)
 @njit(**_HELPER)
 def _leg(density, claim, x0, y0, side, lo_x, lo_y, hi_x, hi_y, corners, c, box, p_miss,
          speed, tau, step, x, y, ch, sh, t0, t_end, radius):

@@ -35,8 +35,8 @@ from world.faults import Outages
 from world.runtime import RESUME_LOG, read_complete_lines
 from world.scenario import ConfigError, Scenario, dump_scenario, load_scenario
 
-__all__ = ["COMPILING", "EXIT_CHILD", "EXIT_INTERRUPT", "EXIT_TIMEOUT", "compiling_note",
-           "free_port", "prepare_resume", "run_distributed"]
+__all__ = ["COMPILE_TIME", "COMPILING", "EXIT_CHILD", "EXIT_INTERRUPT", "EXIT_TIMEOUT",
+           "compiling_note", "free_port", "prepare_resume", "run_distributed"]
 
 EXIT_CHILD, EXIT_TIMEOUT, EXIT_INTERRUPT = 3, 4, 130
 KEY_ENV, PARENT_ENV = "SEARCHTRACK_KEY", "SEARCHTRACK_PARENT_PID"
@@ -44,6 +44,7 @@ T0_ENV = "SEARCHTRACK_T0"   # the orchestrator's start, time.monotonic() (one cl
 
 
 COMPILING = "compiling the planner's and the filter's kernels"   # an agent's log says so
+COMPILE_TIME = "about 25 s for two agents on 2 cores, a minute for one alone"   # measured
 
 
 def compiling_note(logs: list[Path]) -> str | None:
@@ -57,9 +58,8 @@ def compiling_note(logs: list[Path]) -> str | None:
             continue
         if COMPILING in text:
             return (f"the agents are {COMPILING} for this machine (once per machine, or after "
-                    f"the kernels' code changed: about 25 s for two agents on 2 cores, a "
-                    f"minute for one alone; later runs load them in about a second); the "
-                    f"steps follow")
+                    f"the kernels' code changed: {COMPILE_TIME}; later runs load them in "
+                    f"about a second); the steps follow")
     return None
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.launch.orchestrator import COMPILING, child_alive, run_key, run_start
+from analysis.launch.orchestrator import COMPILE_TIME, COMPILING, child_alive, run_key, run_start
 from analysis.launch.run import summarize, write_outputs
 from comms.messages import Shutdown, Telemetry
 from world.core import WorldCore
@@ -150,8 +150,8 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     if cold:
         # the orchestrator relays this line (it waits for the first step meanwhile)
         print(f"{COMPILING} (groups {cold}): the first run on this machine, or the kernels' "
-              f"code changed; about 25 s for two agents on 2 cores, a minute for one alone, "
-              f"once: later runs load them from the cache", flush=True)
+              f"code changed; {COMPILE_TIME}, once: later runs load them from the cache",
+              flush=True)
     kernels.warm_up(first=agent, skip=skip)
     _return_freed_memory()
     key = run_key(key_file)
