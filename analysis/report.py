@@ -76,21 +76,24 @@ def write_report(study_dir: str | Path) -> Path:
     declared = list(meta.get("factors", {}))
     if pair_on not in factors and len(declared) == 1 and declared[0] in factors:
         pair_on = declared[0]          # a study of one other factor (in each design)
+    name = meta["name"]
     if pair_on in factors:
-        lines += _paired(ok, factors, pair_on)
+        lines += _paired(ok, factors, pair_on, block=f"{name}:paired")
         levels = {r[pair_on] for r in ok}
         if {"adaptive", "greedy"} <= levels:   # what adaptive saves, and what it costs
-            lines += _paired(ok, factors, pair_on, base="greedy", only=("adaptive",))
+            lines += _paired(ok, factors, pair_on, base="greedy", only=("adaptive",),
+                             block=f"{name}:paired-vs-greedy")
         for extra in meta.get("baselines", []):   # [study] baselines: paired against these
             if extra != "independent" and extra in levels:
                 lines += _paired(ok, factors, pair_on, base=extra,
-                                 only=tuple(sorted(levels - {extra, "independent"})))
+                                 only=tuple(sorted(levels - {extra, "independent"})),
+                                 block=f"{name}:paired-vs-{extra}")
         fig = paired_figure(d, ok, factors, pair_on)
         if fig:
             lines += ["", f"![paired differences]({fig})"]
     lines += _first_level_section(ok, meta, pair_on if pair_on in factors else None)
     if meta.get("bound_check"):
-        lines += _bound_section(d, ok, meta["bound_check"])
+        lines += _bound_section(d, ok, meta["bound_check"], block=f"{name}:bound")
     if meta.get("search"):
         lines += search_section(d, ok, factors, pair_on, meta.get("baselines", []))
     if meta.get("scaling"):
@@ -123,8 +126,8 @@ def _first_level_section(ok: list[dict], meta: dict, pair_on: str | None) -> lis
     communication study's ideal link): the paired difference of the mean entropy on the same
     seeds [nats], 95 % CI, one row per design, each cell ``A / B`` over the levels of
     ``pair_on`` (the strategies), bold where an interval excludes 0. Between the markers
-    ``<!-- report: first_level -->`` and ``<!-- /report -->``, so a page that quotes the table
-    can be checked against the study (:func:`check_docs`)."""
+    ``<!-- report: STUDY:first_level -->`` and ``<!-- /report -->``, so a page that quotes the
+    table can be checked against the study (:func:`check_docs`)."""
     designs = {name: f for name, f in meta.get("designs", {}).items() if len(f) == 1}
     if not designs:
         return []
@@ -140,7 +143,7 @@ def _first_level_section(ok: list[dict], meta: dict, pair_on: str | None) -> lis
     lines = ["", "## Against each design's first level", "",
              f"Paired differences of the mean entropy from the design's first level on the "
              f"same seeds [nats], 95 % CI, {label} (bold: the interval excludes 0).", "",
-             "<!-- report: first_level -->",
+             f"<!-- report: {meta['name']}:first_level -->",
              "| design: factor, levels | " + " | ".join(f"level {i + 1}" for i in range(width))
              + " |", "|---|" + "---|" * width]
     for name, f in designs.items():
@@ -161,19 +164,25 @@ def _first_level_section(ok: list[dict], meta: dict, pair_on: str | None) -> lis
 
 
 def _blocks(text: str) -> dict[str, str]:
-    """The ``<!-- report: NAME -->`` ... ``<!-- /report -->`` blocks of a page, by name."""
+    """The ``<!-- report: STUDY:NAME -->`` ... ``<!-- /report -->`` blocks of a page, by
+    ``STUDY:NAME`` (the study's name, then the table's: ``first_level``, ``paired``,
+    ``paired-vs-greedy``, ``bound``)."""
     return {m.group(1): m.group(2).strip() for m in re.finditer(
-        r"<!-- report: ([\w-]+) -->\n(.*?)<!-- /report -->", text, re.S)}
+        r"<!-- report: ([\w.-]+:[\w.-]+) -->\n(.*?)<!-- /report -->", text, re.S)}
 
 
 def check_docs(study_dir: str | Path, page: str | Path) -> list[str]:
     """Write the study's REPORT.md, then compare each table ``page`` quotes from it (its
-    ``<!-- report: NAME -->`` blocks) with the report's: the problems found, each naming the
-    block and the first line that differs; none when the page tells the study's truth."""
+    ``<!-- report: STUDY:NAME -->`` blocks, STUDY the study's name; blocks of other studies
+    are left alone) with the report's: the problems found, each naming the block and the
+    first line that differs; none when the page tells the study's truth."""
+    study = json.loads((Path(study_dir) / "study.json").read_text())["name"]
     report = _blocks(write_report(study_dir).read_text())
-    quoted = _blocks(Path(page).read_text())
+    quoted = {k: v for k, v in _blocks(Path(page).read_text()).items()
+              if k.split(":")[0] == study}
     if not quoted:
-        return [f"{page}: quotes no table (no <!-- report: NAME --> block)"]
+        return [f"{page}: quotes no table of study {study!r} (no <!-- report: {study}:NAME "
+                f"--> block)"]
     problems = []
     for name, text in quoted.items():
         if name not in report:
@@ -192,17 +201,19 @@ def check_docs(study_dir: str | Path, page: str | Path) -> list[str]:
 
 
 def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy",
-            base: str | None = None, only: tuple[str, ...] | None = None) -> list[str]:
+            base: str | None = None, only: tuple[str, ...] | None = None,
+            block: str = "paired") -> list[str]:
     """Paired differences of each strategy (or variant; or those in ``only``) against
     ``base`` (default: independent agents, or the first level), per level of the other
-    factors."""
+    factors; the table between ``<!-- report: BLOCK -->`` markers (:func:`check_docs`)."""
     others = [f for f in factors if f != pair_on]
     levels = sorted({r[pair_on] for r in ok})
     if base is None:
         base = "independent" if "independent" in levels else levels[0]
     label = {"variant": "variant", "team.strategy": "strategy"}.get(pair_on, pair_on)
     lines = ["", f"## Paired differences against `{base}` (same seeds; negative = better)",
-             "", "| " + " | ".join([*others, label, "n", "Δ mean entropy", "Δ rmse",
+             "", f"<!-- report: {block} -->",
+             "| " + " | ".join([*others, label, "n", "Δ mean entropy", "Δ rmse",
                                     "Δ bytes sent"]) + " |", "|" + "---|" * (len(others) + 5)]
     by = defaultdict(dict)
     for r in ok:
@@ -221,10 +232,10 @@ def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy",
             m, h, _ = mean_ci(diffs)
             cells.append(f"{m:+.3g} ± {h:.2g}" if math.isfinite(h) else f"{m:+.3g}")
         lines.append("| " + " | ".join(cells) + " |")
-    return lines
+    return [*lines, "<!-- /report -->"]
 
 
-def _bound_section(d: Path, ok: list[dict], which: str) -> list[str]:
+def _bound_section(d: Path, ok: list[dict], which: str, block: str = "bound") -> list[str]:
     """The coupling-bound check aggregated over the checked runs (analysis/boundcheck.py)."""
     checks = {}
     for r in ok:
@@ -249,6 +260,7 @@ def _bound_section(d: Path, ok: list[dict], which: str) -> list[str]:
         "team's expected-entropy cost (Eq. 3, summed over the horizon) of the independent "
         "(or greedy) plans minus that of the full ones, and the bound is the coupling upper "
         "bound sum_t Î_t (Eq. 23) at the independent plans.", "",
+        f"<!-- report: {block} -->",
         "| runs | steps | gap ≤ bound (independent − full) | gap ≤ bound (greedy − full) "
         "| gap ≤ bound where the independent plans were not beaten on their own costs "
         "| mean gap ind − full [nats] | mean gap greedy − full [nats] | mean bound [nats] |",
@@ -256,7 +268,8 @@ def _bound_section(d: Path, ok: list[dict], which: str) -> list[str]:
         f"| {len(checks)} | {n} | {within}/{n} ({100 * within / n:.1f} %) | {within_g}/{n} "
         f"({100 * within_g / n:.1f} %) | {opt_within}/{len(opt)} "
         f"({100 * opt_within / max(len(opt), 1):.1f} %) | {gap[0]:.3g} ± {gap[1]:.2g} | "
-        f"{gap_g[0]:.3g} ± {gap_g[1]:.2g} | {bound[0]:.3g} ± {bound[1]:.2g} |"]
+        f"{gap_g[0]:.3g} ± {gap_g[1]:.2g} | {bound[0]:.3g} ± {bound[1]:.2g} |",
+        "<!-- /report -->"]
     bad = [(r, x) for r, x in steps if not (x["within"] and x.get("within_greedy", True))]
     if bad:
         bad.sort(key=lambda rx: -(max(rx[1]["gap"], rx[1].get("gap_greedy", -math.inf))

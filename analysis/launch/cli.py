@@ -252,7 +252,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         return 0
     if not args.docs.is_file():
         raise ConfigError(f"--docs = {str(args.docs)!r}: not a file (a page quoting the "
-                          f"study's tables between <!-- report: NAME --> markers)")
+                          f"study's tables between <!-- report: STUDY:NAME --> markers)")
     problems = check_docs(args.dir, args.docs)
     for line in problems:
         print(line, file=sys.stderr)
@@ -595,7 +595,7 @@ def _add_run_tools(sub) -> None:
     report.add_argument("dir", type=Path)
     report.add_argument("--docs", type=Path, metavar="PAGE",
                         help="also check the tables PAGE quotes from this study (its "
-                             "<!-- report: NAME --> blocks) against the fresh report; exit 1 "
+                             "<!-- report: STUDY:NAME --> blocks) against the fresh report; exit 1 "
                              "naming the first line that differs")
     report.set_defaults(func=_cmd_report)
 

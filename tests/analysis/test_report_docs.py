@@ -55,7 +55,7 @@ def test_each_level_against_the_first_is_the_paired_difference(tmp_path):
     """Greedy's cells are the costs put in (0.1 and 0.25 nats, exactly: every seed's offset
     cancels in the pair), full's 0.2 and, where it costs nothing, "0"; the two-factor map
     has no row."""
-    table = _blocks(write_report(_study(tmp_path / "s")).read_text())["first_level"]
+    table = _blocks(write_report(_study(tmp_path / "s")).read_text())["tiny:first_level"]
     lines = table.splitlines()
     assert lines[0] == "| design: factor, levels | level 1 | level 2 |"
     assert lines[2] == ("| latency: `comms.latency` 1, 2.5 (from 0) | **+0.100 ± 0.000** / "
@@ -67,16 +67,19 @@ def test_a_page_quoting_the_table_is_checked_against_the_study(tmp_path):
     """A page that quotes the table as the report writes it agrees; one number changed on
     the page is named, with the line the study gives; a block the report lacks is named."""
     study = _study(tmp_path / "s")
-    table = _blocks(write_report(study).read_text())["first_level"]
+    table = _blocks(write_report(study).read_text())["tiny:first_level"]
     page = tmp_path / "page.md"
-    page.write_text(f"# A page\n\n<!-- report: first_level -->\n{table}\n<!-- /report -->\n")
+    page.write_text(f"# A page\n\n<!-- report: tiny:first_level -->\n{table}\n<!-- /report -->\n")
     assert check_docs(study, page) == []
     page.write_text(page.read_text().replace("+0.250", "+0.240"))
     (problem,) = check_docs(study, page)
     assert "line 3" in problem and "+0.240" in problem and "+0.250" in problem
-    page.write_text("<!-- report: nothing_like_it -->\n| a |\n<!-- /report -->\n")
+    page.write_text("<!-- report: tiny:nothing_like_it -->\n| a |\n<!-- /report -->\n")
     (problem,) = check_docs(study, page)
-    assert "'nothing_like_it' is not in" in problem and "first_level" in problem
+    assert "'tiny:nothing_like_it' is not in" in problem and "tiny:first_level" in problem
+    page.write_text("<!-- report: other:first_level -->\n| a |\n<!-- /report -->\n")
+    (problem,) = check_docs(study, page)          # another study's table is not this one's
+    assert "quotes no table of study 'tiny'" in problem
 
 
 @pytest.mark.slow
@@ -84,9 +87,9 @@ def test_the_report_command_checks_a_page_and_exits_1_when_it_differs(tmp_path):
     """``searchtrack report DIR --docs PAGE``: exit 0 when the page agrees, 1 naming the
     difference when it does not, 2 naming --docs when the page is not a file."""
     study = _study(tmp_path / "s")
-    table = _blocks(write_report(study).read_text())["first_level"]
+    table = _blocks(write_report(study).read_text())["tiny:first_level"]
     page = tmp_path / "page.md"
-    page.write_text(f"<!-- report: first_level -->\n{table}\n<!-- /report -->\n")
+    page.write_text(f"<!-- report: tiny:first_level -->\n{table}\n<!-- /report -->\n")
 
     def report(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "analysis.launch.cli", "report",
@@ -104,7 +107,7 @@ def test_the_comms_page_quotes_the_table_in_the_reports_form():
     """docs/comms.md quotes the communication study's table in the block the report writes
     (checked against a re-run by hand: `searchtrack report results/studies/comms --docs
     docs/comms.md`; the study takes 7 min on 2 cores)."""
-    block = _blocks((ROOT / "docs" / "comms.md").read_text())["first_level"]
+    block = _blocks((ROOT / "docs" / "comms.md").read_text())["comms:first_level"]
     rows = block.splitlines()
     assert rows[0].startswith("| design: factor, levels | level 1 |")
     assert [r.split(":")[0] for r in rows[2:]] == ["| latency", "| bandwidth", "| loss",
