@@ -220,7 +220,7 @@ def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy",
         key = tuple(r[f] for f in others)
         by[(key, r[pair_on])][r["seed"]] = r
     for (key, strat), runs in sorted(by.items(), key=lambda kv: (_level_key(kv[0][0]),
-                                                                 kv[0][1])):
+                                                                 _level_key(kv[0][1:]))):
         if strat == base or (key, base) not in by or (only and strat not in only):
             continue
         ref = by[(key, base)]

@@ -48,8 +48,9 @@ NAV: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Using searchtrack", ("commands.md", "configuration.md", "python-api.md", "live-view.md",
                            "two-hosts.md", "security.md", "comms.md", "faults.md",
                            "scaling.md", "speed.md")),
-    ("Results and studies", ("search.md", "coupling.md", "planner.md", "strategies-study.md",
-                             "mcts.md", "mixed-teams.md", "streets-study.md")),
+    ("Results and studies", ("provenance.md", "search.md", "coupling.md", "planner.md",
+                             "strategies-study.md", "mcts.md", "mixed-teams.md",
+                             "streets-study.md")),
     ("Design", ("ARCHITECTURE.md", "EQUATIONS.md", "STRATEGIES.md", "STREETS.md")),
 )
 GENERATED = ("index.md", "scenario.md")

@@ -1,8 +1,9 @@
 """Every results table and figure of the README and docs/ says where it comes from
 (docs/provenance.md): a caption "Measured with `COMMAND` at commit C (searchtrack V)" next
 to it, C a commit of this repository, V the package's version at C, the study file the
-command names present, and, when C predates a change listed under "Changes that altered
-decisions", the caption names that change (the table is marked stale)."""
+command names present, and, when C lacks a change listed under "Changes that altered
+decisions" (measured before it, or on a branch without it), the caption names that change
+(the table is marked stale)."""
 
 from __future__ import annotations
 
@@ -14,8 +15,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-CAPTION = re.compile(r"[Mm]easured with `(?P<command>[^`]+)` at commit (?P<commit>[0-9a-f]{7,40})"
-                     r" \(searchtrack (?P<version>\d+\.\d+\.\d+)\)")
+CAPTION = re.compile(r"[Mm]easured\s+with\s+`(?P<command>[^`]+)`\s+at\s+commit\s+"
+                     r"(?P<commit>[0-9a-f]{7,40})\s+\(searchtrack\s+(?P<version>\d+\.\d+\.\d+)\)")
+MARKER = re.compile(r"^\s*<!--.*-->\s*$")     # a report block's markers: part of its table
 
 # Tables that hold no measurement, by page and the start of their header row, each with why.
 REFERENCE_TABLES = {
@@ -62,19 +64,23 @@ def _items(page: Path):
 
     i = 0
     while i < len(lines):
-        if lines[i].startswith("|"):
+        if lines[i].lstrip().startswith("|"):     # a table, also one indented in a list
             j = i
-            while j < len(lines) and lines[j].startswith("|"):
+            while j < len(lines) and lines[j].lstrip().startswith("|"):
                 j += 1
-            if not any((page.name, lines[i].split("|")[1].strip()) == (name, head.split("|")[1]
-                                                                         .strip())
+            header = lines[i].lstrip().split("|")[1].strip()
+            if not any((page.name, header) == (name, head.split("|")[1].strip())
                        for name, head in REFERENCE_TABLES):
-                own = lines[i:j]
-                yield i + 1, "table", "\n".join([*paragraph_before(i), *own,
-                                                 *paragraph_after(j)])
+                top, end = i, j
+                while top > 0 and MARKER.match(lines[top - 1]):
+                    top -= 1
+                while end < len(lines) and MARKER.match(lines[end]):
+                    end += 1
+                yield i + 1, "table", "\n".join([*paragraph_before(top), *lines[i:j],
+                                                 *paragraph_after(end)])
             i = j
             continue
-        if re.search(r"!\[[^\]]*\]\([^)]*img/", lines[i]):
+        if re.search(r"\]\([^)]*img/[^)]+\.(?:png|gif|svg)\)", lines[i]):   # shown or linked
             j = i + 1
             while j < len(lines) and lines[j].strip():
                 j += 1
@@ -86,7 +92,9 @@ def _items(page: Path):
 def _captions():
     for page in PAGES:
         for line, kind, text in _items(page):
-            yield page, line, kind, text, [m.groupdict() for m in CAPTION.finditer(text)]
+            yield page, line, kind, text, [
+                {k: " ".join(v.split()) for k, v in m.groupdict().items()}
+                for m in CAPTION.finditer(text)]
 
 
 def test_every_results_table_and_figure_has_a_caption():
@@ -98,8 +106,8 @@ def test_every_results_table_and_figure_has_a_caption():
 
 def test_the_reference_tables_exist():
     """An exemption whose table is gone is removed, not left to excuse a new one."""
-    heads = {(p.name, line.split("|")[1].strip()) for p in PAGES
-             for line in p.read_text().splitlines() if line.startswith("|")}
+    heads = {(p.name, line.lstrip().split("|")[1].strip()) for p in PAGES
+             for line in p.read_text().splitlines() if line.lstrip().startswith("|")}
     stale = [k for k in REFERENCE_TABLES if (k[0], k[1].split("|")[1].strip()) not in heads]
     assert not stale
 
@@ -157,13 +165,13 @@ def test_a_caption_measured_before_a_decision_change_names_it(history):
     for page, line, _, text, captions in _captions():
         for c in captions:
             for d in changes:
-                before = (history("merge-base", "--is-ancestor", c["commit"], d["commit"])
-                          .returncode == 0
-                          and not history("rev-parse", c["commit"]).stdout
-                          == history("rev-parse", d["commit"]).stdout)
-                if before and d["commit"] not in text:
+                # measured without the change: it is not in C's history (C before it, or
+                # on a branch that did not have it)
+                without = history("merge-base", "--is-ancestor", d["commit"],
+                                  c["commit"]).returncode != 0
+                if without and d["commit"] not in text:
                     stale.append(f"{page.relative_to(ROOT)}:{line}: measured at "
-                                 f"{c['commit']}, before {d['commit']} ({d['what']})")
+                                 f"{c['commit']}, without {d['commit']} ({d['what']})")
     assert not stale, "re-run these studies, or name the change in the caption: " + \
         "; ".join(stale)
 
