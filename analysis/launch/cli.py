@@ -199,7 +199,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                         restart=args.restart, resume=resume is not None,
                                         listen=args.listen, local_agents=args.local_agents,
                                         tls=args.tls, live=args.live, record=args.record,
-                                        plot=not args.no_plot)
+                                        plot=not args.no_plot, executor=args.executor)
     if summary is not None:
         print(final_line(summary, args.out, transport))
     return code
@@ -388,6 +388,9 @@ _BENCHES = {
               lambda a: {"agents": a.agents, "size": a.size, "cell": a.cell,
                          "comm_range": a.comm_range, "steps": a.steps, "seed": a.seed,
                          "formation": a.formation}),
+    "cluster": ("bench_cluster", "format_cluster_table",
+                lambda a: {"agents": a.agents, "steps": a.steps, "pairs": a.pairs,
+                           "executor": a.executor, "workers": a.workers}),
     "view": ("bench_view", "format_view_table",
              lambda a: {"teams": tuple(a.agents), "steps": tuple(a.steps), "pairs": a.pairs,
                         "export_steps": a.export_steps, "record": a.record}),
@@ -552,7 +555,13 @@ def _add_run(sub) -> None:
                              "in DIR (make them with searchtrack keys); endpoints tls/ADDR:PORT")
             cmd.add_argument("--local-agents", type=int, metavar="K",
                              help="start agents 0 .. K-1 here and print the command for each "
-                             "of the others, to run on another host (default: all here)")
+                             "of the others, to run on another host (default: all here); "
+                             "with --executor, the others run on the Dask workers (default: "
+                             "none here)")
+            cmd.add_argument("--executor", metavar="dask://HOST:PORT",
+                             help="run the agents on the workers of this Dask cluster, each "
+                             "its own process started by a task (docs/cluster.md); the world "
+                             "here, on --listen or this host's address towards the scheduler")
             cmd.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
                              help="a live view for Foxglove or Lichtblick: a WebSocket server "
                              "on HOST:PORT (default 127.0.0.1:8765), the layout in "
@@ -756,6 +765,17 @@ def _add_bench(sub) -> None:
     brelay.add_argument("--formation", choices=("grid", "line"), default="grid")
     brelay.add_argument("--json", type=Path, help="also write the result as JSON here")
     brelay.set_defaults(func=_cmd_bench)
+    bcluster = bsub.add_parser("cluster", help="a team's start-up with its agents on Dask "
+                               "workers (run --executor) against one host, paired")
+    bcluster.add_argument("--agents", type=_positive_int, default=16)
+    bcluster.add_argument("--steps", type=_positive_int, default=3)
+    bcluster.add_argument("--pairs", type=_positive_int, default=3)
+    bcluster.add_argument("--executor", metavar="dask://HOST:PORT",
+                          help="an existing cluster (default: one of its own on loopback)")
+    bcluster.add_argument("--workers", type=_positive_int, default=2,
+                          help="the workers of its own cluster (default: 2)")
+    bcluster.add_argument("--json", type=Path, help="also write the result as JSON here")
+    bcluster.set_defaults(func=_cmd_bench)
     bview = bsub.add_parser("view", help="the live view's cost (runs without and with --live "
                             "and a subscribed client, in turn) and the export time of a run")
     bview.add_argument("--agents", type=_positive_int, nargs="+", default=[2, 16])
@@ -812,6 +832,14 @@ def _check_ranges(args: argparse.Namespace) -> None:
             parse_tcp(listen)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+    executor = getattr(args, "executor", None)
+    if executor is not None and args.command == "run":
+        from analysis.launch.cluster import parse_executor
+
+        parse_executor(executor)
+        if args.transport == "memory":
+            raise ConfigError(f"--executor {executor} with --transport memory: agents on Dask "
+                              f"workers talk over Zenoh; drop --transport memory")
     local = getattr(args, "local_agents", None)
     if local is not None and local < 0:
         raise ConfigError(f"--local-agents = {local!r}: must be an integer >= 0")

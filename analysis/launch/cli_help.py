@@ -26,7 +26,8 @@ EXAMPLES = {
     "run": """examples:
   searchtrack run                                   the default team -> results/latest/
   searchtrack run --agents 3 --strategy full --set target.prior=lkp --out results/lkp
-  searchtrack run --resume results/lkp              continue an interrupted run""",
+  searchtrack run --resume results/lkp              continue an interrupted run
+  searchtrack run --agents 16 --executor dask://10.0.0.1:8786   the agents on Dask workers""",
     "sim": """examples:
   searchtrack sim --steps 100 --set comms.loss=0.3  one process, in-memory transport""",
     "study": """examples:
@@ -85,6 +86,9 @@ EXAMPLES = {
   searchtrack bench study --runs 8 --workers 1 2""",
     "bench relay": """example:
   searchtrack bench relay --agents 8 --comm-range 800""",
+    "bench cluster": """examples:
+  searchtrack bench cluster                  16 agents, a loopback cluster of its own
+  searchtrack bench cluster --executor dask://10.0.0.1:8786 --json results/bench_cluster.json""",
     "bench view": """example:
   searchtrack bench view --agents 2 --steps 300 --pairs 5 --json results/bench_view.json""",
     "keys": """example:

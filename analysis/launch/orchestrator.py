@@ -28,6 +28,7 @@ import sys
 import time
 from pathlib import Path
 
+from analysis.launch.children import PARENT_ENV, die_with_parent, status_mb
 from analysis.launch.progress import Progress
 from comms.codec import new_run
 from comms.keys import Keyring, make_keyrings
@@ -39,7 +40,7 @@ __all__ = ["COMPILE_TIME", "COMPILING", "EXIT_CHILD", "EXIT_INTERRUPT", "EXIT_TI
            "compiling_note", "free_port", "prepare_resume", "run_distributed"]
 
 EXIT_CHILD, EXIT_TIMEOUT, EXIT_INTERRUPT = 3, 4, 130
-KEY_ENV, PARENT_ENV = "SEARCHTRACK_KEY", "SEARCHTRACK_PARENT_PID"
+KEY_ENV = "SEARCHTRACK_KEY"
 T0_ENV = "SEARCHTRACK_T0"   # the orchestrator's start, time.monotonic() (one clock per host)
 
 
@@ -63,20 +64,12 @@ def compiling_note(logs: list[Path]) -> str | None:
     return None
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` (an address of this machine) that nothing listens on now."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
         return s.getsockname()[1]
-
-
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
 
 
 def parse_tcp(endpoint: str) -> tuple[str, int]:
@@ -128,25 +121,6 @@ def tail_jsonl(path: Path, offset: int = 0) -> tuple[list[dict], int]:
     return lines, offset + end + 1
 
 
-def _status_mb(pid: int | str) -> tuple[float, float] | None:
-    """(VmHWM, RssAnon) of process ``pid`` in MB (2^20 bytes), from ``/proc/<pid>/status``:
-    the kernel's peak resident set and the resident memory of its own (anonymous) pages now;
-    None if the process is gone or there is no /proc."""
-    try:
-        with open(f"/proc/{pid}/status") as fh:
-            text = fh.read()
-    except OSError:
-        return None
-    got = {}
-    for line in text.splitlines():
-        key, _, value = line.partition(":")
-        if key in ("VmHWM", "RssAnon"):
-            got[key] = int(value.split()[0]) / 1024.0
-    if len(got) < 2:
-        return None     # a zombie: its memory is gone
-    return got["VmHWM"], got["RssAnon"]
-
-
 class PeakMemory:
     """The peak memory of a run's processes, by role (``world``, ``agent<j>``; a restarted
     agent's lives together), sampled from ``/proc`` while they run: ``peak`` the kernel's
@@ -159,10 +133,14 @@ class PeakMemory:
         self.anon: dict[str, float] = {}
 
     def sample(self, role: str, pid: int | str) -> None:
-        got = _status_mb(pid)
+        got = status_mb(pid)
         if got is not None:
-            self.peak[role] = max(self.peak.get(role, 0.0), got[0])
-            self.anon[role] = max(self.anon.get(role, 0.0), got[1])
+            self.record(role, *got)
+
+    def record(self, role: str, peak: float, anon: float) -> None:
+        """A sample taken elsewhere (an agent on a Dask worker reports its own) [MB]."""
+        self.peak[role] = max(self.peak.get(role, 0.0), peak)
+        self.anon[role] = max(self.anon.get(role, 0.0), anon)
 
     def summary(self, agents: int) -> dict:
         """``peak_memory_mb`` and ``peak_anon_mb`` of ``summary.json``: the orchestrator's
@@ -200,7 +178,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                     resume: bool = False, listen: str | None = None,
                     local_agents: int | None = None,
                     tls: str | Path | None = None, live: str | None = None,
-                    record: str | Path | None = None) -> tuple[int, dict | None]:
+                    record: str | Path | None = None,
+                    executor: str | None = None) -> tuple[int, dict | None]:
     """Run ``scenario`` as processes; returns (exit code, summary or None). ``plot``: the
     world process draws ``run.png``; ``restart``: how many times an agent that dies is
     started again before its death fails the run; ``resume``: ``out`` holds an interrupted
@@ -213,24 +192,39 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     (HOST:PORT) and/or ``record`` (a new .mcap file): a viewer process beside the team
     (``searchtrack watch``, analysis/launch/watch.py) serves the live view there and/or
     records it (a recording from step 0: the world waits for the viewer before the run
-    starts; a live view alone from the step the viewer is ready at)."""
+    starts; a live view alone from the step the viewer is ready at); ``executor``
+    (dask://HOST:PORT): agents ``local_agents`` .. M-1 (all by default) run on the workers
+    of that Dask cluster (analysis/launch/cluster.py), the world listening on ``listen`` or,
+    without it, on this host's address on the route to the scheduler."""
     t_start = time.monotonic()
     out = Path(out)
     restarts: list[dict] = []
     expect = ["--expect", str(out / RESUME_LOG)] if resume else []
     m = scenario.team.agents
-    local = m if local_agents is None else local_agents
+    scheduler = None
+    if executor is not None:
+        from analysis.launch.cluster import parse_executor, route_to
+
+        scheduler = parse_executor(executor)
+    local = (0 if executor is not None else m) if local_agents is None else local_agents
     if not 0 <= local <= m:
         raise ConfigError(f"--local-agents = {local_agents!r}: must be in [0, {m}] for a team "
                           f"of {m}")
     if local < m and scenario.faults.agent >= local:
         raise ConfigError(f"faults.agent = {scenario.faults.agent}: the orchestrator can kill "
-                          f"only the agents it starts, 0 .. {local - 1} (--local-agents "
-                          f"{local})")
+                          f"on schedule only the agents it starts on this host, 0 .. "
+                          f"{local - 1} (--local-agents {local})")
+    scheme = "tls" if tls else "tcp"
+    if scheduler is not None and listen is None:     # where the workers can reach the world
+        try:
+            here = route_to(scheduler)
+        except OSError as exc:
+            raise ConfigError(f"--executor {executor}: no route to the scheduler ({exc}); "
+                              f"give the world's endpoint, --listen {scheme}/ADDR:PORT") from None
+        listen = f"{scheme}/{here}:{free_port(here)}"
     if local < m and listen is None:
         raise ConfigError(f"--local-agents {local}: agents on other hosts need the world's "
                           f"endpoint, --listen tcp/ADDR:PORT")
-    scheme = "tls" if tls else "tcp"
     if listen is not None and not listen.startswith(scheme + "/"):
         raise ConfigError(f"--listen = {listen!r}: {'with' if tls else 'without'} --tls the "
                           f"endpoint must be {scheme}/ADDR:PORT")
@@ -271,7 +265,9 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     def key_name(j: int) -> str:
         return f"agent{j}.key" if rings is not None else "run.key"
 
-    for j in range(local, m):     # the key files of the agents on other hosts (mode 600)
+    for j in range(local, m if scheduler is None else local):
+        # the key files of the agents started by hand on other hosts (mode 600); agents on
+        # Dask workers get theirs sealed (analysis/launch/cluster.py), never on disk here
         key_file = out / key_name(j)
         key_file.touch(mode=0o600)
         key_file.chmod(0o600)
@@ -290,26 +286,54 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     no_plot = [] if plot else ["--no-plot"]
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
-    procs: list[subprocess.Popen] = []
+    procs: list = []
     files = []
-    log_of: dict[int, Path] = {}
+    log_of: dict = {}            # process (or remote agent) -> its log
+    pool = None                  # the Dask cluster's agents (analysis/launch/cluster.py)
 
     def spawn(name: str, args: list[str], node) -> subprocess.Popen:
         fh = (logs / f"{name}.log").open("w")
         files.append(fh)
         p = subprocess.Popen(base + args, env={**env, KEY_ENV: secret(node)}, stdout=fh,
                              stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+                             stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
         procs.append(p)
-        log_of[p.pid] = logs / f"{name}.log"
+        log_of[p] = logs / f"{name}.log"
         return p
+
+    def start_agent(name: str, j: int, rejoin: int = 0, resync: bool = False):
+        """Agent ``j`` here (a child process) or, past ``local``, on a Dask worker."""
+        if j < local or pool is None:
+            return spawn(name, agent_args(j, rejoin, resync), j)
+        (logs / f"{name}.log").write_text("")
+        files_there = {"config.toml": config.read_bytes()}
+        there = ["--config", "config.toml", "--key-file", "agent.key"]
+        if zenoh_config:
+            files_there[Path(zenoh_config).name] = Path(zenoh_config).read_bytes()
+            there += ["--zenoh-config", Path(zenoh_config).name]
+        sealed = {"agent.key": (secret(j) + "\n").encode()}
+        if tls is not None:
+            from comms.certs import member_name
+
+            for f in ("ca.pem", f"{member_name(j)}.pem", f"{member_name(j)}.key"):
+                sealed[f"certs/{f}"] = (Path(tls) / f).read_bytes()
+            there += ["--tls", "certs"]
+        args = ["agent", "--id", str(j), *there, "--run-id", run_id, "--connect", endpoint,
+                *start_wait, *(["--rejoin", str(rejoin)] if rejoin else []),
+                *(["--resync"] if resync else []),
+                *(["--viewer"] if record is not None else [])]
+        handle = pool.spawn(name, j, args, files_there, sealed)
+        procs.append(handle)
+        log_of[handle] = logs / f"{name}.log"
+        return handle
 
     memory = PeakMemory()
 
     def sample_memory() -> None:
         memory.sample("world", world.pid)
         for j, a in enumerate(agents):
-            memory.sample(f"agent{j}", a.pid)
+            if isinstance(a, subprocess.Popen):     # one on a worker reports its own
+                memory.sample(f"agent{j}", a.pid)
 
     t0 = time.monotonic()
     code = 0
@@ -317,6 +341,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     try:
         # remote agents are started by hand: give their hellos ten minutes, and every agent
         # as long for the world's start (which waits for the last hello)
+        # (on Dask workers too: a worker's machine may compile the kernels first)
         hello = ["--hello-timeout", "600"] if local < m else []
         start_wait = ["--start-timeout", "600"] if local < m else []
         # a recording starts at step 0: the world waits for the viewer; a live view alone
@@ -348,11 +373,17 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                         f"layout docs/foxglove/searchtrack.json)")
             if record is not None:
                 printer(f"recording the live view's topics to {record}")
-        agents = [spawn(f"agent{j}", agent_args(j), j) for j in range(local)]
+        if scheduler is not None:
+            from analysis.launch.cluster import DaskAgents
+
+            pool = DaskAgents(scheduler, run_id, m - local, logs)
+        agents = [start_agent(f"agent{j}", j) for j in range(m if pool else local)]
         _write_processes(out, world, agents, restarts)
         printer(f"run {run_id}: world pid {world.pid} on {endpoint}, agents "
-                f"{[a.pid for a in agents]}; logs in {logs}")
-        if local < m:
+                f"{[a.pid for a in agents[:local]]}"
+                + (f" here, {m - local} on the Dask cluster at {executor}" if pool else "")
+                + f"; logs in {logs}")
+        if local < m and pool is None:
             names = sorted({key_name(j) for j in range(local, m)})
             # the printed command names each file by its name in the folder it is copied to
             zenoh_name = Path(zenoh_config).name if zenoh_config else None
@@ -378,9 +409,20 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         crashes = {j: 0 for j in range(scenario.team.agents)}
         while True:
             sample_memory()
+            if pool is not None:
+                started = [e for e in pool.events() if e["kind"] == "started"]
+                for e in started:
+                    printer(f"{e['name']}: pid {e['pid']} on {e['host']} (Dask worker "
+                            f"{e['worker']})")
+                    for r in restarts:           # a restart's pid, now that it is known
+                        if r.get("name") == e["name"]:
+                            r["pid"] = e["pid"]
+                if started:
+                    _write_processes(out, world, agents, restarts)
             lines, offset = tail_jsonl(out / "steps.jsonl", offset)
             if not told and not lines and done == 0:
-                note = compiling_note([logs / f"agent{j}.log" for j in range(local)])
+                note = compiling_note([logs / f"agent{j}.log"
+                                       for j in range(m if pool else local)])
                 if note is not None:
                     printer(note)
                     told = True
@@ -430,20 +472,26 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
             failed = [(j, a) for j, a in enumerate(agents)
                       if a.poll() is not None and a.returncode != 0 and a.pid not in planned]
             for j, a in failed:
-                name = log_of[a.pid]
+                name = log_of[a]
+                how = (f"was lost with its Dask worker {a.worker}" if getattr(a, "lost", False)
+                       else f"failed on Dask worker {a.worker} ({a.error})"
+                       if getattr(a, "error", None) else f"exited with {_exit_text(a.returncode)}")
                 if crashes[j] >= restart:
-                    printer(f"error: agent {j} exited with {_exit_text(a.returncode)} "
-                            f"(see {name}); it was restarted {restart} times already")
+                    printer(f"error: agent {j} {how} (see {name}); it was restarted "
+                            f"{restart} times already")
                     code = EXIT_CHILD
                     break
                 crashes[j] += 1
-                agents[j] = spawn(f"agent{j}.crash{crashes[j]}", agent_args(j, resync=True),
-                                  j)
+                agents[j] = start_agent(f"agent{j}.crash{crashes[j]}", j, resync=True)
                 restarts.append({"agent": j, "step": None, "exit": a.returncode,
-                                 "killed_pid": a.pid, "pid": agents[j].pid})
-                printer(f"agent {j} (pid {a.pid}) exited with {_exit_text(a.returncode)}: "
-                        f"restarted (pid {agents[j].pid}, restart {crashes[j]} of {restart}); "
-                        f"see {name}")
+                                 "killed_pid": a.pid, "pid": agents[j].pid,
+                                 **({"worker": a.worker, "new_worker": agents[j].worker,
+                                     "lost": a.lost, "name": f"agent{j}.crash{crashes[j]}"}
+                                    if pool and j >= local else {})})
+                where = (f"on Dask worker {agents[j].worker}"
+                         if getattr(agents[j], "worker", None) else f"pid {agents[j].pid}")
+                printer(f"agent {j} (pid {a.pid}) {how}: restarted ({where}, restart "
+                        f"{crashes[j]} of {restart}); see {name}")
                 _write_processes(out, world, agents, restarts)
             if code:
                 break
@@ -463,6 +511,12 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         code = EXIT_INTERRUPT
     finally:
         _teardown(procs)
+        if pool is not None:
+            pool.close()            # the tasks' last log lines, then leave the cluster
+            for j, a in enumerate(agents):
+                if getattr(a, "peak_mb", None) is not None:
+                    memory.record(f"agent{j}", a.peak_mb, a.anon_mb)
+            _write_processes(out, world, agents, restarts)
         for fh in files:
             fh.close()
     summary = None
@@ -530,11 +584,18 @@ def _rejoin_steps(steps: Path, restarts: list[dict]) -> None:
             r["step"] = step
 
 
-def _write_processes(out: Path, world: subprocess.Popen, agents: list[subprocess.Popen],
+def _write_processes(out: Path, world: subprocess.Popen, agents: list,
                      restarts: list[dict]) -> None:
-    """``processes.json``: role -> pid of the run's processes now, and the restarts so far
-    (rewritten whole, atomically, on every change)."""
+    """``processes.json``: role -> pid of the run's processes now (an agent on a Dask
+    worker: its pid on its host, None until it reported it), ``hosts``: role -> its pid, its
+    host and the Dask worker it runs on (None for a child of this process), and the
+    restarts so far (rewritten whole, atomically, on every change)."""
+    here = socket.gethostname()
     doc = {"world": world.pid, **{f"agent{j}": a.pid for j, a in enumerate(agents)},
+           "hosts": {"world": {"pid": world.pid, "host": here, "worker": None},
+                     **{f"agent{j}": a.where() if hasattr(a, "where") else
+                        {"pid": a.pid, "host": here, "worker": None}
+                        for j, a in enumerate(agents)}},
            "restarts": restarts}
     tmp = out / "processes.json.tmp"
     tmp.write_text(json.dumps(doc, indent=2) + "\n")

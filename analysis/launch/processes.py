@@ -7,6 +7,8 @@ closed, the log keeps every completed step).
 
 from __future__ import annotations
 
+import atexit
+import os
 import signal
 import sys
 import time
@@ -14,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.launch.cluster import PRIVATE_ENV, remove_secrets
 from analysis.launch.orchestrator import COMPILE_TIME, COMPILING, child_alive, run_key, run_start
 from analysis.launch.run import summarize, write_outputs
 from comms.messages import Shutdown, Telemetry
@@ -137,6 +140,9 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     from comms.zenoh_transport import ZenohEndpoint, ZenohError, make_config
 
     _terminate_on_sigterm()
+    # an agent on a Dask worker: its key and certificates go with it, also when its worker
+    # dies first (it then gets SIGTERM: PR_SET_PDEATHSIG)
+    atexit.register(remove_secrets, os.environ.get(PRIVATE_ENV))
     scenario = load_scenario(config)
     if not 0 <= agent < scenario.team.agents:
         print(f"agent: --id = {agent}: must be in [0, {scenario.team.agents - 1}] for a team "

@@ -87,7 +87,8 @@ def test_an_agent_killed_mid_run_is_restarted_and_rejoins(tmp_path, strategy, pr
     procs = json.loads((tmp_path / "processes.json").read_text())
     (restart,) = procs["restarts"]
     assert restart["killed_pid"] == pid and procs["agent1"] == restart["pid"] != pid
-    assert all(not processes.alive(p) for role, p in procs.items() if role != "restarts")
+    assert all(not processes.alive(p) for role, p in procs.items()
+               if role not in ("restarts", "hosts"))
     assert not processes.alive(pid)
     assert any("agent 1" in p and "signal SIGKILL" in p and "restarted" in p for p in printed)
 
@@ -103,7 +104,8 @@ def test_with_no_restarts_left_a_crash_fails_the_run(tmp_path, processes, wait_f
     lines = _lines(tmp_path)
     assert lines and [ln["step"] for ln in lines] == list(range(len(lines)))
     procs = json.loads((tmp_path / "processes.json").read_text())
-    assert all(not processes.alive(p) for role, p in procs.items() if role != "restarts")
+    assert all(not processes.alive(p) for role, p in procs.items()
+               if role not in ("restarts", "hosts"))
 
 
 def test_the_world_killed_then_resumed_equals_an_uninterrupted_run(tmp_path, processes,
@@ -133,7 +135,8 @@ def test_the_world_killed_then_resumed_equals_an_uninterrupted_run(tmp_path, pro
     code, summary = result["r"]
     assert code == 3 and summary is None
     assert any(f"searchtrack run --resume {out}" in p for p in printed), printed
-    assert all(not processes.alive(p) for role, p in procs.items() if role != "restarts")
+    assert all(not processes.alive(p) for role, p in procs.items()
+               if role not in ("restarts", "hosts"))
     assert stopped_s < 20.0, f"the run took {stopped_s:.1f} s to stop"   # not a 120 s wait
     done = len(_lines(out))
     assert 40 < done < 300

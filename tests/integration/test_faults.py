@@ -88,7 +88,8 @@ def test_killed_process_restarted_over_zenoh_equals_memory(tmp_path, processes):
     assert restart["agent"] == 1 and restart["step"] == 9
     assert procs["agent1"] == restart["pid"] != restart["killed_pid"]
     assert not processes.alive(restart["killed_pid"])
-    assert all(not processes.alive(pid) for role, pid in procs.items() if role != "restarts")
+    assert all(not processes.alive(pid) for role, pid in procs.items()
+               if role not in ("restarts", "hosts"))
     assert summary["restarts"] == [{"agent": 1, "step": 9}]
     assert any("killed agent 1" in p for p in printed)
     run_team(sc, tmp_path / "memory", plot=False, wait_timeout=30.0)
