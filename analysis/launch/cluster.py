@@ -52,6 +52,7 @@ __all__ = ["DaskAgents", "RemoteAgent", "Sealed", "agent_task", "parse_executor"
            "route_to"]
 
 WORKER_LOST = -int(signal.SIGKILL)      # the exit a lost worker's agent is given
+CONNECT_TIMEOUT = 30.0                    # [s] for the scheduler to answer
 PRIVATE_ENV = "SEARCHTRACK_PRIVATE_DIR"   # the agent removes its private folder as it ends
 PREFIX = "searchtrack-agent-"             # private folders: PREFIX<run>-<name>-<random>
 OWNER = ".owner"                          # in each: the pid of the worker process it is for
@@ -286,10 +287,10 @@ class DaskAgents:
         from distributed import Client
 
         try:
-            self.client = Client(address, timeout=30)
-        except OSError as exc:
-            raise ConfigError(f"--executor: no Dask scheduler answered at {address} ({exc})"
-                              ) from None
+            self.client = Client(address, timeout=CONNECT_TIMEOUT)
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError(f"--executor: no Dask scheduler answered at {address} within "
+                              f"{CONNECT_TIMEOUT:g} s ({exc})") from None
         self.run_id, self.logs = run_id, logs
         self.topic = f"searchtrack-{run_id}"
         self._lock = threading.Lock()

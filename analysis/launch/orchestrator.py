@@ -347,6 +347,10 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         # a recording starts at step 0: the world waits for the viewer; a live view alone
         # never delays the team (it shows the run from the step it is ready at)
         viewer_wait = ["--viewer-wait", "60"] if record is not None else []
+        if scheduler is not None:        # the cluster first: a refusal starts nothing
+            from analysis.launch.cluster import DaskAgents
+
+            pool = DaskAgents(scheduler, run_id, m - local, logs)
         world = spawn("world", ["world", "--config", str(config), "--run-id", run_id,
                                 "--listen", endpoint, "--out", str(out), *extra, *no_plot,
                                 *expect, *hello, *viewer_wait], "world")
@@ -373,10 +377,6 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                         f"layout docs/foxglove/searchtrack.json)")
             if record is not None:
                 printer(f"recording the live view's topics to {record}")
-        if scheduler is not None:
-            from analysis.launch.cluster import DaskAgents
-
-            pool = DaskAgents(scheduler, run_id, m - local, logs)
         agents = [start_agent(f"agent{j}", j) for j in range(m if pool else local)]
         _write_processes(out, world, agents, restarts)
         printer(f"run {run_id}: world pid {world.pid} on {endpoint}, agents "
