@@ -199,7 +199,10 @@ def test_a_lost_worker_s_agents_rejoin_on_the_other_and_the_run_completes(cluste
 
 @pytest.mark.processes
 @pytest.mark.slow
-def test_ctrl_c_leaves_no_agent_on_any_worker(cluster, tmp_path, processes):
+@pytest.mark.parametrize("end", ["ctrl-c", "dead-world"])
+def test_a_run_ended_early_leaves_no_agent_on_any_worker(cluster, tmp_path, processes, end):
+    """Ctrl-C (SIGINT to the orchestrator: exit 130), or the world SIGKILLed (exit 3, the
+    log complete up to its last step): every agent on both workers ends."""
     out, run = _run(cluster, tmp_path, 4, 300, background=True)
     steps_file = out / "steps.jsonl"
     deadline = time.monotonic() + 240
@@ -207,12 +210,14 @@ def test_ctrl_c_leaves_no_agent_on_any_worker(cluster, tmp_path, processes):
             not steps_file.exists() or len(steps_file.read_text().splitlines()) < 3):
         assert run.poll() is None, (tmp_path / "run.txt").read_text()
         time.sleep(0.2)
-    orchestrator = next(pid for pid, cmd in processes.mentioning(str(out)).items()
-                        if " run " in cmd and "ip netns" not in cmd)
-    os.kill(orchestrator, signal.SIGINT)
-    assert run.wait(60) == 130
+    role = " run " if end == "ctrl-c" else " world "
+    victim = next(pid for pid, cmd in processes.mentioning(str(out)).items()
+                  if role in cmd and "ip netns" not in cmd)
+    os.kill(victim, signal.SIGINT if end == "ctrl-c" else signal.SIGKILL)
+    assert run.wait(60) == (130 if end == "ctrl-c" else 3)
     console = (tmp_path / "run.txt").read_text()
-    assert "interrupted: stopping every process" in console
+    assert ("interrupted: stopping every process" if end == "ctrl-c" else
+            "error: the world process exited with signal SIGKILL") in console
     procs = json.loads((out / "processes.json").read_text())
     assert processes.wait_gone([procs[f"agent{j}"] for j in range(4)]) == []
     assert processes.wait_gone(processes.mentioning(_run_id(console))) == []
