@@ -46,7 +46,7 @@ PACKAGES = ("agents", "comms", "world", "analysis")
 # written alongside), and a page of docs/ not listed here goes last, under "More".
 NAV: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Using searchtrack", ("commands.md", "configuration.md", "python-api.md", "live-view.md",
-                           "two-hosts.md", "security.md", "comms.md", "faults.md",
+                           "two-hosts.md", "cluster.md", "security.md", "comms.md", "faults.md",
                            "scaling.md", "speed.md")),
     ("Results and studies", ("provenance.md", "search.md", "coupling.md", "planner.md",
                              "strategies-study.md", "mcts.md", "mixed-teams.md",
