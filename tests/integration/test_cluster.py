@@ -277,3 +277,34 @@ def test_the_run_command_names_a_bad_executor(tmp_path, capsys, args, needle):
 
     assert main(["run", *args, "--out", str(tmp_path / "r")]) == 2
     assert needle in capsys.readouterr().err
+
+
+@pytest.mark.processes
+def test_a_task_runs_its_agent_in_a_private_folder_and_sends_its_log_back(tmp_path):
+    """DaskAgents on an in-process cluster: the task's process prints (here `searchtrack
+    --version`), its log reaches logs/NAME.log, the start names its pid, host and worker,
+    and the private folder, its files written mode 600, is gone afterwards."""
+    from distributed import LocalCluster
+
+    from analysis.launch.cluster import DaskAgents, _write_private
+    from analysis.launch.provenance import package_version
+
+    folder = tmp_path / "private"
+    folder.mkdir(mode=0o700)
+    _write_private(folder, {"agent.key": b"k", "certs/ca.pem": b"c"})
+    assert {p.name: p.stat().st_mode & 0o777 for p in folder.rglob("*") if p.is_file()} \
+        == {"agent.key": 0o600, "ca.pem": 0o600}
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp",
+                      host="127.0.0.1", dashboard_address=None) as local:
+        pool = DaskAgents(local.scheduler_address, "0123456789ab", 1, logs)
+        handle = pool.spawn("agent0", 0, ["--version"], {"config.toml": b""},
+                            {"agent.key": b'{"private": "00"}'})
+        assert handle.wait(60) == 0
+        started = [e for e in pool.events() if e["kind"] == "started"]
+        pool.close()
+    assert [(e["name"], e["worker"]) for e in started] == [("agent0", handle.worker)]
+    assert handle.pid == started[0]["pid"] and handle.host == started[0]["host"]
+    assert (logs / "agent0.log").read_text().strip() == f"searchtrack {package_version()}"
+    assert not list(Path(tempfile.gettempdir()).glob(f"{PREFIX}0123456789ab-*"))
