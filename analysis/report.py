@@ -128,15 +128,22 @@ def _first_level_section(ok: list[dict], meta: dict, pair_on: str | None) -> lis
     ``pair_on`` (the strategies), bold where an interval excludes 0. Between the markers
     ``<!-- report: STUDY:first_level -->`` and ``<!-- /report -->``, so a page that quotes the
     table can be checked against the study (:func:`check_docs`)."""
-    designs = {name: f for name, f in meta.get("designs", {}).items() if len(f) == 1}
+    designs = {name: f for name, f in meta.get("designs", {}).items()
+               if len(f) == 1 and len(next(iter(f.values()))) > 1}
     if not designs:
         return []
-    sides = list(meta.get("factors", {}).get(pair_on, [])) if pair_on else [None]
+    sides = (list(meta.get("factors", {}).get(pair_on) or meta.get("variants", {}))
+             if pair_on else [None])
+
+    def level(v):         # a level as the study file gives it: a number, or a name
+        n = num(v) if isinstance(v, str) else v
+        return v if n is None else n
+
     by: dict[tuple, dict] = defaultdict(dict)
     for r in ok:
         if r.get("design") in designs:
             (factor,) = designs[r["design"]]
-            by[(r["design"], r.get(pair_on) if pair_on else None, num(r[factor]))][
+            by[(r["design"], r.get(pair_on) if pair_on else None, level(r[factor]))][
                 r["seed"]] = num(r["mean_entropy"])
     width = max(len(next(iter(f.values()))) for f in designs.values()) - 1
     label = " / ".join(sides) if pair_on else "the team"
@@ -148,7 +155,7 @@ def _first_level_section(ok: list[dict], meta: dict, pair_on: str | None) -> lis
              + " |", "|---|" + "---|" * width]
     for name, f in designs.items():
         ((factor, values),) = f.items()
-        first, rest = values[0], values[1:]
+        first, *rest = (level(v) for v in values)
         cells = []
         for level in rest:
             parts = []
@@ -158,8 +165,9 @@ def _first_level_section(ok: list[dict], meta: dict, pair_on: str | None) -> lis
                 parts.append(f"**{text}**" if sure else text)
             cells.append(" / ".join(parts))
         cells += [""] * (width - len(rest))
-        lines.append(f"| {name}: `{factor}` {', '.join(f'{v:g}' for v in rest)} (from "
-                     f"{first:g}) | " + " | ".join(cells) + " |")
+        shown = [f"{v:g}" if isinstance(v, int | float) else str(v) for v in (first, *rest)]
+        lines.append(f"| {name}: `{factor}` {', '.join(shown[1:])} (from {shown[0]}) | "
+                     + " | ".join(cells) + " |")
     return [*lines, "<!-- /report -->"]
 
 

@@ -82,6 +82,32 @@ def test_a_page_quoting_the_table_is_checked_against_the_study(tmp_path):
     assert "quotes no table of study 'tiny'" in problem
 
 
+def test_a_design_of_named_levels_is_tabled_and_one_of_a_single_level_is_not(tmp_path):
+    """Levels that are names (a prior) are shown as given; a design of one level (nothing to
+    compare with) gets no row, and a study of such designs alone no table."""
+    d = _study(tmp_path / "s")
+    meta = json.loads((d / "study.json").read_text())
+    rows = list(csv.DictReader((d / "runs.csv").open()))
+    for r in rows:
+        if r["design"] == "latency":
+            r["comms.latency"] = {"0.0": "uniform", "1.0": "lkp", "2.5": "hypotheses"}[
+                r["comms.latency"]]
+    with (d / "runs.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    meta["designs"]["latency"] = {"comms.latency": ["uniform", "lkp", "hypotheses"]}
+    meta["designs"]["single"] = {"comms.latency": ["uniform"]}
+    (d / "study.json").write_text(json.dumps(meta))
+    lines = _blocks(write_report(d).read_text())["tiny:first_level"].splitlines()
+    assert lines[2].startswith("| latency: `comms.latency` lkp, hypotheses (from uniform) | "
+                               "**+0.100 ± 0.000** / **+0.200 ± 0.000** |")
+    assert len(lines) == 3
+    meta["designs"] = {"single": {"comms.latency": ["uniform"]}}
+    (d / "study.json").write_text(json.dumps(meta))
+    assert "tiny:first_level" not in _blocks(write_report(d).read_text())
+
+
 @pytest.mark.slow
 def test_the_report_command_checks_a_page_and_exits_1_when_it_differs(tmp_path):
     """``searchtrack report DIR --docs PAGE``: exit 0 when the page agrees, 1 naming the
