@@ -14,11 +14,13 @@ OS process and stays with it until it ends. What the orchestrator holds for it i
   placed on them (refused with the numbers otherwise).
 - **Secrets**: the agent's key (and, with ``--tls``, the run's CA and the agent's certificate
   and private key) reach the worker as :class:`Sealed` data scattered straight from this
-  client to that worker (``direct=True``: the scheduler holds only its key), whose ``repr`` is
+  client to that worker (``direct=True``: the scheduler holds only its key; through the
+  scheduler, which does not log it, if this host cannot reach the worker), whose ``repr`` is
   ``<sealed ...>``, so neither a task's arguments in the dashboard nor a log shows them. The
-  task writes them with mode 600 into a private folder (mode 700) and removes the folder
-  when the agent ends; the agent reads its key with ``--key-file``, never from its command
-  line.
+  task writes them with mode 600 into a private folder (mode 700); the agent reads its key
+  with ``--key-file``, never from its command line, and removes key and certificates as it
+  ends (also when its worker died first: it then gets SIGTERM); the task removes the folder,
+  and every run sweeps the workers' folders whose worker process is gone.
 - **Supervision**: the task reports the agent's pid, host and worker, streams its log back
   (Dask events on the run's topic, about once a second; the orchestrator writes them to the
   run directory's ``logs/``) and returns its exit code. A worker that leaves the cluster
@@ -372,8 +374,12 @@ class DaskAgents:
         from distributed import Event
 
         worker = self._pick()
-        sealed = self.client.scatter(Sealed(secret), workers=[worker], direct=True,
-                                     hash=False)
+        try:          # straight to the worker: the scheduler never holds the bytes
+            sealed = self.client.scatter(Sealed(secret), workers=[worker], direct=True,
+                                         hash=False)
+        except (OSError, TimeoutError):    # the worker not reachable from here: through the
+            sealed = self.client.scatter(Sealed(secret), workers=[worker], direct=False,
+                                         hash=False)      # scheduler, which does not log it
         stop_name = f"{self.topic}-stop-{name}-{uuid.uuid4().hex[:8]}"
         stop = Event(stop_name, client=self.client)
         spec = {"run_id": self.run_id, "topic": self.topic, "name": name, "agent": agent,
