@@ -436,6 +436,9 @@ def run_study(study: Study, out: str | Path, workers: int | None = None,
                           f"for local processes)")
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
+    # the versions (and the commit) of the code the runs start with, as study.json records
+    # them: taken now, not when the study ends (the tree may have moved on meanwhile)
+    started_with = versions()
     transport = transport or study.transport
     workers = workers or os.cpu_count() or 1
     entries = []                      # (hash, factor values, seed): a row each
@@ -486,12 +489,13 @@ def run_study(study: Study, out: str | Path, workers: int | None = None,
         outcome = done[h]
         rows.append({"run": h, **combo, "seed": seed,
                      **{k: v for k, v in outcome.items() if k != "run"}})
-    _write_tables(study, out, jobs, entries, rows, steps_of)
+    _write_tables(study, out, jobs, entries, rows, steps_of, started_with)
     return rows
 
 
 def _write_tables(study: Study, out: Path, jobs: dict[str, dict], entries: list,
-                  rows: list[dict], steps_of: dict[str, list[dict]]) -> None:
+                  rows: list[dict], steps_of: dict[str, list[dict]],
+                  started_with: dict) -> None:
     factor_cols = study.columns
     cols = ["run", *factor_cols, "seed", "status", "error", "resumed", *METRICS]
     with (out / "runs.csv").open("w", newline="") as fh:
@@ -516,4 +520,4 @@ def _write_tables(study: Study, out: Path, jobs: dict[str, dict], entries: list,
          "bound_check": study.bound_check, "search": study.search,
          "scaling": study.scaling, "baselines": study.baselines, "runs": len(jobs),
          "rows": len(rows),
-         "failed": sum(r["status"] != "ok" for r in rows), "versions": versions()}, indent=2))
+         "failed": sum(r["status"] != "ok" for r in rows), "versions": started_with}, indent=2))
