@@ -212,7 +212,10 @@ def agent_task(spec: dict, sealed: Sealed) -> dict:
                 stopping = time.monotonic()
             elif stopping is not None and time.monotonic() - stopping > 5.0:
                 proc.kill()
-            time.sleep(0.5 if stopping is None else 0.1)
+            try:          # woken at once when the agent ends (its exit is then reported)
+                proc.wait(0.5 if stopping is None else 0.1)
+            except subprocess.TimeoutExpired:
+                pass
     finally:
         if proc is not None and proc.poll() is None:
             proc.kill()
