@@ -70,7 +70,7 @@ def _one(sc, out: Path, executor: str | None) -> dict:
     wall = time.perf_counter() - t0
     if code != 0:
         raise RuntimeError(f"the run in {out} failed with exit code {code}")
-    return {"wall_s": wall, "startup_s": summary["startup_s"]}
+    return {"wall_s": wall, "startup_s": summary["startup_s"], "loop_s": summary["loop_s"]}
 
 
 def bench_cluster(agents: int = 16, steps: int = 3, pairs: int = 3, seed: int = 0,
@@ -105,6 +105,8 @@ def bench_cluster(agents: int = 16, steps: int = 3, pairs: int = 3, seed: int = 
                 "dask_startup_s": [d["startup_s"] for d in dask],
                 "plain_wall_s": [p["wall_s"] for p in plain],
                 "dask_wall_s": [d["wall_s"] for d in dask],
+                "plain_loop_s": [p["loop_s"] for p in plain],
+                "dask_loop_s": [d["loop_s"] for d in dask],
                 "startup_ratio": ratios,
                 "plain_startup_median_s": statistics.median(p["startup_s"] for p in plain),
                 "dask_startup_median_s": statistics.median(d["startup_s"] for d in dask),
