@@ -22,7 +22,8 @@ MARKER = re.compile(r"^\s*<!--.*-->\s*$")     # a report block's markers: part o
 # Tables that hold no measurement, by page and the start of their header row, each with why.
 REFERENCE_TABLES = {
     ("README.md", "| question |"): "the results in one table: each row quotes its page, whose "
-                                   "captions date it; the row names its commit",
+                                   "captions date it; its 'measured at' names their commits "
+                                   "(test_the_readme_results_name_their_commits)",
     ("README.md", "| package |"): "what each package holds",
     ("README.md", "| page |"): "the map of the docs",
     ("EQUATIONS.md", "| theirs |"): "names in the paper against the code's",
@@ -183,3 +184,28 @@ def test_the_caption_check_finds_a_table_without_one(tmp_path):
                     "at commit 0e584dd (searchtrack 0.2.0).*\n")
     found = [(kind, bool(CAPTION.search(text))) for _, kind, text in _items(page)]
     assert found == [("table", False), ("figure", True)]
+
+
+def test_the_readme_results_name_their_commits(history):
+    """Each row of the README's results table names, under "measured at", the commits its
+    figures were measured at (or says it is a test), each one a commit of this repository
+    that a caption of its page names."""
+    lines = [ln for ln in (ROOT / "README.md").read_text().splitlines()
+             if ln.startswith("| ")]
+    header = next(ln for ln in lines if ln.startswith("| question |"))
+    cols = [c.strip() for c in header.strip("|").split("|")]
+    assert cols == ["question", "headline figures", "measured at", "page"]
+    rows = [ln for ln in lines[lines.index(header) + 1:]
+            if ln.count("|") == 5 and "docs/" in ln.split("|")[4]]
+    assert len(rows) >= 10
+    for row in rows:
+        measured, page = (c.strip() for c in row.strip("|").split("|")[2:4])
+        commits = re.findall(r"\b[0-9a-f]{7}\b", measured)
+        if measured.endswith("(a test)"):
+            continue
+        assert commits, f"README results row names no commit: {row[:60]}"
+        target = ROOT / re.search(r"\((docs/[\w.-]+\.md)", page).group(1)
+        named = {m["commit"] for m in CAPTION.finditer(target.read_text())}
+        for commit in commits:
+            assert history("cat-file", "-e", commit + "^{commit}").returncode == 0, commit
+            assert commit in named, f"{target.name} has no caption at {commit}: {row[:60]}"
