@@ -35,6 +35,7 @@ OS process and stays with it until it ends. What the orchestrator holds for it i
 
 from __future__ import annotations
 
+import codecs
 import os
 import shutil
 import signal
@@ -179,7 +180,7 @@ def agent_task(spec: dict, sealed: Sealed) -> dict:
         log = folder / "agent.log"
         env = {k: v for k, v in os.environ.items() if not k.startswith("SEARCHTRACK_")}
         env[PARENT_ENV] = str(os.getpid())       # the agent dies with this worker process
-        env[PRIVATE_ENV] = str(folder)           # and removes the folder as it goes
+        env[PRIVATE_ENV] = str(folder)           # and removes its secrets as it ends
         with log.open("wb") as fh:
             proc = subprocess.Popen([sys.executable, "-P", "-m", "analysis.launch.cli",
                                      *spec["args"]], cwd=folder, env=env, stdout=fh,
@@ -190,6 +191,7 @@ def agent_task(spec: dict, sealed: Sealed) -> dict:
                                  "worker": worker.address})
         stop = Event(spec["stop"])
         sent, stopping = 0, None
+        text = codecs.getincrementaldecoder("utf-8")(errors="replace")   # (split characters)
         while True:
             rc = proc.poll()
             got = status_mb(proc.pid) if rc is None else None
@@ -204,7 +206,7 @@ def agent_task(spec: dict, sealed: Sealed) -> dict:
             if chunk:
                 sent += len(chunk)
                 worker.log_event(topic, {"kind": "log", "name": name,
-                                         "text": chunk.decode(errors="replace")})
+                                         "text": text.decode(chunk)})
             if rc is not None:
                 return {"exit": rc, "peak_mb": peak, "anon_mb": anon}
             if stopping is None and stop.is_set():
