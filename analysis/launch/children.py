@@ -11,13 +11,24 @@ __all__ = ["PARENT_ENV", "die_with_parent", "status_mb"]
 PARENT_ENV = "SEARCHTRACK_PARENT_PID"
 
 
-def die_with_parent() -> None:  # runs in the child between fork and exec
+def _prctl():
     try:
         import ctypes
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        return ctypes.CDLL("libc.so.6", use_errno=True).prctl
     except OSError:
-        pass
+        return None
+
+
+# looked up once, here: between fork and exec (where die_with_parent runs) a process with
+# threads must not import or dlopen anything
+_PRCTL = _prctl()
+
+
+def die_with_parent() -> None:  # runs in the child between fork and exec
+    """PR_SET_PDEATHSIG: SIGTERM when the parent (the thread that started us) dies."""
+    if _PRCTL is not None:
+        _PRCTL(1, signal.SIGTERM)
 
 
 def status_mb(pid: int | str) -> tuple[float, float] | None:

@@ -51,11 +51,13 @@ from pathlib import Path
 from analysis.launch.children import PARENT_ENV, die_with_parent, status_mb
 from world.scenario import ConfigError
 
-__all__ = ["DaskAgents", "RemoteAgent", "Sealed", "agent_task", "parse_executor",
-           "route_to"]
+__all__ = ["ClusterError", "DaskAgents", "RemoteAgent", "Sealed", "agent_task",
+           "parse_executor", "route_to"]
 
 WORKER_LOST = -int(signal.SIGKILL)      # the exit a lost worker's agent is given
-CONNECT_TIMEOUT = 30.0                    # [s] for the scheduler to answer
+CONNECT_TIMEOUT = 30.0                    # [s] for the scheduler to answer at the start
+RPC_TIMEOUT = 10.0                        # [s] for any later call to it
+START_TIMEOUT = 120.0                     # [s] for a task to start its agent
 PRIVATE_ENV = "SEARCHTRACK_PRIVATE_DIR"   # the agent removes its private folder as it ends
 PREFIX = "searchtrack-agent-"             # private folders: PREFIX<run>-<name>-<random>
 OWNER = ".owner"                          # in each: the pid of the worker process it is for
@@ -145,21 +147,50 @@ def remove_private(folder: str | Path | None) -> None:
 
 def sweep_private() -> int:
     """On a worker: remove the private folders whose worker process is gone (one SIGKILLed
-    together with its agent can clean up after neither); the number removed."""
+    together with its agent can clean up after neither): its pid no longer there, or there
+    but another process (another start time); the number removed. Any doubt (an unreadable
+    owner, a folder being written) keeps the folder."""
     removed = 0
     for path in Path(tempfile.gettempdir()).glob(PREFIX + "*"):
         try:
-            owner = int((path / OWNER).read_text())
-            os.kill(owner, 0)
-            continue                 # its worker is alive: still in use
-        except ProcessLookupError:
-            pass
+            pid, started = (path / OWNER).read_text().split()
         except (OSError, ValueError):
-            if time.time() - path.stat().st_mtime < 60:    # being written now
-                continue
-        remove_private(path)
-        removed += 1
+            continue
+        try:
+            alive = _owner_id(pid).split()[1] == started
+        except FileNotFoundError:
+            alive = False              # no such process
+        except (OSError, IndexError):
+            alive = True
+        if not alive:
+            remove_private(path)
+            removed += 1
     return removed
+
+
+def remove_key(folder: str | Path | None) -> None:
+    """Remove the agent's key from its private folder once it has read it (its certificates
+    stay until it ends: the Zenoh session reads them as it opens)."""
+    path = _private(folder)
+    if path is not None:
+        (path / SECRETS[0]).unlink(missing_ok=True)
+
+
+def _is_set(event) -> bool:
+    """Whether a stop event is set; False when the scheduler did not answer (a hiccup must
+    not kill the agent: its orchestrator asks again)."""
+    try:
+        return bool(event.is_set())
+    except Exception:                # any failure of the call
+        return False
+
+
+def _owner_id(pid: int | str = "self") -> str:
+    """A process's pid and start time (clock ticks since boot, /proc/PID/stat field 22): a
+    pid reused by another process later does not match."""
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rpartition(")")[2].split()
+    return f"{os.getpid() if pid == 'self' else pid} {fields[19]}"
 
 
 def agent_task(spec: dict, sealed: Sealed) -> dict:
@@ -175,8 +206,9 @@ def agent_task(spec: dict, sealed: Sealed) -> dict:
     proc = None
     peak = anon = 0.0
     try:
-        _write_private(folder, {OWNER: str(os.getpid()).encode(), **spec["files"],
+        _write_private(folder, {OWNER: _owner_id().encode(), **spec["files"],
                                 **sealed.files})
+        sealed.files.clear()     # the worker's copy of the secrets: only the files hold them
         log = folder / "agent.log"
         env = {k: v for k, v in os.environ.items() if not k.startswith("SEARCHTRACK_")}
         env[PARENT_ENV] = str(os.getpid())       # the agent dies with this worker process
@@ -209,7 +241,7 @@ def agent_task(spec: dict, sealed: Sealed) -> dict:
                                          "text": text.decode(chunk)})
             if rc is not None:
                 return {"exit": rc, "peak_mb": peak, "anon_mb": anon}
-            if stopping is None and stop.is_set():
+            if stopping is None and _is_set(stop):
                 proc.send_signal(signal.SIGTERM)
                 stopping = time.monotonic()
             elif stopping is not None and time.monotonic() - stopping > 5.0:
@@ -225,12 +257,18 @@ def agent_task(spec: dict, sealed: Sealed) -> dict:
         remove_private(folder)
 
 
+class ClusterError(RuntimeError):
+    """The Dask cluster failed the run: its scheduler gone or silent, no worker free."""
+
+
 class RemoteAgent:
     """An agent process on a Dask worker, as the orchestrator sees it: ``pid`` (on its host,
     once the task reported it), ``host``, ``worker``, ``returncode``; ``poll``, ``wait``,
-    ``kill``, ``send_signal`` as a local ``Popen``'s."""
+    ``kill``, ``send_signal`` as a local ``Popen``'s. An agent given up without its task's
+    result (its worker lost, its task failed or never started, ``kill``) is always told to
+    stop too, so that a task still running somewhere ends its process."""
 
-    def __init__(self, pool: DaskAgents, name: str, worker: str, future, stop) -> None:
+    def __init__(self, pool: DaskAgents, name: str, worker: str, future, stop: str) -> None:
         self.pool, self.name, self.worker = pool, name, worker
         self.future, self.stop = future, stop
         self.pid: int | None = None
@@ -239,6 +277,14 @@ class RemoteAgent:
         self.lost = False           # its worker left the cluster
         self.error: str | None = None     # why its task failed, if it did
         self.peak_mb = self.anon_mb = None
+        self.sealed = None          # its secrets' future, until the task has them
+        self.submitted = time.monotonic()
+
+    def _give_up(self, code: int, error: str | None = None, lost: bool = False) -> None:
+        self.returncode, self.error, self.lost = code, error, lost
+        self.pool.stop(self.stop)
+        self.future.cancel()
+        self.sealed = None
 
     def poll(self) -> int | None:
         if self.returncode is not None:
@@ -248,36 +294,43 @@ class RemoteAgent:
                 result = self.future.result()
                 self.returncode = result["exit"]
                 self.peak_mb, self.anon_mb = result["peak_mb"], result["anon_mb"]
-            except Exception as exc:  # the task failed: a crash, or its worker
-                self.error = f"{type(exc).__name__}: {exc}"     # left (KilledWorker, ...)
-                self.lost = self.worker not in self.pool.workers(fresh=True)
-                self.returncode = WORKER_LOST if self.lost else 1
-        elif self.worker not in self.pool.workers():
-            self.lost, self.returncode = True, WORKER_LOST
-            self.future.cancel()
+            except Exception as exc:  # the task failed: a crash, or its worker left
+                gone = self.pool.workers(fresh=True)                 # (KilledWorker, ...)
+                self._give_up(1, f"{type(exc).__name__}: {exc}",
+                              lost=gone is not None and self.worker not in gone)
+                if self.lost:
+                    self.returncode = WORKER_LOST
+        else:
+            live = self.pool.workers()
+            if live is not None and self.worker not in live:   # None: not known just now
+                self._give_up(WORKER_LOST, lost=True)
+            elif self.pid is None and time.monotonic() - self.submitted > START_TIMEOUT:
+                self._give_up(1, f"not started within {START_TIMEOUT:g} s (its worker's "
+                                 f"threads busy with other tasks?)")
         return self.returncode
 
     def send_signal(self, _sig: int) -> None:
         if self.poll() is None:
-            self.stop.set()
+            self.pool.stop(self.stop)
 
     def kill(self) -> None:
-        self.send_signal(signal.SIGKILL)
+        """Give the agent up now: its task SIGTERMs it, and SIGKILLs it 5 s later."""
+        if self.poll() is None:
+            self._give_up(WORKER_LOST if self.lost else -int(signal.SIGKILL))
 
-    terminate = kill
+    terminate = send_signal
 
     def wait(self, timeout: float | None = None) -> int:
         """Wait for the task to end (``timeout`` s: TimeoutExpired as ``Popen.wait``; none:
-        20 s, then the agent is given up as its worker's, WORKER_LOST, and its task
-        cancelled, so that a scheduler gone silent cannot hold the run's end)."""
+        20 s, then the agent is given up, so that a scheduler gone silent cannot hold the
+        run's end)."""
         limit = 20.0 if timeout is None else timeout
         deadline = time.monotonic() + limit
         while self.poll() is None:
             if time.monotonic() > deadline:
                 if timeout is not None:
                     raise subprocess.TimeoutExpired(self.name, timeout)
-                self.future.cancel()
-                self.lost, self.returncode = True, WORKER_LOST
+                self.kill()
                 break
             time.sleep(0.05)
         return self.returncode
@@ -288,11 +341,15 @@ class RemoteAgent:
 
 class DaskAgents:
     """The run's agents on the Dask cluster at ``address`` (tcp://HOST:PORT): ``spawn`` one
-    on the next worker; ``events()`` the reports that arrived; ``close`` when the run ends."""
+    on the next worker; ``events()`` the reports that arrived; ``close`` when the run ends.
+    Every call to the scheduler has a time limit (RPC_TIMEOUT), so that a scheduler gone
+    silent fails the run rather than hanging it."""
 
     def __init__(self, address: str, run_id: str, agents: int, logs: Path) -> None:
         from distributed import Client
 
+        self.address = address
+        self.by_name: dict[str, RemoteAgent] = {}
         try:
             self.client = Client(address, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError) as exc:
@@ -302,97 +359,133 @@ class DaskAgents:
         self.topic = f"searchtrack-{run_id}"
         self._lock = threading.Lock()
         self._events: list[dict] = []
-        self.client.subscribe_topic(self.topic, self._on_event)
         self._next = 0
-        self._placed: dict[str, int] = {}
-        self._live_checked, self._live = 0.0, set(self._workers_now())
-        self.by_name: dict[str, RemoteAgent] = {}
-        threads = self._threads()
-        if not threads:
-            self.close()
-            raise ConfigError(f"--executor: the Dask cluster at {address} has no workers: "
-                              f"start some (dask worker {address})")
-        if sum(threads.values()) < agents:
-            self.close()
-            raise ConfigError(f"--executor: the Dask cluster at {address} has "
-                              f"{sum(threads.values())} threads on {len(threads)} workers; "
-                              f"each agent holds one for the whole run, so a team of {agents} "
-                              f"needs {agents}: start the workers with --nthreads "
-                              f"{-(-agents // len(threads))}, or more workers")
-        self._check_versions()
-        self.client.run(sweep_private)      # what agents SIGKILLed with their worker left
+        self._indirect: set[str] = set()     # workers this host cannot scatter to directly
+        try:
+            self.client.subscribe_topic(self.topic, self._on_event)
+            self._live_checked, self._live = time.monotonic(), set(self._workers_now())
+            threads = self._threads()
+            if not threads:
+                raise ConfigError(f"--executor: the Dask cluster at {address} has no workers: "
+                                  f"start some (dask worker {address})")
+            if sum(threads.values()) < agents:
+                raise ConfigError(
+                    f"--executor: the Dask cluster at {address} has {sum(threads.values())} "
+                    f"threads on {len(threads)} workers; each agent holds one for the whole "
+                    f"run, so a team of {agents} needs {agents}: start the workers with "
+                    f"--nthreads {-(-agents // len(threads))}, or more workers")
+            self._check_versions()
+            self.client.run(sweep_private)     # what agents SIGKILLed with their worker left
+        except BaseException:
+            self.client.close()
+            raise
 
     def _on_event(self, event) -> None:
         _, msg = event
         with self._lock:
             self._events.append(msg)
 
+    def _rpc(self, method, **kwargs):
+        """A scheduler call that fails (OSError, TimeoutError) rather than waits forever."""
+        return self.client.sync(method, callback_timeout=RPC_TIMEOUT, **kwargs)
+
     def _workers_now(self) -> list[str]:
-        return sorted(self.client.scheduler_info(n_workers=-1)["workers"])
+        return sorted(self._rpc(self.client.scheduler.identity, n_workers=-1)["workers"])
 
     def _threads(self) -> dict[str, int]:
         return dict(self.client.nthreads())
 
     def _check_versions(self) -> None:
-        from analysis.launch.provenance import package_version
+        """Every worker runs this searchtrack, from the same commit where both know theirs."""
+        from analysis.launch.provenance import versions
 
-        here = package_version()
-        there = self.client.run(package_version)
-        wrong = {w: v for w, v in there.items() if v != here}
+        here = versions()
+        try:
+            there = self.client.run(versions)
+        except Exception as exc:     # e.g. a worker without searchtrack cannot unpickle it
+            raise ConfigError(f"--executor: a worker of {self.address} could not run "
+                              f"searchtrack's code ({type(exc).__name__}: {exc}); install "
+                              f"searchtrack {here['searchtrack']} on every worker") from None
+        wrong = {w: v for w, v in there.items() if v["searchtrack"] != here["searchtrack"] or (
+            v["git_commit"] and here["git_commit"]
+            and v["git_commit"].removesuffix("+dirty")
+            != here["git_commit"].removesuffix("+dirty"))}
         if wrong:
-            self.close()
-            raise ConfigError(f"--executor: the workers must run searchtrack {here}, as here; "
-                              + ", ".join(f"{w} has {v}" for w, v in sorted(wrong.items())))
+            raise ConfigError(
+                f"--executor: the workers must run searchtrack {here['searchtrack']} "
+                f"(commit {here['git_commit']}), as here; " + ", ".join(
+                    f"{w} has {v['searchtrack']} (commit {v['git_commit']})"
+                    for w, v in sorted(wrong.items())))
 
-    def workers(self, fresh: bool = False) -> set[str]:
+    def workers(self, fresh: bool = False) -> set[str] | None:
         """The workers in the cluster now (asked of the scheduler at most every 0.5 s, or
-        now if ``fresh``)."""
+        now if ``fresh``); None when the scheduler did not answer just now, so that no agent
+        is declared lost for a failed question."""
         now = time.monotonic()
         if fresh or now - self._live_checked > 0.5:
+            self._live_checked = now
             try:
                 self._live = set(self._workers_now())
-            except (OSError, TimeoutError):
-                pass         # the scheduler did not answer: keep what we knew
-            self._live_checked = now
+            except Exception:        # any failure of the call: not known just now
+                self._live = None
         return self._live
 
+    def stop(self, name: str) -> None:
+        """Set an agent's stop event (its task ends its process); a best effort: a scheduler
+        that does not answer cannot pass it on anyway."""
+        try:
+            self._rpc(self.client.scheduler.event_set, name=name)
+        except Exception:            # (see above)
+            pass
+
     def _pick(self) -> str:
-        threads = self._threads()
-        live = [w for w in sorted(threads) if w in self.workers()]
-        busy = {w: 0 for w in live}
+        try:
+            threads = self._threads()
+        except Exception as exc:
+            raise ClusterError(f"the Dask scheduler at {self.address} does not answer "
+                               f"({type(exc).__name__}: {exc})") from None
+        live = self.workers(fresh=True) or set()
+        busy = {w: 0 for w in sorted(threads) if w in live}
         for agent in self.by_name.values():
             if agent.poll() is None and agent.worker in busy:
                 busy[agent.worker] += 1
-        for i in range(len(live)):
-            w = live[(self._next + i) % len(live)]
+        order = list(busy)
+        for i in range(len(order)):
+            w = order[(self._next + i) % len(order)]
             if busy[w] < threads[w]:
-                self._next = (self._next + i + 1) % len(live)
+                self._next = (self._next + i + 1) % len(order)
                 return w
-        raise RuntimeError(f"no Dask worker has a thread free for another agent (workers: "
-                           f"{', '.join(live) or 'none'})")
+        raise ClusterError(f"no worker of the Dask cluster at {self.address} has a thread "
+                           f"free for another agent (workers: {', '.join(order) or 'none'})")
 
     def spawn(self, name: str, agent: int, args: list[str], files: dict[str, bytes],
               secret: dict[str, bytes]) -> RemoteAgent:
         """Start agent ``agent`` (``name`` its log's) on the next worker with a free thread:
         ``args`` its ``searchtrack agent`` arguments (paths relative to its private folder),
-        ``files`` written there, ``secret`` too but sealed (see the module's docstring)."""
-        from distributed import Event
-
+        ``files`` written there, ``secret`` too but sealed (see the module's docstring).
+        ClusterError if the cluster cannot take it."""
         worker = self._pick()
-        try:          # straight to the worker: the scheduler never holds the bytes
-            sealed = self.client.scatter(Sealed(secret), workers=[worker], direct=True,
-                                         hash=False)
-        except (OSError, TimeoutError):    # the worker not reachable from here: through the
-            sealed = self.client.scatter(Sealed(secret), workers=[worker], direct=False,
-                                         hash=False)      # scheduler, which does not log it
-        stop_name = f"{self.topic}-stop-{name}-{uuid.uuid4().hex[:8]}"
-        stop = Event(stop_name, client=self.client)
-        spec = {"run_id": self.run_id, "topic": self.topic, "name": name, "agent": agent,
-                "args": args, "files": files, "stop": stop_name}
-        future = self.client.submit(agent_task, spec, sealed, workers=[worker],
-                                    allow_other_workers=False, pure=False, retries=0,
-                                    key=f"searchtrack-{name}-{uuid.uuid4().hex[:8]}")
-        handle = RemoteAgent(self, name, worker, future, stop)
+        try:
+            sealed = None
+            if worker not in self._indirect:
+                try:      # straight to the worker: the scheduler never holds the bytes
+                    sealed = self.client.scatter(Sealed(secret), workers=[worker],
+                                                 direct=True, hash=False, timeout=5)
+                except (OSError, TimeoutError):   # not reachable from here: through the
+                    self._indirect.add(worker)    # scheduler, which does not log it
+            if sealed is None:
+                sealed = self.client.scatter(Sealed(secret), workers=[worker], direct=False,
+                                             hash=False, timeout=RPC_TIMEOUT)
+            stop_name = f"{self.topic}-stop-{name}-{uuid.uuid4().hex[:8]}"
+            spec = {"run_id": self.run_id, "topic": self.topic, "name": name,
+                    "agent": agent, "args": args, "files": files, "stop": stop_name}
+            future = self.client.submit(agent_task, spec, sealed, workers=[worker],
+                                        allow_other_workers=False, pure=False, retries=0,
+                                        key=f"searchtrack-{name}-{uuid.uuid4().hex[:8]}")
+        except (OSError, TimeoutError) as exc:
+            raise ClusterError(f"the Dask cluster at {self.address} did not take agent "
+                               f"{agent} ({type(exc).__name__}: {exc})") from None
+        handle = RemoteAgent(self, name, worker, future, stop_name)
         handle.sealed = sealed       # released once the task has read it (it started)
         self.by_name[name] = handle
         return handle
@@ -412,18 +505,25 @@ class DaskAgents:
                     fh.write(msg["text"])
         return got
 
-    def close(self) -> None:
-        """Stop every agent still running (their events), wait for their tasks (10 s at
-        most), write the last of their logs and leave the cluster."""
-        handles = list(getattr(self, "by_name", {}).values())
+    def close(self, limit: float = 10.0) -> None:
+        """Stop every agent still running (their events), wait for their tasks (``limit`` s
+        in all), write the last of their logs and leave the cluster; at most about
+        ``limit`` + 2 RPC_TIMEOUT s however the scheduler behaves; once."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
+        handles = list(self.by_name.values())
         for h in handles:
             h.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + limit
         for h in handles:
             try:
                 h.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                h.future.cancel()
+                h.kill()
         time.sleep(0.2)           # the tasks' last log events
         self.events()
-        self.client.close()
+        closer = threading.Thread(target=self.client.close, kwargs={"timeout": RPC_TIMEOUT},
+                                  daemon=True)
+        closer.start()
+        closer.join(2 * RPC_TIMEOUT)

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 from analysis.launch.children import PARENT_ENV, die_with_parent, status_mb
+from analysis.launch.cluster import ClusterError
 from analysis.launch.progress import Progress
 from comms.codec import new_run
 from comms.keys import Keyring, make_keyrings
@@ -198,8 +199,6 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     without it, on this host's address on the route to the scheduler."""
     t_start = time.monotonic()
     out = Path(out)
-    restarts: list[dict] = []
-    expect = ["--expect", str(out / RESUME_LOG)] if resume else []
     m = scenario.team.agents
     scheduler = None
     if executor is not None:
@@ -221,7 +220,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         except OSError as exc:
             raise ConfigError(f"--executor {executor}: no route to the scheduler ({exc}); "
                               f"give the world's endpoint, --listen {scheme}/ADDR:PORT") from None
-        listen = f"{scheme}/{here}:{free_port(here)}"
+        host = f"[{here}]" if ":" in here else here
+        listen = f"{scheme}/{host}:{free_port(here)}"
     if local < m and listen is None:
         raise ConfigError(f"--local-agents {local}: agents on other hosts need the world's "
                           f"endpoint, --listen tcp/ADDR:PORT")
@@ -235,7 +235,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     if tls is not None:
         from comms.certs import certificate_hosts, tls_settings
 
-        for node in ["world", *range(local)]:
+        for node in ["world", *range(m if executor is not None else local)]:
             try:
                 tls_settings(tls, node, listen=node == "world")
             except ValueError as exc:
@@ -247,6 +247,31 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                               f"for {', '.join(valid)}, not {host}: make the certificates "
                               f"for it, searchtrack keys --out {tls} --host {host}")
     run_id, key = new_run()
+    pool = None                  # the Dask cluster's agents (analysis/launch/cluster.py)
+    if scheduler is not None:    # the cluster first: a refusal touches nothing in ``out``
+        from analysis.launch.cluster import DaskAgents
+
+        pool = DaskAgents(scheduler, run_id, m - local, out / "logs")
+    try:
+        return _launch(scenario, out, run_id, key, printer, pool, local=local, listen=listen,
+                       scheme=scheme, timeout=timeout, zenoh_config=zenoh_config, plot=plot,
+                       restart=restart, resume=resume, tls=tls, live=live, record=record,
+                       executor=executor, t_start=t_start)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def _launch(scenario: Scenario, out: Path, run_id: str, key: bytes, printer,
+            pool, *, local: int, listen: str | None, scheme: str, timeout: float | None,
+            zenoh_config: str | None, plot: bool, restart: int, resume: bool,
+            tls: str | Path | None, live: str | None, record: str | Path | None,
+            executor: str | None, t_start: float) -> tuple[int, dict | None]:
+    """The run of :func:`run_distributed` once its input is checked and its cluster (if
+    any) joined: the run directory, the processes, their supervision, the summary."""
+    m = scenario.team.agents
+    restarts: list[dict] = []
+    expect = ["--expect", str(out / RESUME_LOG)] if resume else []
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("steps.jsonl", "timings.jsonl", "summary.json", "run.png", "processes.json",
                   "run.key", "viewer.key", *(f"agent{j}.key" for j in range(m))):
@@ -265,7 +290,7 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     def key_name(j: int) -> str:
         return f"agent{j}.key" if rings is not None else "run.key"
 
-    for j in range(local, m if scheduler is None else local):
+    for j in range(local, m if pool is None else local):
         # the key files of the agents started by hand on other hosts (mode 600); agents on
         # Dask workers get theirs sealed (analysis/launch/cluster.py), never on disk here
         key_file = out / key_name(j)
@@ -289,7 +314,6 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     procs: list = []
     files = []
     log_of: dict = {}            # process (or remote agent) -> its log
-    pool = None                  # the Dask cluster's agents (analysis/launch/cluster.py)
 
     def spawn(name: str, args: list[str], node) -> subprocess.Popen:
         fh = (logs / f"{name}.log").open("w")
@@ -347,10 +371,6 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
         # a recording starts at step 0: the world waits for the viewer; a live view alone
         # never delays the team (it shows the run from the step it is ready at)
         viewer_wait = ["--viewer-wait", "60"] if record is not None else []
-        if scheduler is not None:        # the cluster first: a refusal starts nothing
-            from analysis.launch.cluster import DaskAgents
-
-            pool = DaskAgents(scheduler, run_id, m - local, logs)
         world = spawn("world", ["world", "--config", str(config), "--run-id", run_id,
                                 "--listen", endpoint, "--out", str(out), *extra, *no_plot,
                                 *expect, *hello, *viewer_wait], "world")
@@ -383,6 +403,12 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                 f"{[a.pid for a in agents[:local]]}"
                 + (f" here, {m - local} on the Dask cluster at {executor}" if pool else "")
                 + f"; logs in {logs}")
+        if pool is not None and parse_tcp(endpoint)[0] in ("127.0.0.1", "::1", "localhost"):
+            far = sorted(w for w in pool.workers() or () if "127.0.0.1" not in w)
+            if far:             # those workers' agents will not reach the world
+                printer(f"warning: the world listens on {endpoint}, on loopback, but workers "
+                        f"{', '.join(far)} are elsewhere; give --listen an address they "
+                        f"reach")
         if local < m and pool is None:
             names = sorted({key_name(j) for j in range(local, m)})
             # the printed command names each file by its name in the folder it is copied to
@@ -490,7 +516,8 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
                                     if pool and j >= local else {})})
                 where = (f"on Dask worker {agents[j].worker}"
                          if getattr(agents[j], "worker", None) else f"pid {agents[j].pid}")
-                printer(f"agent {j} (pid {a.pid}) {how}: restarted ({where}, restart "
+                pid = a.pid if a.pid is not None else "unknown: it had not started"
+                printer(f"agent {j} (pid {pid}) {how}: restarted ({where}, restart "
                         f"{crashes[j]} of {restart}); see {name}")
                 _write_processes(out, world, agents, restarts)
             if code:
@@ -509,6 +536,12 @@ def run_distributed(scenario: Scenario, out: str | Path, timeout: float | None =
     except KeyboardInterrupt:
         printer("interrupted: stopping every process")
         code = EXIT_INTERRUPT
+    except ClusterError as exc:        # the Dask cluster failed: its scheduler gone, say
+        lines, _ = tail_jsonl(out / "steps.jsonl")
+        printer(f"error: {exc}; the run stops after {len(lines)} of {scenario.run.steps} "
+                f"steps, its log complete up to there. Continue it with: searchtrack run "
+                f"--resume {out} --executor {executor}")
+        code = EXIT_CHILD
     finally:
         _teardown(procs)
         if pool is not None:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.launch.cluster import PRIVATE_ENV, remove_secrets
+from analysis.launch.cluster import PRIVATE_ENV, remove_key, remove_secrets
 from analysis.launch.orchestrator import COMPILE_TIME, COMPILING, child_alive, run_key, run_start
 from analysis.launch.run import summarize, write_outputs
 from comms.messages import Shutdown, Telemetry
@@ -133,16 +133,17 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     the agent restarted after its outage of ``[faults]``, back at step k; ``resync``:
     restarted after a crash, back at the step the world names; ``start_timeout``: how long
     to wait for the world's start, default ``wait_timeout``)."""
+    # first of all (before the heavy imports): a SIGTERM ends the process cleanly, and an
+    # agent on a Dask worker takes its key and certificates with it, also when its worker
+    # dies first (it then gets SIGTERM: PR_SET_PDEATHSIG)
+    _terminate_on_sigterm()
+    atexit.register(remove_secrets, os.environ.get(PRIVATE_ENV))
     # the agent's modules (and with them Numba) here, not at the top: the world needs none
     from agents import kernels
     from agents.runtime import AgentRuntime, RunAborted
     from analysis.launch.run import build_agent, link_limits
     from comms.zenoh_transport import ZenohEndpoint, ZenohError, make_config
 
-    _terminate_on_sigterm()
-    # an agent on a Dask worker: its key and certificates go with it, also when its worker
-    # dies first (it then gets SIGTERM: PR_SET_PDEATHSIG)
-    atexit.register(remove_secrets, os.environ.get(PRIVATE_ENV))
     scenario = load_scenario(config)
     if not 0 <= agent < scenario.team.agents:
         print(f"agent: --id = {agent}: must be in [0, {scenario.team.agents - 1}] for a team "
@@ -161,6 +162,7 @@ def agent_main(agent: int, config: Path, run_id: str, connect: str,
     kernels.warm_up(first=agent, skip=skip)
     _return_freed_memory()
     key = run_key(key_file)
+    remove_key(os.environ.get(PRIVATE_ENV))    # (on a Dask worker: read, so off the disk)
     if getattr(key, "node", agent) != agent:
         print(f"agent: --id = {agent}, but the key given is agent {key.node}'s",
               file=sys.stderr)
