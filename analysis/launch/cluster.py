@@ -283,7 +283,10 @@ class RemoteAgent:
     def _give_up(self, code: int, error: str | None = None, lost: bool = False) -> None:
         self.returncode, self.error, self.lost = code, error, lost
         self.pool.stop(self.stop)
-        self.future.cancel()
+        try:
+            self.future.cancel()
+        except Exception:            # a client already closed: nothing left to cancel
+            pass
         self.sealed = None
 
     def poll(self) -> int | None:
@@ -294,10 +297,15 @@ class RemoteAgent:
                 result = self.future.result()
                 self.returncode = result["exit"]
                 self.peak_mb, self.anon_mb = result["peak_mb"], result["anon_mb"]
-            except Exception as exc:  # the task failed: a crash, or its worker left
-                gone = self.pool.workers(fresh=True)                 # (KilledWorker, ...)
-                self._give_up(1, f"{type(exc).__name__}: {exc}",
-                              lost=gone is not None and self.worker not in gone)
+            except Exception as exc:  # the task failed: a crash, its worker left
+                why = f"{type(exc).__name__}: {exc}"     # (KilledWorker), or the cluster
+                if self.pool.client.status != "running" or "scheduler-connection-lost" in why:
+                    self.pool.failure = (f"the Dask scheduler at {self.pool.address} is gone "
+                                         f"(agent {self.name}'s task: {why.splitlines()[0]})")
+                    self._give_up(1, why)
+                    return self.returncode
+                gone = self.pool.workers(fresh=True)
+                self._give_up(1, why, lost=gone is not None and self.worker not in gone)
                 if self.lost:
                     self.returncode = WORKER_LOST
         else:
@@ -350,6 +358,7 @@ class DaskAgents:
 
         self.address = address
         self.by_name: dict[str, RemoteAgent] = {}
+        self.failure: str | None = None     # why the cluster failed the run, once it did
         try:
             self.client = Client(address, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError) as exc:

@@ -497,6 +497,8 @@ def _launch(scenario: Scenario, out: Path, run_id: str, key: bytes, printer,
                 break
             failed = [(j, a) for j, a in enumerate(agents)
                       if a.poll() is not None and a.returncode != 0 and a.pid not in planned]
+            if pool is not None and pool.failure:     # no restart can help
+                raise ClusterError(pool.failure)
             for j, a in failed:
                 name = log_of[a]
                 how = (f"was lost with its Dask worker {a.worker}" if getattr(a, "lost", False)
@@ -537,11 +539,18 @@ def _launch(scenario: Scenario, out: Path, run_id: str, key: bytes, printer,
         printer("interrupted: stopping every process")
         code = EXIT_INTERRUPT
     except ClusterError as exc:        # the Dask cluster failed: its scheduler gone, say
+        try:                            # (the agents may have run on: did the world finish?)
+            world.wait(5.0)
+        except subprocess.TimeoutExpired:
+            pass
         lines, _ = tail_jsonl(out / "steps.jsonl")
-        printer(f"error: {exc}; the run stops after {len(lines)} of {scenario.run.steps} "
-                f"steps, its log complete up to there. Continue it with: searchtrack run "
-                f"--resume {out} --executor {executor}")
-        code = EXIT_CHILD
+        if world.returncode == 0 and len(lines) == scenario.run.steps:
+            printer(f"warning: {exc}, at the run's end: its log is complete")
+        else:
+            printer(f"error: {exc}; the run stops after {len(lines)} of {scenario.run.steps} "
+                    f"steps, its log complete up to there. Continue it with: searchtrack run "
+                    f"--resume {out} --executor {executor}")
+            code = EXIT_CHILD
     finally:
         _teardown(procs)
         if pool is not None:
