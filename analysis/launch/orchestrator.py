@@ -535,6 +535,10 @@ def _launch(scenario: Scenario, out: Path, run_id: str, key: bytes, printer,
             while time.monotonic() < deadline and any(a.poll() is None for a in waiting):
                 sample_memory()
                 time.sleep(0.05)
+            if viewer is not None and viewer.poll() is not None and viewer.returncode != 0:
+                # a viewer that failed while the (short) run was already ending: said too
+                printer(f"error: the viewer exited with {_exit_text(viewer.returncode)} (see "
+                        f"{logs / 'viewer.log'}); the run goes on without a live view")
     except KeyboardInterrupt:
         printer("interrupted: stopping every process")
         code = EXIT_INTERRUPT
