@@ -105,7 +105,9 @@ def _nothing_left(c: dict, out: Path, console: str, processes, lost: tuple = ())
     run_id = _run_id(console)
     assert processes.wait_gone(processes.mentioning(run_id)) == []
     left = sorted(Path(tempfile.gettempdir()).glob(f"{PREFIX}{run_id}-*"))
-    assert [p.name.split("-")[3] for p in left] == [f"agent{j}" for j in lost]
+    # (a run started meanwhile on any cluster of this machine, e.g. another test's, may
+    # already have swept a lost worker's folders)
+    assert {p.name.split("-")[3] for p in left} <= {f"agent{j}" for j in lost}
     for folder in left:
         assert sorted(p.name for p in folder.iterdir()) == [".owner", "agent.log",
                                                             "config.toml"]
@@ -189,7 +191,8 @@ def test_a_lost_worker_s_agents_rejoin_on_the_other_and_the_run_completes(cluste
     assert subprocess.run(["ip", "netns", "pids", cluster["other_ns"]], text=True,
                           capture_output=True).stdout.split() == []
     _nothing_left(cluster, out, console, processes, lost=tuple(on_b))
-    # the next run on the cluster sweeps what a lost worker's tasks could not remove
+    # the next run on a cluster of this machine sweeps what a lost worker's tasks could not
+    # remove
     again = tmp_path / "again"
     again.mkdir()
     _, done = _run(cluster, again, 2, 2)
