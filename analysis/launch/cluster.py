@@ -176,6 +176,25 @@ def remove_key(folder: str | Path | None) -> None:
         (path / SECRETS[0]).unlink(missing_ok=True)
 
 
+def _agent_environment() -> dict[str, str]:
+    """The environment an agent starts with on a worker: the worker's, less what the Dask
+    nanny set for its worker process alone (``distributed.nanny.pre-spawn-environ``: e.g.
+    MALLOC_TRIM_THRESHOLD_ = 65536, with which glibc returns every freed block of more than
+    64 kB to the system at once, a 1.5x slower agent here; one thread for OpenMP, MKL and
+    OpenBLAS; and the hash seed it fixes), so that an agent runs as it would on one host."""
+    import dask
+
+    dropped = {"__DASK_PARENT_PID"}
+    if os.environ.get("PYTHONHASHSEED") == "6640":     # the nanny's, when none was given
+        dropped.add("PYTHONHASHSEED")
+    for section in ("distributed.nanny.pre-spawn-environ", "distributed.nanny.environ"):
+        for k, v in (dask.config.get(section, default={}) or {}).items():
+            if os.environ.get(k) == str(v):
+                dropped.add(k)
+    return {k: v for k, v in os.environ.items()
+            if k not in dropped and not k.startswith("SEARCHTRACK_")}
+
+
 def _is_set(event) -> bool:
     """Whether a stop event is set; False when the scheduler did not answer (a hiccup must
     not kill the agent: its orchestrator asks again)."""
@@ -210,7 +229,7 @@ def agent_task(spec: dict, sealed: Sealed) -> dict:
                                 **sealed.files})
         sealed.files.clear()     # the worker's copy of the secrets: only the files hold them
         log = folder / "agent.log"
-        env = {k: v for k, v in os.environ.items() if not k.startswith("SEARCHTRACK_")}
+        env = _agent_environment()
         env[PARENT_ENV] = str(os.getpid())       # the agent dies with this worker process
         env[PRIVATE_ENV] = str(folder)           # and removes its secrets as it ends
         with log.open("wb") as fh:

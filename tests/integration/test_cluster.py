@@ -311,3 +311,20 @@ def test_a_task_runs_its_agent_in_a_private_folder_and_sends_its_log_back(tmp_pa
     assert handle.pid == started[0]["pid"] and handle.host == started[0]["host"]
     assert (logs / "agent0.log").read_text().strip() == f"searchtrack {package_version()}"
     assert not list(Path(tempfile.gettempdir()).glob(f"{PREFIX}0123456789ab-*"))
+
+
+def test_an_agent_on_a_worker_runs_without_the_nanny_s_settings(monkeypatch):
+    """The environment a task gives its agent: the worker's, less what the Dask nanny set for
+    its worker process alone (with MALLOC_TRIM_THRESHOLD_ = 65536 an agent stepped 1.5x
+    slower here), its parent's pid and the hash seed it fixes; a value the user gave that
+    differs from the nanny's is kept."""
+    from analysis.launch.cluster import _agent_environment
+
+    for k, v in {"MALLOC_TRIM_THRESHOLD_": "65536", "OMP_NUM_THREADS": "1",
+                 "MKL_NUM_THREADS": "4", "PYTHONHASHSEED": "6640", "__DASK_PARENT_PID": "7",
+                 "SEARCHTRACK_KEY": "secret", "MY_SETTING": "kept"}.items():
+        monkeypatch.setenv(k, v)
+    env = _agent_environment()
+    assert not {"MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS", "PYTHONHASHSEED",
+                "__DASK_PARENT_PID", "SEARCHTRACK_KEY"} & set(env)
+    assert env["MKL_NUM_THREADS"] == "4" and env["MY_SETTING"] == "kept"
