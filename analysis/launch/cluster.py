@@ -183,6 +183,7 @@ def _agent_environment() -> dict[str, str]:
     64 kB to the system at once, a 1.5x slower agent here; one thread for OpenMP, MKL and
     OpenBLAS; and the hash seed it fixes), so that an agent runs as it would on one host."""
     import dask
+    import distributed  # noqa: F401 - registers its configuration's defaults
 
     dropped = {"__DASK_PARENT_PID"}
     if os.environ.get("PYTHONHASHSEED") == "6640":     # the nanny's, when none was given
