@@ -152,8 +152,8 @@ def test_a_team_on_both_namespaces_workers_is_the_in_memory_run(cluster, tmp_pat
 @pytest.mark.slow
 def test_a_lost_worker_s_agents_rejoin_on_the_other_and_the_run_completes(cluster, tmp_path,
                                                                          processes):
-    m, steps = 4, 40
-    out, run = _run(cluster, tmp_path, m, steps, background=True)
+    m, steps = 4, 200      # (long enough for the restarted agents to rejoin: a step is
+    out, run = _run(cluster, tmp_path, m, steps, background=True)    # ~40 ms here)
     deadline = time.monotonic() + 240
     steps_file = out / "steps.jsonl"
     while time.monotonic() < deadline and (
