@@ -209,8 +209,8 @@ def check_docs(study_dir: str | Path, page: str | Path) -> list[str]:
 
 
 def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy",
-            base: str | None = None, only: tuple[str, ...] | None = None,
-            block: str = "paired") -> list[str]:
+            base: str | None = None, only: tuple[str, ...] | None = None, *,
+            block: str) -> list[str]:
     """Paired differences of each strategy (or variant; or those in ``only``) against
     ``base`` (default: independent agents, or the first level), per level of the other
     factors; the table between ``<!-- report: BLOCK -->`` markers (:func:`check_docs`)."""
@@ -243,7 +243,7 @@ def _paired(ok: list[dict], factors: list[str], pair_on: str = "team.strategy",
     return [*lines, "<!-- /report -->"]
 
 
-def _bound_section(d: Path, ok: list[dict], which: str, block: str = "bound") -> list[str]:
+def _bound_section(d: Path, ok: list[dict], which: str, block: str) -> list[str]:
     """The coupling-bound check aggregated over the checked runs (analysis/boundcheck.py)."""
     checks = {}
     for r in ok:

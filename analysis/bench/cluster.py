@@ -90,14 +90,13 @@ def bench_cluster(agents: int = 16, steps: int = 3, pairs: int = 3, seed: int = 
             tmp = Path(tmp)
             _one(sc, tmp / "warm", None)             # the kernels warm here
             _one(sc, tmp / "warm_dask", address)     # and on the workers
-            plain, dask, same = [], [], True
-            first = None
+            plain, dask = [], []
             for i in range(pairs):
                 plain.append(_one(sc, tmp / f"p{i}", None))
                 dask.append(_one(sc, tmp / f"d{i}", address))
-                first = first or (tmp / "p0" / "steps.jsonl").read_bytes()
-                same &= all((tmp / f"{k}{i}" / "steps.jsonl").read_bytes() == first
-                            for k in "pd")
+            first = (tmp / "p0" / "steps.jsonl").read_bytes()
+            same = all((tmp / f"{k}{i}" / "steps.jsonl").read_bytes() == first
+                       for i in range(pairs) for k in "pd")
         ratios = [d["startup_s"] / p["startup_s"] for p, d in zip(plain, dask, strict=True)]
         return {"agents": agents, "steps": steps, "pairs": pairs,
                 "executor": executor or f"loopback, {workers} workers",

@@ -377,6 +377,7 @@ class DaskAgents:
         from distributed import Client
 
         self.address = address
+        self._closed = False
         self.by_name: dict[str, RemoteAgent] = {}
         self.failure: str | None = None     # why the cluster failed the run, once it did
         try:
@@ -538,7 +539,7 @@ class DaskAgents:
         """Stop every agent still running (their events), wait for their tasks (``limit`` s
         in all), write the last of their logs and leave the cluster; at most about
         ``limit`` + 2 RPC_TIMEOUT s however the scheduler behaves; once."""
-        if getattr(self, "_closed", False):
+        if self._closed:
             return
         self._closed = True
         handles = list(self.by_name.values())

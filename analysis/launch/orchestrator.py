@@ -342,11 +342,8 @@ def _launch(scenario: Scenario, out: Path, run_id: str, key: bytes, printer,
             for f in ("ca.pem", f"{member_name(j)}.pem", f"{member_name(j)}.key"):
                 sealed[f"certs/{f}"] = (Path(tls) / f).read_bytes()
             there += ["--tls", "certs"]
-        args = ["agent", "--id", str(j), *there, "--run-id", run_id, "--connect", endpoint,
-                *start_wait, *(["--rejoin", str(rejoin)] if rejoin else []),
-                *(["--resync"] if resync else []),
-                *(["--viewer"] if record is not None else [])]
-        handle = pool.spawn(name, j, args, files_there, sealed)
+        handle = pool.spawn(name, j, agent_args(j, rejoin, resync, where=there), files_there,
+                            sealed)
         procs.append(handle)
         log_of[handle] = logs / f"{name}.log"
         return handle
@@ -378,9 +375,13 @@ def _launch(scenario: Scenario, out: Path, run_id: str, key: bytes, printer,
             printer(f"error: the world process did not start listening on {endpoint} "
                     f"(see {logs / 'world.log'})")
             return EXIT_CHILD, None
-        def agent_args(j: int, rejoin: int = 0, resync: bool = False) -> list[str]:
-            return ["agent", "--id", str(j), "--config", str(config), "--run-id", run_id,
-                    "--connect", endpoint, *extra, *start_wait,
+        def agent_args(j: int, rejoin: int = 0, resync: bool = False,
+                       where: list[str] | None = None) -> list[str]:
+            """``searchtrack agent``'s arguments; ``where``: its files' arguments (default:
+            this host's config, Zenoh config and certificates)."""
+            files_args = ["--config", str(config), *extra] if where is None else where
+            return ["agent", "--id", str(j), *files_args, "--run-id", run_id,
+                    "--connect", endpoint, *start_wait,
                     *(["--rejoin", str(rejoin)] if rejoin else []),
                     *(["--resync"] if resync else []),
                     *(["--viewer"] if record is not None else [])]
